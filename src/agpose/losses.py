@@ -1,0 +1,577 @@
+"""Training losses of AG-Pose: pure functions on tensors plus :class:`LossSet`, the composable total.
+
+Conventions (see :mod:`agpose.models.rotation`): points are ``(B, N, 3)`` row vectors in metres in the
+camera frame, rotations ``(B, 3, 3)`` act on column vectors, ``x_cam = ||s|| R x_nocs + t`` with ``s``
+the metric box extents ``(B, 3)``, so ``P_nocs = (P_cam - t) @ R / ||s||``.
+
+Every per-sample loss takes ``reduction="mean" | "none"``; ``"none"`` returns one value per sample
+``(B,)`` so that :class:`LossSet` can apply per-sample or per-domain weights (:func:`weighted_mean`).
+All distances are Euclidean (not squared) and are computed from coordinate differences with a norm
+whose gradient is 0 (not NaN) where two points coincide, the subgradient ``torch.norm`` uses.
+
+Paper (CVPR 2024) vs. the official implementation, as far as the losses go:
+
+* ``L_div``: the paper sums the hinge ``max(th1 - d_ij, 0)`` over ``i != j`` (``form="paper"``); the
+  code divides each term by ``th1`` and the sum by ``k (k - 1)`` (``form="official"``), so
+  paper = official * th1 * k (k - 1) (91.2 at th1 = 0.01, k = 96).
+* Keypoint chamfer: the paper's ``L_ocd`` goes to the object-aware filtered points (:func:`object_aware_mask`,
+  th2 = 0.1); the code (``cd_dis_k2p``) goes to all observed points (``L_ucd``) and uses the mask only
+  in the reconstruction Chamfer.
+* NOCS GT: the paper writes ``R_gt (P - t) / ||s||``; the code uses ``(P - t) / ||s|| @ R_gt``, i.e.
+  ``R_gt^T (P - t) / ||s||``, which is the correct inverse of ``x_cam = ||s|| R x + t``; we use ``R^T``.
+* Pose: the paper calls it L1 but writes L2 norms; the code takes the per-column L2 norm of
+  ``R - R_gt`` (mean over the 3 columns), plus the L2 norms of the t and s errors.
+* The official total adds a keypoint-based reconstruction Chamfer and an offset regulariser
+  (extended version, not in the paper).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+
+__all__ = [
+    "pairwise_distances",
+    "diversity_loss",
+    "chamfer_keypoints_to_points",
+    "object_aware_mask",
+    "ocd_loss",
+    "ucd_loss",
+    "nocs_targets",
+    "smooth_l1",
+    "nocs_loss",
+    "pose_loss",
+    "reconstruction_loss",
+    "offset_loss",
+    "weighted_mean",
+    "LossSet",
+    "PRESETS",
+]
+
+Reduction = Literal["mean", "none"]
+_NOCS_EPS = 1e-8
+
+
+# ----------------------------------------------------------------------------------------------------
+# helpers
+# ----------------------------------------------------------------------------------------------------
+def _safe_norm(x: torch.Tensor, dim: int = -1) -> torch.Tensor:
+    """Euclidean norm over ``dim`` with gradient 0 (not NaN) at the zero vector."""
+    sq = (x * x).sum(dim)
+    pos = sq > 0
+    root = torch.where(pos, sq, torch.ones_like(sq)).sqrt()
+    return torch.where(pos, root, torch.zeros_like(sq))
+
+
+def pairwise_distances(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Euclidean distances ``(B, n, 3) x (B, m, 3) -> (B, n, m)`` from coordinate differences.
+
+    Differentiable everywhere (gradient 0 where ``a_i == b_j``). Memory is ``B n m 3`` floats.
+    """
+    return _safe_norm(a.unsqueeze(2) - b.unsqueeze(1), dim=-1)
+
+
+def _check_points(name: str, x: torch.Tensor) -> None:
+    if x.dim() != 3 or x.shape[-1] != 3:
+        raise ValueError(f"{name} must have shape (B, n, 3), got {tuple(x.shape)}")
+
+
+def _reduce(values: torch.Tensor, reduction: Reduction, valid: torch.Tensor | None = None) -> torch.Tensor:
+    if reduction == "none":
+        return values
+    if reduction != "mean":
+        raise ValueError(f"reduction must be 'mean' or 'none', got {reduction!r}")
+    return weighted_mean(values, valid=valid)
+
+
+# ----------------------------------------------------------------------------------------------------
+# keypoint losses
+# ----------------------------------------------------------------------------------------------------
+def diversity_loss(
+    kpts: torch.Tensor,
+    th: float = 0.01,
+    form: Literal["official", "paper"] = "official",
+    reduction: Reduction = "mean",
+) -> torch.Tensor:
+    """Diversity loss ``L_div`` pushing keypoints at least ``th`` apart.
+
+    With ``d_ij = ||p_i - p_j||`` and the hinge ``h_ij = max(th - d_ij, 0)`` over pairs ``i != j``:
+
+    * ``form="official"``: ``sum_{i != j} h_ij / th / (k (k - 1))`` (``model/Net.py
+      diversity_loss_3d``, whose diagonal is pushed past ``th`` so that it adds nothing); in [0, 1].
+    * ``form="paper"``: ``sum_{i != j} h_ij`` (paper eq. for ``L_div``, unnormalised, in metres).
+
+    Both are per sample, then averaged over the batch (``reduction="mean"``). Coincident keypoints
+    give a finite (zero) gradient.
+
+    Args:
+        kpts: ``(B, k, 3)`` keypoints, ``k >= 2``.
+        th: the threshold ``th1`` (m).
+        form: ``"official"`` or ``"paper"``.
+        reduction: ``"mean"`` over the batch or ``"none"`` for ``(B,)``.
+
+    Example:
+        >>> p = torch.zeros(1, 2, 3)  # two coincident keypoints
+        >>> diversity_loss(p, th=0.01, form="official").item(), round(diversity_loss(p, form="paper").item(), 6)
+        (1.0, 0.02)
+    """
+    _check_points("kpts", kpts)
+    k = kpts.shape[1]
+    if k < 2:
+        raise ValueError(f"diversity_loss needs at least 2 keypoints, got {k}")
+    if form not in ("official", "paper"):
+        raise ValueError(f"form must be 'official' or 'paper', got {form!r}")
+    d = pairwise_distances(kpts, kpts)
+    off_diag = ~torch.eye(k, dtype=torch.bool, device=kpts.device)
+    hinge = (th - d).clamp_min(0.0) * off_diag
+    per_sample = hinge.sum(dim=(1, 2))
+    if form == "official":
+        per_sample = per_sample / (th * k * (k - 1))
+    return _reduce(per_sample, reduction)
+
+
+def chamfer_keypoints_to_points(
+    kpts: torch.Tensor,
+    points: torch.Tensor,
+    mask: torch.Tensor | None = None,
+    reduction: Reduction = "mean",
+) -> torch.Tensor:
+    """One-directional chamfer: mean over keypoints of the distance to the nearest (kept) point.
+
+    ``L = 1/k sum_i min_{j: mask_j} ||kpt_i - point_j||`` per sample (paper eq. for ``L_ocd``; with
+    ``mask=None`` it is the official ``cd_dis_k2p``, i.e. ``L_ucd``).
+
+    Empty masks: a sample whose mask row is all False has no target. It contributes 0 and is
+    **excluded** from the batch mean (``reduction="mean"`` divides by the number of samples with at
+    least one kept point; 0 if there is none). With ``reduction="none"`` its entry is 0; use
+    ``mask.any(1)`` as the ``valid`` argument of :func:`weighted_mean`. (The official code never meets
+    this case: its keypoint chamfer is unmasked. Its masked reconstruction Chamfer skips empty samples
+    but still divides by ``B``; see :func:`reconstruction_loss`.)
+
+    Args:
+        kpts: ``(B, k, 3)``.
+        points: ``(B, N, 3)``.
+        mask: ``(B, N)`` bool (or 0/1) of points to keep, or ``None`` for all.
+        reduction: ``"mean"`` or ``"none"``.
+    """
+    _check_points("kpts", kpts)
+    _check_points("points", points)
+    d = pairwise_distances(kpts, points)  # (B, k, N)
+    if mask is None:
+        return _reduce(d.min(dim=2).values.mean(dim=1), reduction)
+    mask = mask.bool()
+    if mask.shape != points.shape[:2]:
+        raise ValueError(f"mask must have shape {tuple(points.shape[:2])}, got {tuple(mask.shape)}")
+    valid = mask.any(dim=1)
+    big = torch.finfo(d.dtype).max
+    nearest = d.masked_fill(~mask.unsqueeze(1), big).min(dim=2).values  # (B, k)
+    per_sample = torch.where(valid.unsqueeze(1), nearest, torch.zeros_like(nearest)).mean(dim=1)
+    return _reduce(per_sample, reduction, valid=valid)
+
+
+@torch.no_grad()
+def object_aware_mask(
+    pts: torch.Tensor,
+    R: torch.Tensor,
+    t: torch.Tensor,
+    size: torch.Tensor,
+    model_points: torch.Tensor,
+    th2: float = 0.1,
+) -> torch.Tensor:
+    """Object-aware outlier filter: keep points whose NOCS-frame position lies within ``th2`` of the
+    instance model.
+
+    ``q = (p - t) / (||s|| + 1e-8) @ R`` (i.e. ``R^T (p - t) / ||s||``, the official ``pc_mask`` of
+    ``provider/nocs_dataset.py``; the paper writes ``R (p - t)``); keep ``p`` iff
+    ``min_j ||q - m_j|| < th2``. ``R`` should already be symmetry-canonicalised as in the data pipeline
+    (the model of a y-symmetric category is symmetric about y, so the mask is unaffected anyway).
+
+    Args:
+        pts: ``(B, N, 3)`` observed camera-frame points (m).
+        R: ``(B, 3, 3)``; t: ``(B, 3)``; size: ``(B, 3)`` metric box extents (m).
+        model_points: ``(B, M, 3)`` instance model points in NOCS (the obj_models pickles).
+        th2: the threshold (NOCS units).
+
+    Returns:
+        ``(B, N)`` bool.
+    """
+    _check_points("pts", pts)
+    _check_points("model_points", model_points)
+    scale = size.norm(dim=-1).add(_NOCS_EPS)[:, None, None]
+    q = (pts - t.unsqueeze(1)) / scale @ R
+    d = torch.cdist(q, model_points.to(q.dtype), compute_mode="donot_use_mm_for_euclid_dist")
+    return d.min(dim=2).values < th2
+
+
+def ocd_loss(
+    kpts: torch.Tensor, pts: torch.Tensor, pc_mask: torch.Tensor, reduction: Reduction = "mean"
+) -> torch.Tensor:
+    """``L_ocd``: :func:`chamfer_keypoints_to_points` to the object-aware filtered points."""
+    return chamfer_keypoints_to_points(kpts, pts, pc_mask, reduction=reduction)
+
+
+def ucd_loss(kpts: torch.Tensor, pts: torch.Tensor, reduction: Reduction = "mean") -> torch.Tensor:
+    """``L_ucd``: :func:`chamfer_keypoints_to_points` to all observed points (the official loss)."""
+    return chamfer_keypoints_to_points(kpts, pts, None, reduction=reduction)
+
+
+# ----------------------------------------------------------------------------------------------------
+# NOCS and pose
+# ----------------------------------------------------------------------------------------------------
+def nocs_targets(kpts_cam: torch.Tensor, R_gt: torch.Tensor, t_gt: torch.Tensor, size_gt: torch.Tensor) -> torch.Tensor:
+    """NOCS coordinates of camera-frame points under the GT pose: ``R^T (P - t) / (||s|| + 1e-8)``.
+
+    Not detached: built from the predicted keypoints, gradients flow back into them (official).
+    """
+    scale = size_gt.norm(dim=-1).add(_NOCS_EPS)[:, None, None]
+    return (kpts_cam - t_gt.unsqueeze(1)) / scale @ R_gt
+
+
+def smooth_l1(pred: torch.Tensor, target: torch.Tensor, beta: float = 0.1) -> torch.Tensor:
+    """Elementwise SmoothL1: ``d^2 / (2 beta)`` if ``|d| <= beta`` else ``|d| - beta / 2``."""
+    return F.smooth_l1_loss(pred, target, reduction="none", beta=beta)
+
+
+def nocs_loss(
+    kpts_cam: torch.Tensor,
+    kpts_nocs_pred: torch.Tensor,
+    R_gt: torch.Tensor,
+    t_gt: torch.Tensor,
+    size_gt: torch.Tensor,
+    beta: float = 0.1,
+    reduction: Reduction = "mean",
+) -> torch.Tensor:
+    """``L_nocs``: SmoothL1 between predicted keypoint NOCS and the GT-pose projection of the
+    (predicted, non-detached) camera-frame keypoints.
+
+    Summed over xyz, averaged over keypoints (per sample) and then over the batch.
+
+    Args:
+        kpts_cam: ``(B, k, 3)`` predicted keypoints, camera frame.
+        kpts_nocs_pred: ``(B, k, 3)`` predicted NOCS coordinates of the keypoints.
+        R_gt, t_gt, size_gt: ``(B, 3, 3)``, ``(B, 3)``, ``(B, 3)`` (metric extents).
+        beta: SmoothL1 transition point.
+    """
+    _check_points("kpts_cam", kpts_cam)
+    if kpts_nocs_pred.shape != kpts_cam.shape:
+        raise ValueError(f"kpts_nocs_pred {tuple(kpts_nocs_pred.shape)} != kpts_cam {tuple(kpts_cam.shape)}")
+    target = nocs_targets(kpts_cam, R_gt, t_gt, size_gt)
+    per_sample = smooth_l1(kpts_nocs_pred, target, beta).sum(dim=2).mean(dim=1)
+    return _reduce(per_sample, reduction)
+
+
+def pose_loss(
+    R: torch.Tensor,
+    t: torch.Tensor,
+    s: torch.Tensor,
+    R_gt: torch.Tensor,
+    t_gt: torch.Tensor,
+    s_gt: torch.Tensor,
+    reduction: Reduction = "mean",
+) -> torch.Tensor:
+    """``L_pose = mean_j ||R[:, j] - R_gt[:, j]|| + ||t - t_gt|| + ||s - s_gt||`` (L2 norms, not squared).
+
+    The rotation term is the mean over the 3 **columns** of their L2 error (official ``PoseDis``), not
+    the Frobenius norm. Per sample, then averaged over the batch.
+    """
+    rot = _safe_norm(R - R_gt, dim=1).mean(dim=1)  # norm over rows -> one value per column
+    per_sample = rot + _safe_norm(t - t_gt, dim=-1) + _safe_norm(s - s_gt, dim=-1)
+    return _reduce(per_sample, reduction)
+
+
+# ----------------------------------------------------------------------------------------------------
+# reconstruction (official extended version)
+# ----------------------------------------------------------------------------------------------------
+def reconstruction_loss(
+    recon: torch.Tensor,
+    pts: torch.Tensor,
+    pc_mask: torch.Tensor | None = None,
+    reduction: Reduction = "mean",
+) -> torch.Tensor:
+    """Symmetric Chamfer between the reconstruction and the (masked) observed points.
+
+    Per sample: ``0.5 mean_{p in obs} min_r ||p - r|| + 0.5 mean_{r in recon} min_{p in obs} ||r - p||``
+    over the observed points kept by ``pc_mask``. With ``reduction="mean"`` the values are **summed
+    over non-empty samples and divided by B** (official ``ChamferDis_with_mask``): an empty mask
+    contributes 0 but counts in the denominator. ``pc_mask=None`` uses all points (official
+    ``obj_aware=False``).
+
+    Args:
+        recon: ``(B, M, 3)`` reconstructed points (camera frame).
+        pts: ``(B, N, 3)`` observed points.
+        pc_mask: ``(B, N)`` bool or ``None``.
+    """
+    _check_points("recon", recon)
+    _check_points("pts", pts)
+    d = pairwise_distances(pts, recon)  # (B, N, M)
+    if pc_mask is None:
+        per_sample = 0.5 * d.min(dim=2).values.mean(dim=1) + 0.5 * d.min(dim=1).values.mean(dim=1)
+        return _reduce(per_sample, reduction)
+    mask = pc_mask.bool()
+    if mask.shape != pts.shape[:2]:
+        raise ValueError(f"pc_mask must have shape {tuple(pts.shape[:2])}, got {tuple(mask.shape)}")
+    count = mask.sum(dim=1)
+    valid = count > 0
+    obs_to_rec = (d.min(dim=2).values * mask).sum(dim=1) / count.clamp_min(1)
+    big = torch.finfo(d.dtype).max
+    rec_to_obs = d.masked_fill(~mask.unsqueeze(2), big).min(dim=1).values.mean(dim=1)
+    per_sample = torch.where(valid, 0.5 * obs_to_rec + 0.5 * rec_to_obs, torch.zeros_like(obs_to_rec))
+    return _reduce(per_sample, reduction)
+
+
+def offset_loss(offsets: torch.Tensor, reduction: Reduction = "mean") -> torch.Tensor:
+    """Offset regulariser: mean L2 norm of the reconstruction offsets ``(B, M, 3)``."""
+    _check_points("offsets", offsets)
+    return _reduce(_safe_norm(offsets, dim=-1).mean(dim=1), reduction)
+
+
+# ----------------------------------------------------------------------------------------------------
+# batch reduction
+# ----------------------------------------------------------------------------------------------------
+def weighted_mean(
+    values: torch.Tensor,
+    valid: torch.Tensor | None = None,
+    sample_weight: torch.Tensor | None = None,
+    domain: torch.Tensor | None = None,
+    domain_weights: Sequence[float] | torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Reduce per-sample losses ``(B,)`` to a scalar.
+
+    Let ``w_i = sample_weight_i`` (default 1) times ``valid_i`` (default True).
+
+    * Without ``domain``: ``sum_i w_i l_i / sum_i w_i``.
+    * With ``domain`` (``(B,)`` int ids): first a weighted mean per domain,
+      ``L_d = sum_{i in d} w_i l_i / sum_{i in d} w_i``, then ``sum_d W_d L_d / sum_d W_d`` over the
+      domains that have weight in this batch. ``W_d = domain_weights[d]``; with ``domain_weights=None``
+      ``W_d = sum_{i in d} w_i``, which is the same as no ``domain`` at all.
+
+    The official CAMERA+REAL step computes each loss on the 30 CAMERA and the 10 REAL samples of one
+    forward and returns ``(30 L_syn + 10 L_real) / 40``: ``domain`` = 0 / 1 with
+    ``domain_weights=(30, 10)``. Since every official term is a per-sample mean, that equals the plain
+    batch mean while the batch really holds 30 + 10 samples; fixed ``domain_weights`` keep the 3:1
+    ratio when it does not (other batch sizes, dropped samples).
+
+    Returns 0 (still attached to the graph of ``values``) when no sample has weight.
+    """
+    if values.dim() != 1:
+        raise ValueError(f"values must have shape (B,), got {tuple(values.shape)}")
+    w = torch.ones_like(values) if sample_weight is None else sample_weight.to(values)
+    if w.shape != values.shape:
+        raise ValueError(f"sample_weight must have shape {tuple(values.shape)}, got {tuple(w.shape)}")
+    if valid is not None:
+        w = w * valid.to(values)
+    # 0 * l is NaN where l is inf/NaN in a sample with no weight: select instead of multiplying.
+    wl = torch.where(w > 0, w * values, torch.zeros_like(values))
+    tiny = torch.finfo(values.dtype).tiny
+    if domain is None:
+        return wl.sum() / w.sum().clamp_min(tiny)  # 0 / tiny = 0 when no sample has weight
+    domain = torch.as_tensor(domain, device=values.device).long().reshape(-1)
+    if domain.shape != values.shape:
+        raise ValueError(f"domain must have shape {tuple(values.shape)}, got {tuple(domain.shape)}")
+    if (domain < 0).any():
+        raise ValueError("domain ids must be >= 0")
+    n_dom = int(domain.max().item()) + 1
+    if domain_weights is not None:
+        W = torch.as_tensor(domain_weights, dtype=values.dtype, device=values.device).reshape(-1)
+        if W.numel() < n_dom:
+            raise ValueError(f"domain id {n_dom - 1} has no entry in domain_weights of length {W.numel()}")
+        n_dom = W.numel()
+    w_d = values.new_zeros(n_dom).index_add(0, domain, w)
+    wl_d = values.new_zeros(n_dom).index_add(0, domain, wl)
+    present = w_d > 0
+    L_d = torch.where(present, wl_d / torch.where(present, w_d, torch.ones_like(w_d)), torch.zeros_like(w_d))
+    W = w_d if domain_weights is None else W * present
+    return (W * L_d).sum() / W.sum().clamp_min(tiny)
+
+
+# ----------------------------------------------------------------------------------------------------
+# the composable total
+# ----------------------------------------------------------------------------------------------------
+#: Loss sets of Table 5 (paper weights) and of the official config ``config/REAL/camera_real.yaml``.
+PRESETS: dict[str, dict] = {
+    "div_ocd": dict(chamfer="ocd", diversity=True, div_form="paper", w_cd=1.0, w_div=5.0, w_nocs=1.0, w_pose=0.3),
+    "div_ucd": dict(chamfer="ucd", diversity=True, div_form="paper", w_cd=1.0, w_div=5.0, w_nocs=1.0, w_pose=0.3),
+    "div": dict(chamfer=None, diversity=True, div_form="paper", w_cd=1.0, w_div=5.0, w_nocs=1.0, w_pose=0.3),
+    "ocd": dict(chamfer="ocd", diversity=False, div_form="paper", w_cd=1.0, w_div=5.0, w_nocs=1.0, w_pose=0.3),
+    "none": dict(chamfer=None, diversity=False, div_form="paper", w_cd=1.0, w_div=5.0, w_nocs=1.0, w_pose=0.3),
+    "official": dict(
+        chamfer="ucd",
+        diversity=True,
+        div_form="official",
+        w_cd=2.0,
+        w_div=10.0,
+        w_nocs=2.0,
+        w_pose=0.3,
+        w_recon=15.0,
+        w_delta=1.0,
+        recon_masked=True,
+    ),
+}
+
+
+class LossSet:
+    """A configurable total loss: keypoint losses (chamfer, diversity), NOCS, pose and, for the official
+    extended model, reconstruction and offset terms.
+
+    ``total = w_cd L_cd + w_div L_div + w_nocs L_nocs + w_pose L_pose + w_recon L_recon + w_delta L_delta``
+    over the active terms. A term is active when its switch is on and its weight is non-zero:
+    ``L_cd`` needs ``chamfer`` in {"ocd", "ucd"}, ``L_div`` needs ``diversity=True``.
+
+    Built from plain arguments (for ``hydra.utils.instantiate``); :meth:`preset` gives the Table 5 sets.
+
+    Call: ``loss_set(outputs, batch) -> dict`` with ``"loss"`` (weighted total) and the **unweighted**
+    active terms ``"loss_cd"``, ``"loss_div"``, ``"loss_nocs"``, ``"loss_pose"``, ``"loss_recon"``,
+    ``"loss_delta"``.
+
+    ``outputs`` keys (camera frame, i.e. after mapping augmented predictions back):
+    ``rotation (B,3,3)``, ``translation (B,3)``, ``size (B,3)``, ``keypoints (B,k,3)``,
+    ``keypoints_nocs (B,k,3)``, and for the reconstruction terms ``reconstruction (B,M,3)`` and
+    ``reconstruction_offsets (B,M,3)``.
+
+    ``batch`` keys: ``pts (B,N,3)``, ``rotation`` (GT, already symmetry-canonicalised by the data
+    pipeline), ``translation``, ``size`` (metric extents), ``category``; ``pc_mask (B,N)`` if the data
+    pipeline made it, else ``model_points (B,M,3)`` from which :func:`object_aware_mask` computes it
+    (needed by ``chamfer="ocd"`` and the masked reconstruction only). Optional weighting keys (see
+    :func:`weighted_mean`): ``sample_weight (B,)``, ``domain (B,)`` int, ``domain_weights (D,)`` (else
+    the constructor's ``domain_weights``).
+
+    Batch reduction: every term is computed per sample and reduced with the same weights. Samples
+    whose ``pc_mask`` is empty are excluded from ``L_ocd`` (no target), but count (with 0) in
+    ``L_recon`` as in the official code.
+
+    Example:
+        >>> ls = LossSet.preset("div_ocd")
+        >>> sorted(ls.active)
+        ['cd', 'div', 'nocs', 'pose']
+    """
+
+    def __init__(
+        self,
+        chamfer: Literal["ocd", "ucd"] | None = "ocd",
+        diversity: bool = True,
+        div_form: Literal["official", "paper"] = "paper",
+        w_cd: float = 1.0,
+        w_div: float = 5.0,
+        w_nocs: float = 1.0,
+        w_pose: float = 0.3,
+        w_recon: float = 0.0,
+        w_delta: float = 0.0,
+        th1: float = 0.01,
+        th2: float = 0.1,
+        nocs_beta: float = 0.1,
+        recon_masked: bool = True,
+        domain_weights: Sequence[float] | None = None,
+    ) -> None:
+        if chamfer not in ("ocd", "ucd", None):
+            raise ValueError(f"loss.chamfer must be 'ocd', 'ucd' or None, got {chamfer!r}")
+        if div_form not in ("official", "paper"):
+            raise ValueError(f"loss.div_form must be 'official' or 'paper', got {div_form!r}")
+        if th1 <= 0 or th2 <= 0:
+            raise ValueError(f"loss.th1 and loss.th2 must be > 0, got {th1}, {th2}")
+        self.chamfer = chamfer
+        self.diversity = bool(diversity)
+        self.div_form = div_form
+        self.th1, self.th2, self.nocs_beta = float(th1), float(th2), float(nocs_beta)
+        self.recon_masked = bool(recon_masked)
+        self.domain_weights = None if domain_weights is None else [float(x) for x in domain_weights]
+        weights = dict(cd=w_cd, div=w_div, nocs=w_nocs, pose=w_pose, recon=w_recon, delta=w_delta)
+        switch = dict(cd=chamfer is not None, div=self.diversity)
+        #: weights of the active terms, in the order they are summed
+        self.weights: dict[str, float] = {
+            name: float(w) for name, w in weights.items() if switch.get(name, True) and float(w) != 0.0
+        }
+
+    @classmethod
+    def preset(cls, name: str, **overrides) -> LossSet:
+        """A named loss set: ``div_ocd``, ``div_ucd``, ``div``, ``ocd``, ``none`` (Table 5, paper weights:
+        cd 1.0, div 5.0 paper form, nocs 1.0, pose 0.3) or ``official`` (ucd 2.0, div 10.0 official form,
+        nocs 2.0, pose 0.3, recon 15.0, delta 1.0)."""
+        if name not in PRESETS:
+            raise ValueError(f"unknown loss preset {name!r}; choose from {sorted(PRESETS)}")
+        return cls(**{**PRESETS[name], **overrides})
+
+    @property
+    def active(self) -> tuple[str, ...]:
+        return tuple(self.weights)
+
+    def __repr__(self) -> str:
+        terms = ", ".join(f"{k}={v:g}" for k, v in self.weights.items())
+        return f"LossSet(chamfer={self.chamfer!r}, div_form={self.div_form!r}, th1={self.th1:g}, th2={self.th2:g}, {terms})"
+
+    def _pc_mask(self, batch: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        if batch.get("pc_mask") is not None:
+            return batch["pc_mask"].bool()
+        if batch.get("model_points") is None:
+            raise KeyError("the object-aware mask needs batch['pc_mask'] or batch['model_points']")
+        return object_aware_mask(
+            batch["pts"], batch["rotation"], batch["translation"], batch["size"], batch["model_points"], self.th2
+        )
+
+    def __call__(self, outputs: Mapping[str, torch.Tensor], batch: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        pts = batch["pts"]
+        kpts = outputs["keypoints"]
+        needs_mask = self.chamfer == "ocd" and "cd" in self.weights
+        needs_mask = needs_mask or ("recon" in self.weights and self.recon_masked)
+        pc_mask = self._pc_mask(batch) if needs_mask else None
+
+        per_sample: dict[str, tuple[torch.Tensor, torch.Tensor | None]] = {}
+        for name in self.weights:
+            valid = None
+            if name == "cd":
+                if self.chamfer == "ocd":
+                    value = chamfer_keypoints_to_points(kpts, pts, pc_mask, reduction="none")
+                    valid = pc_mask.any(dim=1)
+                else:
+                    value = chamfer_keypoints_to_points(kpts, pts, None, reduction="none")
+            elif name == "div":
+                value = diversity_loss(kpts, self.th1, self.div_form, reduction="none")
+            elif name == "nocs":
+                value = nocs_loss(
+                    kpts,
+                    outputs["keypoints_nocs"],
+                    batch["rotation"],
+                    batch["translation"],
+                    batch["size"],
+                    beta=self.nocs_beta,
+                    reduction="none",
+                )
+            elif name == "pose":
+                value = pose_loss(
+                    outputs["rotation"],
+                    outputs["translation"],
+                    outputs["size"],
+                    batch["rotation"],
+                    batch["translation"],
+                    batch["size"],
+                    reduction="none",
+                )
+            elif name == "recon":
+                if outputs.get("reconstruction") is None:
+                    raise KeyError("loss term 'recon' is active but outputs has no 'reconstruction'")
+                value = reconstruction_loss(
+                    outputs["reconstruction"], pts, pc_mask if self.recon_masked else None, reduction="none"
+                )
+            else:  # delta
+                if outputs.get("reconstruction_offsets") is None:
+                    raise KeyError("loss term 'delta' is active but outputs has no 'reconstruction_offsets'")
+                value = offset_loss(outputs["reconstruction_offsets"], reduction="none")
+            per_sample[name] = (value, valid)
+
+        domain_weights = batch.get("domain_weights", self.domain_weights)
+        result: dict[str, torch.Tensor] = {}
+        total = pts.new_zeros(())
+        for name, (value, valid) in per_sample.items():
+            term = weighted_mean(
+                value,
+                valid=valid,
+                sample_weight=batch.get("sample_weight"),
+                domain=batch.get("domain"),
+                domain_weights=domain_weights,
+            )
+            result[f"loss_{name}"] = term
+            total = total + self.weights[name] * term
+        result["loss"] = total
+        return result
