@@ -1,0 +1,167 @@
+"""Keypoint detectors: IAKD (the paper's) and the FPS baseline of Table 3.
+
+Both take ``features`` (B, N, C) = F_obj and centred ``pts`` (B, N, 3) and return a dict with
+``heatmap`` (B, kpt, N) (rows sum to 1), ``keypoints`` (B, kpt, 3), ``keypoint_features`` (B, kpt, C)
+(what GAFA starts from) and ``queries`` (B, kpt, C) (Q_ins).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from agpose.models.attention import AttentionBlock
+from agpose.models.gafa import ResidualMLP, count_parameters
+
+
+def _check_config(kpt: int, dim: int) -> None:
+    if not isinstance(kpt, int) or isinstance(kpt, bool) or kpt < 1:
+        raise ValueError(f"kpt={kpt!r} must be an int >= 1")
+    if not isinstance(dim, int) or isinstance(dim, bool) or dim < 1:
+        raise ValueError(f"dim={dim!r} must be an int >= 1")
+
+
+def _check_inputs(features: torch.Tensor, pts: torch.Tensor, kpt: int, dim: int) -> None:
+    if features.dim() != 3 or features.shape[-1] != dim:
+        raise ValueError(f"features: expected (B, N, {dim}), got {tuple(features.shape)}")
+    B, N, _ = features.shape
+    if pts.shape != (B, N, 3):
+        raise ValueError(f"pts: expected {(B, N, 3)} to match features, got {tuple(pts.shape)}")
+    if N < kpt:
+        raise ValueError(f"N={N} points is fewer than kpt={kpt} keypoints")
+
+
+class IAKD(nn.Module):
+    """Instance-Adaptive Keypoint Detector.
+
+    Learnable category-shared queries ``Q_cat`` (kpt, dim), Xavier-normal, repeated over the batch,
+    are turned into instance queries ``Q_ins`` by ``num_blocks`` :class:`AttentionBlock` s that attend
+    to the raw F_obj. The heatmap is the cosine similarity ``<q, f> / (|q| |f| + 1e-7)`` (B, kpt, N),
+    softmaxed over the N points after dividing by ``temperature``; ``keypoints = H @ pts`` and
+    ``keypoint_features = H @ F_obj``, so keypoints are convex combinations of the points.
+
+    Presets:
+        * official (default): 4 pre-norm blocks of cross-attention, self-attention and FFN 256,
+          4 heads: 2,662,400 parameters at kpt 96, dim 256.
+        * paper: the single post-norm step ``Q_ins = Norm(Q_cat + softmax(QK^T)V)``:
+          ``num_blocks=1, norm_first=False, self_attention=False, ffn=False`` (``nn.MultiheadAttention``
+          also scales by 1/sqrt(d/heads) and projects the output, which the formula leaves out).
+
+    Official keys map as ``kpt_query -> queries`` and ``attn_layer.attn_blocks.<i>.X -> blocks.<i>.Y``
+    with X -> Y: ``multihead_attn -> cross_attn``, ``self_attn -> self_attn``, ``norm1 -> norm_cross``,
+    ``norm2 -> norm_self``, ``norm3 -> norm_ffn``, ``ffn.0 -> ffn.0``, ``ffn.3 -> ffn.2`` (the official
+    FFN has a Dropout at index 2).
+    """
+
+    def __init__(
+        self,
+        kpt: int = 96,
+        dim: int = 256,
+        num_blocks: int = 4,
+        heads: int = 4,
+        ffn_dim: int = 256,
+        temperature: float = 0.1,
+        norm_first: bool = True,
+        self_attention: bool = True,
+        ffn: bool = True,
+    ) -> None:
+        super().__init__()
+        _check_config(kpt, dim)
+        if num_blocks < 1:
+            raise ValueError(f"num_blocks={num_blocks!r} must be >= 1")
+        if temperature <= 0:
+            raise ValueError(f"temperature={temperature!r} must be > 0")
+        self.kpt, self.dim, self.temperature = kpt, dim, temperature
+        self.queries = nn.Parameter(torch.empty(kpt, dim))
+        nn.init.xavier_normal_(self.queries)
+        self.blocks = nn.ModuleList(
+            AttentionBlock(dim, heads, ffn_dim, cross_attention=True, self_attention=self_attention, ffn=ffn,
+                           norm_first=norm_first)
+            for _ in range(num_blocks)
+        )
+
+    def forward(self, features: torch.Tensor, pts: torch.Tensor) -> dict[str, torch.Tensor]:
+        _check_inputs(features, pts, self.kpt, self.dim)
+        q = self.queries.unsqueeze(0).expand(features.shape[0], -1, -1)
+        for block in self.blocks:
+            q = block(q, features)
+        cos = torch.bmm(q, features.transpose(1, 2)) / (
+            q.norm(dim=-1, keepdim=True) * features.norm(dim=-1).unsqueeze(1) + 1e-7
+        )
+        heatmap = F.softmax(cos / self.temperature, dim=-1)  # (B, kpt, N)
+        return {
+            "heatmap": heatmap,
+            "keypoints": torch.bmm(heatmap, pts),
+            "keypoint_features": torch.bmm(heatmap, features),
+            "queries": q,
+        }
+
+
+def _farthest_point_sample(pts: torch.Tensor, n: int) -> torch.Tensor:
+    """Temporary private FPS (CUDA semantics: start at index 0, skip points with |p|^2 <= 1e-3)."""
+    B, N, _ = pts.shape
+    valid = (pts.double() ** 2).sum(-1) > 1e-3
+    idx = torch.zeros(B, n, dtype=torch.long, device=pts.device)
+    dist = torch.full((B, N), 1e10, dtype=pts.dtype, device=pts.device)
+    last = torch.zeros(B, dtype=torch.long, device=pts.device)
+    ar = torch.arange(B, device=pts.device)
+    for i in range(1, n):
+        d = ((pts - pts[ar, last].unsqueeze(1)) ** 2).sum(-1)
+        dist = torch.minimum(dist, d)
+        last = torch.where(valid, dist, torch.full_like(dist, -1.0)).argmax(-1)
+        idx[:, i] = last
+    return idx
+
+
+class FPSDetector(nn.Module):
+    """Table 3's FPS baseline, with the parameter count of the IAKD it replaces.
+
+    The paper: "we use FPS to sample the same number of keypoints and use their corresponding features
+    in F_obj as Q_ins. For a fair comparison, we add extra MLPs to ensure that the number of parameters
+    remain unchanged." It does not say where the MLPs sit.
+
+    Chosen here: ``kpt`` keypoints by farthest point sampling on ``pts`` (PointNet++ CUDA semantics),
+    ``heatmap`` the one-hot (B, kpt, N) selection, and the selected F_obj rows passed through a
+    :class:`ResidualMLP` with ``num_blocks`` residual layers (``x <- x + W2 ReLU(W1 x)``) whose hidden
+    width is computed from the parameter count of ``IAKD`` built with the same arguments (for any
+    kpt/dim); the counts differ by at most ``num_blocks * (dim + 0.5)`` parameters, well under 1% for
+    dim >= 32 (68 of 2,662,400 at the defaults). Both ``queries`` and
+    ``keypoint_features`` are the MLP output, so the MLP is trained through GAFA and the heads.
+    Keypoints are points of the cloud and get no gradient (FPS is not differentiable).
+    """
+
+    def __init__(
+        self,
+        kpt: int = 96,
+        dim: int = 256,
+        num_blocks: int = 4,
+        heads: int = 4,
+        ffn_dim: int = 256,
+        temperature: float = 0.1,
+        norm_first: bool = True,
+        self_attention: bool = True,
+        ffn: bool = True,
+    ) -> None:
+        super().__init__()
+        _check_config(kpt, dim)
+        if num_blocks < 1:
+            raise ValueError(f"num_blocks={num_blocks!r} must be >= 1")
+        with torch.device("meta"):
+            budget = count_parameters(
+                IAKD(kpt, dim, num_blocks, heads, ffn_dim, temperature, norm_first, self_attention, ffn)
+            )
+        self.kpt, self.dim, self.budget = kpt, dim, budget
+        self.mlp = ResidualMLP.for_budget(dim, budget, layers=num_blocks)
+
+    def forward(self, features: torch.Tensor, pts: torch.Tensor) -> dict[str, torch.Tensor]:
+        _check_inputs(features, pts, self.kpt, self.dim)
+        with torch.no_grad():
+            idx = _farthest_point_sample(pts.detach(), self.kpt)  # (B, kpt)
+        B, N, C = features.shape
+        heatmap = torch.zeros(B, self.kpt, N, dtype=features.dtype, device=features.device)
+        heatmap.scatter_(2, idx.unsqueeze(-1), 1.0)
+        keypoints = torch.gather(pts, 1, idx.unsqueeze(-1).expand(-1, -1, 3))
+        selected = torch.gather(features, 1, idx.unsqueeze(-1).expand(-1, -1, C))
+        q = self.mlp(selected)
+        return {"heatmap": heatmap, "keypoints": keypoints, "keypoint_features": q, "queries": q}
