@@ -13,6 +13,7 @@ from torch import nn
 
 from agpose.models.attention import AttentionBlock
 from agpose.models.gafa import ResidualMLP, count_parameters
+from agpose.ops.points import farthest_point_sample, gather_points
 
 
 def _check_config(kpt: int, dim: int) -> None:
@@ -98,22 +99,6 @@ class IAKD(nn.Module):
         }
 
 
-def _farthest_point_sample(pts: torch.Tensor, n: int) -> torch.Tensor:
-    """Temporary private FPS (CUDA semantics: start at index 0, skip points with |p|^2 <= 1e-3)."""
-    B, N, _ = pts.shape
-    valid = (pts.double() ** 2).sum(-1) > 1e-3
-    idx = torch.zeros(B, n, dtype=torch.long, device=pts.device)
-    dist = torch.full((B, N), 1e10, dtype=pts.dtype, device=pts.device)
-    last = torch.zeros(B, dtype=torch.long, device=pts.device)
-    ar = torch.arange(B, device=pts.device)
-    for i in range(1, n):
-        d = ((pts - pts[ar, last].unsqueeze(1)) ** 2).sum(-1)
-        dist = torch.minimum(dist, d)
-        last = torch.where(valid, dist, torch.full_like(dist, -1.0)).argmax(-1)
-        idx[:, i] = last
-    return idx
-
-
 class FPSDetector(nn.Module):
     """Table 3's FPS baseline, with the parameter count of the IAKD it replaces.
 
@@ -156,12 +141,10 @@ class FPSDetector(nn.Module):
 
     def forward(self, features: torch.Tensor, pts: torch.Tensor) -> dict[str, torch.Tensor]:
         _check_inputs(features, pts, self.kpt, self.dim)
-        with torch.no_grad():
-            idx = _farthest_point_sample(pts.detach(), self.kpt)  # (B, kpt)
-        B, N, C = features.shape
+        idx = farthest_point_sample(pts, self.kpt)  # (B, kpt), no gradient
+        B, N, _ = features.shape
         heatmap = torch.zeros(B, self.kpt, N, dtype=features.dtype, device=features.device)
         heatmap.scatter_(2, idx.unsqueeze(-1), 1.0)
-        keypoints = torch.gather(pts, 1, idx.unsqueeze(-1).expand(-1, -1, 3))
-        selected = torch.gather(features, 1, idx.unsqueeze(-1).expand(-1, -1, C))
-        q = self.mlp(selected)
+        q = self.mlp(gather_points(features, idx))
+        keypoints = gather_points(pts, idx)
         return {"heatmap": heatmap, "keypoints": keypoints, "keypoint_features": q, "queries": q}

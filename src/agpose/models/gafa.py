@@ -51,6 +51,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from agpose.models.attention import AttentionBlock
+from agpose.ops.points import gather_points, knn
 
 VARIANTS = ("full", "local", "global", "vanilla", "none")
 
@@ -167,20 +168,12 @@ def _sized_attention(dim: int, heads: int, budget: int, cross: bool) -> Attentio
 
 
 # --------------------------------------------------------------------------------------------------
-# kNN (official: full distance matrix, argsort, first K)
+# kNN (official: full Euclidean distance matrix, argsort, first K)
 # --------------------------------------------------------------------------------------------------
 def knn_indices(query: torch.Tensor, points: torch.Tensor, K: int) -> torch.Tensor:
     """Indices (B, M, K) of the K nearest ``points`` (B, N, 3) of each ``query`` (B, M, 3), nearest
-    first: Euclidean norm of plain coordinate differences, then ``argsort``, as the official block."""
-    dist = torch.linalg.vector_norm(query.unsqueeze(2) - points.unsqueeze(1), dim=-1)  # (B,M,N)
-    return dist.argsort(dim=-1)[..., :K]
-
-
-def _gather(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
-    """x (B, N, C), idx (B, M, K) -> (B, M, K, C)."""
-    B, M, K = idx.shape
-    flat = idx.reshape(B, M * K, 1).expand(-1, -1, x.shape[-1])
-    return torch.gather(x, 1, flat).reshape(B, M, K, x.shape[-1])
+    first, selected as the official block does (:func:`agpose.ops.points.knn`)."""
+    return knn(query, points, K)[1]
 
 
 # --------------------------------------------------------------------------------------------------
@@ -240,9 +233,9 @@ class GAFABlock(nn.Module):
     def forward(self, f, p, F_obj, pts):
         if self.uses_neighbours:
             idx = knn_indices(p, pts, self.K)  # (B,k,K)
-            knn_feat = _gather(F_obj, idx)
+            knn_feat = gather_points(F_obj, idx)
         if self.variant in ("full", "local"):
-            f = self._local(f, p, _gather(pts, idx), knn_feat)
+            f = self._local(f, p, gather_points(pts, idx), knn_feat)
         elif self.variant == "vanilla":  # each keypoint attends to its K neighbours' raw features
             B, k, C = f.shape
             f = self.local_attn(f.reshape(B * k, 1, C), knn_feat.reshape(B * k, self.K, C)).reshape(B, k, C)
