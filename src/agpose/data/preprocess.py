@@ -182,7 +182,15 @@ def _top_mask(valid: np.ndarray) -> np.ndarray:
     return np.arange(valid.shape[0])[:, None] >= top_row[None, :]
 
 
-def fill_missing(depth_mm: np.ndarray, max_depth: float = 3.0) -> np.ndarray:
+#: Reach of the hole filling in pixels: the sum of the radii of its filters (3 + 4 + 2 + 4 + 6*2 + 2 + 2 = 29),
+#: rounded up. A pixel's filled value depends only on the raw depth within this distance, and on its column
+#: above (the top mask), which is what makes the windowed form exact.
+FILL_REACH = 32
+
+
+def fill_missing(
+    depth_mm: np.ndarray, max_depth: float = 3.0, window: tuple[int, int, int, int] | None = None
+) -> np.ndarray:
     """IP-Basic multi-scale depth completion, as the official ``fill_missing(depth, 1000, 1)``.
 
     Steps (depth in metres, float32): invert valid depths ``d -> max_depth - d``; dilate the near
@@ -195,13 +203,28 @@ def fill_missing(depth_mm: np.ndarray, max_depth: float = 3.0) -> np.ndarray:
     Cost: about 40-60 ms for a 480x640 frame on one CPU core (the two medians and the bilateral
     dominate); it is the largest single cost of a training sample, hence the reader option to turn it off.
 
+    With ``window = (rmin, rmax, cmin, cmax)`` only the region rows ``[0, rmax + FILL_REACH)``, columns
+    ``[cmin - FILL_REACH, cmax + FILL_REACH)`` is processed, which gives exactly the full-frame result inside
+    the window (the top mask needs every row above it; all other steps reach at most 29 pixels) at a
+    fraction of the cost; outside the window the returned values are not meaningful. The training reader
+    uses this (one crop per frame); the test reader fills the whole frame once for all its detections.
+
     Args:
         depth_mm: ``(H, W)`` depth in millimetres (any numeric dtype), 0 = missing.
         max_depth: inversion depth in metres.
+        window: optional crop window whose values must be exact.
 
     Returns:
         ``(H, W)`` float32 depth in millimetres.
     """
+    if window is not None:
+        h, w = depth_mm.shape
+        rmin, rmax, cmin, cmax = window
+        r1 = min(h, rmax + FILL_REACH)
+        c0, c1 = max(0, cmin - FILL_REACH), min(w, cmax + FILL_REACH)
+        out = np.asarray(depth_mm, dtype=np.float32).copy()
+        out[:r1, c0:c1] = fill_missing(depth_mm[:r1, c0:c1], max_depth)
+        return out
     d = np.asarray(depth_mm, dtype=np.float32) / np.float32(1000.0)
     near = (d > 0.01) & (d <= 1.0)
     med = (d > 1.0) & (d <= 2.0)

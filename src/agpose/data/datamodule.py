@@ -1,0 +1,276 @@
+"""``NOCSDataModule``: the Lightning data module of every NOCS setting, built from plain arguments (Hydra).
+
+Datasets (``dataset=``):
+
+=============  ==============================================  ====================
+name           training frames                                 test / val frames
+=============  ==============================================  ====================
+synthetic      CAMERA-like + REAL-like of the generated tree     REAL275-like
+camera25       CAMERA train (composed depth)                     CAMERA25
+real275        REAL train                                        REAL275
+camera_real    CAMERA + REAL in every batch (3:1 by default)     REAL275
+=============  ==============================================  ====================
+
+Training epochs are ``num_mini_batch_per_epoch`` batches drawn afresh each epoch, as the official code
+does: per source, ``num_batches * per-batch count`` frames drawn at random (with replacement when the
+source has no more frames than that, otherwise without), one random instance per frame. A mixed batch
+holds ``round(batch_size * a / (a + b))`` CAMERA samples then the REAL ones (``mix_ratio=(a, b)``); each
+sample's ``domain`` (0 camera, 1 real) lets the module weight losses per domain.
+
+Determinism: :class:`EpochBatchSampler` draws every batch, and a seed for every sample, from
+``numpy.random.default_rng([seed, epoch, rank])`` in the main process; the workers build each sample's
+generator from its seed. The same ``seed`` gives the same batches whatever ``num_workers`` is.
+
+Multi-GPU: the sampler shards itself (each rank draws ``num_mini_batch_per_epoch`` batches from its own
+stream), so run DDP with ``Trainer(use_distributed_sampler=False)``.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any, Literal
+
+import lightning as L
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset, Sampler
+
+from agpose.data.nocs import NOCSTestDataset, NOCSTrainDataset, OnBadFrame, collate_frames
+
+__all__ = ["NOCSDataModule", "EpochBatchSampler", "MixedDataset", "DATASETS"]
+
+log = logging.getLogger(__name__)
+
+#: dataset name -> (training sources, test split)
+DATASETS: dict[str, tuple[tuple[str, ...], str]] = {
+    "synthetic": (("camera", "real"), "REAL275"),
+    "camera25": (("camera",), "CAMERA25"),
+    "real275": (("real",), "REAL275"),
+    "camera_real": (("camera", "real"), "REAL275"),
+}
+
+
+def _synthetic_complete(root: Path) -> bool:
+    """Whether ``root`` holds a completed synthetic tree (the generator's marker says so)."""
+    import json
+
+    marker = root / ".agpose_synthetic.json"
+    try:
+        return bool(json.loads(marker.read_text()).get("complete"))
+    except (OSError, ValueError):
+        return False
+
+
+class MixedDataset(Dataset):
+    """Several datasets behind one index space: key ``(source, index, sample_seed)``."""
+
+    def __init__(self, datasets: Sequence[Dataset]):
+        self.datasets = list(datasets)
+
+    def __len__(self) -> int:
+        return sum(len(d) for d in self.datasets)
+
+    def __getitem__(self, key: tuple[int, int, int]) -> dict[str, Any]:
+        source, index, sample_seed = key
+        return self.datasets[source][(index, sample_seed)]
+
+
+class EpochBatchSampler(Sampler):
+    """Batches of ``(source, frame, sample_seed)`` keys for :class:`MixedDataset`, redrawn every epoch.
+
+    Args:
+        sizes: number of frames of each source.
+        per_batch: samples of each source in one batch (the batch is their concatenation, in order).
+        num_batches: batches per epoch (``num_mini_batch_per_epoch``); ``None`` for one pass, i.e.
+            ``max(1, min(size // count))`` over the sources.
+        seed: base seed. The epoch is set by Lightning (``set_epoch``) or counted per ``__iter__``.
+    """
+
+    def __init__(self, sizes: Sequence[int], per_batch: Sequence[int], num_batches: int | None, seed: int = 0):
+        if len(sizes) != len(per_batch) or not sizes:
+            raise ValueError("sizes and per_batch must be non-empty and of equal length")
+        if any(c < 0 for c in per_batch) or sum(per_batch) < 1:
+            raise ValueError(f"per_batch counts must be >= 0 with a positive sum, got {list(per_batch)}")
+        self.sizes, self.per_batch = [int(s) for s in sizes], [int(c) for c in per_batch]
+        if num_batches is None:
+            num_batches = max(1, min(s // c for s, c in zip(self.sizes, self.per_batch) if c > 0))
+        if num_batches < 1:
+            raise ValueError(f"num_mini_batch_per_epoch must be >= 1, got {num_batches}")
+        self.num_batches, self.seed, self.epoch = int(num_batches), int(seed), 0
+        self.batch_size = sum(self.per_batch)
+        self.drop_last = True
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def __len__(self) -> int:
+        return self.num_batches
+
+    def __iter__(self) -> Iterator[list[tuple[int, int, int]]]:
+        rank = torch.distributed.get_rank() if torch.distributed.is_available() and torch.distributed.is_initialized() else 0
+        rng = np.random.default_rng([self.seed, self.epoch, rank])
+        self.epoch += 1  # a later epoch differs even when nobody calls set_epoch
+        draws = []
+        for size, count in zip(self.sizes, self.per_batch):
+            n = self.num_batches * count
+            frames = rng.choice(size, n, replace=size <= n) if n else np.zeros(0, dtype=np.int64)
+            draws.append(frames.reshape(self.num_batches, count))
+        seeds = rng.integers(0, 2**63 - 1, size=(self.num_batches, self.batch_size), dtype=np.int64)
+        for b in range(self.num_batches):
+            batch, col = [], 0
+            for source, frames in enumerate(draws):
+                for f in frames[b]:
+                    batch.append((source, int(f), int(seeds[b, col])))
+                    col += 1
+            yield batch
+
+
+class NOCSDataModule(L.LightningDataModule):
+    """NOCS data for training (one instance per sample) and testing (one frame per item).
+
+    Args:
+        dataset: ``synthetic``, ``camera25``, ``real275`` or ``camera_real``.
+        root: data root in the NOCS layout (``docs/nocs-data-format.md``). Default ``data`` for the real sets
+            and ``data/synthetic`` for ``synthetic``, which is generated there on first use when missing.
+        image_size: crop size S (224 official, 192 paper).
+        num_points: points per instance N.
+        batch_size: training samples per batch (official camera_real: 40 = 30 CAMERA + 10 REAL).
+        mix_ratio: CAMERA : REAL samples per mixed batch (``synthetic`` and ``camera_real``), official 3:1.
+        num_mini_batch_per_epoch: training batches per epoch (official 4000); ``None`` for one pass over the
+            frames.
+        test_batch_size: frames per test/val batch (each a separate dict; see :func:`collate_frames`).
+        val_max_frames: use only the first frames of the test split for validation (``None``: all of them).
+        num_workers, pin_memory, persistent_workers: DataLoader settings (persistent only with workers).
+        seed: seed of all data randomness.
+        outlier_threshold: ``pc_mask`` threshold (official 0.1).
+        fill_holes, point_noise, color_jitter, image_noise: preprocessing options (all on officially).
+        min_pixels: a test detection is kept with more than this many valid pixels (official 16).
+        on_bad_frame: ``raise`` or ``skip`` (see :mod:`agpose.data.nocs`).
+        test_split: override the test split (``CAMERA25`` or ``REAL275``).
+        synthetic: keyword arguments of :func:`agpose.data.synthetic.generate` (``n_train``, ``n_test``,
+            ``seed``) used when the synthetic tree is generated.
+    """
+
+    def __init__(
+        self,
+        dataset: Literal["synthetic", "camera25", "real275", "camera_real"] = "synthetic",
+        root: str | os.PathLike | None = None,
+        image_size: int = 224,
+        num_points: int = 1024,
+        batch_size: int = 24,
+        mix_ratio: Sequence[float] = (3, 1),
+        num_mini_batch_per_epoch: int | None = None,
+        test_batch_size: int = 1,
+        val_max_frames: int | None = None,
+        num_workers: int = 0,
+        pin_memory: bool = False,
+        persistent_workers: bool = True,
+        seed: int = 0,
+        outlier_threshold: float = 0.1,
+        fill_holes: bool = True,
+        point_noise: bool = True,
+        color_jitter: bool = True,
+        image_noise: bool = True,
+        min_pixels: int = 16,
+        on_bad_frame: OnBadFrame = "raise",
+        test_split: str | None = None,
+        synthetic: dict[str, Any] | None = None,
+    ):
+        super().__init__()
+        if dataset not in DATASETS:
+            raise ValueError(f"dataset must be one of {sorted(DATASETS)}, got {dataset!r}")
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        self.dataset = dataset
+        self.root = Path(root if root is not None else ("data/synthetic" if dataset == "synthetic" else "data"))
+        self.sources, self.test_split = DATASETS[dataset]
+        if test_split is not None:
+            self.test_split = test_split
+        self.per_batch = self._split_batch(batch_size, mix_ratio) if len(self.sources) == 2 else [batch_size]
+        self.batch_size = int(batch_size)
+        self.num_mini_batch_per_epoch = num_mini_batch_per_epoch
+        self.test_batch_size, self.val_max_frames = int(test_batch_size), val_max_frames
+        self.num_workers, self.pin_memory = int(num_workers), bool(pin_memory)
+        self.persistent_workers = bool(persistent_workers) and self.num_workers > 0
+        self.seed = int(seed)
+        self.train_kwargs = dict(
+            image_size=image_size, num_points=num_points, outlier_threshold=outlier_threshold,
+            fill_holes=fill_holes, point_noise=point_noise, color_jitter=color_jitter, image_noise=image_noise,
+            on_bad_frame=on_bad_frame, seed=seed,
+        )
+        self.test_kwargs = dict(
+            image_size=image_size, num_points=num_points, fill_holes=fill_holes, min_pixels=min_pixels,
+            on_bad_frame=on_bad_frame, seed=seed,
+        )
+        self.synthetic_kwargs = dict(synthetic or {})
+        self.train_set: MixedDataset | None = None
+        self.test_set: NOCSTestDataset | None = None
+        self.val_set: NOCSTestDataset | None = None
+
+    @staticmethod
+    def _split_batch(batch_size: int, ratio: Sequence[float]) -> list[int]:
+        a, b = (float(r) for r in ratio)
+        if a < 0 or b < 0 or a + b <= 0:
+            raise ValueError(f"mix_ratio must be two non-negative numbers, got {list(ratio)}")
+        n_cam = int(round(batch_size * a / (a + b)))
+        return [n_cam, batch_size - n_cam]
+
+    # ------------------------------------------------------------------------------------ lifecycle
+    def prepare_data(self) -> None:
+        """Generate the synthetic tree when ``dataset=synthetic`` and it is missing (rank 0 only)."""
+        if self.dataset == "synthetic" and not _synthetic_complete(self.root):
+            from agpose.data import synthetic
+
+            kwargs = {"n_train": 16, "n_test": 8, "seed": 0, **self.synthetic_kwargs}
+            msg = f"synthetic data not found at {self.root}: generating it ({kwargs})"
+            log.warning(msg)
+            print(msg, flush=True)
+            synthetic.generate(self.root, **kwargs)
+
+    def setup(self, stage: str | None = None) -> None:
+        self.prepare_data()  # no-op when present; covers use outside a Trainer
+        if stage in (None, "fit") and self.train_set is None:
+            self.train_set = MixedDataset([NOCSTrainDataset(self.root, s, **self.train_kwargs) for s in self.sources])
+        if stage in (None, "fit", "validate") and self.val_set is None:
+            self.val_set = NOCSTestDataset(
+                self.root, self.test_split, max_frames=self.val_max_frames, **self.test_kwargs
+            )
+        if stage in (None, "test", "predict") and self.test_set is None:
+            self.test_set = NOCSTestDataset(self.root, self.test_split, **self.test_kwargs)
+
+    # ---------------------------------------------------------------------------------- dataloaders
+    def _loader_kwargs(self) -> dict[str, Any]:
+        return dict(
+            num_workers=self.num_workers, pin_memory=self.pin_memory, persistent_workers=self.persistent_workers
+        )
+
+    def train_batch_sampler(self) -> EpochBatchSampler:
+        assert self.train_set is not None, "call setup('fit') first"
+        sizes = [len(d) for d in self.train_set.datasets]
+        return EpochBatchSampler(sizes, self.per_batch, self.num_mini_batch_per_epoch, seed=self.seed)
+
+    def train_dataloader(self) -> DataLoader:
+        if self.train_set is None:
+            self.setup("fit")
+        return DataLoader(self.train_set, batch_sampler=self.train_batch_sampler(), **self._loader_kwargs())
+
+    def _frames_loader(self, ds: NOCSTestDataset) -> DataLoader:
+        return DataLoader(
+            ds, batch_size=self.test_batch_size, shuffle=False, collate_fn=collate_frames, **self._loader_kwargs()
+        )
+
+    def val_dataloader(self) -> DataLoader:
+        if self.val_set is None:
+            self.setup("validate")
+        return self._frames_loader(self.val_set)
+
+    def test_dataloader(self) -> DataLoader:
+        if self.test_set is None:
+            self.setup("test")
+        return self._frames_loader(self.test_set)
+
+    def predict_dataloader(self) -> DataLoader:
+        return self.test_dataloader()

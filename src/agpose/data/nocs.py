@@ -1,0 +1,581 @@
+"""Readers of the NOCS data (CAMERA25 / REAL275) in the layout of ``docs/nocs-data-format.md``.
+
+* :class:`NOCSTrainDataset`: one random instance of one training frame per item (``camera`` frames with the
+  composed depth, or ``real`` frames), preprocessed as the official AG-Pose training reader.
+* :class:`NOCSTestDataset`: one item per ``segmentation_results/<SPLIT>/results_*.pkl`` with all kept
+  detections of the frame stacked, plus the frame's ground truth for the metric.
+
+Randomness: an item is a pure function of its key. ``dataset[i]`` uses the generator
+``numpy.random.default_rng([seed, i])``; ``dataset[(i, sample_seed)]`` (what
+:class:`agpose.data.datamodule.EpochBatchSampler` yields) uses ``default_rng(sample_seed)``. So the same seed
+gives the same samples whatever the number of workers or their scheduling.
+
+Bad inputs are never silently replaced: with ``on_bad_frame="raise"`` a frame that cannot be used raises
+:class:`BadFrameError` naming the file and the fix; with ``"skip"`` the training reader draws another frame
+(from the item's own generator) and the test reader yields the frame's ground truth with no kept instance
+(so its objects count as misses); either way the skip is logged with a running count (``dataset.skipped``).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import pickle
+from collections import Counter
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from PIL import Image
+from torch.utils.data import Dataset
+
+from agpose import CATEGORIES, SYMMETRIC_IDS
+from agpose.data import preprocess as pp
+from agpose.data.constants import CAMERA_INTRINSICS, IMAGE_HEIGHT, IMAGE_WIDTH, REAL_INTRINSICS
+
+__all__ = [
+    "DataError",
+    "BadFrameError",
+    "NOCSTrainDataset",
+    "NOCSTestDataset",
+    "collate_frames",
+    "load_color",
+    "load_depth",
+    "load_mask",
+    "load_pickle",
+    "PREPARE_HINT",
+]
+
+log = logging.getLogger(__name__)
+
+PREPARE_HINT = "check the data root with `python -m agpose.data.prepare ROOT` (README section 'Data')"
+
+#: Keys of a training ``_label.pkl`` that the reader needs.
+LABEL_KEYS = ("class_ids", "instance_ids", "bboxes", "scales", "sizes", "rotations", "translations", "model_list")
+#: Keys of a ``results_*.pkl`` that the test reader needs.
+RESULT_GT_KEYS = ("image_path", "gt_class_ids", "gt_bboxes", "gt_RTs", "gt_scales", "gt_handle_visibility")
+RESULT_PRED_KEYS = ("pred_class_ids", "pred_bboxes", "pred_scores", "pred_masks")
+
+OnBadFrame = Literal["raise", "skip"]
+
+#: Training sources: list file, model pickle, intrinsics, domain id.
+TRAIN_SOURCES: dict[str, tuple[str, str, tuple[float, float, float, float], int]] = {
+    "camera": ("camera/train_list.txt", "obj_models/camera_train.pkl", CAMERA_INTRINSICS, 0),
+    "real": ("real/train_list.txt", "obj_models/real_train.pkl", REAL_INTRINSICS, 1),
+}
+#: Test splits: folder under segmentation_results, intrinsics, domain id.
+TEST_SPLITS: dict[str, tuple[str, tuple[float, float, float, float], int]] = {
+    "CAMERA25": ("segmentation_results/CAMERA25", CAMERA_INTRINSICS, 0),
+    "REAL275": ("segmentation_results/REAL275", REAL_INTRINSICS, 1),
+}
+#: Domain ids carried by every sample (``domain`` field).
+DOMAINS = ("camera", "real")
+
+
+class DataError(RuntimeError):
+    """A data root, list or model file that is missing or unusable (the message names it and the fix)."""
+
+
+class BadFrameError(DataError):
+    """One frame that cannot be used; ``path`` is the offending file, ``reason`` a short label."""
+
+    def __init__(self, path: str | os.PathLike, reason: str, fix: str):
+        self.path, self.reason, self.fix = str(path), reason, fix
+        super().__init__(f"{reason}: {self.path}. Fix: {fix}")
+
+
+# ------------------------------------------------------------------------------------------- file IO
+_FRAME_FIX = (
+    "re-create the frame (re-run the preprocessing or the synthetic generator), or remove it from the "
+    "list file; or pass on_bad_frame='skip'"
+)
+
+
+def _open_image(path: Path, what: str) -> Image.Image:
+    if not path.is_file():
+        raise BadFrameError(path, f"missing {what}", _FRAME_FIX)
+    try:
+        img = Image.open(path)
+        img.load()
+    except (OSError, SyntaxError, ValueError) as e:  # truncated or corrupt PNG
+        raise BadFrameError(path, f"unreadable {what} ({e})", _FRAME_FIX) from e
+    if img.size != (IMAGE_WIDTH, IMAGE_HEIGHT):
+        raise BadFrameError(
+            path, f"{what} is {img.size[0]}x{img.size[1]}, expected {IMAGE_WIDTH}x{IMAGE_HEIGHT}", _FRAME_FIX
+        )
+    return img
+
+
+def load_color(path: str | os.PathLike) -> np.ndarray:
+    """``_color.png`` -> ``(480, 640, 3)`` uint8 RGB (a 4th channel is dropped, grey is replicated)."""
+    img = _open_image(Path(path), "colour image")
+    if img.mode != "RGB":
+        img = img.convert("RGB")
+    return np.asarray(img)
+
+
+def load_depth(path: str | os.PathLike) -> np.ndarray:
+    """``_depth.png`` / ``_composed.png`` -> ``(480, 640)`` uint16 millimetres (both encodings)."""
+    path = Path(path)
+    img = _open_image(path, "depth image")
+    if img.mode in ("RGBA", "P"):
+        img = img.convert("RGB")
+    try:
+        return pp.decode_depth(np.asarray(img))
+    except ValueError as e:
+        raise BadFrameError(path, f"bad depth image ({e})", _FRAME_FIX) from e
+
+
+def load_mask(path: str | os.PathLike) -> np.ndarray:
+    """``_mask.png`` -> ``(480, 640)`` uint8 instance ids (the red channel of a colour PNG, as OpenCV's
+    channel 2); background is 255."""
+    path = Path(path)
+    img = _open_image(path, "instance mask")
+    if img.mode == "L":
+        return np.asarray(img)
+    if img.mode in ("RGB", "RGBA", "P", "LA"):
+        return np.asarray(img.convert("RGB"))[:, :, 0]
+    raise BadFrameError(path, f"instance mask has mode {img.mode}, expected an 8-bit PNG", _FRAME_FIX)
+
+
+def load_pickle(path: str | os.PathLike, what: str, keys: Sequence[str] = ()) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise BadFrameError(path, f"missing {what}", _FRAME_FIX)
+    try:
+        with open(path, "rb") as f:
+            data = pickle.load(f)
+    except Exception as e:  # noqa: BLE001 - any unpickling failure is a bad file
+        raise BadFrameError(path, f"unreadable {what} ({type(e).__name__}: {e})", _FRAME_FIX) from e
+    if not isinstance(data, dict):
+        raise BadFrameError(path, f"{what} is a {type(data).__name__}, expected a dict", _FRAME_FIX)
+    missing = [k for k in keys if k not in data]
+    if missing:
+        raise BadFrameError(
+            path,
+            f"{what} lacks key(s) {missing}",
+            "write it with the keys of docs/nocs-data-format.md (an SPD-style label lacks 'sizes': use the "
+            "DPDN preprocessing); or pass on_bad_frame='skip'",
+        )
+    return data
+
+
+def _require(path: Path, what: str) -> Path:
+    if not path.exists():
+        raise DataError(
+            f"missing {what}: {path}. The reader expects the NOCS layout of docs/nocs-data-format.md "
+            f"(camera/, real/, camera_full_depths/, obj_models/, segmentation_results/); {PREPARE_HINT}."
+        )
+    return path
+
+
+def _check_root(root: str | os.PathLike) -> Path:
+    root = Path(root)
+    if not root.is_dir():
+        raise DataError(
+            f"data root {str(root)!r} does not exist. Download and preprocess NOCS (README section 'Data') or "
+            "generate the synthetic set with `python -m agpose.data.prepare ROOT --generate`; "
+            f"{PREPARE_HINT}."
+        )
+    return root
+
+
+def _load_models(path: Path) -> dict[str, np.ndarray]:
+    with open(path, "rb") as f:
+        models = pickle.load(f)
+    out = {str(k): np.ascontiguousarray(v, dtype=np.float32) for k, v in models.items()}
+    counts = {v.shape for v in out.values()}
+    if len(counts) > 1:
+        raise DataError(f"{path}: models have different point counts {sorted(counts)}; all must be equal (M, 3)")
+    return out
+
+
+class _SkipCounter:
+    """Per-process count of skipped frames, logged individually at first and then every 100th."""
+
+    def __init__(self, name: str):
+        self.name = name
+        self.count = 0
+        self.reasons: Counter[str] = Counter()
+
+    def note(self, err: BadFrameError) -> None:
+        self.count += 1
+        self.reasons[err.reason.split(" (")[0]] += 1
+        if self.count <= 10 or self.count % 100 == 0:
+            log.warning("%s: skipped bad frame (%d so far in this process): %s", self.name, self.count, err)
+
+
+def _rng_for(seed: int, key: Any) -> tuple[int, np.random.Generator]:
+    if isinstance(key, (tuple, list)):
+        index, sample_seed = int(key[0]), int(key[1])
+        return index, np.random.default_rng(sample_seed)
+    index = int(key)
+    return index, np.random.default_rng([int(seed), index])
+
+
+def _window_of(bbox: Any, path: Path) -> tuple[int, int, int, int]:
+    b = np.asarray(bbox)
+    if b.shape != (4,):
+        raise BadFrameError(path, f"bbox {b.tolist()} is not [y1, x1, y2, x2]", _FRAME_FIX)
+    return pp.crop_window(b.astype(np.int64))
+
+
+# -------------------------------------------------------------------------------------------- train
+class NOCSTrainDataset(Dataset):
+    """Training frames of ``camera`` (CAMERA, composed depth) or ``real`` (REAL train).
+
+    One item = one instance drawn at random from one frame (``camera/train_list.txt`` or
+    ``real/train_list.txt``): crop window from the GT box (:func:`~agpose.data.preprocess.crop_window`),
+    ``num_points`` pixels of mask and valid (hole-filled) depth, back-projected, optional point noise;
+    the crop resized to ``image_size`` with optional colour jitter and the official image noise; the
+    ``choose`` indices remapped to the resized crop; the GT pose and metric size (``scales * sizes``),
+    the rotation canonicalised for symmetric classes, the instance's model points and ``pc_mask``.
+
+    Args:
+        root: data root (holds ``camera/``, ``real/``, ``camera_full_depths/``, ``obj_models/``).
+        source: ``"camera"`` or ``"real"``.
+        image_size: crop size S (224 official, 192 paper).
+        num_points: N.
+        outlier_threshold: ``pc_mask`` distance threshold in NOCS units (official 0.1).
+        fill_holes: IP-Basic hole filling of the depth (official: on; about 0.1 s per frame on one core).
+        point_noise, color_jitter, image_noise: the official training augmentations.
+        on_bad_frame: ``"raise"`` or ``"skip"`` (see module doc).
+        seed: base seed for integer keys.
+        max_skips: give up (raise) after this many bad frames in a row for one item.
+
+    Item (key ``i`` or ``(i, sample_seed)``), tensors: ``pts (N,3)`` float32 metres, ``rgb (3,S,S)``
+    float32 ImageNet-normalised, ``choose (N,)`` int64 in ``[0, S*S)``, ``category ()`` int64 0-based,
+    ``rotation (3,3)``, ``translation (3,)``, ``size (3,)`` float32 metres, ``model_points (M,3)``
+    float32 NOCS, ``pc_mask (N,)`` bool, ``domain ()`` int64 (0 camera, 1 real); ``path`` str (the frame).
+    """
+
+    def __init__(
+        self,
+        root: str | os.PathLike,
+        source: Literal["camera", "real"] = "real",
+        image_size: int = 224,
+        num_points: int = 1024,
+        outlier_threshold: float = 0.1,
+        fill_holes: bool = True,
+        point_noise: bool = True,
+        color_jitter: bool = True,
+        image_noise: bool = True,
+        on_bad_frame: OnBadFrame = "raise",
+        seed: int = 0,
+        max_skips: int = 100,
+    ):
+        if source not in TRAIN_SOURCES:
+            raise ValueError(f"source must be one of {sorted(TRAIN_SOURCES)}, got {source!r}")
+        if on_bad_frame not in ("raise", "skip"):
+            raise ValueError(f"on_bad_frame must be 'raise' or 'skip', got {on_bad_frame!r}")
+        if image_size < 1 or num_points < 1:
+            raise ValueError(f"image_size and num_points must be positive, got {image_size}, {num_points}")
+        self.root = _check_root(root)
+        list_rel, model_rel, self.intrinsics, self.domain = TRAIN_SOURCES[source]
+        self.source = source
+        list_path = _require(self.root / list_rel, f"{source} training list")
+        prefix = list_rel.split("/")[0]
+        with open(list_path) as f:
+            self.frames = [f"{prefix}/{line.strip()}" for line in f if line.strip()]
+        if not self.frames:
+            raise DataError(f"{list_path} lists no frame; {PREPARE_HINT}.")
+        self.models = _load_models(_require(self.root / model_rel, f"{source} model points"))
+        self.image_size, self.num_points = int(image_size), int(num_points)
+        self.outlier_threshold = float(outlier_threshold)
+        self.fill_holes, self.point_noise = bool(fill_holes), bool(point_noise)
+        self.color_jitter, self.image_noise = bool(color_jitter), bool(image_noise)
+        self.on_bad_frame: OnBadFrame = on_bad_frame
+        self.seed, self.max_skips = int(seed), int(max_skips)
+        self._skips = _SkipCounter(f"NOCSTrainDataset({source})")
+        self._trees: dict[str, Any] = {}
+
+    @property
+    def skipped(self) -> int:
+        """Frames skipped so far in this process."""
+        return self._skips.count
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def depth_path(self, frame: str) -> Path:
+        if self.source == "camera":
+            return self.root / ("camera_full_depths" + frame[len("camera") :] + "_composed.png")
+        return self.root / (frame + "_depth.png")
+
+    def __getitem__(self, key: int | tuple[int, int]) -> dict[str, Any]:
+        index, rng = _rng_for(self.seed, key)
+        for _ in range(self.max_skips + 1):
+            try:
+                return self.load(index, rng)
+            except BadFrameError as e:
+                if self.on_bad_frame == "raise":
+                    raise
+                self._skips.note(e)
+                index = int(rng.integers(len(self.frames)))
+        raise DataError(f"{self.max_skips} bad frames in a row in {self.root}/{self.source}; {PREPARE_HINT}.")
+
+    def _tree(self, name: str):
+        tree = self._trees.get(name)
+        if tree is None:
+            from scipy.spatial import cKDTree
+
+            tree = self._trees[name] = cKDTree(self.models[name])
+        return tree
+
+    def load(self, index: int, rng: np.random.Generator) -> dict[str, Any]:
+        """The sample of frame ``index`` with generator ``rng``; raises :class:`BadFrameError`."""
+        frame = self.frames[index]
+        base = self.root / frame
+        label_path = Path(f"{base}_label.pkl")
+        label = load_pickle(label_path, "training label", LABEL_KEYS)
+        n_inst = len(label["instance_ids"])
+        if n_inst == 0:
+            raise BadFrameError(label_path, "label has no instance", _FRAME_FIX)
+        k = int(rng.integers(n_inst))
+        cat = int(label["class_ids"][k]) - 1
+        if not 0 <= cat < len(CATEGORIES):
+            raise BadFrameError(label_path, f"class id {cat + 1} outside 1..{len(CATEGORIES)}", _FRAME_FIX)
+        model_name = str(label["model_list"][k])
+        if model_name not in self.models:
+            raise BadFrameError(
+                label_path, f"model {model_name!r} not in the {self.source} model pickle", _FRAME_FIX
+            )
+
+        window = _window_of(label["bboxes"][k], label_path)
+        depth = load_depth(self.depth_path(frame))
+        if self.fill_holes:
+            depth = pp.fill_missing(depth, window=window)  # exact inside the window, a fraction of the cost
+        mask_path = Path(f"{base}_mask.png")
+        mask = load_mask(mask_path) == int(label["instance_ids"][k])
+        candidates = pp.select_pixels(mask, depth, window)
+        if len(candidates) == 0:
+            raise BadFrameError(
+                mask_path, f"instance {int(label['instance_ids'][k])} has no pixel with valid depth", _FRAME_FIX
+            )
+        choose = pp.sample_choose(candidates, self.num_points, rng)
+        pts = pp.backproject(depth, choose, window, self.intrinsics)
+        if self.point_noise:
+            pts = pp.point_noise(pts, rng)
+
+        rmin, rmax, cmin, cmax = window
+        rgb = load_color(f"{base}_color.png")[rmin:rmax, cmin:cmax]
+        rgb = pp.resize_bilinear(rgb, self.image_size)
+        if self.color_jitter:
+            rgb = pp.color_jitter(rgb, rng)
+        if self.image_noise:
+            rgb = pp.official_image_noise(rgb, rng)
+        choose = pp.remap_choose(choose, rmax - rmin, self.image_size)
+
+        rotation = torch.as_tensor(np.asarray(label["rotations"][k], dtype=np.float32))
+        if cat in SYMMETRIC_IDS:
+            from agpose.models.rotation import canonicalize_symmetric
+
+            rotation = canonicalize_symmetric(rotation[None], torch.tensor([cat]))[0]
+        translation = np.asarray(label["translations"][k], dtype=np.float32)
+        size = (float(label["scales"][k]) * np.asarray(label["sizes"][k], dtype=np.float32)).astype(np.float32)
+        pc_mask = pp.outlier_mask(
+            pts.astype(np.float64), rotation.numpy().astype(np.float64), translation.astype(np.float64), size,
+            self.models[model_name], self.outlier_threshold, tree=self._tree(model_name),
+        )
+        return {
+            "pts": torch.from_numpy(pts),
+            "rgb": torch.from_numpy(pp.normalize_rgb(rgb)),
+            "choose": torch.from_numpy(choose),
+            "category": torch.tensor(cat, dtype=torch.long),
+            "rotation": rotation,
+            "translation": torch.from_numpy(translation),
+            "size": torch.from_numpy(size),
+            "model_points": torch.from_numpy(self.models[model_name]),
+            "pc_mask": torch.from_numpy(pc_mask),
+            "domain": torch.tensor(self.domain, dtype=torch.long),
+            "path": frame,
+        }
+
+
+# --------------------------------------------------------------------------------------------- test
+def _frame_of(image_path: str) -> str:
+    p = str(image_path).replace("\\", "/")
+    return p[5:] if p.startswith("data/") else p.lstrip("./")
+
+
+class NOCSTestDataset(Dataset):
+    """Test frames of ``CAMERA25`` or ``REAL275`` from ``segmentation_results/<split>/results_*.pkl``.
+
+    Each detection whose mask ∩ valid (hole-filled) depth ∩ square crop has more than ``min_pixels``
+    pixels is kept and preprocessed like a training instance without augmentation. Every frame yields
+    its ground truth, also when no detection is kept (its objects then count as misses).
+
+    Item (one frame; K kept detections, g GT objects, m detections in the file): ``pts (K,N,3)``,
+    ``rgb (K,3,S,S)``, ``choose (K,N)``, ``category (K,)`` 0-based; ``pred_class_ids (K,)`` 0-based,
+    ``pred_bboxes (K,4)`` int64, ``pred_scores (K,)`` of the kept detections; ``kept (m,)`` bool;
+    ``gt_class_ids (g,)`` 0-based, ``gt_bboxes (g,4)``, ``gt_RTs (g,4,4)``, ``gt_scales (g,3)``
+    (NOCS-normalised extents), ``gt_handle_visibility (g,)`` int64; ``domain ()``; ``index ()``;
+    ``path`` (frame) and ``result_path`` (the pkl) str; ``skipped`` bool and ``reason`` str (set when
+    the frame's inputs were bad and ``on_bad_frame="skip"``). Class ids are 0-based here, as in every
+    tensor of agpose (the files hold 1-based ids).
+    """
+
+    def __init__(
+        self,
+        root: str | os.PathLike,
+        split: Literal["CAMERA25", "REAL275"] = "REAL275",
+        image_size: int = 224,
+        num_points: int = 1024,
+        fill_holes: bool = True,
+        min_pixels: int = 16,
+        on_bad_frame: OnBadFrame = "raise",
+        seed: int = 0,
+        max_frames: int | None = None,
+    ):
+        if split not in TEST_SPLITS:
+            raise ValueError(f"split must be one of {sorted(TEST_SPLITS)}, got {split!r}")
+        if on_bad_frame not in ("raise", "skip"):
+            raise ValueError(f"on_bad_frame must be 'raise' or 'skip', got {on_bad_frame!r}")
+        self.root = _check_root(root)
+        folder, self.intrinsics, self.domain = TEST_SPLITS[split]
+        self.split = split
+        d = _require(self.root / folder, f"{split} segmentation results")
+        self.results = sorted(d.glob("results_*.pkl"))
+        if not self.results:
+            raise DataError(f"no results_*.pkl in {d}; {PREPARE_HINT}.")
+        if max_frames is not None:
+            self.results = self.results[: int(max_frames)]
+        self.image_size, self.num_points = int(image_size), int(num_points)
+        self.fill_holes, self.min_pixels = bool(fill_holes), int(min_pixels)
+        self.on_bad_frame: OnBadFrame = on_bad_frame
+        self.seed = int(seed)
+        self._skips = _SkipCounter(f"NOCSTestDataset({split})")
+
+    @property
+    def skipped(self) -> int:
+        return self._skips.count
+
+    def __len__(self) -> int:
+        return len(self.results)
+
+    def depth_path(self, frame: str) -> Path:
+        if frame.startswith("camera/"):
+            return self.root / ("camera_full_depths" + frame[len("camera") :] + "_composed.png")
+        return self.root / (frame + "_depth.png")
+
+    def _empty(self, index: int, path: Path, gt: dict | None, reason: str = "") -> dict[str, Any]:
+        s, n = self.image_size, self.num_points
+        g = gt or {}
+        frame = _frame_of(g["image_path"]) if "image_path" in g else ""
+        m = len(g.get("pred_class_ids", ()))
+        item = {
+            "pts": torch.zeros(0, n, 3),
+            "rgb": torch.zeros(0, 3, s, s),
+            "choose": torch.zeros(0, n, dtype=torch.long),
+            "category": torch.zeros(0, dtype=torch.long),
+            "pred_class_ids": torch.zeros(0, dtype=torch.long),
+            "pred_bboxes": torch.zeros(0, 4, dtype=torch.long),
+            "pred_scores": torch.zeros(0),
+            "kept": torch.zeros(m, dtype=torch.bool),
+        }
+        item.update(self._gt_fields(g) if gt is not None else self._gt_fields(None))
+        item.update(
+            domain=torch.tensor(self.domain), index=torch.tensor(index), path=frame, result_path=str(path),
+            skipped=bool(reason), reason=reason,
+        )
+        return item
+
+    @staticmethod
+    def _gt_fields(data: dict | None) -> dict[str, torch.Tensor]:
+        if data is None:
+            return {
+                "gt_class_ids": torch.zeros(0, dtype=torch.long),
+                "gt_bboxes": torch.zeros(0, 4, dtype=torch.long),
+                "gt_RTs": torch.zeros(0, 4, 4),
+                "gt_scales": torch.zeros(0, 3),
+                "gt_handle_visibility": torch.zeros(0, dtype=torch.long),
+            }
+        g = len(data["gt_class_ids"])
+        return {
+            "gt_class_ids": torch.as_tensor(np.asarray(data["gt_class_ids"], dtype=np.int64).reshape(g) - 1),
+            "gt_bboxes": torch.as_tensor(np.asarray(data["gt_bboxes"], dtype=np.int64).reshape(g, 4)),
+            "gt_RTs": torch.as_tensor(np.asarray(data["gt_RTs"], dtype=np.float32).reshape(g, 4, 4)),
+            "gt_scales": torch.as_tensor(np.asarray(data["gt_scales"], dtype=np.float32).reshape(g, 3)),
+            "gt_handle_visibility": torch.as_tensor(
+                np.asarray(data["gt_handle_visibility"], dtype=np.int64).reshape(g)
+            ),
+        }
+
+    def __getitem__(self, key: int | tuple[int, int]) -> dict[str, Any]:
+        index, rng = _rng_for(self.seed, key)
+        path = self.results[index]
+        gt = None
+        try:
+            gt = load_pickle(path, "segmentation result", RESULT_GT_KEYS)
+            missing = [k for k in RESULT_PRED_KEYS if k not in gt]
+            if missing:
+                raise BadFrameError(
+                    path, f"segmentation result lacks key(s) {missing}",
+                    "write it with the keys of docs/nocs-data-format.md §5; or pass on_bad_frame='skip'",
+                )
+            return self.load(index, path, gt, rng)
+        except BadFrameError as e:
+            if self.on_bad_frame == "raise":
+                raise
+            self._skips.note(e)
+            return self._empty(index, path, gt, reason=str(e))
+
+    def load(self, index: int, path: Path, data: dict, rng: np.random.Generator) -> dict[str, Any]:
+        frame = _frame_of(data["image_path"])
+        base = self.root / frame
+        masks = np.asarray(data["pred_masks"])
+        cls = np.asarray(data["pred_class_ids"], dtype=np.int64).reshape(-1)
+        boxes = np.asarray(data["pred_bboxes"]).reshape(-1, 4)
+        scores = np.asarray(data["pred_scores"], dtype=np.float32).reshape(-1)
+        m = len(cls)
+        if len(boxes) != m or len(scores) != m:
+            raise BadFrameError(path, f"{m} pred_class_ids but {len(boxes)} pred_bboxes, {len(scores)} scores",
+                                _FRAME_FIX)
+        if m and (masks.ndim != 3 or masks.shape[:2] != (IMAGE_HEIGHT, IMAGE_WIDTH) or masks.shape[2] != m):
+            raise BadFrameError(path, f"pred_masks has shape {masks.shape}, expected (480, 640, {m})", _FRAME_FIX)
+        windows = [_window_of(b, path) for b in boxes]
+        depth = load_depth(self.depth_path(frame))
+        if self.fill_holes and windows:
+            w = np.asarray(windows)  # one fill, exact inside the union box of all crop windows
+            depth = pp.fill_missing(depth, window=(w[:, 0].min(), w[:, 1].max(), w[:, 2].min(), w[:, 3].max()))
+        color = load_color(f"{base}_color.png")
+        s = self.image_size
+        kept = np.zeros(m, dtype=bool)
+        pts, rgbs, chooses = [], [], []
+        for j, window in enumerate(windows):
+            rmin, rmax, cmin, cmax = window
+            candidates = pp.select_pixels(masks[:, :, j], depth, window)
+            if len(candidates) <= self.min_pixels:
+                continue
+            kept[j] = True
+            choose = pp.sample_choose(candidates, self.num_points, rng)
+            pts.append(pp.backproject(depth, choose, window, self.intrinsics))
+            rgbs.append(pp.normalize_rgb(pp.resize_bilinear(color[rmin:rmax, cmin:cmax], s)))
+            chooses.append(pp.remap_choose(choose, rmax - rmin, s))
+        if not kept.any():
+            item = self._empty(index, path, data)
+            item["kept"] = torch.from_numpy(kept)
+            return item
+        item = {
+            "pts": torch.from_numpy(np.stack(pts)),
+            "rgb": torch.from_numpy(np.stack(rgbs)),
+            "choose": torch.from_numpy(np.stack(chooses)),
+            "category": torch.from_numpy(cls[kept] - 1),
+            "pred_class_ids": torch.from_numpy(cls[kept] - 1),
+            "pred_bboxes": torch.from_numpy(boxes[kept].astype(np.int64)),
+            "pred_scores": torch.from_numpy(scores[kept]),
+            "kept": torch.from_numpy(kept),
+        }
+        item.update(self._gt_fields(data))
+        item.update(
+            domain=torch.tensor(self.domain), index=torch.tensor(index), path=frame, result_path=str(path),
+            skipped=False, reason="",
+        )
+        return item
+
+
+def collate_frames(batch: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Collate for test/val loaders: frames stay separate (a list of per-frame dicts)."""
+    return list(batch)
