@@ -116,7 +116,9 @@ def test_fps_matches_kernel(n, m, seed):
 def test_fps_skip_rule_and_start():
     xyz = _cloud(1, 50, 7)
     xyz[0, 0] = 0.0  # index 0 is still the first pick
+    threads = torch.get_num_threads()
     got = farthest_point_sample(xyz, 30)[0].tolist()
+    assert torch.get_num_threads() == threads  # the single-threaded CPU loop restores the setting
     assert got[0] == 0
     mag = (xyz[0] ** 2).sum(-1)
     assert all(mag[i] > 1e-3 for i in got[1:])

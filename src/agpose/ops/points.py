@@ -146,6 +146,21 @@ def farthest_point_sample(xyz: Tensor, npoint: int) -> Tensor:
     _check_points("xyz", xyz)
     b, n, _ = xyz.shape
     _check_int("npoint", npoint, 1, n, "the number of points N")
+    # The loop is ~10 small ops per step. On CPU their intra-op threads cost more than they save and
+    # stall badly on a busy machine (seconds instead of ~0.1 s), so it runs single-threaded there.
+    threads = torch.get_num_threads()
+    single = xyz.device.type == "cpu" and threads > 1
+    if single:
+        torch.set_num_threads(1)
+    try:
+        return _fps_loop(xyz, npoint)
+    finally:
+        if single:
+            torch.set_num_threads(threads)
+
+
+def _fps_loop(xyz: Tensor, npoint: int) -> Tensor:
+    b, n, _ = xyz.shape
     with torch.no_grad():
         perm = _fps_priority(n).to(xyz.device)
         pts = xyz.detach().to(torch.float32).index_select(1, perm)  # (B, N, 3) in preference order
