@@ -434,7 +434,8 @@ class LossSet:
     ``batch`` keys: ``pts (B,N,3)``, ``rotation`` (GT, already symmetry-canonicalised by the data
     pipeline), ``translation``, ``size`` (metric extents), ``category``; ``pc_mask (B,N)`` if the data
     pipeline made it, else ``model_points (B,M,3)`` from which :func:`object_aware_mask` computes it
-    (needed by ``chamfer="ocd"`` and the masked reconstruction only). Optional weighting keys (see
+    (needed by ``chamfer="ocd"`` and the masked reconstruction only; ``th2`` applies only when the mask
+    is computed here, a given ``pc_mask`` is used as it is). Optional weighting keys (see
     :func:`weighted_mean`): ``sample_weight (B,)``, ``domain (B,)`` int, ``domain_weights (D,)`` (else
     the constructor's ``domain_weights``).
 
