@@ -42,6 +42,7 @@ __all__ = [
     "backproject",
     "resize_bilinear",
     "color_jitter",
+    "scale_saturation_value",
     "official_image_noise",
     "normalize_rgb",
     "point_noise",
@@ -478,6 +479,22 @@ def _gaussian_kernel1d(ksize: int, sigma: float) -> np.ndarray:
     return (k / k.sum()).astype(np.float32)
 
 
+def scale_saturation_value(img: np.ndarray, s_gain: float, v_gain: float) -> np.ndarray:
+    """Scale HSV saturation and value (each clipped to its maximum) keeping the hue; float32 result.
+
+    With ``V = max``, ``C = max - min`` and ``S = C / V`` a channel is ``V - (V - c)``; scaling S and V keeps
+    the hue when ``c' = V' - (V - c) * (V' S') / (V S)``. Same as an HSV round trip without its quantisation.
+    """
+    x = img.astype(np.float32)
+    v = x.max(axis=2, keepdims=True)
+    chroma = v - x.min(axis=2, keepdims=True)
+    s = np.divide(chroma, v, out=np.zeros_like(v), where=v > 0)
+    v_new = np.minimum(v * np.float32(v_gain), 255.0)
+    s_new = np.minimum(s * np.float32(s_gain), 1.0)
+    gain = np.divide(v_new * s_new, chroma, out=np.zeros_like(v), where=chroma > 0)
+    return v_new - (v - x) * gain
+
+
 def official_image_noise(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """The official ``rgb_add_noise`` on ``(H, W, 3)`` uint8, with a NumPy generator.
 
@@ -487,17 +504,8 @@ def official_image_noise(img: np.ndarray, rng: np.random.Generator) -> np.ndarra
     (3x3 with p 0.8 else 5x5, sigma U(0, 1)). Always Gaussian pixel noise with sigma ``randint(15)``
     (p 0.8) or ``randint(25)``, truncated to uint8; p = 0.2 extra N(0, 7) noise.
     """
-    x = img.astype(np.float32)
-    # HSV S and V scaling: with V = max, C = max - min, S = C / V, each channel is V - (V - c) and
-    # scaling S, V keeps the hue: c' = V' - (V - c) * (V' S') / (V S).
-    v = x.max(axis=2, keepdims=True)
-    chroma = v - x.min(axis=2, keepdims=True)
-    s = np.divide(chroma, v, out=np.zeros_like(v), where=v > 0)
-    v_new = np.minimum(v * rng.uniform(1.15, 1.35), 255.0)
-    s_new = np.minimum(s * rng.uniform(1.25, 1.45), 1.0)
-    gain = np.divide(v_new * s_new, chroma, out=np.zeros_like(v), where=chroma > 0)
-    x = v_new - (v - x) * gain
-    out = _saturate_u8(x)
+    s_gain = rng.uniform(1.25, 1.45)
+    out = _saturate_u8(scale_saturation_value(img, s_gain, rng.uniform(1.15, 1.35)))
 
     if rng.random() > 0.8:  # sharpen
         kernel = -np.ones((3, 3), dtype=np.float32)

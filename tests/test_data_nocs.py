@@ -1,0 +1,278 @@
+"""NOCS readers, NOCSDataModule and the prepare command on a small generated dataset."""
+
+from __future__ import annotations
+
+import pickle
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from agpose import SYMMETRIC_IDS
+from agpose.data import prepare
+from agpose.data.datamodule import NOCSDataModule
+from agpose.data.nocs import BadFrameError, DataError, NOCSTestDataset, NOCSTrainDataset, collate_frames
+
+S, N = 64, 128  # small crops and point counts keep the tests fast
+_ROOT_KEY = pytest.StashKey[Path]()
+
+
+@pytest.fixture(scope="session")
+def data_root(request, tmp_path_factory) -> Path:
+    """The shared ``synthetic_root`` fixture when conftest has it, else a small tree of our own."""
+    try:
+        return Path(request.getfixturevalue("synthetic_root"))
+    except pytest.FixtureLookupError:
+        pass
+    stash = request.config.stash
+    if _ROOT_KEY not in stash:
+        from agpose.data.synthetic import generate
+
+        stash[_ROOT_KEY] = generate(tmp_path_factory.mktemp("nocs") / "data", n_train=3, n_test=2, seed=0,
+                                    progress=False)
+    return stash[_ROOT_KEY]
+
+
+def _copy(src: Path, dst: Path, rel: str) -> None:
+    (dst / rel).parent.mkdir(parents=True, exist_ok=True)
+    shutil.copy2(src / rel, dst / rel)
+
+
+def mini_root(src: Path, dst: Path, source: str = "real", frames: int = 2, results: int = 1) -> Path:
+    """A copy of a few frames of ``source`` (training) and ``results`` test frames, safe to break."""
+    lst = [l for l in (src / source / "train_list.txt").read_text().splitlines() if l.strip()][:frames]
+    (dst / source).mkdir(parents=True)
+    (dst / source / "train_list.txt").write_text("".join(f"{l}\n" for l in lst))
+    _copy(src, dst, f"obj_models/{source}_train.pkl")
+    for line in lst:
+        for suffix in ("_label.pkl", "_mask.png", "_color.png", "_depth.png"):
+            _copy(src, dst, f"{source}/{line}{suffix}")
+        if source == "camera":
+            _copy(src, dst, f"camera_full_depths/{line}_composed.png")
+    split = "CAMERA25" if source == "camera" else "REAL275"
+    for p in sorted((src / "segmentation_results" / split).glob("results_*.pkl"))[:results]:
+        _copy(src, dst, f"segmentation_results/{split}/{p.name}")
+        with open(p, "rb") as f:
+            frame = pickle.load(f)["image_path"][5:]
+        for suffix in ("_color.png", "_depth.png"):
+            _copy(src, dst, f"{frame}{suffix}")
+        if source == "camera":
+            _copy(src, dst, f"camera_full_depths/{frame[len('camera/'):]}_composed.png")
+    return dst
+
+
+def _train(root, source="real", **kw):
+    return NOCSTrainDataset(root, source, image_size=S, num_points=N, **kw)
+
+
+def _test(root, split="REAL275", **kw):
+    return NOCSTestDataset(root, split, image_size=S, num_points=N, **kw)
+
+
+# -------------------------------------------------------------------------------------- readers
+@pytest.mark.parametrize("source", ["camera", "real"])
+def test_train_reader(data_root, source):
+    ds = _train(data_root, source)
+    assert len(ds) >= 1
+    s = ds[0]
+    shapes = {k: tuple(v.shape) for k, v in s.items() if torch.is_tensor(v)}
+    assert shapes == {"pts": (N, 3), "rgb": (3, S, S), "choose": (N,), "category": (), "rotation": (3, 3),
+                      "translation": (3,), "size": (3,), "model_points": shapes["model_points"],
+                      "pc_mask": (N,), "domain": ()}
+    assert shapes["model_points"][1] == 3
+    assert s["pts"].dtype == s["rgb"].dtype == torch.float32 and s["choose"].dtype == torch.long
+    assert s["pc_mask"].dtype == torch.bool and s["pc_mask"].float().mean() > 0.8  # points lie on the model
+    assert 0 <= s["choose"].min() and s["choose"].max() < S * S
+    assert s["domain"].item() == (0 if source == "camera" else 1) and s["path"].startswith(source + "/")
+    R = s["rotation"].double()
+    assert torch.allclose(R @ R.T, torch.eye(3, dtype=R.dtype), atol=1e-4)
+    if s["category"].item() in SYMMETRIC_IDS:  # canonical: no free rotation about y left
+        assert abs(R[0, 2] - R[2, 0]) < 1e-5
+    # points lie on the object: in the NOCS frame, within the box
+    q = (s["pts"] - s["translation"]) @ s["rotation"] / s["size"].norm()
+    assert (q.abs() < 0.6).float().mean() > 0.9
+
+
+@pytest.mark.parametrize("split", ["CAMERA25", "REAL275"])
+def test_test_reader(data_root, split):
+    ds = _test(data_root, split)
+    item = ds[0]
+    k, g = int(item["kept"].sum()), len(item["gt_class_ids"])
+    assert k >= 1 and g >= 1
+    assert item["pts"].shape == (k, N, 3) and item["rgb"].shape == (k, 3, S, S) and item["choose"].shape == (k, N)
+    assert item["category"].shape == item["pred_class_ids"].shape == item["pred_scores"].shape == (k,)
+    assert item["pred_bboxes"].shape == (k, 4)
+    assert item["gt_RTs"].shape == (g, 4, 4) and item["gt_scales"].shape == (g, 3)
+    assert item["gt_bboxes"].shape == (g, 4) and item["gt_handle_visibility"].shape == (g,)
+    assert item["gt_class_ids"].min() >= 0 and item["gt_class_ids"].max() <= 5  # 0-based
+    assert item["path"].startswith("camera/val/" if split == "CAMERA25" else "real/test/")
+    assert not item["skipped"]
+    batch = collate_frames([ds[0], ds[len(ds) - 1]])
+    assert isinstance(batch, list) and len(batch) == 2
+
+
+def test_same_seed_same_samples(data_root):
+    a, b = _train(data_root, seed=3), _train(data_root, seed=3)
+    for key in (0, (0, 12345)):
+        sa, sb = a[key], b[key]
+        for k, v in sa.items():
+            assert torch.equal(v, sb[k]) if torch.is_tensor(v) else v == sb[k]
+    assert not torch.equal(_train(data_root, seed=4)[0]["pts"], a[0]["pts"])
+    ta, tb = _test(data_root, seed=1)[0], _test(data_root, seed=1)[0]
+    assert torch.equal(ta["pts"], tb["pts"]) and torch.equal(ta["choose"], tb["choose"])
+
+
+# ------------------------------------------------------------------------------------ bad inputs
+def test_missing_root(tmp_path):
+    with pytest.raises(DataError, match="does not exist.*prepare"):
+        _train(tmp_path / "nowhere")
+    with pytest.raises(DataError, match="real training list.*prepare"):
+        _train(tmp_path)
+    with pytest.raises(DataError, match="REAL275 segmentation results"):
+        _test(tmp_path)
+
+
+def test_missing_file_raises_or_skips(data_root, tmp_path, caplog):
+    root = mini_root(data_root, tmp_path / "d", frames=2)
+    ds = _train(root)
+    bad = root / f"{ds.frames[0]}_color.png"
+    bad.unlink()
+    with pytest.raises(BadFrameError, match="missing colour image") as e:
+        ds[(0, 1)]
+    assert str(bad) in str(e.value) and "Fix:" in str(e.value)
+    skip = _train(root, on_bad_frame="skip")
+    with caplog.at_level("WARNING"):
+        s = skip[(0, 1)]
+    assert s["path"] == skip.frames[1] and skip.skipped >= 1
+    assert "skipped bad frame (1 so far" in caplog.text and str(bad) in caplog.text
+
+
+def test_truncated_png(data_root, tmp_path):
+    root = mini_root(data_root, tmp_path / "d", frames=1)
+    ds = _train(root)
+    depth = root / f"{ds.frames[0]}_depth.png"
+    depth.write_bytes(depth.read_bytes()[:2000])
+    with pytest.raises(BadFrameError, match="unreadable depth image") as e:
+        ds[0]
+    assert str(depth) in str(e.value)
+    with pytest.raises(DataError, match="bad frames in a row"):  # skip, but nothing usable is left
+        _train(root, on_bad_frame="skip", max_skips=3)[0]
+
+
+def test_empty_mask(data_root, tmp_path):
+    root = mini_root(data_root, tmp_path / "d", frames=1)
+    ds = _train(root)
+    mask = root / f"{ds.frames[0]}_mask.png"
+    Image.fromarray(np.full((480, 640), 255, np.uint8)).save(mask)
+    with pytest.raises(BadFrameError, match="no pixel with valid depth") as e:
+        ds[0]
+    assert str(mask) in str(e.value)
+
+
+def test_results_pkl_without_key(data_root, tmp_path, caplog):
+    root = mini_root(data_root, tmp_path / "d", frames=1, results=1)
+    pkl = next((root / "segmentation_results" / "REAL275").glob("results_*.pkl"))
+    data = pickle.loads(pkl.read_bytes())
+    del data["gt_handle_visibility"]
+    pkl.write_bytes(pickle.dumps(data))
+    with pytest.raises(BadFrameError, match="lacks key.*gt_handle_visibility") as e:
+        _test(root)[0]
+    assert str(pkl) in str(e.value) and "Fix:" in str(e.value)
+    ds = _test(root, on_bad_frame="skip")
+    with caplog.at_level("WARNING"):
+        item = ds[0]
+    assert item["skipped"] and "gt_handle_visibility" in item["reason"] and ds.skipped == 1
+    assert item["pts"].shape == (0, N, 3)
+
+
+def test_test_frame_without_usable_instance_keeps_gt(data_root, tmp_path):
+    root = mini_root(data_root, tmp_path / "d", frames=1, results=1)
+    pkl = next((root / "segmentation_results" / "REAL275").glob("results_*.pkl"))
+    data = pickle.loads(pkl.read_bytes())
+    data["pred_masks"] = np.zeros_like(np.asarray(data["pred_masks"]))
+    pkl.write_bytes(pickle.dumps(data))
+    item = _test(root)[0]
+    g = len(data["gt_class_ids"])
+    assert item["pts"].shape == (0, N, 3) and item["kept"].sum() == 0 and not item["skipped"]
+    assert item["gt_RTs"].shape == (g, 4, 4) and item["gt_class_ids"].tolist() == (np.asarray(data["gt_class_ids"]) - 1).tolist()
+    # a missing colour image with on_bad_frame="skip" also keeps the GT (its objects count as misses)
+    (root / f"{data['image_path'][5:]}_color.png").unlink()
+    item = _test(root, on_bad_frame="skip")[0]
+    assert item["skipped"] and item["gt_RTs"].shape == (g, 4, 4) and item["pts"].shape[0] == 0
+
+
+# ---------------------------------------------------------------------------------- data module
+def test_datamodule_camera_real_batches(data_root):
+    dm = NOCSDataModule("camera_real", root=data_root, image_size=S, num_points=N, batch_size=4,
+                        num_mini_batch_per_epoch=2, seed=0)
+    dm.setup("fit")
+    batches = list(dm.train_dataloader())
+    assert len(batches) == 2
+    b = batches[0]
+    assert b["domain"].tolist() == [0, 0, 0, 1]  # 3:1
+    assert b["pts"].shape == (4, N, 3) and b["rgb"].shape == (4, 3, S, S) and len(b["path"]) == 4
+    val = next(iter(dm.val_dataloader()))
+    assert isinstance(val, list) and len(val) == 1 and val[0]["pts"].shape[1:] == (N, 3)
+    # the next epoch is drawn afresh; the same seed gives the same epochs (also with workers)
+    sampler = dm.train_dataloader().batch_sampler
+    sampler.set_epoch(0)
+    first = list(sampler)
+    sampler.set_epoch(1)
+    assert first != list(sampler)
+    dm2 = NOCSDataModule("camera_real", root=data_root, image_size=S, num_points=N, batch_size=4,
+                         num_mini_batch_per_epoch=2, seed=0, num_workers=2)
+    dm2.setup("fit")
+    b2 = next(iter(dm2.train_dataloader()))
+    assert torch.equal(b2["pts"], b["pts"]) and torch.equal(b2["rgb"], b["rgb"]) and b2["path"] == b["path"]
+
+
+def test_datamodule_single_source_and_test(data_root):
+    dm = NOCSDataModule("camera25", root=data_root, image_size=S, num_points=N, batch_size=2)
+    dm.setup("fit")
+    assert len(dm.train_dataloader()) == max(1, len(dm.train_set.datasets[0]) // 2)  # one pass by default
+    assert next(iter(dm.train_dataloader()))["domain"].tolist() == [0, 0]
+    dm.setup("test")
+    assert dm.test_set.split == "CAMERA25" and len(list(dm.test_dataloader())) == len(dm.test_set)
+    with pytest.raises(ValueError, match="dataset must be one of"):
+        NOCSDataModule("nocs")
+
+
+def test_datamodule_generates_synthetic_on_first_use(tmp_path, monkeypatch, data_root, capsys):
+    from agpose.data import synthetic
+
+    calls = []
+
+    def fake_generate(root, **kw):
+        calls.append(kw)
+        shutil.copytree(data_root, root)
+        return Path(root)
+
+    monkeypatch.setattr(synthetic, "generate", fake_generate)
+    dm = NOCSDataModule("synthetic", root=tmp_path / "syn", image_size=S, num_points=N, batch_size=4,
+                        num_mini_batch_per_epoch=1, synthetic={"n_train": 3})
+    dm.setup("fit")
+    assert calls == [{"n_train": 3, "n_test": 8, "seed": 0}]
+    assert "generating" in capsys.readouterr().out
+    assert next(iter(dm.train_dataloader()))["pts"].shape == (4, N, 3)
+    dm.setup("fit")  # present now: not generated again
+    assert len(calls) == 1
+
+
+# -------------------------------------------------------------------------------------- prepare
+def test_prepare_command(data_root, tmp_path, capsys):
+    assert prepare.main([str(data_root), "--frames", "2"]) == 0
+    assert "ready" in capsys.readouterr().out
+    assert prepare.main([str(tmp_path / "none")]) == 1
+    out = capsys.readouterr().out
+    assert "MISSING" in out and "fix:" in out
+    root = mini_root(data_root, tmp_path / "d", frames=1, results=1)
+    assert prepare.main([str(root), "--dataset", "real275"]) == 0  # REAL only: enough for real275
+    assert prepare.main([str(root), "--dataset", "camera_real"]) == 1  # CAMERA missing
+    out = capsys.readouterr().out
+    assert "MISSING] CAMERA training list" in out and "camera_full_depths" in out
+    (root / f"{_train(root).frames[0]}_mask.png").write_bytes(b"\x89PNG broken")
+    assert prepare.main([str(root), "--dataset", "real275"]) == 1
+    assert "unreadable instance mask" in capsys.readouterr().out
