@@ -201,8 +201,9 @@ def fill_missing(
     pixels; invert back. No extrapolation. Depth beyond ``max_depth`` comes out non-positive, as in
     the official code.
 
-    Cost: about 40-60 ms for a 480x640 frame on one CPU core (the two medians and the bilateral
-    dominate); it is the largest single cost of a training sample, hence the reader option to turn it off.
+    Cost (measured on the 2-core development machine, under load): about 0.12 s for a full 480x640 frame
+    and 25 ms for one 200x200 crop window (``window=``); the two 5x5 medians and the bilateral dominate.
+    It is the largest single cost of a sample, hence the reader option ``fill_holes`` to turn it off.
 
     With ``window = (rmin, rmax, cmin, cmax)`` only the region rows ``[0, rmax + FILL_REACH)``, columns
     ``[cmin - FILL_REACH, cmax + FILL_REACH)`` is processed, which gives exactly the full-frame result inside

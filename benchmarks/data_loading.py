@@ -1,0 +1,88 @@
+"""Samples per second of the NOCS readers (training: in-process, one worker, all workers; test: frames).
+
+    python benchmarks/data_loading.py                       # generates a small synthetic tree in a temp dir
+    python benchmarks/data_loading.py --root data/synthetic --samples 400 --image-size 192
+    python benchmarks/data_loading.py --no-fill             # without the IP-Basic hole filling
+
+Training samples come from the camera_real mix (3:1) through ``NOCSDataModule``'s loader, so the figures
+include worker start-up amortised over ``--samples``; the test reader is timed in-process (frames and
+kept instances per second). Also prints the cost of the hole filling on a full frame and on one crop window.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+from agpose.data import preprocess as pp
+from agpose.data.datamodule import NOCSDataModule
+from agpose.data.nocs import NOCSTestDataset, load_depth
+
+
+def time_train(root, workers: int, samples: int, batch: int, args) -> float:
+    dm = NOCSDataModule(
+        "camera_real", root=root, image_size=args.image_size, num_points=args.num_points, batch_size=batch,
+        num_mini_batch_per_epoch=max(1, samples // batch), num_workers=workers, persistent_workers=False,
+        fill_holes=not args.no_fill, seed=0,
+    )
+    dm.setup("fit")
+    t = time.perf_counter()
+    n = sum(len(b["path"]) for b in dm.train_dataloader())
+    return n / (time.perf_counter() - t)
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--root", default=None, help="data root (default: generate a small synthetic tree)")
+    p.add_argument("--samples", type=int, default=160, help="training samples per measurement")
+    p.add_argument("--batch", type=int, default=8)
+    p.add_argument("--test-frames", type=int, default=20)
+    p.add_argument("--image-size", type=int, default=224)
+    p.add_argument("--num-points", type=int, default=1024)
+    p.add_argument("--no-fill", action="store_true", help="turn the hole filling off")
+    args = p.parse_args(argv)
+    torch.set_num_threads(1)
+
+    tmp = None
+    root = args.root
+    if root is None:
+        from agpose.data.synthetic import generate
+
+        tmp = tempfile.TemporaryDirectory()
+        root = generate(os.path.join(tmp.name, "data"), n_train=10, n_test=max(1, args.test_frames // 2),
+                        seed=0, progress=False)
+    cpus = os.cpu_count() or 1
+    print(f"root {root}; S={args.image_size} N={args.num_points} fill_holes={not args.no_fill}; {cpus} CPUs")
+
+    depth = load_depth(next(Path(root, "real").glob("train/*/*_depth.png")))
+    for label, kw in (("full frame", {}), ("one 200x200 window", {"window": (140, 340, 220, 420)})):
+        pp.fill_missing(depth, **kw)
+        t = time.perf_counter()
+        for _ in range(5):
+            pp.fill_missing(depth, **kw)
+        print(f"fill_missing, {label}: {(time.perf_counter() - t) / 5 * 1e3:.1f} ms")
+
+    for workers in (0, 1, cpus):
+        rate = time_train(root, workers, args.samples, args.batch, args)
+        print(f"train reader (camera_real), {workers} worker(s){' (in-process)' if workers == 0 else ''}: "
+              f"{rate:.1f} samples/s")
+
+    ds = NOCSTestDataset(root, "REAL275", image_size=args.image_size, num_points=args.num_points,
+                         fill_holes=not args.no_fill)
+    n = min(len(ds), args.test_frames)
+    ds[0]
+    t = time.perf_counter()
+    inst = sum(int(ds[i]["kept"].sum()) for i in range(n))
+    dt = time.perf_counter() - t
+    print(f"test reader (REAL275), in-process: {n / dt:.1f} frames/s, {inst / dt:.1f} instances/s")
+    if tmp is not None:
+        tmp.cleanup()
+
+
+if __name__ == "__main__":
+    main()
