@@ -1,0 +1,95 @@
+"""Forward and forward+backward time per sample and FLOPs per sample of an AG-Pose preset.
+
+    python benchmarks/model_step.py                 # paper preset, B=8, CPU (and CUDA when present)
+    python benchmarks/model_step.py --batch 2 --preset official --repeats 3
+
+FLOPs are counted with ``torch.utils.flop_counter.FlopCounterMode`` (conv and matmul only, 1 MAC = 2 FLOPs,
+as in the reference sheet), forward in eval mode at the given batch, reported per sample.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+from agpose.losses import LossSet
+from agpose.models import AGPose
+from agpose.models.agpose import PRESETS
+
+
+def make_batch(b: int, n: int, s: int, device: torch.device) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(0)
+    pts = torch.randn(b, n, 3, generator=g) * 0.05 + torch.tensor([0.0, 0.0, 0.7])
+    batch = {
+        "pts": pts,
+        "rgb": torch.randn(b, 3, s, s, generator=g),
+        "choose": torch.randint(0, s * s, (b, n), generator=g),
+        "category": torch.arange(b) % 6,
+        "rotation": torch.eye(3).expand(b, 3, 3).clone(),
+        "translation": torch.tensor([0.0, 0.0, 0.7]).expand(b, 3).clone(),
+        "size": torch.full((b, 3), 0.1),
+        "model_points": torch.rand(b, 1024, 3, generator=g) - 0.5,
+    }
+    return {k: v.to(device) for k, v in batch.items()}
+
+
+def timed(fn, repeats: int, device: torch.device) -> float:
+    fn()  # warm-up
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        fn()
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+    return (time.perf_counter() - t0) / repeats
+
+
+def run(preset: str, b: int, n: int, repeats: int, device: torch.device) -> None:
+    torch.manual_seed(0)
+    model = AGPose.from_preset(preset).to(device)
+    s = PRESETS[preset]["crop_size"]
+    batch = make_batch(b, n, s, device)
+    losses = LossSet.preset("official" if preset == "official" else "div_ocd")
+
+    model.eval()
+    with torch.no_grad(), FlopCounterMode(display=False) as counter:
+        model(batch)
+    flops = counter.get_total_flops() / b
+
+    def forward() -> None:
+        with torch.no_grad():
+            model(batch)
+
+    def forward_backward() -> None:
+        model.zero_grad(set_to_none=True)
+        losses(model(batch), batch)["loss"].backward()
+
+    t_fwd = timed(forward, repeats, device)
+    model.train()
+    t_fb = timed(forward_backward, repeats, device)
+    print(
+        f"{preset:8s} {device.type:4s} B={b:<3d} S={s} N={n}  forward {1e3 * t_fwd / b:8.1f} ms/sample  "
+        f"forward+backward {1e3 * t_fb / b:8.1f} ms/sample  FLOPs {flops / 1e9:6.2f} G/sample (eval forward)"
+    )
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--preset", default="paper", choices=sorted(PRESETS))
+    p.add_argument("--batch", type=int, action="append", help="batch size(s); default 8")
+    p.add_argument("--points", type=int, default=1024)
+    p.add_argument("--repeats", type=int, default=3)
+    args = p.parse_args()
+    devices = [torch.device("cpu")] + ([torch.device("cuda")] if torch.cuda.is_available() else [])
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} CPU threads")
+    for device in devices:
+        for b in args.batch or [8]:
+            run(args.preset, b, args.points, args.repeats, device)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,226 @@
+"""AG-Pose: the full network, composed from its parts (official ``model/Net.py``).
+
+Data flow (reference sheet sec. 1), B batch, N points, S crop side, k keypoints, C = 256:
+
+1. ``c = mean(pts)``; points are centred, ``pts_c = pts - c`` (B,N,3).
+2. RGB branch: ``rgb`` (B,3,S,S) -> (B,128,S,S) -> gathered at ``choose`` -> ``F_I`` (B,N,128).
+3. Training only: online point augmentation of ``pts_c`` (``models/augmentation.py``); RGB is untouched.
+4. PointNet++ on the (augmented) points -> ``F_P`` (B,N,128); ``F_obj = [F_P | F_I]`` (B,N,256).
+5. Keypoint detector (IAKD or FPS) -> heatmap (B,k,N), ``P_kpt`` (B,k,3), ``F_kpt`` (B,k,256), ``Q_ins``.
+6. GAFA(features, ``P_kpt.detach()``, ``F_obj``, ``pts_c``) -> (B,k,256). The official code feeds ``F_kpt``
+   (``gafa_input="keypoint_features"``); the paper text feeds ``Q_ins`` (``gafa_input="queries"``).
+7. Optional Reconstructor(``P_kpt`` (not detached), features) -> k*10 points and offsets.
+8. NOCS head(features, category) -> ``P_kpt^nocs`` (B,k,3).
+9. Estimator(``P_kpt``, ``P_kpt^nocs.detach()``, features) -> R, t (residual on ``c``), s (metric extents).
+10. Outputs are mapped back to the camera frame (undoing the augmentation when it was applied).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from torch import nn
+
+from agpose.models.augmentation import sample_point_augmentation
+from agpose.models.detectors import IAKD, FPSDetector
+from agpose.models.gafa import GAFA
+from agpose.models.heads import BinnedNOCSHead, MLPNOCSHead, PoseSizeEstimator, Reconstructor
+from agpose.models.pointnet2 import PointNet2MSG
+from agpose.models.psp_resnet import PSPResNet18, gather_pixel_features
+
+GAFA_INPUTS = ("keypoint_features", "queries")
+
+
+class AGPose(nn.Module):
+    """The AG-Pose network.
+
+    Args:
+        rgb_backbone: image module, (B,3,S,S) -> (B,C_I,S,S).
+        point_backbone: point module, (B,N,3) -> (B,N,C_P).
+        detector: keypoint detector, ``(F_obj (B,N,C), pts (B,N,3)) -> dict`` (see ``models/detectors.py``).
+        gafa: feature aggregator, ``(f, p, F_obj, pts) -> (B,k,C)``.
+        nocs_head: ``(f (B,k,C), category (B,)) -> (B,k,3)``.
+        estimator: ``(kpts, nocs, f) -> (R, t, s)``.
+        reconstructor: optional, ``(kpts, f) -> (points, offsets)``.
+        augment: apply the online point augmentation in training mode.
+        augmentation: keyword arguments of ``sample_point_augmentation`` (its distributions).
+        gafa_input: ``"keypoint_features"`` (official) or ``"queries"`` (paper text).
+        num_categories: number of object categories (ids 0..num_categories-1).
+    """
+
+    def __init__(
+        self,
+        rgb_backbone: nn.Module,
+        point_backbone: nn.Module,
+        detector: nn.Module,
+        gafa: nn.Module,
+        nocs_head: nn.Module,
+        estimator: nn.Module,
+        reconstructor: nn.Module | None = None,
+        augment: bool = True,
+        augmentation: dict[str, Any] | None = None,
+        gafa_input: str = "keypoint_features",
+        num_categories: int = 6,
+    ) -> None:
+        super().__init__()
+        if gafa_input not in GAFA_INPUTS:
+            raise ValueError(f"gafa_input={gafa_input!r}: expected one of {GAFA_INPUTS}")
+        self.rgb_backbone = rgb_backbone
+        self.point_backbone = point_backbone
+        self.detector = detector
+        self.gafa = gafa
+        self.nocs_head = nocs_head
+        self.estimator = estimator
+        self.reconstructor = reconstructor
+        self.augment = augment
+        self.augmentation = dict(augmentation or {})
+        self.gafa_input = gafa_input
+        self.num_categories = num_categories
+
+    @classmethod
+    def from_preset(cls, name: str = "paper", **overrides: Any) -> "AGPose":
+        """Build a preset (``"paper"`` or ``"official"``) in plain Python; see ``PRESETS``.
+
+        ``overrides`` replace top-level preset entries: ``kpt``, ``K``, ``detector`` (``"iakd"``/``"fps"``),
+        ``gafa`` (variant name), ``nocs_head`` (``"mlp"``/``"binned"``), ``reconstructor`` (bool),
+        ``augment``, ``augmentation``, ``gafa_input``, ``num_categories``, ``resnet_weights``.
+        """
+        if name not in PRESETS:
+            raise ValueError(f"preset={name!r}: expected one of {sorted(PRESETS)}")
+        spec = {**PRESETS[name]}
+        unknown = set(overrides) - set(spec)
+        if unknown:
+            raise ValueError(f"unknown preset override(s) {sorted(unknown)}; allowed: {sorted(spec)}")
+        spec.update(overrides)
+        return build_agpose(**spec)
+
+    def forward(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Args: ``batch`` with ``pts`` (B,N,3) camera-frame metres, ``rgb`` (B,3,S,S) normalised crop,
+        ``choose`` (B,N) flat indices into the S*S crop, ``category`` (B,) 0-based ids.
+
+        Returns a dict, all in the camera frame: ``rotation`` (B,3,3), ``translation`` (B,3), ``size``
+        (B,3) metric extents, ``keypoints`` (B,k,3), ``keypoints_nocs`` (B,k,3), ``heatmap`` (B,k,N), and
+        ``reconstruction`` / ``reconstruction_offsets`` (B,10k,3) when the reconstructor is on (offsets in
+        the augmented frame, as in the official code).
+        """
+        pts, rgb, choose, category = self._check_inputs(batch)
+        centre = pts.mean(dim=1, keepdim=True)
+        pts_c = pts - centre
+
+        rgb_features = gather_pixel_features(self.rgb_backbone(rgb), choose)  # (B,N,C_I)
+
+        aug = None
+        if self.training and self.augment:
+            aug = sample_point_augmentation(pts.shape[0], pts.device, pts.dtype, **self.augmentation)
+            pts_c = aug.apply(pts_c)
+
+        point_features = self.point_backbone(pts_c)  # (B,N,C_P)
+        f_obj = torch.cat([point_features, rgb_features], dim=2)  # (B,N,C)
+
+        det = self.detector(f_obj, pts_c)
+        kpts = det["keypoints"]
+        features = det["keypoint_features"] if self.gafa_input == "keypoint_features" else det["queries"]
+        features = self.gafa(features, kpts.detach(), f_obj, pts_c)
+
+        out: dict[str, torch.Tensor] = {"heatmap": det["heatmap"]}
+        if self.reconstructor is not None:
+            recon, offsets = self.reconstructor(kpts, features)
+            out["reconstruction_offsets"] = offsets
+        nocs = self.nocs_head(features, category)
+        R, t, s = self.estimator(kpts, nocs.detach(), features)
+
+        if aug is not None:
+            out["keypoints"] = aug.points_to_camera(kpts, centre)
+            R, t, s = aug.pose_to_camera(R, t, s, centre)
+            if self.reconstructor is not None:
+                out["reconstruction"] = aug.points_to_camera(recon, centre)
+        else:
+            out["keypoints"] = kpts + centre
+            t = t + centre[:, 0]
+            if self.reconstructor is not None:
+                out["reconstruction"] = recon + centre
+        out.update(rotation=R, translation=t, size=s, keypoints_nocs=nocs)
+        return out
+
+    def _check_inputs(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, ...]:
+        missing = [k for k in ("pts", "rgb", "choose", "category") if k not in batch]
+        if missing:
+            raise ValueError(f"AGPose input is missing key(s) {missing}")
+        pts, rgb, choose, category = (batch[k] for k in ("pts", "rgb", "choose", "category"))
+        if pts.dim() != 3 or pts.shape[2] != 3:
+            raise ValueError(f"pts must be (B,N,3), got {tuple(pts.shape)}")
+        b, n = pts.shape[:2]
+        if rgb.dim() != 4 or rgb.shape[0] != b or rgb.shape[1] != 3 or rgb.shape[2] != rgb.shape[3]:
+            raise ValueError(f"rgb must be (B,3,S,S) with B={b}, got {tuple(rgb.shape)}")
+        if tuple(choose.shape) != (b, n):
+            raise ValueError(f"choose must be (B,N)=({b},{n}), got {tuple(choose.shape)}")
+        category = category.reshape(-1)
+        if category.shape[0] != b:
+            raise ValueError(f"category must be (B,)=({b},), got {tuple(batch['category'].shape)}")
+        bad = category[(category < 0) | (category >= self.num_categories)]
+        if bad.numel():
+            raise ValueError(
+                f"category id {int(bad[0])} out of range: expected 0..{self.num_categories - 1} (0-based)"
+            )
+        return pts, rgb, choose.long(), category.long()
+
+
+#: Presets. ``paper`` follows the CVPR text where it is explicit (192 crops, one GAFA block with K=16,
+#: an MLP NOCS head, no reconstruction, rotation augmentation U(0,20) deg); where the text is schematic
+#: (IAKD's transformer layers, the GAFA block internals) it uses the released code's modules, the only
+#: form known to produce the paper's numbers. ``official`` is the released code's extended version
+#: (224 crops, GAFA K=[16,32], binned NOCS head, Reconstructor). ``crop_size`` is for the data config.
+PRESETS: dict[str, dict[str, Any]] = {
+    "paper": dict(
+        kpt=96, K=16, detector="iakd", gafa="full", nocs_head="mlp", reconstructor=False, augment=True,
+        augmentation=dict(angle_range_deg=(0.0, 20.0)), gafa_input="keypoint_features",
+        num_categories=6, resnet_weights=None, crop_size=192,
+    ),
+    "official": dict(
+        kpt=96, K=[16, 32], detector="iakd", gafa="full", nocs_head="binned", reconstructor=True,
+        augment=True, augmentation=dict(angle_range_deg=(-20.0, 20.0)), gafa_input="keypoint_features",
+        num_categories=6, resnet_weights=None, crop_size=224,
+    ),
+}
+
+
+def build_agpose(
+    kpt: int = 96,
+    K: int | list[int] = 16,
+    detector: str = "iakd",
+    gafa: str = "full",
+    nocs_head: str = "mlp",
+    reconstructor: bool = False,
+    augment: bool = True,
+    augmentation: dict[str, Any] | None = None,
+    gafa_input: str = "keypoint_features",
+    num_categories: int = 6,
+    resnet_weights: str | None = None,
+    crop_size: int | None = None,
+    dim: int = 256,
+) -> AGPose:
+    """Build AG-Pose from a flat description (the arguments of ``AGPose.from_preset``)."""
+    if detector not in ("iakd", "fps"):
+        raise ValueError(f"detector={detector!r}: expected 'iakd' or 'fps'")
+    if nocs_head not in ("mlp", "binned"):
+        raise ValueError(f"nocs_head={nocs_head!r}: expected 'mlp' or 'binned'")
+    det_cls = IAKD if detector == "iakd" else FPSDetector
+    head = (
+        MLPNOCSHead(dim=dim, num_categories=num_categories)
+        if nocs_head == "mlp"
+        else BinnedNOCSHead(dim=dim, num_categories=num_categories)
+    )
+    return AGPose(
+        rgb_backbone=PSPResNet18(out_dim=dim // 2, pretrained_path=resnet_weights),
+        point_backbone=PointNet2MSG(),
+        detector=det_cls(kpt=kpt, dim=dim),
+        gafa=GAFA(variant=gafa, dim=dim, K=K),
+        nocs_head=head,
+        estimator=PoseSizeEstimator(dim=dim),
+        reconstructor=Reconstructor(dim=dim) if reconstructor else None,
+        augment=augment,
+        augmentation=augmentation,
+        gafa_input=gafa_input,
+        num_categories=num_categories,
+    )

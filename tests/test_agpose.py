@@ -1,0 +1,172 @@
+"""The composed AG-Pose network: presets, every ablation variant, input checks, augmentation mapping."""
+
+from __future__ import annotations
+
+import itertools
+
+import pytest
+import torch
+
+from agpose.losses import LossSet
+from agpose.models import PRESETS, AGPose, build_agpose
+from agpose.models.augmentation import sample_point_augmentation
+from agpose.models.gafa import VARIANTS
+
+S = 32  # small crop: the RGB branch works at any multiple of 8; the point branch is unchanged.
+
+
+def make_batch(b: int = 2, n: int = 1024, s: int = S, seed: int = 0) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    return {
+        "pts": torch.randn(b, n, 3, generator=g) * 0.05 + torch.tensor([0.05, -0.02, 0.7]),
+        "rgb": torch.randn(b, 3, s, s, generator=g),
+        "choose": torch.randint(0, s * s, (b, n), generator=g),
+        "category": torch.tensor([0, 5])[:b],
+        "rotation": torch.eye(3).expand(b, 3, 3).clone(),
+        "translation": torch.tensor([0.05, -0.02, 0.7]).expand(b, 3).clone(),
+        "size": torch.full((b, 3), 0.1),
+        "model_points": torch.rand(b, 256, 3, generator=g) - 0.5,
+    }
+
+
+def n_params(module: torch.nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())
+
+
+def test_official_preset_parameter_counts_match_reference() -> None:
+    model = AGPose.from_preset("official")
+    counts = {
+        "rgb_backbone": n_params(model.rgb_backbone),
+        "point_backbone": n_params(model.point_backbone),
+        "detector": n_params(model.detector),
+        "gafa": n_params(model.gafa),
+        "nocs_head": n_params(model.nocs_head),
+        "estimator": n_params(model.estimator),
+        "reconstructor": n_params(model.reconstructor),
+    }
+    # agpose-reference.md sec. 5 (RGB extractor without the unused ResNet fc: 17,913,900 - 513,000).
+    assert counts == {
+        "rgb_backbone": 17_400_900,
+        "point_backbone": 1_307_808,
+        "detector": 2_662_400,
+        "gafa": 1_945_088,
+        "nocs_head": 2_304_896,
+        "estimator": 2_043_276,
+        "reconstructor": 713_886,
+    }
+    assert n_params(model) == 28_378_254
+
+
+def test_paper_preset_switches() -> None:
+    model = AGPose.from_preset("paper")
+    assert model.reconstructor is None
+    assert type(model.nocs_head).__name__ == "MLPNOCSHead"
+    assert len(model.gafa.blocks) == 1
+    assert PRESETS["paper"]["crop_size"] == 192 and PRESETS["official"]["crop_size"] == 224
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "detector,gafa,nocs_head,reconstructor",
+    list(itertools.product(["iakd", "fps"], VARIANTS, ["mlp", "binned"], [False, True])),
+)
+def test_every_variant_forward_backward(detector: str, gafa: str, nocs_head: str, reconstructor: bool) -> None:
+    torch.manual_seed(0)
+    model = build_agpose(kpt=16, K=8, detector=detector, gafa=gafa, nocs_head=nocs_head, reconstructor=reconstructor)
+    batch = make_batch()
+    model.train()
+    out = model(batch)
+    b, n = batch["pts"].shape[:2]
+    assert out["rotation"].shape == (b, 3, 3) and out["translation"].shape == (b, 3)
+    assert out["size"].shape == (b, 3) and out["keypoints"].shape == (b, 16, 3)
+    assert out["keypoints_nocs"].shape == (b, 16, 3) and out["heatmap"].shape == (b, 16, n)
+    assert ("reconstruction" in out) == reconstructor
+    R = out["rotation"].detach()
+    assert torch.allclose(R @ R.transpose(1, 2), torch.eye(3).expand(b, 3, 3), atol=1e-5)
+    assert torch.allclose(torch.linalg.det(R), torch.ones(b), atol=1e-5)
+
+    losses = LossSet.preset("official" if reconstructor else "div_ocd")(out, batch)
+    losses["loss"].backward()
+    missing = [name for name, p in model.named_parameters() if p.requires_grad and p.grad is None]
+    assert not missing, f"parameters without gradient: {missing[:5]}"
+    bad = [name for name, p in model.named_parameters() if p.grad is not None and not torch.isfinite(p.grad).all()]
+    assert not bad, f"non-finite gradients: {bad[:5]}"
+
+
+def test_eval_is_deterministic_and_centred() -> None:
+    torch.manual_seed(0)
+    model = build_agpose(kpt=16, K=8).eval()
+    batch = make_batch()
+    with torch.no_grad():
+        a, b = model(batch), model(batch)
+    assert torch.equal(a["rotation"], b["rotation"]) and torch.equal(a["translation"], b["translation"])
+    # keypoints are convex combinations of the observed points, in the camera frame
+    lo, hi = batch["pts"].amin(1), batch["pts"].amax(1)
+    assert ((a["keypoints"] >= lo[:, None] - 1e-6) & (a["keypoints"] <= hi[:, None] + 1e-6)).all()
+
+
+def test_translation_follows_the_cloud_in_eval() -> None:
+    """t is a residual on the point-cloud mean: shifting the cloud shifts t by the same amount."""
+    torch.manual_seed(0)
+    model = build_agpose(kpt=16, K=8).eval()
+    batch = make_batch()
+    shifted = {**batch, "pts": batch["pts"] + torch.tensor([0.1, 0.0, 0.2])}
+    with torch.no_grad():
+        a, b = model(batch), model(shifted)
+    assert torch.allclose(b["translation"] - a["translation"], torch.tensor([0.1, 0.0, 0.2]).expand(2, 3), atol=1e-5)
+    assert torch.allclose(a["rotation"], b["rotation"], atol=1e-6)
+
+
+def test_augmentation_maps_back_consistently() -> None:
+    g = torch.Generator().manual_seed(3)
+    aug = sample_point_augmentation(4, generator=g)
+    assert aug.rotation.shape == (4, 3, 3) and aug.translation.abs().max() <= 0.02
+    assert ((aug.scale >= 0.8) & (aug.scale <= 1.2)).all()
+    centre = torch.randn(4, 1, 3, generator=g)
+    pts = torch.randn(4, 50, 3, generator=g) * 0.1
+    assert torch.allclose(aug.points_to_camera(aug.apply(pts), torch.zeros(4, 1, 3)), pts, atol=1e-6)
+    # a pose in the augmented frame, mapped back, explains the mapped-back points
+    x = torch.rand(4, 50, 3, generator=g) - 0.5
+    R = torch.linalg.qr(torch.randn(4, 3, 3, generator=g))[0]
+    R = R * torch.linalg.det(R)[:, None, None]
+    t, s = torch.randn(4, 3, generator=g) * 0.01, torch.rand(4, 3, generator=g) + 0.1
+    q = (x * s[:, None]) @ R.transpose(1, 2) + t[:, None]
+    R2, t2, s2 = aug.pose_to_camera(R, t, s, centre)
+    expected = (x * s2[:, None]) @ R2.transpose(1, 2) + t2[:, None]
+    assert torch.allclose(aug.points_to_camera(q, centre), expected, atol=1e-5)
+    angles = sample_point_augmentation(2000, angle_range_deg=(0.0, 20.0), generator=g).rotation
+    assert (angles.diagonal(dim1=1, dim2=2) >= torch.cos(torch.deg2rad(torch.tensor(40.0)))).all()
+
+
+@pytest.mark.parametrize(
+    "change,pattern",
+    [
+        (lambda b: b.update(pts=b["pts"][..., :2]), "pts"),
+        (lambda b: b.update(rgb=b["rgb"][:, :, :, :16]), "rgb"),
+        (lambda b: b.update(choose=b["choose"][:, :10]), "choose"),
+        (lambda b: b.update(category=torch.tensor([0, 6])), "category id 6"),
+        (lambda b: b.update(category=torch.tensor([-1, 0])), "category id -1"),
+        (lambda b: b.pop("rgb"), "rgb"),
+    ],
+)
+def test_bad_inputs_raise(change, pattern: str) -> None:
+    model = build_agpose(kpt=16, K=8).eval()
+    batch = make_batch()
+    change(batch)
+    with pytest.raises(ValueError, match=pattern):
+        model(batch)
+
+
+def test_bad_sizes_raise() -> None:
+    with pytest.raises(ValueError, match="kpt"):
+        build_agpose(kpt=0)
+    model = build_agpose(kpt=16, K=8).eval()
+    with pytest.raises(ValueError, match="N"):
+        model(make_batch(n=256))  # fewer points than PointNet++'s first npoint (512)
+    model = build_agpose(kpt=16, K=2000).eval()
+    with pytest.raises(ValueError, match="K"):
+        model(make_batch())
+    with pytest.raises(ValueError, match="preset"):
+        AGPose.from_preset("cvpr")
+    with pytest.raises(ValueError, match="override"):
+        AGPose.from_preset("paper", kpts=8)
