@@ -1,0 +1,141 @@
+"""Load a checkpoint of the official AG-Pose code into the ``official`` preset.
+
+The official checkpoints are plain ``torch.save(Net.state_dict())`` files (ResNet RGB backbone). Their keys
+map onto ``AGPose.from_preset("official")`` by a fixed renaming:
+
+| official prefix | ours |
+|---|---|
+| ``rgb_extractor.model.`` | ``rgb_backbone.`` (the unused ``feats.fc.*`` is dropped) |
+| ``pts_extractor.SA_modules.i.mlps.j.layerL.conv`` / ``.normlayer.bn`` | ``point_backbone.sa.i.mlps.j.L.conv`` / ``.bn`` |
+| ``pts_extractor.FP_modules.i.mlp.layerL.*`` | ``point_backbone.fp.i.mlp.L.*`` |
+| ``IAKD.kpt_query`` | ``detector.queries`` |
+| ``IAKD.attn_layer.attn_blocks.i.`` | ``detector.blocks.i.`` |
+| ``GAFA.GAFA_blocks.i.`` | ``gafa.blocks.i.`` |
+| ``nocs_predictor.`` / ``estimator.`` / ``reconstructor.`` | ``nocs_head.`` / ``estimator.`` / ``reconstructor.`` |
+
+Inside the attention blocks the official names ``multihead_attn, norm1, norm2, norm3`` (IAKD) and
+``norm1, norm2`` (NOCS head) become ``cross_attn, norm_cross, norm_self, norm_ffn`` and
+``norm_self, norm_ffn``; the official FFN has a Dropout at index 2, so its ``ffn.3`` is our ``ffn.2``.
+The NOCS bin centres are a constant (not in either state dict).
+"""
+
+from __future__ import annotations
+
+import re
+from os import PathLike
+from typing import Any
+
+import torch
+
+from agpose.models.agpose import AGPose
+
+_IAKD_BLOCK = {"multihead_attn": "cross_attn", "norm1": "norm_cross", "norm2": "norm_self", "norm3": "norm_ffn"}
+_SELF_BLOCK = {"norm1": "norm_self", "norm2": "norm_ffn"}
+
+
+def _rename_block(rest: str, names: dict[str, str]) -> str:
+    head, _, tail = rest.partition(".")
+    if head == "ffn" and tail.startswith("3."):
+        return "ffn.2." + tail[2:]
+    return f"{names.get(head, head)}.{tail}"
+
+
+def official_to_ours(key: str) -> str | None:
+    """Our state-dict key for an official key; ``None`` for keys that are dropped (the ResNet fc).
+
+    Raises ``KeyError`` for a key that no rule covers.
+    """
+    if key.startswith("rgb_extractor.model.feats.fc."):
+        return None
+    if key.startswith("rgb_extractor.model."):
+        return "rgb_backbone." + key[len("rgb_extractor.model.") :]
+    m = re.fullmatch(r"pts_extractor\.SA_modules\.(\d+)\.mlps\.(\d+)\.layer(\d+)\.(conv|normlayer\.bn)\.(\w+)", key)
+    if m:
+        i, j, layer, kind, p = m.groups()
+        return f"point_backbone.sa.{i}.mlps.{j}.{layer}.{'conv' if kind == 'conv' else 'bn'}.{p}"
+    m = re.fullmatch(r"pts_extractor\.FP_modules\.(\d+)\.mlp\.layer(\d+)\.(conv|normlayer\.bn)\.(\w+)", key)
+    if m:
+        i, layer, kind, p = m.groups()
+        return f"point_backbone.fp.{i}.mlp.{layer}.{'conv' if kind == 'conv' else 'bn'}.{p}"
+    if key == "IAKD.kpt_query":
+        return "detector.queries"
+    m = re.fullmatch(r"IAKD\.attn_layer\.attn_blocks\.(\d+)\.(.+)", key)
+    if m:
+        return f"detector.blocks.{m.group(1)}.{_rename_block(m.group(2), _IAKD_BLOCK)}"
+    m = re.fullmatch(r"GAFA\.GAFA_blocks\.(\d+)\.(.+)", key)
+    if m:
+        return f"gafa.blocks.{m.group(1)}.{m.group(2)}"
+    m = re.fullmatch(r"nocs_predictor\.self_attn_layer\.attn_blocks\.(\d+)\.(.+)", key)
+    if m:
+        return f"nocs_head.self_attn_layer.attn_blocks.{m.group(1)}.{_rename_block(m.group(2), _SELF_BLOCK)}"
+    for official, ours in (("nocs_predictor.", "nocs_head."), ("estimator.", "estimator."), ("reconstructor.", "reconstructor.")):
+        if key.startswith(official):
+            return ours + key[len(official) :]
+    raise KeyError(key)
+
+
+def convert_official_state_dict(official: dict[str, torch.Tensor], model: AGPose) -> dict[str, torch.Tensor]:
+    """Rename an official state dict to ``model``'s keys, checking that every key on both sides is matched
+    and every shape agrees. Raises ``ValueError`` listing the offending keys otherwise."""
+    ours = model.state_dict()
+    converted: dict[str, torch.Tensor] = {}
+    unmatched: list[str] = []
+    for key, value in official.items():
+        if key.startswith("module."):  # saved from a DataParallel / DDP wrapper
+            key = key[len("module.") :]
+        if key.startswith(("feature_mlp.", "rgb_extractor.patch_embed", "rgb_extractor.blocks")):
+            raise ValueError(
+                "this checkpoint was trained with the frozen DINOv2 RGB backbone (key "
+                f"{key!r}); agpose loads only ResNet-backbone official checkpoints (rgb_backbone: resnet)"
+            )
+        try:
+            target = official_to_ours(key)
+        except KeyError:
+            unmatched.append(key)
+            continue
+        if target is None:
+            continue
+        if target not in ours:
+            unmatched.append(f"{key} -> {target}")
+            continue
+        if tuple(value.shape) != tuple(ours[target].shape):
+            raise ValueError(
+                f"shape mismatch for official key {key!r} -> {target!r}: checkpoint {tuple(value.shape)}, "
+                f"model {tuple(ours[target].shape)} (is the model built with the official preset?)"
+            )
+        converted[target] = value
+    missing = sorted(set(ours) - set(converted))
+    if unmatched or missing:
+        raise ValueError(
+            f"official checkpoint does not map onto the model: {len(unmatched)} unmatched checkpoint key(s) "
+            f"{unmatched[:10]}, {len(missing)} model key(s) not provided {missing[:10]}"
+        )
+    return converted
+
+
+def load_official(
+    state_dict_or_path: dict[str, torch.Tensor] | str | PathLike, **preset_overrides: Any
+) -> AGPose:
+    """Build ``AGPose.from_preset("official", **preset_overrides)`` and load an official checkpoint into it.
+
+    ``state_dict_or_path``: a state dict or the path of a file saved by the official code (a bare state
+    dict, or a dict holding it under ``state_dict`` / ``model``). Returns the model in eval mode.
+    """
+    if isinstance(state_dict_or_path, (str, PathLike)):
+        try:
+            state = torch.load(state_dict_or_path, map_location="cpu", weights_only=True)
+        except FileNotFoundError:
+            raise FileNotFoundError(f"official checkpoint not found: {state_dict_or_path}") from None
+        except Exception as err:  # unpickling / zip errors
+            raise ValueError(f"cannot read official checkpoint {state_dict_or_path}: {err}") from err
+    else:
+        state = state_dict_or_path
+    if isinstance(state, dict):
+        for wrapper in ("state_dict", "model"):
+            if wrapper in state and isinstance(state[wrapper], dict):
+                state = state[wrapper]
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise ValueError("expected an official AG-Pose state dict (a mapping of key -> tensor)")
+    model = AGPose.from_preset("official", **preset_overrides)
+    model.load_state_dict(convert_official_state_dict(state, model), strict=True)
+    return model.eval()
