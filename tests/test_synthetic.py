@@ -150,13 +150,17 @@ def test_label_meta_and_images(synthetic_root: Path):
         assert np.allclose(np.linalg.norm(lab["sizes"], axis=1), 1, atol=1e-5)
         assert np.allclose(np.linalg.det(lab["rotations"]), 1, atol=1e-5)
         assert np.all((lab["translations"][:, 2] > 0.25) & (lab["translations"][:, 2] < 2.5))
-        # meta: ids in order, 4 fields (CAMERA) / 3 fields (REAL), same classes and models
-        assert [int(m[0]) for m in meta] == lab["instance_ids"] == list(range(1, n + 1))
-        assert [int(m[1]) for m in meta] == list(lab["class_ids"])
+        # meta: ids in order, 4 fields (CAMERA) / 3 fields (REAL); category objects first, then
+        # CAMERA distractors (class 0, in the mask but not in the label)
+        assert [int(m[0]) for m in meta] == list(range(1, len(meta) + 1))
+        assert lab["instance_ids"] == list(range(1, n + 1))
+        assert [int(m[1]) for m in meta[:n]] == list(lab["class_ids"])
+        assert all(int(m[1]) == 0 for m in meta[n:]) and (domain == "camera" or len(meta) == n)
         assert all(len(m) == (4 if domain == "camera" else 3) for m in meta)
-        assert [m[-1] for m in meta] == lab["model_list"]
+        assert [m[-1] for m in meta[:n]] == lab["model_list"]
         if domain == "camera":
-            assert all(m[2] == SYNSETS[int(m[1])] for m in meta)
+            assert all(m[2] == SYNSETS[int(m[1])] for m in meta[:n])
+            assert all(m[2] in syn.DISTRACTOR_SYNSETS for m in meta[n:])
         # images
         assert fr["color"].shape == (480, 640, 3) and fr["color"].dtype == np.uint8
         assert fr["coord"].shape == (480, 640, 3) and fr["coord"].dtype == np.uint8
@@ -164,7 +168,8 @@ def test_label_meta_and_images(synthetic_root: Path):
         assert fr["depth"].shape == (480, 640) and fr["depth"].dtype == np.uint16
         assert Image.open(f"{base}_depth.png").mode == "I;16"
         ids = set(np.unique(fr["mask"]).tolist())
-        assert MASK_BACKGROUND in ids and ids - {MASK_BACKGROUND} == set(lab["instance_ids"])
+        assert MASK_BACKGROUND in ids and ids - {MASK_BACKGROUND} <= {int(m[0]) for m in meta}
+        assert ids >= set(lab["instance_ids"])
         for k, iid in enumerate(lab["instance_ids"]):
             m = fr["mask"] == iid
             rows, cols = np.nonzero(m.any(1))[0], np.nonzero(m.any(0))[0]
@@ -177,6 +182,19 @@ def test_label_meta_and_images(synthetic_root: Path):
             obj = fr["mask"] != MASK_BACKGROUND
             assert np.all(fr["depth"][~obj] == 0) and np.all(fr["depth"][obj] > 0)
             assert np.array_equal(comp[obj], fr["depth"][obj]) and (comp[~obj] > 0).mean() > 0.3
+
+
+def test_camera_frames_can_hold_distractors():
+    models = syn.build_models(0, 1, 1)
+    found = 0
+    for t in syn.frame_tasks(12, 1)[:12]:
+        fr = syn.render_frame(t, models, seed=0)
+        extra = [m for m in fr["meta"] if m[1] == 0]
+        if extra:
+            found += 1
+            assert all(m[0] > len(fr["class_ids"]) for m in extra)
+            assert np.all(fr["coord"][fr["mask"] == extra[0][0]] == 0)
+    assert found >= 1
 
 
 def test_depth_and_coord_recover_the_label_pose(synthetic_root: Path):

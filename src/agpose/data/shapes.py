@@ -500,6 +500,16 @@ def make_mug(rng: np.random.Generator) -> Shape:
     return Shape(5, [body, handle], np.stack([c, inside, c]), handle_part=2)
 
 
+def make_distractor(rng: np.random.Generator) -> Shape:
+    """A non-category object (box-like: book, phone, carton, optionally with a lid box); category -1."""
+    ext = rng.uniform(0.02, 0.15, 3)
+    prims = [Box(ext / 2, 0, trans=[0, ext[1] / 2, 0])]
+    if rng.random() < 0.4:
+        top = ext * rng.uniform([1.0, 0.1, 1.0], [1.08, 0.3, 1.08])
+        prims.append(Box(top / 2, 1, trans=[0, ext[1] + top[1] / 2 - 1e-3, 0]))
+    return Shape(-1, prims, np.stack([_color(rng), _color(rng)]))
+
+
 BUILDERS = (make_bottle, make_bowl, make_camera, make_can, make_laptop, make_mug)
 
 

@@ -78,7 +78,7 @@ from agpose.data.constants import (
     REAL_INTRINSICS,
     SYNSETS,
 )
-from agpose.data.shapes import Shape, build_shape, farthest_point_sample, rot_y
+from agpose.data.shapes import Shape, build_shape, farthest_point_sample, make_distractor, rot_y
 
 __all__ = ["generate", "build_models", "render_frame", "MARKER", "ModelInstance", "main"]
 
@@ -93,6 +93,9 @@ MIN_VALID_PIXELS = 100
 MIN_VISIBLE_FRACTION = 0.55
 MAX_BOX_ROWS, MAX_BOX_COLS = 420, 580
 MAX_DEPTH = 2.6  # metres; farther support-plane pixels read as missing
+#: Probability that a CAMERA-like frame holds a distractor (class 0 in _meta.txt, id in the mask only).
+DISTRACTOR_PROB = 0.3
+DISTRACTOR_SYNSETS = ("00000000", "02954340", "02992529", "03211117")
 
 #: Metric box diagonal (metres) of the real objects of each category (0-based order).
 SCALE_RANGE = {
@@ -121,14 +124,15 @@ _N_SCENES = {("real", "train"): 7, ("real", "test"): 6}
 @dataclass
 class ModelInstance:
     name: str  # key in the obj_models pkl and in _meta.txt / model_list
-    category: int  # 0-based
+    category: int  # 0-based; -1 for a distractor
     shape: Shape
     points: np.ndarray  # (1024, 3) float64 NOCS surface samples
     scale: float  # fixed metric diagonal (REAL instances); CAMERA frames draw their own
+    distractor_synset: str = ""
 
     @property
     def synset(self) -> str:
-        return SYNSETS[self.category + 1]
+        return self.distractor_synset if self.category < 0 else SYNSETS[self.category + 1]
 
 
 def _rng(seed: int, *key: int) -> np.random.Generator:
@@ -175,14 +179,25 @@ def _axis_angle(axis: np.ndarray, ang: float) -> np.ndarray:
     return np.eye(3) + np.sin(ang) * K + (1 - np.cos(ang)) * K @ K
 
 
+def _distractor(rng: np.random.Generator) -> ModelInstance:
+    shape = make_distractor(rng)
+    return ModelInstance(rng.bytes(16).hex(), -1, shape, shape.sample_surface(256, rng),
+                         float(rng.uniform(0.08, 0.25)), str(rng.choice(DISTRACTOR_SYNSETS)))
+
+
 def sample_layout(rng: np.random.Generator, pool: list[ModelInstance], domain: str) -> list[Placed]:
-    """1-5 non-overlapping objects standing on the plane y_world = 0 (world y is up)."""
+    """1-5 non-overlapping objects standing on the plane y_world = 0 (world y is up); CAMERA-like
+    layouts may end with a distractor (category -1)."""
     n = int(rng.choice([1, 2, 3, 4, 5], p=[0.1, 0.2, 0.25, 0.25, 0.2]))
-    chosen = rng.choice(len(pool), size=min(n, len(pool)), replace=False)
+    chosen = [pool[int(k)] for k in rng.choice(len(pool), size=min(n, len(pool)), replace=False)]
+    if domain == "camera" and rng.random() < DISTRACTOR_PROB:
+        chosen.append(_distractor(rng))
     placed: list[Placed] = []
-    for k in chosen:
-        inst = pool[int(k)]
-        s = inst.scale if domain == "real" else float(rng.uniform(*SCALE_RANGE[CATEGORIES[inst.category]]))
+    for inst in chosen:
+        if inst.category < 0 or domain == "real":
+            s = inst.scale
+        else:
+            s = float(rng.uniform(*SCALE_RANGE[CATEGORIES[inst.category]]))
         yaw = rng.uniform(0, 2 * np.pi)
         tilt_axis = np.array([np.cos(a := rng.uniform(0, 2 * np.pi)), 0.0, np.sin(a)])
         rot = _axis_angle(tilt_axis, np.deg2rad(rng.uniform(0, 5))) @ rot_y(yaw)
@@ -453,32 +468,35 @@ def render_frame(task: FrameTask, models: dict[str, list[ModelInstance]], seed: 
         if layout is None or (attempt % 10 == 0 and (task.domain == "camera" or attempt >= 40)):
             layout = sample_layout(rng, pool, task.domain)
         rot_wc, centre = sample_camera(rng, layout)
-        if not _in_view(layout, rot_wc, centre, intr):
+        n = sum(p.inst.category >= 0 for p in layout)  # category objects come first
+        if n == 0 or not _in_view(layout[:n], rot_wc, centre, intr):
             continue
         poses = [(p.inst.shape, p.scale, rot_wc @ p.rot_w, rot_wc @ (p.pos_w - centre)) for p in layout]
         r = render(poses, intr, rot_wc, centre)
         noisy_where = (r.depth > 0) if task.domain == "real" else r.plane
         depth_png = noisy_depth(rng, r, noisy_where)
-        if _valid(r, depth_png, len(layout)):
+        if _valid(r, depth_png, n):
             break
     else:  # pragma: no cover - the sampling ranges make this practically unreachable
         raise RuntimeError(f"could not sample a valid frame for {task}")
     light_w = np.array([rng.uniform(-0.6, 0.6), 1.0, rng.uniform(-0.6, 0.6)])
     light_c = rot_wc @ (light_w / np.linalg.norm(light_w))
     color = shade(rng, r, intr, light_c)
-    n = len(layout)
     mask = np.full(r.inst.shape, MASK_BACKGROUND, np.uint8)
-    mask[r.inst >= 0] = (r.inst[r.inst >= 0] + 1).astype(np.uint8)
-    coord = np.zeros(r.inst.shape + (3,), np.uint8)
     obj = r.inst >= 0
-    q = r.nocs[obj]
-    coord[obj] = np.clip(np.rint(255 * np.stack([q[:, 0] + 0.5, q[:, 1] + 0.5, 0.5 - q[:, 2]], 1)), 0, 255)
+    mask[obj] = (r.inst[obj] + 1).astype(np.uint8)
+    coord = np.zeros(r.inst.shape + (3,), np.uint8)
+    cat_obj = obj & (r.inst < n)  # distractors have no NOCS frame: coord 0
+    q = r.nocs[cat_obj]
+    coord[cat_obj] = np.clip(np.rint(255 * np.stack([q[:, 0] + 0.5, q[:, 1] + 0.5, 0.5 - q[:, 2]], 1)), 0, 255)
     out = {"color": color, "mask": mask, "coord": coord}
     if task.domain == "real":
         out["depth"] = depth_png
     else:
         out["composed"] = depth_png
         out["depth"] = np.where(obj, np.rint(r.obj_depth * DEPTH_SCALE), 0).astype(np.uint16)
+    out["meta"] = [(i + 1, p.inst.category + 1, p.inst.synset, p.inst.name) for i, p in enumerate(layout)]
+    layout, poses = layout[:n], poses[:n]
     out["class_ids"] = [p.inst.category + 1 for p in layout]
     out["instance_ids"] = list(range(1, n + 1))
     out["bboxes"] = np.stack([_bbox(r.inst == i) for i in range(n)]).astype(np.int32)
@@ -487,7 +505,6 @@ def render_frame(task: FrameTask, models: dict[str, list[ModelInstance]], seed: 
     out["rotations"] = np.stack([pp[2] for pp in poses]).astype(np.float32)
     out["translations"] = np.stack([pp[3] for pp in poses]).astype(np.float32)
     out["model_list"] = [p.inst.name for p in layout]
-    out["synsets"] = [p.inst.synset for p in layout]
     out["handle_visibility"] = np.array(
         [int((r.handle & (r.inst == i)).sum() >= HANDLE_MIN_PIXELS) if layout[i].inst.category == 5 else 1
          for i in range(n)], np.int32)
@@ -495,8 +512,14 @@ def render_frame(task: FrameTask, models: dict[str, list[ModelInstance]], seed: 
 
 
 def _detections(rng: np.random.Generator, mask: np.ndarray, class_ids: np.ndarray) -> dict:
-    """Mask R-CNN-like detections from the GT instance map: jittered masks, misses, confusions, FPs."""
+    """Mask R-CNN-like detections from the GT instance map: jittered masks, misses, confusions, FPs
+    (on a distractor, or a blob anywhere)."""
     masks, classes, scores = [], [], []
+    for extra in np.unique(mask[(mask > len(class_ids)) & (mask != MASK_BACKGROUND)]):
+        if rng.random() < 0.5 and (mask == extra).sum() >= 32:
+            masks.append(mask == extra)
+            classes.append(int(rng.integers(1, 7)))
+            scores.append(float(rng.uniform(0.1, 0.7)))
     ids = np.arange(1, len(class_ids) + 1)
     miss = rng.random(len(ids)) < 0.05
     if miss.all():
@@ -554,7 +577,7 @@ def write_frame(root: Path, task: FrameTask, models: dict[str, list[ModelInstanc
         comp.parent.mkdir(parents=True, exist_ok=True)
         _save_png(comp.with_name(comp.name + "_composed.png"), fr["composed"])
     with open(base.with_name(base.name + "_meta.txt"), "w") as f:
-        for i, c, syn, name in zip(fr["instance_ids"], fr["class_ids"], fr["synsets"], fr["model_list"]):
+        for i, c, syn, name in fr["meta"]:
             f.write(f"{i} {c} {syn} {name}\n" if task.domain == "camera" else f"{i} {c} {name}\n")
     label = {k: fr[k] for k in ("class_ids", "instance_ids", "bboxes", "scales", "sizes", "rotations",
                                 "translations", "model_list")}
