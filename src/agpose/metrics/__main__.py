@@ -23,9 +23,9 @@ from agpose.metrics.results import load_results
 def render(metrics: dict[str, float], title: str) -> Table:
     table = Table(title=title)
     cols = [m for m in METRIC_NAMES if f"mean/{m}" in metrics]
-    table.add_column("category")
+    table.add_column("category", no_wrap=True)
     for m in cols:
-        table.add_column(m, justify="right")
+        table.add_column(m, justify="right", no_wrap=True, min_width=len(m))
     for name in list(CATEGORIES) + ["mean"]:
         cells = []
         for m in cols:
@@ -46,6 +46,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     console = Console()
+    if console.width < 130:  # 13 columns: never let Rich squeeze the numbers into ellipses
+        console = Console(width=130)
     try:
         results = load_results(args.path, trusted=args.trusted)
         methods = ("nocs", "catre", "exact") if args.iou == "all" else (args.iou,)

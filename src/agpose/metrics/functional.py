@@ -312,14 +312,15 @@ def _clip_faces(faces: np.ndarray, face_n: np.ndarray, planes_n: np.ndarray, pla
         d_next = np.take_along_axis(d, nxt, 1)
         in_next = np.take_along_axis(inside, nxt, 1)
         p_next = np.take_along_axis(poly, nxt[..., None], 1)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            w = d / (d - d_next)
+        den = d - d_next
+        w = np.divide(d, den, out=np.zeros_like(d), where=den != 0)
         cross = poly + w[..., None] * (p_next - poly)
         cand = np.stack([poly, cross], axis=2).reshape(len(poly), 2 * nv, 3)
         cand_ok = np.stack([inside & valid, (inside != in_next) & valid], axis=2).reshape(len(poly), 2 * nv)
         order = np.argsort(~cand_ok, axis=1, kind="stable")[:, : nv + 1]
-        poly = np.take_along_axis(cand, order[..., None], 1)
         count = cand_ok.sum(axis=1)
+        poly = np.take_along_axis(cand, order[..., None], 1)
+        poly[np.arange(nv + 1)[None] >= count[:, None]] = 0.0  # padding slots: keep them finite
     return poly, count
 
 

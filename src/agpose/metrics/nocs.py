@@ -320,7 +320,8 @@ class NOCSPoseMAP(Metric):
     * ``target``: the same pose fields, ``labels`` (G,), and optional ``handle_visibility`` (G,) (default 1;
       only mugs use it).
 
-    :meth:`update_nocs` takes the NOCS result dicts instead (1-based ids, see :func:`evaluate_results`).
+    :meth:`update_nocs` (or ``update(results)`` without a target) takes NOCS result dicts instead (1-based ids,
+    see :func:`evaluate_results`).
     ``compute()`` returns the dict of :func:`evaluate_results` (same keys, Python floats); :meth:`compute_curves`
     the AP arrays over the fine threshold grids. Every state is a list of per-object rows with
     ``dist_reduce_fx="cat"``; each row carries (rank, image) so that the matching stays per image under DDP,
@@ -356,7 +357,12 @@ class NOCSPoseMAP(Metric):
         self._images_seen = 0
 
     def update(self, preds: Mapping[str, Any] | Sequence[Mapping[str, Any]],
-               target: Mapping[str, Any] | Sequence[Mapping[str, Any]]) -> None:
+               target: Mapping[str, Any] | Sequence[Mapping[str, Any]] | None = None) -> None:
+        """Add images: ``preds`` / ``target`` dicts (or lists of them), or NOCS result dicts alone (no target)."""
+        if target is None:
+            results = [preds] if isinstance(preds, Mapping) else list(preds)
+            self._append(results, class_base=1, names=None)
+            return
         if isinstance(preds, Mapping):
             preds = [preds]
         if isinstance(target, Mapping):
@@ -387,9 +393,7 @@ class NOCSPoseMAP(Metric):
 
     def update_nocs(self, results: Mapping[str, Any] | Sequence[Mapping[str, Any]]) -> None:
         """Add images given as NOCS result dicts (``gt_class_ids``, ``gt_RTs``, ..., 1-based class ids)."""
-        if isinstance(results, Mapping):
-            results = [results]
-        self._append(list(results), class_base=1, names=None)
+        self.update(results)
 
     def _append(self, results, class_base, names) -> None:
         flat = flatten_results(results, first_index=self._images_seen, class_base=class_base, names=names)
