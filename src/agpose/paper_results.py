@@ -1,0 +1,58 @@
+"""The AG-Pose paper's (CVPR 2024) numbers, stored once as data in ``paper_results.json``.
+
+Tables 1 (REAL275) and 2 (CAMERA25) compare methods on IoU50, IoU75, 5deg2cm, 5deg5cm, 10deg2cm, 10deg5cm;
+Tables 3-7 are the REAL275 ablations (5deg2cm, 5deg5cm, 10deg2cm, 10deg5cm). Values are percent, ``None``
+where the paper prints "---". Each ablation table names the config key its rows vary (``row_key``: an override
+such as ``kpt`` or ``model/gafa``) and each row the value of that key (``key``) beside the paper's label.
+
+    >>> paper_value("table4", "16", "5deg2cm")
+    47.9
+    >>> [r["label"] for r in paper_table("table6")["rows"]][:2]
+    ['Full', 'w/o GAFA']
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+from functools import lru_cache
+from importlib import resources
+from typing import Any
+
+__all__ = ["TABLE_IDS", "load_paper_results", "paper_table", "paper_value", "normalize_table_id"]
+
+TABLE_IDS = ("table1", "table2", "table3", "table4", "table5", "table6", "table7")
+
+
+@lru_cache(maxsize=1)
+def _load() -> dict[str, Any]:
+    text = resources.files("agpose").joinpath("paper_results.json").read_text(encoding="utf-8")
+    return json.loads(text)
+
+
+def load_paper_results() -> dict[str, Any]:
+    """The whole ``paper_results.json`` (a deep copy: callers may modify it)."""
+    return copy.deepcopy(_load())
+
+
+def normalize_table_id(table: str | int) -> str:
+    """``"table4"``, ``"Table 4"``, ``"4"`` or ``4`` -> ``"table4"``; ValueError for anything else."""
+    s = str(table).strip().lower().replace(" ", "").replace("_", "")
+    if s.isdigit():
+        s = f"table{s}"
+    if s not in TABLE_IDS:
+        raise ValueError(f"unknown table {table!r}; choose one of {', '.join(TABLE_IDS)}")
+    return s
+
+
+def paper_table(table: str | int) -> dict[str, Any]:
+    """One table of the paper: caption, dataset, row_key, row_header, metrics and rows (in the paper's order)."""
+    return copy.deepcopy(_load()["tables"][normalize_table_id(table)])
+
+
+def paper_value(table: str | int, row_key: str, metric: str) -> float | None:
+    """The paper's number (percent) for one row (its ``key``) and metric of a table."""
+    for row in _load()["tables"][normalize_table_id(table)]["rows"]:
+        if row["key"] == str(row_key):
+            return row["values"].get(metric)
+    raise KeyError(f"{normalize_table_id(table)} has no row {row_key!r}")
