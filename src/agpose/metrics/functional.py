@@ -308,19 +308,28 @@ def _clip_faces(faces: np.ndarray, face_n: np.ndarray, planes_n: np.ndarray, pla
         else:
             keep_whole = np.zeros_like(on_plane)
         inside = np.where(on_plane[:, None], keep_whole[:, None], inside)
-        nxt = np.where(idx[None] + 1 < count[:, None], idx[None] + 1, 0)
-        d_next = np.take_along_axis(d, nxt, 1)
-        in_next = np.take_along_axis(inside, nxt, 1)
-        p_next = np.take_along_axis(poly, nxt[..., None], 1)
+        last = idx[None] == (count[:, None] - 1)  # the edge from the last vertex closes onto vertex 0
+
+        def nxt(a):
+            shifted = np.concatenate([a[:, 1:], a[:, :1]], axis=1)
+            return np.where(last if a.ndim == 2 else last[..., None], a[:, :1], shifted)
+
+        d_next, in_next, p_next = nxt(d), nxt(inside), nxt(poly)
         den = d - d_next
         w = np.divide(d, den, out=np.zeros_like(d), where=den != 0)
-        cross = poly + w[..., None] * (p_next - poly)
-        cand = np.stack([poly, cross], axis=2).reshape(len(poly), 2 * nv, 3)
-        cand_ok = np.stack([inside & valid, (inside != in_next) & valid], axis=2).reshape(len(poly), 2 * nv)
-        order = np.argsort(~cand_ok, axis=1, kind="stable")[:, : nv + 1]
+        cand = np.empty((len(poly), nv, 2, 3))
+        cand[:, :, 0] = poly
+        cand[:, :, 1] = poly + w[..., None] * (p_next - poly)
+        cand = cand.reshape(len(poly), 2 * nv, 3)
+        cand_ok = np.empty((len(poly), nv, 2), dtype=bool)
+        cand_ok[:, :, 0] = inside & valid
+        cand_ok[:, :, 1] = (inside != in_next) & valid
+        cand_ok = cand_ok.reshape(len(poly), 2 * nv)
         count = cand_ok.sum(axis=1)
-        poly = np.take_along_axis(cand, order[..., None], 1)
-        poly[np.arange(nv + 1)[None] >= count[:, None]] = 0.0  # padding slots: keep them finite
+        slot = np.cumsum(cand_ok, axis=1) - 1  # compaction by scatter (a clipped convex polygon gains <= 1 vertex)
+        rows, cols = np.nonzero(cand_ok)
+        poly = np.zeros((len(cand), nv + 1, 3))  # padding slots stay finite
+        poly[rows, slot[rows, cols]] = cand[rows, cols]
     return poly, count
 
 
@@ -371,11 +380,15 @@ def _pair_iou_exact(pred_RTs, pred_scales, gt_RTs, gt_scales, symmetric, chunk: 
     gt_c = np.swapaxes(transform_boxes(gt_RTs, gt_scales), -1, -2).astype(np.float64)
     pr_c = np.swapaxes(transform_boxes(pred_RTs, pred_scales), -1, -2).astype(np.float64)
     out = np.zeros(len(symmetric))
-    ns = np.flatnonzero(~symmetric)
+    # boxes whose circumscribed spheres are apart have IoU 0 (a yaw about the centre keeps the sphere)
+    radius = lambda c: np.linalg.norm(c[:, 0] - c[:, 7], axis=-1) / 2  # noqa: E731
+    gap = np.linalg.norm(pr_c.mean(1) - gt_c.mean(1), axis=-1) - radius(pr_c) - radius(gt_c)
+    near = ~(gap > 0)
+    ns = np.flatnonzero(~symmetric & near)
     for s in range(0, len(ns), chunk):
         i = ns[s : s + chunk]
         out[i] = oriented_box_iou(pr_c[i], gt_c[i])
-    sym = np.flatnonzero(symmetric)
+    sym = np.flatnonzero(symmetric & near)
     step = max(1, chunk // _NUM_YAW_STEPS)
     for s in range(0, len(sym), step):
         i = sym[s : s + step]
