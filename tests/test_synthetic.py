@@ -184,16 +184,17 @@ def test_label_meta_and_images(synthetic_root: Path):
             assert np.array_equal(comp[obj], fr["depth"][obj]) and (comp[~obj] > 0).mean() > 0.3
 
 
-def test_camera_frames_can_hold_distractors():
-    models = syn.build_models(0, 1, 1)
+def test_camera_frames_hold_distractors(synthetic_root: Path):
+    """Distractors: class 0 in _meta.txt, an id in the mask, no label entry, coord 0 (seed 0 has some)."""
     found = 0
-    for t in syn.frame_tasks(12, 1)[:12]:
-        fr = syn.render_frame(t, models, seed=0)
-        extra = [m for m in fr["meta"] if m[1] == 0]
-        if extra:
-            found += 1
-            assert all(m[0] > len(fr["class_ids"]) for m in extra)
-            assert np.all(fr["coord"][fr["mask"] == extra[0][0]] == 0)
+    for domain, split, _, base in _frames(synthetic_root):
+        fr = _load(base)
+        extra = [int(m[0]) for m in fr["meta"] if int(m[1]) == 0]
+        assert domain == "camera" or not extra
+        for iid in extra:
+            assert iid not in fr["label"]["instance_ids"]
+            assert np.all(fr["coord"][fr["mask"] == iid] == 0)
+            found += int(np.any(fr["mask"] == iid))
     assert found >= 1
 
 
@@ -298,6 +299,8 @@ def test_segmentation_results(synthetic_root: Path):
             assert np.array_equal(res["gt_scales"], lab["sizes"])
             assert res["gt_handle_visibility"].shape == (g,)
             assert set(res["gt_handle_visibility"].tolist()) <= {0, 1}
+            assert np.all(res["gt_handle_visibility"][res["gt_class_ids"] != 6] == 1)
+            assert np.array_equal(res["gt_handle_visibility"], lab["handle_visibility"])
             m = len(res["pred_class_ids"])
             assert m >= 1
             assert res["pred_bboxes"].shape == (m, 4) and np.issubdtype(res["pred_bboxes"].dtype, np.integer)
@@ -312,6 +315,24 @@ def test_segmentation_results(synthetic_root: Path):
             # at least one detection overlaps a GT instance with > 16 valid pixels
             valid = [(res["pred_masks"][:, :, j] & (fr["depth"] > 0)).sum() > 16 for j in range(m)]
             assert any(valid)
+
+
+def test_oracle_predictions_score_full_marks(synthetic_root: Path):
+    """Result pkls whose predictions equal the GT score 100 % in the NOCS evaluator."""
+    try:
+        from agpose.metrics.nocs import evaluate_results
+    except ImportError:  # pragma: no cover - evaluator not there yet
+        pytest.skip("agpose.metrics.nocs.evaluate_results not available")
+    results = []
+    for path in sorted((synthetic_root / "segmentation_results").glob("*/results_*.pkl")):
+        with open(path, "rb") as f:
+            r = pickle.load(f)
+        g = len(r["gt_class_ids"])
+        results.append({k: r[k] for k in ("gt_class_ids", "gt_RTs", "gt_scales", "gt_handle_visibility")}
+                       | {"pred_class_ids": r["gt_class_ids"], "pred_RTs": r["gt_RTs"], "pred_scales": r["gt_scales"],
+                          "pred_scores": np.ones(g, np.float32)})
+    out = evaluate_results(results)
+    assert out["mean/IoU75"] == 1.0 and out["mean/5deg2cm"] == 1.0
 
 
 def test_frames_are_deterministic_and_independent(synthetic_root: Path, tmp_path: Path):
@@ -349,14 +370,6 @@ def test_mug_handle_visibility_from_rendering():
         assert (r.inst == 0).sum() > 1000
     assert pixels["towards"] >= 10 * syn.HANDLE_MIN_PIXELS
     assert pixels["away"] == 0
-
-
-def test_handle_visibility_flags_follow_the_rendering(synthetic_root: Path):
-    models = syn.build_models(0, 2, 2)
-    for t in syn.frame_tasks(8, 4)[:8]:
-        fr = syn.render_frame(t, models, seed=0)
-        cats = np.array(fr["class_ids"])
-        assert np.all(fr["handle_visibility"][cats != 6] == 1)
 
 
 def test_refuses_foreign_folder_and_skips_own(synthetic_root: Path, tmp_path: Path):

@@ -56,6 +56,7 @@ depend on the others, on ``workers`` or on the order they are made in.
 from __future__ import annotations
 
 import argparse
+import colorsys
 import json
 import os
 import pickle
@@ -403,8 +404,6 @@ def shade(rng: np.random.Generator, r: Render, intr, light_c: np.ndarray) -> np.
 
 
 def _hsv(h, s, v):
-    import colorsys
-
     return colorsys.hsv_to_rgb(h, s, v)
 
 
