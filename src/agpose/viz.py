@@ -619,3 +619,39 @@ def save_image(image: Any, path: str | Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     Image.fromarray(np.ascontiguousarray(img)).save(path, format="PNG")
     return path
+
+
+def draw_validation_frame(
+    image: Any, frame: dict[str, Any], outputs: dict[str, Any], intrinsics: Any
+) -> dict[str, np.ndarray]:
+    """The drawings logged for one validation frame.
+
+    Args:
+        image: the frame's full colour image (H,W,3) uint8.
+        frame: a test item of ``agpose.data.nocs.NOCSTestDataset`` (``rgb`` (K,3,S,S) crops, ``pred_bboxes``
+            (K,4) detection boxes, ``category`` (K,), ``gt_*`` arrays with 0-based ids).
+        outputs: the model outputs on the K detections (``rotation``, ``translation``, ``size``, ``keypoints``).
+        intrinsics: (fx, fy, cx, cy) of the frame.
+
+    Returns ``{"boxes": full image with GT (green) and predicted (red) boxes, "keypoints": the crops of the
+    detections side by side with their predicted keypoints}``.
+    """
+    from agpose.data.preprocess import crop_window
+
+    gt = []
+    for rt, scale, cls, hv in zip(frame["gt_RTs"], frame["gt_scales"], frame["gt_class_ids"], frame["gt_handle_visibility"]):
+        rt = _to_numpy(rt, "gt_RTs").astype(np.float64)
+        s = np.cbrt(np.linalg.det(rt[:3, :3]))
+        gt.append((rt[:3, :3] / s, rt[:3, 3], _to_numpy(scale, "gt_scales") * s, int(cls), bool(hv)))
+    pred = [
+        (R, t, size, int(c))
+        for R, t, size, c in zip(outputs["rotation"], outputs["translation"], outputs["size"], frame["category"])
+    ]
+    boxes = draw_frame_poses(image, gt, pred, intrinsics)
+    crops = []
+    size = frame["rgb"].shape[-1]
+    for rgb, bbox, kpts in zip(frame["rgb"], frame["pred_bboxes"], outputs["keypoints"]):
+        window = crop_window([int(v) for v in bbox])
+        crops.append(draw_keypoints(rgb, kpts, intrinsics=intrinsics, bbox=window))
+    keypoints = np.concatenate(crops, axis=1) if crops else np.zeros((size, size, 3), np.uint8)
+    return {"boxes": boxes, "keypoints": keypoints}

@@ -1,0 +1,49 @@
+# AG-Pose, paper preset (CVPR text): one GAFA block with K=${K}, an MLP NOCS head, no Reconstructor,
+# rotation augmentation U(0,20) deg, triangular2 cyclic LR 2e-5..5e-4. IAKD and the GAFA block use the
+# released code's modules (the text is schematic there). Switch parts with model/detector=..., model/gafa=...
+defaults:
+  - detector: iakd
+  - gafa: full
+  - _self_
+
+_target_: agpose.lit_module.AGPoseModule
+_convert_: all
+net:
+  _target_: agpose.models.AGPose
+  rgb_backbone:
+    _target_: agpose.models.psp_resnet.PSPResNet18
+    out_dim: 128
+    pretrained_path: null   # a torchvision-format resnet18 .pth (ImageNet weights), if you have one
+  point_backbone:
+    _target_: agpose.models.pointnet2.PointNet2MSG
+  nocs_head:
+    _target_: agpose.models.heads.MLPNOCSHead
+    dim: 256
+    num_categories: 6
+  estimator:
+    _target_: agpose.models.heads.PoseSizeEstimator
+    dim: 256
+  reconstructor: null
+  augment: true
+  augmentation:
+    angle_range_deg: [0.0, 20.0]
+  gafa_input: keypoint_features
+  num_categories: 6
+loss: ${loss}
+optimizer:
+  _target_: torch.optim.Adam
+  _partial_: true
+  lr: 5.0e-4
+scheduler:
+  _target_: torch.optim.lr_scheduler.CyclicLR
+  _partial_: true
+  base_lr: 2.0e-5
+  max_lr: 5.0e-4
+  step_size_up: 20000
+  mode: triangular2
+  cycle_momentum: false
+results_dir: ${paths.output_dir}/results
+viz_dir: ${paths.output_dir}/viz
+num_viz: 4
+seed: ${seed}
+iou: nocs

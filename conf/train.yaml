@@ -1,0 +1,28 @@
+# Main training config: `python -m agpose.train` trains on the synthetic data (generated on first use),
+# evaluates on its held-out instances and writes metrics.json in the run folder.
+defaults:
+  - _self_
+  - data: synthetic
+  - model: agpose
+  - loss: div_ocd
+  - trainer: default
+  - logger: wandb
+  - callbacks: default
+  - paths: default
+  - hydra: default
+  - recipe: demo        # the training budget: demo (CPU, ~10 min), paper, official
+  - experiment: null
+  - debug: null
+
+task_name: train
+tags: [dev]
+# the ablation values of the paper (Tables 4 and 7), interpolated into the model
+kpt: 96
+K: 16
+seed: 1
+# resume training from this checkpoint (e.g. .../checkpoints/last.ckpt)
+ckpt_path: null
+train: true
+test: true
+# which paper table a run belongs to (set by the experiment files; read by agpose.tables)
+experiment_table: null

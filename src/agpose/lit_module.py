@@ -1,0 +1,211 @@
+"""``AGPoseModule``: the LightningModule that trains and evaluates AG-Pose.
+
+Training: one forward of the whole (possibly mixed CAMERA/REAL) batch, the configured ``LossSet``, every
+term logged under ``train/<term>``. Validation and test follow the detection-based NOCS protocol: every
+kept detection of a frame is one sample of a per-frame batch, the predictions of a frame form one NOCS
+result (1-based class ids, ``RT = [R*||s|| | t]``, ``scales = s/||s||``, as the official ``test.py`` writes
+them), which goes into the ``NOCSPoseMAP`` metric and into ``<results_dir>/<stage>/results_*.pkl``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+import numpy as np
+import torch
+from torch import nn
+
+from agpose.losses import LossSet
+from agpose.metrics import NOCSPoseMAP, write_result
+
+log = logging.getLogger(__name__)
+
+_MODEL_INPUTS = ("pts", "rgb", "choose", "category")
+
+
+def prediction_to_result(frame: dict[str, Any], outputs: dict[str, torch.Tensor] | None) -> dict[str, np.ndarray]:
+    """One frame's NOCS result dict from its test item and the model outputs on its K kept detections."""
+    k = 0 if outputs is None else outputs["rotation"].shape[0]
+    pred_rts = np.tile(np.eye(4, dtype=np.float32), (k, 1, 1))
+    pred_scales = np.zeros((k, 3), dtype=np.float32)
+    if k:
+        # extents are positive; an untrained network may output negative ones, taken by absolute value
+        # (the official code would write them unchanged, which the metric rejects as a non-box)
+        size = outputs["size"].detach().float().cpu().abs().clamp_min(1e-6)
+        norm = size.norm(dim=1, keepdim=True)
+        pred_rts[:, :3, :3] = (outputs["rotation"].detach().float().cpu() * norm[:, None]).numpy()
+        pred_rts[:, :3, 3] = outputs["translation"].detach().float().cpu().numpy()
+        pred_scales = (size / norm.clamp_min(1e-8)).numpy()
+
+    def arr(key: str, dtype: Any) -> np.ndarray:
+        value = frame[key]
+        value = value.detach().cpu().numpy() if isinstance(value, torch.Tensor) else np.asarray(value)
+        return value.astype(dtype)
+
+    return {
+        "gt_class_ids": arr("gt_class_ids", np.int32) + 1,
+        "gt_bboxes": arr("gt_bboxes", np.int32),
+        "gt_RTs": arr("gt_RTs", np.float64),
+        "gt_scales": arr("gt_scales", np.float64),
+        "gt_handle_visibility": arr("gt_handle_visibility", np.int64),
+        "pred_class_ids": arr("pred_class_ids", np.int64) + 1,
+        "pred_bboxes": arr("pred_bboxes", np.int32),
+        "pred_scores": arr("pred_scores", np.float32),
+        "pred_RTs": pred_rts,
+        "pred_scales": pred_scales,
+    }
+
+
+class AGPoseModule(L.LightningModule):
+    """Lightning wrapper of an ``AGPose`` network and its loss set.
+
+    Args:
+        net: the network (``agpose.models.AGPose``).
+        loss: the ``LossSet`` (Table 5's sets; per-domain weights for mixed batches live there).
+        optimizer: a partial optimiser, called with the parameters (Hydra ``_partial_: true``).
+        scheduler: optional partial LR scheduler, called with the optimiser; stepped every iteration.
+        results_dir: where per-frame NOCS result pickles go (``<results_dir>/<stage>/``); ``None``: not saved.
+        viz_dir: where validation drawings go (``<viz_dir>/epoch_XXX/``); ``None``: none.
+        num_viz: validation frames drawn per epoch.
+        seed: seeds the per-step randomness (augmentation, dropout) as ``seed, global_step``, so a run
+            resumed from a checkpoint draws exactly what the uninterrupted run would have drawn.
+        iou: IoU of the metric (``nocs`` as in the paper tables, ``catre``, ``exact``).
+    """
+
+    def __init__(
+        self,
+        net: nn.Module,
+        loss: LossSet,
+        optimizer: partial,
+        scheduler: partial | None = None,
+        results_dir: str | None = None,
+        viz_dir: str | None = None,
+        num_viz: int = 4,
+        seed: int = 0,
+        iou: str = "nocs",
+    ) -> None:
+        super().__init__()
+        self.net = net
+        self.loss = loss
+        self.optimizer_factory = optimizer
+        self.scheduler_factory = scheduler
+        self.results_dir = Path(results_dir) if results_dir else None
+        self.viz_dir = Path(viz_dir) if viz_dir else None
+        self.num_viz = num_viz
+        self.seed = int(seed)
+        self.val_metric = NOCSPoseMAP(iou=iou)
+        self.test_metric = NOCSPoseMAP(iou=iou)
+        self.last_metrics: dict[str, dict[str, float]] = {}
+        self._frames_seen = 0
+
+    # ------------------------------------------------------------------------------------ training
+    def training_step(self, batch: dict[str, Any], batch_idx: int) -> torch.Tensor:
+        torch.manual_seed(self.seed * 1_000_003 + self.global_step)
+        outputs = self.net(batch)
+        losses = self.loss(outputs, batch)
+        b = batch["pts"].shape[0]
+        for name, value in losses.items():
+            key = "train/loss" if name == "loss" else f"train/{name}"
+            self.log(key, value.detach(), prog_bar=name == "loss", batch_size=b)
+        return losses["loss"]
+
+    def configure_optimizers(self) -> Any:
+        optimizer = self.optimizer_factory(params=self.parameters())
+        if self.scheduler_factory is None:
+            return optimizer
+        scheduler = self.scheduler_factory(optimizer=optimizer)
+        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "step"}}
+
+    # ----------------------------------------------------------------------------- val and test
+    def _predict_frame(self, frame: dict[str, Any]) -> dict[str, torch.Tensor] | None:
+        if frame["pts"].shape[0] == 0:
+            return None
+        return self.net({k: frame[k] for k in _MODEL_INPUTS})
+
+    def _eval_step(self, frames: list[dict[str, Any]], stage: str) -> None:
+        metric = self.val_metric if stage == "val" else self.test_metric
+        for frame in frames:
+            outputs = self._predict_frame(frame)
+            result = prediction_to_result(frame, outputs)
+            metric.update_nocs(result)
+            if self.results_dir is not None and not self.trainer.sanity_checking:
+                name = Path(str(frame["path"])).as_posix().replace("/", "_")
+                write_result(self.results_dir / stage / f"results_{name}.pkl", result)
+            if stage == "val" and self._frames_seen < self.num_viz and outputs is not None:
+                self._draw(frame, outputs, result)
+            self._frames_seen += 1
+
+    def validation_step(self, frames: list[dict[str, Any]], batch_idx: int) -> None:
+        self._eval_step(frames, "val")
+
+    def test_step(self, frames: list[dict[str, Any]], batch_idx: int) -> None:
+        self._eval_step(frames, "test")
+
+    def on_validation_epoch_start(self) -> None:
+        self._frames_seen = 0
+
+    def on_test_epoch_start(self) -> None:
+        self._frames_seen = self.num_viz  # no drawings at test time
+
+    def _finish(self, stage: str) -> None:
+        metric = self.val_metric if stage == "val" else self.test_metric
+        values = metric.compute()
+        metric.reset()
+        self.last_metrics[stage] = values
+        loggable = {f"{stage}/{k}": (0.0 if math.isnan(v) else v) for k, v in values.items()}
+        self.log_dict(loggable, sync_dist=False, rank_zero_only=True)
+        if self.trainer.is_global_zero and not self.trainer.sanity_checking:
+            print_metric_table(values, title=f"{stage} (epoch {self.current_epoch})")
+
+    def on_validation_epoch_end(self) -> None:
+        self._finish("val")
+
+    def on_test_epoch_end(self) -> None:
+        self._finish("test")
+
+    # ------------------------------------------------------------------------------ drawings
+    def _draw(self, frame: dict[str, Any], outputs: dict[str, torch.Tensor], result: dict[str, np.ndarray]) -> None:
+        if self.viz_dir is None or self.trainer.sanity_checking or not self.trainer.is_global_zero:
+            return
+        from PIL import Image
+
+        from agpose import viz
+        from agpose.data.constants import CAMERA_INTRINSICS, REAL_INTRINSICS
+
+        root = Path(str(getattr(self.trainer.datamodule, "root", ".")))
+        color = root / f"{frame['path']}_color.png"
+        if not color.is_file():
+            log.warning("no colour image %s: validation drawing skipped", color)
+            return
+        image = np.asarray(Image.open(color).convert("RGB"))
+        intrinsics = CAMERA_INTRINSICS if int(frame["domain"]) == 0 else REAL_INTRINSICS
+        outputs = {k: v.detach().cpu() for k, v in outputs.items()}
+        name = Path(str(frame["path"])).as_posix().replace("/", "_")
+        out_dir = self.viz_dir / f"epoch_{self.current_epoch:03d}"
+        for kind, drawing in viz.draw_validation_frame(image, frame, outputs, intrinsics).items():
+            viz.save_image(drawing, out_dir / f"{name}_{kind}.png")
+            for logger in self.loggers:
+                if hasattr(logger, "log_image"):  # WandbLogger
+                    logger.log_image(key=f"val/{kind}", images=[drawing], step=self.global_step)
+
+    # ----------------------------------------------------------------------------- checkpoints
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        """Store the network config and the crop/point sizes, so ``agpose.eval`` rebuilds the same model."""
+        for attr, key in (("model_config", "agpose_model_config"), ("data_shape", "agpose_data_shape")):
+            value = getattr(self, attr, None)
+            if value is not None:
+                checkpoint[key] = value
+
+
+def print_metric_table(values: dict[str, float], title: str) -> None:
+    """Print the NOCS metric table (per category and mean, x100) with Rich."""
+    from rich.console import Console
+
+    from agpose.metrics.__main__ import render
+
+    Console().print(render(values, title))
