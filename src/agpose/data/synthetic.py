@@ -81,7 +81,8 @@ from agpose.data.constants import (
 )
 from agpose.data.shapes import Shape, build_shape, farthest_point_sample, make_distractor, rot_y
 
-__all__ = ["generate", "build_models", "render_frame", "MARKER", "ModelInstance", "main"]
+__all__ = ["generate", "existing_run", "build_models", "render_frame", "write_frame", "frame_tasks", "MARKER",
+           "ModelInstance", "main"]
 
 MARKER = ".agpose_synthetic.json"
 GENERATOR_VERSION = 1
@@ -140,26 +141,41 @@ def _rng(seed: int, *key: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=tuple(int(k) for k in key)))
 
 
-def build_models(seed: int, n_models_train: int = 5, n_models_test: int = 3) -> dict[str, list[ModelInstance]]:
+def _model_jobs(n_models_train: int, n_models_test: int) -> list[tuple[str, int, int, int, int]]:
+    return [(key, dom_id, split_id, cat, i)
+            for (_, _), (dom_id, split_id, key, _) in _SPLITS.items()
+            for cat in range(len(CATEGORIES))
+            for i in range(n_models_train if split_id == 0 else n_models_test)]
+
+
+def _build_model(seed: int, job: tuple[str, int, int, int, int]) -> ModelInstance:
+    _, dom_id, split_id, cat, i = job
+    cname = CATEGORIES[cat]
+    rng = _rng(seed, 9, dom_id, split_id, cat, i)
+    shape = build_shape(cat, rng)
+    dense = shape.sample_surface(3 * N_MODEL_POINTS, rng)
+    pts = dense[farthest_point_sample(dense, N_MODEL_POINTS)].astype(np.float64)
+    scale = float(rng.uniform(*SCALE_RANGE[cname]))
+    if dom_id == 0:  # CAMERA: ShapeNet-like hash
+        name = rng.bytes(16).hex()
+    else:
+        name = f"{cname}_syn_{'train' if split_id == 0 else 'test'}{i:02d}_norm"
+    return ModelInstance(name, cat, shape, pts, scale)
+
+
+def build_models(seed: int, n_models_train: int = 5, n_models_test: int = 3, *,
+                 pool=None) -> dict[str, list[ModelInstance]]:
     """Procedural instances per model split (``camera_train``, ``camera_val``, ``real_train``,
-    ``real_test``), ``n_models_*`` per category. Deterministic in ``seed``."""
-    out: dict[str, list[ModelInstance]] = {}
-    for (domain, split), (dom_id, split_id, key, _) in _SPLITS.items():
-        count = n_models_train if split_id == 0 else n_models_test
-        insts = []
-        for cat, cname in enumerate(CATEGORIES):
-            for i in range(count):
-                rng = _rng(seed, 9, dom_id, split_id, cat, i)
-                shape = build_shape(cat, rng)
-                dense = shape.sample_surface(3 * N_MODEL_POINTS, rng)
-                pts = dense[farthest_point_sample(dense, N_MODEL_POINTS)].astype(np.float64)
-                scale = float(rng.uniform(*SCALE_RANGE[cname]))
-                if domain == "camera":
-                    name = rng.bytes(16).hex()
-                else:
-                    name = f"{cname}_syn_{'train' if split_id == 0 else 'test'}{i:02d}_norm"
-                insts.append(ModelInstance(name, cat, shape, pts, scale))
-        out[key] = insts
+    ``real_test``), ``n_models_*`` per category. Deterministic in ``seed`` (each model has its own
+    generator); ``pool`` (a ``multiprocessing`` pool) builds them in parallel."""
+    jobs = _model_jobs(n_models_train, n_models_test)
+    if pool is None:
+        insts = [_build_model(seed, job) for job in jobs]
+    else:
+        insts = pool.starmap(_build_model, [(seed, job) for job in jobs])
+    out: dict[str, list[ModelInstance]] = {key: [] for (_, _, key, _) in _SPLITS.values()}
+    for job, inst in zip(jobs, insts):
+        out[job[0]].append(inst)
     return out
 
 
@@ -640,6 +656,11 @@ def _work(task: FrameTask) -> tuple[FrameTask, str]:
     return task, write_frame(_WORKER["root"], task, _WORKER["models"], _WORKER["seed"])
 
 
+def _same_run(info: dict | None, args: dict) -> bool:
+    return bool(info and info.get("complete") and info.get("args") == args
+                and info.get("generator_version") == GENERATOR_VERSION)
+
+
 def _check_root(root: Path, args: dict, overwrite: bool) -> bool:
     """True if generation should proceed; False to skip (same completed run)."""
     if not root.exists():
@@ -657,8 +678,7 @@ def _check_root(root: Path, args: dict, overwrite: bool) -> bool:
         info = json.loads(marker.read_text())
     except (OSError, ValueError):
         info = {}
-    if info.get("complete") and info.get("args") == args and info.get("generator_version") == GENERATOR_VERSION \
-            and not overwrite:
+    if _same_run(info, args) and not overwrite:
         return False
     for name in WRITTEN:
         p = root / name
@@ -667,6 +687,24 @@ def _check_root(root: Path, args: dict, overwrite: bool) -> bool:
         elif p.exists():
             p.unlink()
     return True
+
+
+def _write_models(root: Path, models: dict[str, list[ModelInstance]]) -> dict[str, list[ModelInstance]]:
+    (root / "obj_models").mkdir(exist_ok=True)
+    for key, insts in models.items():
+        with open(root / "obj_models" / f"{key}.pkl", "wb") as f:
+            pickle.dump({m.name: m.points for m in insts}, f, protocol=4)
+    for sub in ("CAMERA25", "REAL275"):
+        (root / "segmentation_results" / sub).mkdir(parents=True, exist_ok=True)
+    return models
+
+
+def existing_run(root: str | os.PathLike) -> dict | None:
+    """The marker of a generated tree in ``root`` (arguments, version, ``complete``), or None."""
+    try:
+        return json.loads((Path(root) / MARKER).read_text())
+    except (OSError, ValueError):
+        return None
 
 
 def generate(root: str | os.PathLike, n_train: int = 150, n_test: int = 50, seed: int = 0, *,
@@ -693,13 +731,6 @@ def generate(root: str | os.PathLike, n_train: int = 150, n_test: int = 50, seed
               "agpose_version": __version__, "args": args, "complete": False}
     (root / MARKER).write_text(json.dumps(marker, indent=2))
     t0 = time.time()
-    models = build_models(seed, n_models_train, n_models_test)
-    (root / "obj_models").mkdir(exist_ok=True)
-    for key, insts in models.items():
-        with open(root / "obj_models" / f"{key}.pkl", "wb") as f:
-            pickle.dump({m.name: m.points for m in insts}, f, protocol=4)
-    for sub in ("CAMERA25", "REAL275"):
-        (root / "segmentation_results" / sub).mkdir(parents=True, exist_ok=True)
     tasks = frame_tasks(n_train, n_test)
     workers = min(2, os.cpu_count() or 1) if workers is None else max(1, int(workers))
     from tqdm import tqdm
@@ -707,6 +738,7 @@ def generate(root: str | os.PathLike, n_train: int = 150, n_test: int = 50, seed
     bar = tqdm(total=len(tasks), desc="synthetic frames", unit="frame", disable=not progress)
     done: list[FrameTask] = []
     if workers == 1:
+        models = _write_models(root, build_models(seed, n_models_train, n_models_test))
         for task in tasks:
             write_frame(root, task, models, seed)
             done.append(task)
@@ -714,7 +746,10 @@ def generate(root: str | os.PathLike, n_train: int = 150, n_test: int = 50, seed
     else:
         import multiprocessing as mp
 
+        # fork: cheap start, no re-import of __main__ (works from notebooks and stdin scripts)
         ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+        with ctx.Pool(workers) as pool:
+            models = _write_models(root, build_models(seed, n_models_train, n_models_test, pool=pool))
         with ctx.Pool(workers, initializer=_init_worker, initargs=(str(root), models, seed)) as pool:
             for task, _ in pool.imap_unordered(_work, tasks, chunksize=2):
                 done.append(task)
@@ -746,6 +781,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
     t0 = time.time()
+    args = {"n_train": a.n_train, "n_test": a.n_test, "seed": a.seed, "n_models_train": a.n_models_train,
+            "n_models_test": a.n_models_test}
+    if _same_run(existing_run(a.root), args) and not a.overwrite:
+        print(f"{a.root} already holds this synthetic tree (same arguments); nothing to do "
+              "(--overwrite regenerates it)")
+        return 0
     try:
         root = generate(a.root, a.n_train, a.n_test, a.seed, n_models_train=a.n_models_train,
                         n_models_test=a.n_models_test, workers=a.workers, progress=not a.no_progress,
