@@ -21,9 +21,10 @@ category and domain; test splits only use their held-out instances (unseen shape
 
 Scenes: 1-5 objects standing on a support plane (random yaw, tilt <= 5 degrees), seen from a random
 viewpoint (elevation 15-65 degrees) with the CAMERA intrinsics (``camera``) or the REAL intrinsics
-(``real``). CAMERA-like frames are independent scenes with a random metric scale per object; REAL-like
-frames share one object layout per scene folder (only the viewpoint changes) and every REAL instance
-has a fixed metric size. Rendering ray-casts the analytic shapes at every pixel centre, so the coord
+(``real``). CAMERA-like frames are independent scenes with a random metric scale per object and,
+with probability ``DISTRACTOR_PROB``, a box-like distractor (class 0 in ``_meta.txt``, an id in the
+mask after the category objects, coord 0, no label entry). REAL-like frames share one object layout
+per scene folder (only the viewpoint changes) and every REAL instance has a fixed metric size. Rendering ray-casts the analytic shapes at every pixel centre, so the coord
 map holds the exact surface point (8-bit quantised) and depth is exact before noise:
 
 * REAL ``_depth.png``: objects and support plane, with depth-dependent Gaussian noise (about 1-2 mm
@@ -42,6 +43,7 @@ The result pkls carry GT fields and detections made from the GT masks (mask jitt
 confusions, false positives, scores), sorted by score. Mugs are *not* re-centred on their body axis
 (no SPD ``mug_meta`` shift): models, coord maps and labels share one NOCS frame.
 
+The marker's ``complete`` flag turns true only when the whole tree is written (readers may test it).
 Re-running: a folder holding the marker written with the same arguments by a completed run is left
 as it is (``generate`` returns at once) unless ``overwrite=True``; a folder with the marker of another
 or an unfinished run is cleared (only the paths listed above) and regenerated. A non-empty folder
