@@ -10,7 +10,6 @@ defaults:
   - paths: default
   - hydra: default
   - recipe: demo
-  - experiment: null
   - debug: null
 
 task_name: eval

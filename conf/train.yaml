@@ -11,7 +11,7 @@ defaults:
   - paths: default
   - hydra: default
   - recipe: demo        # the training budget: demo (CPU, ~10 min), paper, official
-  - experiment: null
+  # +experiment=NAME adds one of conf/experiment/ (a paper table or a main run)
   - debug: null
 
 task_name: train

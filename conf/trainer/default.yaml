@@ -10,3 +10,10 @@ num_sanity_val_steps: 0
 deterministic: false
 # the data module draws each epoch's batches itself (official epoch semantics, also across ranks)
 use_distributed_sampler: false
+max_steps: -1
+precision: 32-true
+fast_dev_run: false
+limit_train_batches: null
+limit_val_batches: null
+limit_test_batches: null
+gradient_clip_val: null

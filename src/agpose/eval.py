@@ -9,6 +9,7 @@ written in the run folder.
 from __future__ import annotations
 
 import logging
+import sys
 from pathlib import Path
 
 import hydra
@@ -17,7 +18,7 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from agpose.train import CONFIG_DIR, ConfigError, instantiate_dict, run
+from agpose.train import CONFIG_DIR, ConfigError, finish_loggers, hoist_multirun_flag, instantiate_dict, run
 
 log = logging.getLogger("agpose.eval")
 
@@ -51,7 +52,10 @@ def evaluate(cfg: DictConfig) -> dict[str, float]:
             f"{len(unexpected)} unexpected keys, e.g. {(missing + unexpected)[:3]})"
         )
     trainer = instantiate(cfg.trainer, logger=instantiate_dict(cfg.get("logger")) or False, callbacks=[])
-    trainer.test(module, datamodule=datamodule, verbose=False)
+    try:
+        trainer.test(module, datamodule=datamodule, verbose=False)
+    finally:
+        finish_loggers(trainer)
     return module.last_metrics.get("test", {})
 
 
@@ -62,4 +66,5 @@ def main(cfg: DictConfig) -> float | None:
 
 
 if __name__ == "__main__":
+    sys.argv[1:] = hoist_multirun_flag(sys.argv[1:])
     main()

@@ -104,6 +104,14 @@ class AGPoseModule(L.LightningModule):
         self._frames_seen = 0
 
     # ------------------------------------------------------------------------------------ training
+    def on_train_epoch_start(self) -> None:
+        # Lightning sets the epoch only on samplers it knows (DistributedSampler-like); the data module's
+        # batch sampler draws each epoch's frames from (seed, epoch), so tell it the epoch explicitly (a
+        # resumed run then draws what the uninterrupted run drew).
+        sampler = getattr(self.trainer.train_dataloader, "batch_sampler", None)
+        if callable(getattr(sampler, "set_epoch", None)):
+            sampler.set_epoch(self.current_epoch)
+
     def training_step(self, batch: dict[str, Any], batch_idx: int) -> torch.Tensor:
         torch.manual_seed(self.seed * 1_000_003 + self.global_step)
         outputs = self.net(batch)
@@ -202,10 +210,15 @@ class AGPoseModule(L.LightningModule):
                 checkpoint[key] = value
 
 
+#: The columns of the paper's tables, printed at the end of validation and test.
+TABLE_METRICS = ("IoU25", "IoU50", "IoU75", "5deg2cm", "5deg5cm", "10deg2cm", "10deg5cm")
+
+
 def print_metric_table(values: dict[str, float], title: str) -> None:
-    """Print the NOCS metric table (per category and mean, x100) with Rich."""
+    """Print the NOCS metric table (per category and mean, x100, the paper's columns) with Rich."""
     from rich.console import Console
 
     from agpose.metrics.__main__ import render
 
-    Console().print(render(values, title))
+    shown = {k: v for k, v in values.items() if k.rsplit("/", 1)[-1] in TABLE_METRICS}
+    Console(width=max(100, Console().width)).print(render(shown, title))

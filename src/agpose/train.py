@@ -18,7 +18,6 @@ from typing import Any
 import hydra
 import lightning as L
 import torch
-from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
@@ -65,10 +64,6 @@ def instantiate_dict(node: DictConfig | None) -> list[Any]:
     return [instantiate(v) for v in node.values() if isinstance(v, DictConfig) and "_target_" in v]
 
 
-def output_dir() -> Path:
-    return Path(HydraConfig.get().runtime.output_dir)
-
-
 def write_metrics(path: Path, cfg: DictConfig, status: str, metrics: dict[str, float] | None,
                   error: str | None = None, extra: dict[str, Any] | None = None) -> None:
     """Write the run's ``metrics.json`` (read by ``agpose.tables``); NaN becomes null."""
@@ -102,23 +97,34 @@ def train(cfg: DictConfig) -> dict[str, float]:
     check_config(cfg)
     L.seed_everything(cfg.seed, workers=True)
     datamodule, module, trainer = build(cfg)
-    if cfg.get("train", True):
-        trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
     metrics: dict[str, float] = {}
-    if cfg.get("test", True):
-        trainer.test(module, datamodule=datamodule, verbose=False)
-        metrics = module.last_metrics.get("test", {})
+    try:
+        if cfg.get("train", True):
+            trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
+        if cfg.get("test", True):
+            trainer.test(module, datamodule=datamodule, verbose=False)
+            metrics = module.last_metrics.get("test", {})
+    finally:
+        finish_loggers(trainer)
     return metrics
+
+
+def finish_loggers(trainer: L.Trainer) -> None:
+    """Close the wandb run, so that the next job of a multirun starts its own."""
+    if any(type(lg).__name__ == "WandbLogger" for lg in trainer.loggers):
+        import wandb
+
+        wandb.finish()
 
 
 def run(cfg: DictConfig, job: Any) -> dict[str, float]:
     """Run ``job(cfg)`` inside a Hydra job: metrics.json on success, and on failure too (status failed)."""
-    out = output_dir() / "metrics.json"
+    out = Path(str(cfg.paths.output_dir)) / "metrics.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
     try:
         metrics = job(cfg)
     except ConfigError as err:
         write_metrics(out, cfg, "failed", None, error=str(err))
-        log.error("config error: %s", err)
         print(f"error: {err}", file=sys.stderr)
         raise SystemExit(2) from None
     except Exception as err:
@@ -130,6 +136,13 @@ def run(cfg: DictConfig, job: Any) -> dict[str, float]:
     return metrics
 
 
+def hoist_multirun_flag(argv: list[str]) -> list[str]:
+    """Move ``-m``/``--multirun`` in front of the overrides: Hydra's parser rejects overrides on both
+    sides of the flag, and ``python -m agpose.train +experiment=ablate_kpt -m kpt=16,32`` should work."""
+    flags = [a for a in argv if a in ("-m", "--multirun")]
+    return flags + [a for a in argv if a not in ("-m", "--multirun")]
+
+
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="train")
 def main(cfg: DictConfig) -> float | None:
     torch.set_float32_matmul_precision("high")
@@ -138,4 +151,5 @@ def main(cfg: DictConfig) -> float | None:
 
 
 if __name__ == "__main__":
+    sys.argv[1:] = hoist_multirun_flag(sys.argv[1:])
     main()

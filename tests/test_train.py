@@ -1,0 +1,196 @@
+"""The experiment framework end to end: every config group option with fast_dev_run, loggers, the exact
+ablation command, eval == end-of-training test, exact resume, and bad config values."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, open_dict
+
+from agpose.train import CONFIG_DIR, train
+
+REPO = Path(__file__).resolve().parents[1]
+# small and fast: CPU, tiny batches and crops, no workers; the network is the configured one
+FAST = ["data.batch_size=2", "data.num_workers=0", "data.image_size=32", "data.val_max_frames=2", "trainer.accelerator=cpu"]
+
+
+def make_cfg(tmp_path: Path, data_root: Path, overrides: list[str], config_name: str = "train") -> DictConfig:
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(version_base="1.3", config_dir=CONFIG_DIR):
+        cfg = compose(config_name=config_name, return_hydra_config=True,
+                      overrides=[f"data.root={data_root}", *FAST, *overrides])
+    with open_dict(cfg):
+        cfg.paths.root_dir = str(tmp_path)
+        cfg.paths.output_dir = str(tmp_path / "run")
+        cfg.paths.log_dir = str(tmp_path / "logs")
+        cfg.hydra.runtime.output_dir = str(tmp_path / "run")
+        cfg.hydra.job.num = 0
+    HydraConfig().set_config(cfg)
+    return cfg
+
+
+def run_train(tmp_path: Path, data_root: Path, overrides: list[str]) -> tuple[dict, DictConfig]:
+    from agpose.train import run
+
+    cfg = make_cfg(tmp_path, data_root, overrides)
+    metrics = run(cfg, train)
+    record = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert record["status"] == "completed"
+    assert record["metrics"] is not None and set(record["metrics"]) == set(metrics)
+    return metrics, cfg
+
+
+GROUP_OPTIONS = [
+    ["data=synthetic"],
+    ["data=camera25"],
+    ["data=real275"],
+    ["data=camera_real"],
+    ["model=agpose"],
+    ["model=agpose_official", "loss=official"],
+    ["model/detector=iakd"],
+    ["model/detector=fps"],
+    *[[f"model/gafa={v}"] for v in ("full", "local", "global", "vanilla", "none")],
+    *[[f"loss={v}"] for v in ("div_ocd", "div_ucd", "div", "ocd", "none")],
+    ["trainer=default"],
+    ["trainer=cpu"],
+    ["recipe=paper"],
+    ["recipe=official"],
+    ["callbacks=none"],
+]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("overrides", GROUP_OPTIONS, ids=lambda o: ",".join(o))
+def test_fast_dev_run_every_group_option(tmp_path: Path, synthetic_root: Path, overrides: list[str]) -> None:
+    metrics, cfg = run_train(tmp_path, synthetic_root, ["trainer.fast_dev_run=true", "kpt=16", *overrides])
+    assert "mean/IoU25" in metrics and all(isinstance(v, float) for v in metrics.values())
+    # the per-frame results of the test run are NOCS pickles in the run folder
+    assert list((tmp_path / "run" / "results" / "test").glob("results_*.pkl"))
+
+
+EXPERIMENTS = sorted(p.stem for p in (Path(CONFIG_DIR) / "experiment").glob("*.yaml"))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("experiment", EXPERIMENTS)
+def test_fast_dev_run_every_experiment(tmp_path: Path, synthetic_root: Path, experiment: str) -> None:
+    metrics, cfg = run_train(
+        tmp_path, synthetic_root, [f"+experiment={experiment}", "trainer.fast_dev_run=true", "kpt=16", *FAST]
+    )
+    assert cfg.task_name == experiment
+    assert "mean/5deg2cm" in metrics
+
+
+def test_every_paper_experiment_has_a_file() -> None:
+    assert set(EXPERIMENTS) >= {"ablate_detector", "ablate_kpt", "ablate_loss", "ablate_gafa", "ablate_k", "real275", "camera25"}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("logger", ["wandb", "csv", "many"])
+def test_loggers_write_offline(tmp_path: Path, synthetic_root: Path, logger: str, monkeypatch) -> None:
+    monkeypatch.delenv("WANDB_MODE", raising=False)
+    run_train(tmp_path, synthetic_root, [
+        f"logger={logger}", "trainer.max_epochs=1", "trainer.limit_train_batches=2", "trainer.limit_val_batches=1",
+        "trainer.limit_test_batches=1", "trainer.log_every_n_steps=1", "kpt=16", "data.num_mini_batch_per_epoch=2",
+    ])
+    run = tmp_path / "run"
+    if logger in ("wandb", "many"):
+        offline = list((run / "wandb").glob("offline-run-*"))
+        assert offline, "no offline wandb run folder"
+    if logger in ("csv", "many"):
+        metrics_csv = list((run / "csv").rglob("metrics.csv"))
+        assert metrics_csv and "train/loss" in metrics_csv[0].read_text()
+    # checkpoints every epoch plus last.ckpt
+    assert (run / "checkpoints" / "last.ckpt").is_file() and (run / "checkpoints" / "epoch_000.ckpt").is_file()
+    assert list((run / "viz" / "epoch_000").glob("*_boxes.png"))
+
+
+@pytest.mark.slow
+def test_eval_reproduces_end_of_training_metrics(tmp_path: Path, synthetic_root: Path) -> None:
+    from agpose.eval import evaluate
+
+    short = ["trainer.max_epochs=1", "data.num_mini_batch_per_epoch=2", "kpt=16", "logger=csv"]
+    train_metrics, _ = run_train(tmp_path / "train", synthetic_root, short)
+    ckpt = tmp_path / "train" / "run" / "checkpoints" / "last.ckpt"
+    # a different model config on the command line: eval rebuilds the network stored in the checkpoint
+    cfg = make_cfg(tmp_path / "eval", synthetic_root, [f"ckpt_path={ckpt}", "kpt=32", "data.image_size=64"], "eval")
+    eval_metrics = evaluate(cfg)
+    assert eval_metrics.keys() == train_metrics.keys()
+    for key, value in train_metrics.items():
+        assert value == pytest.approx(eval_metrics[key], nan_ok=True), key
+
+
+@pytest.mark.slow
+def test_resume_from_last_ckpt_is_exact(tmp_path: Path, synthetic_root: Path) -> None:
+    base = ["data.num_mini_batch_per_epoch=2", "kpt=16", "logger=csv", "trainer.deterministic=true",
+            "test=false", "data.val_max_frames=1"]
+
+    def weights(folder: Path) -> dict[str, torch.Tensor]:
+        return torch.load(folder / "run" / "checkpoints" / "last.ckpt", weights_only=False)["state_dict"]
+
+    run_train(tmp_path / "full", synthetic_root, [*base, "trainer.max_epochs=2"])
+    run_train(tmp_path / "first", synthetic_root, [*base, "trainer.max_epochs=1"])
+    ckpt = tmp_path / "first" / "run" / "checkpoints" / "last.ckpt"
+    run_train(tmp_path / "resumed", synthetic_root, [*base, "trainer.max_epochs=2", f"ckpt_path={ckpt}"])
+    full, resumed, first = weights(tmp_path / "full"), weights(tmp_path / "resumed"), weights(tmp_path / "first")
+    assert full.keys() == resumed.keys()
+    assert any(not torch.equal(full[k], first[k]) for k in full)  # the second epoch changed the weights
+    for key in full:
+        assert torch.equal(full[key], resumed[key]), key
+
+
+def cli(args: list[str], cwd: Path, timeout: int = 600) -> subprocess.CompletedProcess:
+    env = {**os.environ, "HYDRA_FULL_ERROR": "0"}
+    return subprocess.run([sys.executable, "-m", *args], cwd=cwd, env=env, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+@pytest.mark.slow
+def test_ablate_kpt_multirun_command(tmp_path: Path, synthetic_root: Path) -> None:
+    """`python -m agpose.train +experiment=ablate_kpt -m kpt=16,32,64,96,128` with fast_dev_run."""
+    sweep = tmp_path / "sweep"
+    proc = cli(["agpose.train", "+experiment=ablate_kpt", "-m", "kpt=16,32,64,96,128",
+                "trainer.fast_dev_run=true", f"hydra.sweep.dir={sweep}", f"data.root={synthetic_root}", *FAST],
+               cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    jobs = sorted(p for p in sweep.iterdir() if p.is_dir() and p.name.isdigit())
+    assert len(jobs) == 5
+    kpts = []
+    for job in jobs:
+        record = json.loads((job / "metrics.json").read_text())
+        assert record["status"] == "completed" and record["table"] == "table4"
+        assert "mean/5deg2cm" in record["metrics"]
+        kpts.append(int([o for o in (job / ".hydra" / "overrides.yaml").read_text().split() if "kpt=" in o][0].split("=")[1]))
+    assert sorted(kpts) == [16, 32, 64, 96, 128]
+    table = cli(["agpose.tables", str(sweep)], cwd=tmp_path)
+    assert table.returncode == 0, table.stderr
+    assert "Table 4" in table.stdout and "| 128 |" in table.stdout
+
+
+@pytest.mark.parametrize(
+    "override,needle",
+    [
+        ("kpt=0", "kpt=0"),
+        ("K=5000", "K=5000"),
+        ("data=real275", "data.root="),
+        ("model/gafa=fancy", "model/gafa"),
+    ],
+)
+def test_bad_config_fails_at_start_with_the_key(tmp_path: Path, synthetic_root: Path, override: str, needle: str) -> None:
+    root = tmp_path / "missing" if override.startswith("data=") else synthetic_root
+    proc = cli(["agpose.train", override, f"data.root={root}", "logger=csv", f"hydra.run.dir={tmp_path / 'run'}"],
+               cwd=tmp_path, timeout=120)
+    assert proc.returncode != 0
+    assert needle in proc.stderr
+    if override != "model/gafa=fancy":
+        error_lines = [line for line in proc.stderr.splitlines() if line.startswith("error:")]
+        assert len(error_lines) == 1 and "Traceback" not in proc.stderr
