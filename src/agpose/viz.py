@@ -650,8 +650,11 @@ def draw_validation_frame(
     boxes = draw_frame_poses(image, gt, pred, intrinsics)
     crops = []
     size = frame["rgb"].shape[-1]
+    shown = max(size, 192)  # small training crops are enlarged for display
     for rgb, bbox, kpts in zip(frame["rgb"], frame["pred_bboxes"], outputs["keypoints"]):
         window = crop_window([int(v) for v in bbox])
-        crops.append(draw_keypoints(rgb, kpts, intrinsics=intrinsics, bbox=window))
-    keypoints = np.concatenate(crops, axis=1) if crops else np.zeros((size, size, 3), np.uint8)
+        pixels = keypoints_to_crop_pixels(kpts, intrinsics, window, size)
+        crop = np.asarray(Image.fromarray(denormalize_rgb(rgb)).resize((shown, shown), Image.NEAREST))
+        crops.append(draw_keypoints(crop, (pixels + 0.5) * (shown / size) - 0.5))
+    keypoints = np.concatenate(crops, axis=1) if crops else np.zeros((shown, shown, 3), np.uint8)
     return {"boxes": boxes, "keypoints": keypoints}
