@@ -194,3 +194,14 @@ def test_bad_config_fails_at_start_with_the_key(tmp_path: Path, synthetic_root: 
     if override != "model/gafa=fancy":
         error_lines = [line for line in proc.stderr.splitlines() if line.startswith("error:")]
         assert len(error_lines) == 1 and "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize("trainer,expected", [("gpu", {"accelerator": "gpu"}), ("ddp", {"strategy": "ddp", "devices": 2})])
+def test_device_trainer_options_compose(tmp_path: Path, synthetic_root: Path, trainer: str, expected: dict) -> None:
+    """gpu and ddp need devices this machine may not have: check what they configure."""
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(version_base="1.3", config_dir=CONFIG_DIR):
+        cfg = compose(config_name="train", overrides=[f"trainer={trainer}"])
+    for key, value in expected.items():
+        assert cfg.trainer[key] == value
+    assert cfg.trainer.use_distributed_sampler is False
