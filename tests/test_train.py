@@ -205,3 +205,38 @@ def test_device_trainer_options_compose(tmp_path: Path, synthetic_root: Path, tr
     for key, value in expected.items():
         assert cfg.trainer[key] == value
     assert cfg.trainer.use_distributed_sampler is False
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", ["raise", "skip"])
+def test_nonfinite_loss(tmp_path: Path, synthetic_root: Path, monkeypatch, mode: str) -> None:
+    from agpose.losses import LossSet
+    from agpose.train import run
+
+    original = LossSet.__call__
+    calls = {"n": 0}
+
+    def nan_every_other_call(self, outputs, batch):
+        losses = original(self, outputs, batch)
+        calls["n"] += 1
+        if calls["n"] % 2 == 0:
+            losses["loss"] = losses["loss"] * float("nan")
+        return losses
+
+    monkeypatch.setattr(LossSet, "__call__", nan_every_other_call)
+    cfg = make_cfg(tmp_path, synthetic_root, [f"model.on_nonfinite_loss={mode}", "kpt=16", "logger=csv",
+                                              "trainer.max_epochs=1", "data.num_mini_batch_per_epoch=3", "test=false",
+                                              "trainer.log_every_n_steps=1"])
+    ckpt = tmp_path / "run" / "checkpoints" / "last.ckpt"
+    if mode == "raise":
+        with pytest.raises(FloatingPointError, match=r"non-finite loss at step 1: .*frames \['"):
+            run(cfg, train)
+        record = json.loads((tmp_path / "run" / "metrics.json").read_text())
+        assert record["status"] == "failed" and "non-finite loss" in record["error"]
+        assert not ckpt.exists()
+    else:
+        run(cfg, train)
+        state = torch.load(ckpt, weights_only=False)["state_dict"]
+        assert all(torch.isfinite(v).all() for v in state.values() if v.is_floating_point())
+        csv = next((tmp_path / "run" / "csv").rglob("metrics.csv")).read_text()
+        assert "train/skipped_steps" in csv

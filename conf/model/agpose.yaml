@@ -47,3 +47,4 @@ viz_dir: ${paths.output_dir}/viz
 num_viz: 4
 seed: ${seed}
 iou: nocs
+on_nonfinite_loss: raise   # raise: stop with the step, frames and loss terms; skip: skip the step and count it

@@ -75,6 +75,9 @@ class AGPoseModule(L.LightningModule):
         seed: seeds the per-step randomness (augmentation, dropout) as ``seed, global_step``, so a run
             resumed from a checkpoint draws exactly what the uninterrupted run would have drawn.
         iou: IoU of the metric (``nocs`` as in the paper tables, ``catre``, ``exact``).
+        on_nonfinite_loss: ``raise`` stops the run with the step, the batch's frames and the loss terms (no
+            checkpoint is written over a good one); ``skip`` skips that optimiser step and counts it
+            (``train/skipped_steps``).
     """
 
     def __init__(
@@ -88,6 +91,7 @@ class AGPoseModule(L.LightningModule):
         num_viz: int = 4,
         seed: int = 0,
         iou: str = "nocs",
+        on_nonfinite_loss: str = "raise",
     ) -> None:
         super().__init__()
         self.net = net
@@ -100,6 +104,10 @@ class AGPoseModule(L.LightningModule):
         self.seed = int(seed)
         self.val_metric = NOCSPoseMAP(iou=iou)
         self.test_metric = NOCSPoseMAP(iou=iou)
+        if on_nonfinite_loss not in ("raise", "skip"):
+            raise ValueError(f"on_nonfinite_loss={on_nonfinite_loss!r}: expected 'raise' or 'skip'")
+        self.on_nonfinite_loss = on_nonfinite_loss
+        self.skipped_steps = 0
         self.last_metrics: dict[str, dict[str, float]] = {}
         self._frames_seen = 0
 
@@ -112,11 +120,24 @@ class AGPoseModule(L.LightningModule):
         if callable(getattr(sampler, "set_epoch", None)):
             sampler.set_epoch(self.current_epoch)
 
-    def training_step(self, batch: dict[str, Any], batch_idx: int) -> torch.Tensor:
+    def training_step(self, batch: dict[str, Any], batch_idx: int) -> torch.Tensor | None:
         torch.manual_seed(self.seed * 1_000_003 + self.global_step)
         outputs = self.net(batch)
         losses = self.loss(outputs, batch)
         b = batch["pts"].shape[0]
+        if not torch.isfinite(losses["loss"]):
+            terms = {k: float(v) for k, v in losses.items()}
+            if self.on_nonfinite_loss == "skip":
+                self.skipped_steps += 1
+                log.warning("non-finite loss at step %d %s: step skipped (%d so far)", self.global_step, terms,
+                            self.skipped_steps)
+                self.log("train/skipped_steps", float(self.skipped_steps), batch_size=b)
+                return None  # Lightning skips backward and the optimiser step
+            frames = list(batch.get("path", []))
+            raise FloatingPointError(
+                f"non-finite loss at step {self.global_step}: terms {terms}; frames {frames}. "
+                "Set model.on_nonfinite_loss=skip to skip such steps instead."
+            )
         for name, value in losses.items():
             key = "train/loss" if name == "loss" else f"train/{name}"
             self.log(key, value.detach(), prog_bar=name == "loss", batch_size=b)
