@@ -240,3 +240,19 @@ def test_nonfinite_loss(tmp_path: Path, synthetic_root: Path, monkeypatch, mode:
         assert all(torch.isfinite(v).all() for v in state.values() if v.is_floating_point())
         csv = next((tmp_path / "run" / "csv").rglob("metrics.csv")).read_text()
         assert "train/skipped_steps" in csv
+
+
+@pytest.mark.slow
+def test_ddp_two_cpu_processes_match_single_process(tmp_path: Path, synthetic_root: Path) -> None:
+    """trainer=ddp on 2 CPU processes (gloo): the test metrics over the split frames equal one process's."""
+    common = ["train=false", "kpt=16", "logger=csv", f"data.root={synthetic_root}", *FAST, "seed=3"]
+    single = cli(["agpose.train", *common, f"hydra.run.dir={tmp_path / 'single'}"], cwd=tmp_path)
+    assert single.returncode == 0, single.stderr[-3000:]
+    ddp = cli(["agpose.train", *common, "trainer=ddp", "trainer.accelerator=cpu", "trainer.devices=2",
+               f"hydra.run.dir={tmp_path / 'ddp'}"], cwd=tmp_path)
+    assert ddp.returncode == 0, ddp.stderr[-3000:]
+    a = json.loads((tmp_path / "single" / "metrics.json").read_text())["metrics"]
+    b = json.loads((tmp_path / "ddp" / "metrics.json").read_text())["metrics"]
+    assert a == b
+    # each rank evaluated its own block of frames, every frame once
+    assert len(list((tmp_path / "ddp" / "results" / "test").glob("*.pkl"))) == 4

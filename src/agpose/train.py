@@ -19,6 +19,7 @@ import hydra
 import lightning as L
 import torch
 from hydra.utils import instantiate
+from lightning.pytorch.utilities import rank_zero_only
 from omegaconf import DictConfig, OmegaConf
 
 log = logging.getLogger("agpose.train")
@@ -66,7 +67,9 @@ def instantiate_dict(node: DictConfig | None) -> list[Any]:
 
 def write_metrics(path: Path, cfg: DictConfig, status: str, metrics: dict[str, float] | None,
                   error: str | None = None, extra: dict[str, Any] | None = None) -> None:
-    """Write the run's ``metrics.json`` (read by ``agpose.tables``); NaN becomes null."""
+    """Write the run's ``metrics.json`` (read by ``agpose.tables``); NaN becomes null. Rank 0 only."""
+    if rank_zero_only.rank != 0:
+        return
     clean = None if metrics is None else {k: (None if math.isnan(v) else v) for k, v in metrics.items()}
     record = {
         "status": status,

@@ -78,6 +78,35 @@ class MixedDataset(Dataset):
         return self.datasets[source][(index, sample_seed)]
 
 
+def _rank_and_world() -> tuple[int, int]:
+    if torch.distributed.is_available() and torch.distributed.is_initialized():
+        return torch.distributed.get_rank(), torch.distributed.get_world_size()
+    return 0, 1
+
+
+class RankBlockSampler(Sampler[int]):
+    """Test frames split over the ranks in contiguous blocks, in order and without padding.
+
+    Rank r of W evaluates frames ``[r n // W, (r + 1) n // W)``: every frame exactly once (a padding
+    ``DistributedSampler`` would count some twice in the mAP), and the metric, which evaluates the ranks'
+    images rank by rank, sees them in the single-process order. The split is read when iterating, after
+    the process group exists.
+    """
+
+    def __init__(self, n: int):
+        self.n = int(n)
+
+    def _block(self) -> range:
+        rank, world = _rank_and_world()
+        return range(rank * self.n // world, (rank + 1) * self.n // world)
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(self._block())
+
+    def __len__(self) -> int:
+        return len(self._block())
+
+
 class EpochBatchSampler(Sampler):
     """Batches of ``(source, frame, sample_seed)`` keys for :class:`MixedDataset`, redrawn every epoch.
 
@@ -110,7 +139,7 @@ class EpochBatchSampler(Sampler):
         return self.num_batches
 
     def __iter__(self) -> Iterator[list[tuple[int, int, int]]]:
-        rank = torch.distributed.get_rank() if torch.distributed.is_available() and torch.distributed.is_initialized() else 0
+        rank = _rank_and_world()[0]
         rng = np.random.default_rng([self.seed, self.epoch, rank])
         self.epoch += 1  # a later epoch differs even when nobody calls set_epoch
         draws = []
@@ -259,7 +288,8 @@ class NOCSDataModule(L.LightningDataModule):
 
     def _frames_loader(self, ds: NOCSTestDataset) -> DataLoader:
         return DataLoader(
-            ds, batch_size=self.test_batch_size, shuffle=False, collate_fn=collate_frames, **self._loader_kwargs()
+            ds, batch_size=self.test_batch_size, sampler=RankBlockSampler(len(ds)), collate_fn=collate_frames,
+            **self._loader_kwargs(),
         )
 
     def val_dataloader(self) -> DataLoader:
