@@ -541,19 +541,9 @@ class NOCSTestDataset(Dataset):
             w = np.asarray(windows)  # one fill, exact inside the union box of all crop windows
             depth = pp.fill_missing(depth, window=(w[:, 0].min(), w[:, 1].max(), w[:, 2].min(), w[:, 3].max()))
         color = load_color(f"{base}_color.png")
-        s = self.image_size
-        kept = np.zeros(m, dtype=bool)
-        pts, rgbs, chooses = [], [], []
-        for j, window in enumerate(windows):
-            rmin, rmax, cmin, cmax = window
-            candidates = pp.select_pixels(masks[:, :, j], depth, window)
-            if len(candidates) <= self.min_pixels:
-                continue
-            kept[j] = True
-            choose = pp.sample_choose(candidates, self.num_points, rng)
-            pts.append(pp.backproject(depth, choose, window, self.intrinsics))
-            rgbs.append(pp.normalize_rgb(pp.resize_bilinear(color[rmin:rmax, cmin:cmax], s)))
-            chooses.append(pp.remap_choose(choose, rmax - rmin, s))
+        kept, pts, rgbs, chooses = pp.prepare_detections(
+            color, depth, masks, windows, self.intrinsics, self.image_size, self.num_points, self.min_pixels, rng
+        )
         if not kept.any():
             item = self._empty(index, path, data)
             item["kept"] = torch.from_numpy(kept)

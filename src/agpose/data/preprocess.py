@@ -17,6 +17,7 @@ Functions (all pure; randomness comes in as a ``numpy.random.Generator``):
 * :func:`resize_bilinear`: OpenCV ``INTER_LINEAR`` semantics (no antialiasing).
 * :func:`color_jitter`, :func:`official_image_noise`, :func:`normalize_rgb`: the training colour path.
 * :func:`point_noise`, :func:`outlier_mask`.
+* :func:`prepare_detections`: every detection of a frame -> network inputs (test reader, ``agpose.predict``).
 """
 
 from __future__ import annotations
@@ -47,6 +48,7 @@ __all__ = [
     "normalize_rgb",
     "point_noise",
     "outlier_mask",
+    "prepare_detections",
 ]
 
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
@@ -575,3 +577,38 @@ def outlier_mask(
         tree = cKDTree(model_points)
     dist, _ = tree.query(q, k=1, distance_upper_bound=threshold)
     return dist < threshold
+
+
+def prepare_detections(
+    color: np.ndarray,
+    depth_mm: np.ndarray,
+    masks: np.ndarray,
+    windows: Sequence[tuple[int, int, int, int]],
+    intrinsics: Sequence[float],
+    image_size: int,
+    num_points: int,
+    min_pixels: int,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
+    """Network inputs of every detection of one frame (the official test preprocessing).
+
+    Args:
+        color: (H,W,3) uint8 RGB; depth_mm: (H,W) millimetres (already hole-filled if wanted);
+        masks: (H,W,K) bool, one mask per detection; windows: K crop windows (:func:`crop_window`).
+
+    Returns ``kept`` (K,) bool (a detection is kept with more than ``min_pixels`` valid pixels) and, for the
+    kept ones, lists of ``pts`` (N,3) metres, ``rgb`` (3,S,S) normalised crops and ``choose`` (N,).
+    """
+    kept = np.zeros(len(windows), dtype=bool)
+    pts, rgbs, chooses = [], [], []
+    for j, window in enumerate(windows):
+        rmin, rmax, cmin, cmax = window
+        candidates = select_pixels(masks[:, :, j], depth_mm, window)
+        if len(candidates) <= min_pixels:
+            continue
+        kept[j] = True
+        choose = sample_choose(candidates, num_points, rng)
+        pts.append(backproject(depth_mm, choose, window, intrinsics))
+        rgbs.append(normalize_rgb(resize_bilinear(color[rmin:rmax, cmin:cmax], image_size)))
+        chooses.append(remap_choose(choose, rmax - rmin, image_size))
+    return kept, pts, rgbs, chooses

@@ -1,0 +1,188 @@
+"""Pose and size of every detected instance of an RGB-D frame.
+
+Python::
+
+    from agpose.predict import Predictor
+    predictor = Predictor.from_checkpoint("logs/train/runs/<time>/checkpoints/last.ckpt")
+    poses = predictor(color, depth_mm, REAL_INTRINSICS, masks, class_ids)   # one dict (or None) per mask
+
+Command line (masks from a NOCS-style instance PNG; class names or 0-based ids per mask value)::
+
+    python -m agpose.predict CKPT --color F_color.png --depth F_depth.png --mask F_mask.png \\
+        --instance 1=mug --instance 2=bottle [--intrinsics real|camera|fx,fy,cx,cy] [--out poses.json]
+
+The preprocessing is the test reader's (``agpose.data.preprocess.prepare_detections``): hole filling, the
+official crop window, 1024 sampled pixels, a detection kept only with more than 16 valid pixels.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+from agpose import CATEGORIES
+from agpose.data import preprocess as pp
+from agpose.data.constants import CAMERA_INTRINSICS, REAL_INTRINSICS
+
+
+class Predictor:
+    """Run an AG-Pose network on whole frames.
+
+    Args:
+        net: an ``agpose.models.AGPose`` (put in eval mode here).
+        image_size, num_points: crop side S and points per instance N the network was trained with.
+        device: where the network runs.
+        fill_holes: IP-Basic depth hole filling, as the official test preprocessing.
+        min_pixels: a detection is used only with more than this many valid pixels (official 16).
+        seed: seed of the pixel sampling.
+    """
+
+    def __init__(self, net: nn.Module, image_size: int = 192, num_points: int = 1024, device: str | torch.device = "cpu",
+                 fill_holes: bool = True, min_pixels: int = 16, seed: int = 0) -> None:
+        self.net = net.to(device).eval()
+        self.image_size, self.num_points = int(image_size), int(num_points)
+        self.device = torch.device(device)
+        self.fill_holes, self.min_pixels = fill_holes, int(min_pixels)
+        self.rng = np.random.default_rng(seed)
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu", **kwargs: Any) -> "Predictor":
+        """Load a checkpoint written by ``agpose.train`` (network config and crop size are stored in it)."""
+        from hydra.utils import instantiate
+
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"checkpoint not found: {path}")
+        ckpt = torch.load(path, map_location="cpu", weights_only=False)
+        if not isinstance(ckpt, dict) or "agpose_model_config" not in ckpt or "state_dict" not in ckpt:
+            raise ValueError(f"{path} is not a checkpoint of agpose.train (no stored model config); for an "
+                             "official AG-Pose checkpoint use Predictor(agpose.models.load_official(path), 224)")
+        net = instantiate(ckpt["agpose_model_config"])
+        state = {k[len("net."):]: v for k, v in ckpt["state_dict"].items() if k.startswith("net.")}
+        net.load_state_dict(state)
+        shape = ckpt.get("agpose_data_shape", {})
+        kwargs = {**shape, **kwargs}
+        return cls(net, device=device, **kwargs)
+
+    @torch.no_grad()
+    def __call__(self, color: np.ndarray, depth_mm: np.ndarray, intrinsics: Sequence[float], masks: np.ndarray,
+                 class_ids: Sequence[int]) -> list[dict[str, np.ndarray] | None]:
+        """Args: ``color`` (H,W,3) uint8 RGB, ``depth_mm`` (H,W) depth in millimetres, ``intrinsics``
+        (fx, fy, cx, cy), ``masks`` (K,H,W) bool, ``class_ids`` (K,) 0-based.
+
+        Returns one entry per mask: ``{"rotation" (3,3), "translation" (3,) m, "size" (3,) m}`` (camera
+        frame, ``x_cam = R (size * x_nocs) + t``), or ``None`` for a mask with too few valid depth pixels.
+        """
+        color, depth_mm, masks = np.asarray(color), np.asarray(depth_mm), np.asarray(masks, dtype=bool)
+        if color.ndim != 3 or color.shape[2] != 3 or color.dtype != np.uint8:
+            raise ValueError(f"color must be (H,W,3) uint8, got {color.shape} {color.dtype}")
+        h, w = color.shape[:2]
+        if depth_mm.shape != (h, w):
+            raise ValueError(f"depth_mm must be (H,W)=({h},{w}), got {depth_mm.shape}")
+        if masks.ndim != 3 or masks.shape[1:] != (h, w):
+            raise ValueError(f"masks must be (K,H,W) with H,W=({h},{w}), got {masks.shape}")
+        ids = np.asarray(class_ids, dtype=np.int64).reshape(-1)
+        if len(ids) != len(masks):
+            raise ValueError(f"class_ids has {len(ids)} entries for {len(masks)} masks")
+        if ((ids < 0) | (ids >= len(CATEGORIES))).any():
+            raise ValueError(f"class_ids must be 0-based in 0..{len(CATEGORIES) - 1}, got {ids.tolist()}")
+        if len(intrinsics) != 4:
+            raise ValueError(f"intrinsics must be (fx, fy, cx, cy), got {intrinsics}")
+        windows = []
+        for m in masks:
+            rows, cols = np.nonzero(m)
+            if len(rows) == 0:
+                windows.append((0, 0, 0, 0))
+                continue
+            windows.append(pp.crop_window([rows.min(), cols.min(), rows.max() + 1, cols.max() + 1], h, w))
+        depth = depth_mm.astype(np.uint16) if depth_mm.dtype != np.uint16 else depth_mm
+        if self.fill_holes and windows:
+            wins = np.asarray(windows)
+            depth = pp.fill_missing(depth, window=(wins[:, 0].min(), wins[:, 1].max(), wins[:, 2].min(), wins[:, 3].max()))
+        kept, pts, rgbs, chooses = pp.prepare_detections(
+            color, depth, np.moveaxis(masks, 0, -1), windows, intrinsics, self.image_size, self.num_points,
+            self.min_pixels, self.rng,
+        )
+        results: list[dict[str, np.ndarray] | None] = [None] * len(masks)
+        if not kept.any():
+            return results
+        batch = {
+            "pts": torch.from_numpy(np.stack(pts)),
+            "rgb": torch.from_numpy(np.stack(rgbs)),
+            "choose": torch.from_numpy(np.stack(chooses)),
+            "category": torch.from_numpy(ids[kept]),
+        }
+        out = self.net({k: v.to(self.device) for k, v in batch.items()})
+        for row, j in enumerate(np.flatnonzero(kept)):
+            results[j] = {k: out[k][row].float().cpu().numpy() for k in ("rotation", "translation", "size")}
+        return results
+
+
+def _intrinsics(text: str) -> tuple[float, float, float, float]:
+    if text == "real":
+        return REAL_INTRINSICS
+    if text == "camera":
+        return CAMERA_INTRINSICS
+    values = [float(v) for v in text.split(",")]
+    if len(values) != 4:
+        raise argparse.ArgumentTypeError(f"--intrinsics: expected real, camera or fx,fy,cx,cy, got {text!r}")
+    return tuple(values)  # type: ignore[return-value]
+
+
+def main(argv: list[str] | None = None) -> int:
+    from PIL import Image
+
+    from agpose.data.nocs import load_color, load_depth
+
+    ap = argparse.ArgumentParser(prog="python -m agpose.predict", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("checkpoint", help="a checkpoint written by agpose.train")
+    ap.add_argument("--color", required=True, help="RGB image (PNG/JPEG)")
+    ap.add_argument("--depth", required=True, help="depth PNG in millimetres (uint16, or NOCS 3-channel)")
+    ap.add_argument("--mask", required=True, help="instance mask PNG (8-bit instance ids, background 255)")
+    ap.add_argument("--instance", action="append", default=[], metavar="ID=CLASS",
+                    help="mask value and its category (name or 0-based id); repeat per instance")
+    ap.add_argument("--intrinsics", type=_intrinsics, default=REAL_INTRINSICS, help="real, camera or fx,fy,cx,cy")
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--out", help="write the poses as JSON here (default: print)")
+    args = ap.parse_args(argv)
+    if not args.instance:
+        ap.error("give at least one --instance ID=CLASS")
+    try:
+        predictor = Predictor.from_checkpoint(args.checkpoint, device=args.device)
+        color, depth = load_color(args.color), load_depth(args.depth)
+        mask_image = np.asarray(Image.open(args.mask))
+        mask_image = mask_image[..., 2] if mask_image.ndim == 3 else mask_image
+        inst_ids, classes = [], []
+        for item in args.instance:
+            inst, _, cls = item.partition("=")
+            cls_id = CATEGORIES.index(cls) if cls in CATEGORIES else int(cls)
+            inst_ids.append(int(inst))
+            classes.append(cls_id)
+        masks = np.stack([mask_image == i for i in inst_ids])
+        poses = predictor(color, depth, args.intrinsics, masks, classes)
+    except (OSError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    records = [
+        {"instance": i, "category": CATEGORIES[c],
+         **({k: v.tolist() for k, v in p.items()} if p is not None else {"skipped": "too few valid depth pixels"})}
+        for i, c, p in zip(inst_ids, classes, poses)
+    ]
+    text = json.dumps(records, indent=2)
+    if args.out:
+        Path(args.out).write_text(text)
+    else:
+        print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
