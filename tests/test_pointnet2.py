@@ -157,3 +157,70 @@ def test_forward_matches_per_point_reference():
         out = net(pts)
         for bi in range(2):
             np.testing.assert_allclose(out[bi].numpy(), _ref_forward(net, pts[bi]).numpy(), rtol=1e-4, atol=1e-6)
+
+
+# ------------------------------------------- training mode vs the official (B, C, npoint, nsample) layout
+def _conv_forward(net: PointNet2MSG, pts: torch.Tensor) -> torch.Tensor:
+    """The official computation, layer by layer on ``(B, C, npoint, nsample)``: Conv2d 1x1 + BN2d + ReLU
+    modules called as they are, ``[relative xyz | features]`` grouped before the first layer,
+    ``F.max_pool2d`` over the neighbourhood, interpolation before the first FP layer."""
+    from agpose.ops.points import ball_query, farthest_point_sample, three_interpolate, three_nn
+
+    def group(x, idx):  # (B, C, N), (B, M, K) -> (B, C, M, K)
+        b, c, _ = x.shape
+        _, m, k = idx.shape
+        return torch.gather(x, 2, idx.reshape(b, 1, m * k).expand(b, c, m * k)).reshape(b, c, m, k)
+
+    xyz, feats = [pts], [None]
+    for sa in net.sa:
+        x, f = xyz[-1], feats[-1]
+        fps_idx = farthest_point_sample(x, sa.npoint)
+        new_xyz = torch.gather(x, 1, fps_idx[..., None].expand(-1, -1, 3))
+        outs = []
+        for radius, nsample, mlp in zip(sa.radii, sa.nsamples, sa.mlps):
+            idx = ball_query(x, new_xyz, radius, nsample)
+            g = group(x.transpose(1, 2), idx) - new_xyz.transpose(1, 2).unsqueeze(-1)
+            if f is not None:
+                g = torch.cat([g, group(f, idx)], dim=1)
+            h = mlp(g)
+            outs.append(torch.nn.functional.max_pool2d(h, kernel_size=[1, h.shape[3]]).squeeze(-1))
+        xyz.append(new_xyz)
+        feats.append(torch.cat(outs, dim=1))
+    for i in reversed(range(len(net.fp))):
+        dist, idx = three_nn(xyz[i], xyz[i + 1])
+        recip = 1.0 / (dist + 1e-8)
+        w = recip / recip.sum(dim=2, keepdim=True)
+        h = three_interpolate(feats[i + 1].transpose(1, 2), idx, w).transpose(1, 2)
+        if feats[i] is not None:
+            h = torch.cat([h, feats[i]], dim=1)
+        feats[i] = net.fp[i].mlp(h.unsqueeze(-1)).squeeze(-1)
+    return feats[0].transpose(1, 2)
+
+
+def test_training_step_matches_official_layout():
+    """Channels-last linear layers = the official Conv2d layout in training mode: outputs, every parameter
+    gradient (max-pool ties of padded balls included) and the BatchNorm running statistics."""
+    import copy
+
+    torch.manual_seed(5)
+    net = PointNet2MSG(
+        npoints=(64, 32, 16),
+        radii=((0.02, 0.05), (0.05, 0.1), (0.1, 0.2)),
+        nsamples=((8, 16), (8, 16), (8, 16)),
+        sa_mlps=(((8, 8, 16), (8, 16)), ((16, 32), (16, 32)), ((32,), (32, 32))),
+        fp_mlps=((16, 16), (32,), (32, 32)),
+    ).train()
+    ref = copy.deepcopy(net)
+    g = torch.Generator().manual_seed(6)
+    pts = (torch.rand(3, 128, 3, generator=g) - 0.5) * 0.2
+    pts[:, 100:110] = pts[:, 0:10]  # duplicates
+    target = torch.randn(3, 128, 16, generator=g)
+    out = net(pts)
+    expected = _conv_forward(ref, pts)
+    torch.testing.assert_close(out, expected, rtol=1e-4, atol=1e-5)
+    (out * target).sum().backward()
+    (expected * target).sum().backward()
+    for (name, p), q in zip(net.named_parameters(), ref.parameters()):
+        torch.testing.assert_close(p.grad, q.grad, rtol=1e-3, atol=1e-4, msg=lambda m: f"{name}: {m}")
+    for (name, b), c in zip(net.named_buffers(), ref.buffers()):
+        torch.testing.assert_close(b, c, rtol=1e-4, atol=1e-6, msg=lambda m: f"{name}: {m}")

@@ -22,13 +22,16 @@ Every layer is a 1x1 ``Conv2d`` without bias + ``BatchNorm2d`` + ``ReLU``, the l
 weights keep the official shapes ``(out, in, 1, 1)``. Convs use kaiming-normal init; BN weight 1, bias 0.
 Parameters: SA 221,856 + FP 1,085,952 = 1,307,808.
 
-Layouts: the module takes and returns ``(B, N, C)`` tensors; inside, features are ``(B, C, N)``
-(grouped ``(B, C, npoint, nsample)``), as in the official code.
+Layouts: the module takes and returns ``(B, N, C)`` tensors. Inside, features are batch-folded
+``(C, B * points)`` (grouped: ``(C, B * npoint * nsample)``); the official code uses
+``(B, C, npoint, nsample)``. The 1x1 convolutions run as one matrix product each with the ``Conv2d``
+weights flattened, and BatchNorm2d normalises the same per-channel statistics, so parameters, buffers
+and their updates are the official ones (see ``_bn_relu``).
 
 Grouping (official ``QueryAndGroup`` with ``use_xyz=True``): the neighbours' xyz relative to the
 centre come first, then their features; the MLP output is max-pooled over the neighbourhood with
-``F.max_pool2d`` (whose gradient goes to one maximum, as in the official code; ``amax`` would split it
-between ties, which padded balls produce). Interpolation: ``1 / (d + 1e-8)`` weights over the three
+``max(dim)`` (whose gradient goes to the first maximum, as ``F.max_pool2d`` in the official code does;
+``amax`` would split it between ties, which padded balls produce). Interpolation: ``1 / (d + 1e-8)`` weights over the three
 nearest coarse points, ``d`` Euclidean, normalised; the interpolated features come before the skip.
 
 Official state-dict keys map to ours by a systematic rename (see ``official_to_ours``)::
@@ -51,7 +54,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from agpose.ops.points import ball_query, farthest_point_sample, three_interpolate, three_nn
+from agpose.ops.points import ball_query_multi, farthest_point_sample, three_nn
 
 __all__ = [
     "ConvBNReLU",
@@ -91,11 +94,33 @@ def _shared_mlp(channels: Sequence[int]) -> nn.Sequential:
     return nn.Sequential(*(ConvBNReLU(a, b) for a, b in zip(channels[:-1], channels[1:])))
 
 
-def _group(x: Tensor, idx: Tensor) -> Tensor:
-    """``(B, C, N)`` features and ``(B, M, K)`` indices -> ``(B, C, M, K)`` (``group_points`` kernel)."""
-    b, c, _ = x.shape
-    _, m, k = idx.shape
-    return torch.gather(x, 2, idx.reshape(b, 1, m * k).expand(b, c, m * k)).reshape(b, c, m, k)
+# ------------------------------------------------------------------------------ batch-folded compute
+# The layers keep the official modules (1x1 ``Conv2d`` weights ``(out, in, 1, 1)``, ``BatchNorm2d``), but
+# run on features laid out ``(C, B * points)``: all batch items and neighbourhoods side by side in one
+# matrix, so a 1x1 convolution is one matrix product ``weight.flatten(1) @ x`` (no convolution path, no
+# per-sample loop), and BatchNorm2d sees a contiguous ``(1, C, B * points, 1)`` batch: the same
+# per-channel statistics as the official ``(B, C, npoint, nsample)`` layout, computed by the same
+# (double-accumulating) contiguous kernel. A channels-last ``(rows, C)`` layout would make the matrix
+# products slightly faster, but PyTorch's channels-last BatchNorm accumulates its statistics in float32
+# and is about ten times less accurate in training mode.
+def _bn_relu(layer: ConvBNReLU, h: Tensor) -> Tensor:
+    """BatchNorm2d + ReLU of ``layer`` on ``h`` (C, P)."""
+    c, p = h.shape
+    return layer.relu(layer.bn(h.view(1, c, p, 1))).view(c, p)
+
+
+def _mlp_cols(mlp: nn.Sequential, h: Tensor, start: int = 0) -> Tensor:
+    """Apply ``mlp[start:]`` (ConvBNReLU layers) to ``h`` (C, P)."""
+    for layer in list(mlp)[start:]:
+        h = _bn_relu(layer, torch.mm(layer.conv.weight.flatten(1), h))
+    return h
+
+
+def _batch_offsets(idx: Tensor, n: int) -> Tensor:
+    """Flat column indices ``idx + b * n`` into a ``(C, B * n)`` table, flattened to 1-D."""
+    b = idx.shape[0]
+    offset = torch.arange(b, device=idx.device, dtype=idx.dtype).mul_(n).view(b, *([1] * (idx.dim() - 1)))
+    return (idx + offset).reshape(-1)
 
 
 class SetAbstractionMSG(nn.Module):
@@ -107,8 +132,14 @@ class SetAbstractionMSG(nn.Module):
         mlps: per scale, the MLP output channels (the input size is ``in_channels + 3``).
         in_channels: feature channels of the incoming points (0 for raw xyz).
 
-    Forward: ``xyz`` (B, N, 3), ``features`` (B, C, N) or None -> ``new_xyz`` (B, npoint, 3),
-    ``new_features`` (B, sum of the scales' last channels, npoint).
+    Forward: ``xyz`` (B, N, 3), ``features`` (C, B * N) (batch-folded, see ``_bn_relu``) or None ->
+    ``new_xyz`` (B, npoint, 3), ``new_features`` (sum of the scales' last channels, B * npoint).
+
+    The first layer of each scale acts on ``[relative xyz | features]``. Its weight is split by columns:
+    the feature part is a per-point linear map, so it is applied to the ``N`` input points *before*
+    grouping (``gather(F) W_f^T = gather(F W_f^T)``), and only the projected ``C1`` channels are grouped,
+    not ``C + 3``; the relative-xyz part is added to the grouped columns in the same ``addmm``. The
+    result equals the official layer up to float rounding (a different summation order).
     """
 
     def __init__(
@@ -131,26 +162,43 @@ class SetAbstractionMSG(nn.Module):
         self.out_channels = sum(int(mlp[-1]) for mlp in mlps)
 
     def forward(self, xyz: Tensor, features: Tensor | None = None) -> tuple[Tensor, Tensor]:
-        fps_idx = farthest_point_sample(xyz, self.npoint)  # (B, M)
-        new_xyz = torch.gather(xyz, 1, fps_idx[..., None].expand(-1, -1, 3))  # (B, M, 3)
-        xyz_t = xyz.transpose(1, 2)  # (B, 3, N)
-        centre = new_xyz.transpose(1, 2).unsqueeze(-1)  # (B, 3, M, 1)
+        b, n, _ = xyz.shape
+        m = self.npoint
+        fps_idx = farthest_point_sample(xyz, m)  # (B, M)
+        new_xyz = xyz.reshape(b * n, 3).index_select(0, _batch_offsets(fps_idx, n)).view(b, m, 3)
+        xyz_cols = xyz.reshape(b * n, 3).t().contiguous()  # (3, B*N)
+        centres = new_xyz.reshape(b * m, 3).t().unsqueeze(-1)  # (3, B*M, 1)
+        all_idx = ball_query_multi(xyz, new_xyz, self.radii, self.nsamples)  # one distance matrix
         outs = []
-        for radius, nsample, mlp in zip(self.radii, self.nsamples, self.mlps):
-            idx = ball_query(xyz, new_xyz, radius, nsample)  # (B, M, K)
-            grouped = _group(xyz_t, idx) - centre  # (B, 3, M, K)
-            if features is not None:
-                grouped = torch.cat([grouped, _group(features, idx)], dim=1)
-            h = mlp(grouped)  # (B, C', M, K)
-            outs.append(F.max_pool2d(h, kernel_size=[1, h.shape[3]]).squeeze(-1))
-        return new_xyz, torch.cat(outs, dim=1)
+        for idx, mlp in zip(all_idx, self.mlps):
+            k = idx.shape[-1]
+            flat = _batch_offsets(idx, n)  # (B*M*K,)
+            rel = (xyz_cols.index_select(1, flat).view(3, b * m, k) - centres).view(3, -1)  # (3, P)
+            first = mlp[0]
+            w = first.conv.weight.flatten(1)  # (C1, 3 + C): xyz columns first, as in the official grouping
+            if features is None:
+                h = torch.mm(w, rel)
+            else:
+                projected = torch.mm(w[:, 3:], features)  # (C1, B*N): per point, before grouping
+                h = torch.addmm(projected.index_select(1, flat), w[:, :3], rel)
+            h = _mlp_cols(mlp, _bn_relu(first, h), start=1)  # (C', P)
+            # max over the neighbourhood; like the official F.max_pool2d, the gradient goes to one
+            # maximum (the first), which matters for padded balls (repeated points).
+            outs.append(h.view(h.shape[0], b * m, k).max(dim=-1).values)
+        return new_xyz, torch.cat(outs, dim=0)
 
 
 class FeaturePropagation(nn.Module):
     """One feature-propagation level (official ``PointnetFPModule``).
 
-    Forward: ``unknown`` (B, n, 3), ``known`` (B, m, 3), ``unknown_feats`` (B, C1, n) or None,
-    ``known_feats`` (B, C2, m) -> (B, mlp[-1], n). The MLP input is ``[interpolated, unknown_feats]``.
+    Forward: ``unknown`` (B, n, 3), ``known`` (B, m, 3), ``unknown_feats`` (C1, B * n) or None,
+    ``known_feats`` (C2, B * m) -> (mlp[-1], B * n) (batch-folded, see ``_bn_relu``). The MLP input is
+    ``[interpolated, unknown_feats]``.
+
+    The first layer's weight is split by columns as in :class:`SetAbstractionMSG`: its interpolated part
+    is applied to the ``m`` known points before the (linear) 3-NN interpolation, since
+    ``sum_j w_j (W f_j) = W (sum_j w_j f_j)``, so ``C'`` channels are interpolated instead of ``C2``
+    (and the matrix product runs on the ``m`` coarse points). Equal to the official order up to rounding.
     """
 
     def __init__(self, in_channels: int, mlp: Sequence[int]) -> None:
@@ -161,13 +209,22 @@ class FeaturePropagation(nn.Module):
     def forward(
         self, unknown: Tensor, known: Tensor, unknown_feats: Tensor | None, known_feats: Tensor
     ) -> Tensor:
-        dist, idx = three_nn(unknown, known)
+        m = known.shape[1]
+        dist, idx = three_nn(unknown, known)  # (B, n, 3)
         recip = 1.0 / (dist + 1e-8)
-        weight = recip / torch.sum(recip, dim=2, keepdim=True)
-        h = three_interpolate(known_feats.transpose(1, 2), idx, weight).transpose(1, 2)  # (B, C2, n)
+        weight = (recip / torch.sum(recip, dim=2, keepdim=True)).reshape(-1, 3).t()  # (3, B*n)
+        first = self.mlp[0]
+        w = first.conv.weight.flatten(1)  # (C', C2 + C1): interpolated columns first
+        c2 = known_feats.shape[0]
+        projected = torch.mm(w[:, :c2], known_feats)  # (C', B*m)
+        flat = _batch_offsets(idx, m).view(-1, 3).t()  # (3, B*n)
+        h = None
+        for j in range(3):  # f[i0] * w0 + f[i1] * w1 + f[i2] * w2, the kernel's order
+            term = projected.index_select(1, flat[j]) * weight[j]
+            h = term if h is None else h + term
         if unknown_feats is not None:
-            h = torch.cat([h, unknown_feats], dim=1)
-        return self.mlp(h.unsqueeze(-1)).squeeze(-1)
+            h = torch.addmm(h, w[:, c2:], unknown_feats)
+        return _mlp_cols(self.mlp, _bn_relu(first, h), start=1)
 
 
 class PointNet2MSG(nn.Module):
@@ -182,7 +239,7 @@ class PointNet2MSG(nn.Module):
         use_xyz: concatenate relative neighbour xyz to grouped features. The point branch has no
             other input, so only ``True`` is supported (the official module asserts the same).
 
-    Internally features are ``(B, C, N)``; the returned tensor is a ``(B, N, C)`` transposed view.
+    Internally features are batch-folded ``(C, B * N)``; the returned tensor is a ``(B, N, C)`` view.
     """
 
     def __init__(
@@ -227,15 +284,16 @@ class PointNet2MSG(nn.Module):
             raise ValueError(
                 f"PointNet2MSG needs at least npoints[0]={self.npoints[0]} points, got N={pts.shape[1]}"
             )
+        b, n, _ = pts.shape
         xyz = [pts.contiguous()]
-        feats: list[Tensor | None] = [None]
+        feats: list[Tensor | None] = [None]  # batch-folded (C, B * points)
         for sa in self.sa:
             new_xyz, new_feats = sa(xyz[-1], feats[-1])
             xyz.append(new_xyz)
             feats.append(new_feats)
         for i in reversed(range(len(self.fp))):
             feats[i] = self.fp[i](xyz[i], xyz[i + 1], feats[i], feats[i + 1])
-        return feats[0].transpose(1, 2)
+        return feats[0].t().view(b, n, -1)  # (B, N, C), a transposed view
 
     def official_key_map(self, official_prefix: str = "pts_extractor.", prefix: str = "") -> dict[str, str]:
         """Map every official state-dict key of this configuration to ours (``prefix`` + our key)."""

@@ -30,6 +30,7 @@ distances to sort. ``gather_points`` and ``three_interpolate`` are differentiabl
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from functools import lru_cache
 
 import torch
@@ -38,6 +39,7 @@ from torch import Tensor
 __all__ = [
     "farthest_point_sample",
     "ball_query",
+    "ball_query_multi",
     "gather_points",
     "knn",
     "three_nn",
@@ -141,7 +143,8 @@ def farthest_point_sample(xyz: Tensor, npoint: int) -> Tensor:
       ``T = opt_n_threads(N)`` (512 for ``N >= 512``). Already picked points have ``temp = 0``, so
       once fewer than ``npoint`` distinct valid points remain, picks repeat in that order.
 
-    Runs ``npoint - 1`` vectorised steps over the batch with an in-place running minimum.
+    Runs ``npoint - 1`` vectorised steps over the batch with an in-place running minimum (seven small
+    ops per step, mostly on preallocated buffers).
     """
     _check_points("xyz", xyz)
     b, n, _ = xyz.shape
@@ -163,29 +166,29 @@ def _fps_loop(xyz: Tensor, npoint: int) -> Tensor:
     b, n, _ = xyz.shape
     with torch.no_grad():
         perm = _fps_priority(n).to(xyz.device)
-        pts = xyz.detach().to(torch.float32).index_select(1, perm)  # (B, N, 3) in preference order
-        x, y, z = pts.unbind(-1)
+        # (B, 3, N) in preference order: one broadcast op per step computes all three differences.
+        pts = xyz.detach().to(torch.float32).index_select(1, perm).transpose(1, 2).contiguous()
+        x, y, z = pts.unbind(1)
         mag = (x * x + y * y) + z * z
         valid = ~(mag.double() <= _FPS_MIN_SQ_NORM)
-        # Skipped points sit at -1 forever: min(d, -1) = -1 and every valid d >= 0 beats them.
+        # Skipped points sit at -1 forever: min(d, -1) = -1 and every valid d >= 0 beats them. If every
+        # point is skipped, temp is -1 everywhere and the first maximum is position 0, i.e. point 0
+        # (``perm[0] == 0``), which is what the kernel returns then.
         temp = torch.where(valid, torch.full_like(mag, _FPS_INIT_DIST), torch.full_like(mag, -1.0))
-        out = torch.zeros(b, npoint, dtype=torch.int64, device=xyz.device)  # positions in pts
-        batch = torch.arange(b, device=xyz.device)
-        cur = torch.zeros(b, dtype=torch.int64, device=xyz.device)
+        cur = torch.zeros(b, 1, 1, dtype=torch.int64, device=xyz.device)  # positions in pts
+        picks = [cur.view(b)]
+        diff = torch.empty_like(pts)
         d = torch.empty_like(mag)
-        tmp = torch.empty_like(mag)
-        for j in range(1, npoint):
-            c = pts[batch, cur]  # (B, 3)
-            torch.sub(x, c[:, 0:1], out=d).mul_(d)
-            torch.sub(y, c[:, 1:2], out=tmp)
-            d.add_(tmp.mul_(tmp))
-            torch.sub(z, c[:, 2:3], out=tmp)
-            d.add_(tmp.mul_(tmp))
+        dx2, dy2, dz2 = diff.unbind(1)
+        for _ in range(1, npoint):
+            c = torch.gather(pts, 2, cur.expand(b, 3, 1))  # (B, 3, 1) last pick
+            torch.sub(pts, c, out=diff).mul_(diff)  # dx*dx, dy*dy, dz*dz
+            torch.add(dx2, dy2, out=d).add_(dz2)  # (dx*dx + dy*dy) + dz*dz
             torch.minimum(temp, d, out=temp)
-            best, cur = temp.max(dim=1)  # first maximum in preference order
-            cur = torch.where(best < 0, torch.zeros_like(cur), cur)  # all skipped: kernel gives 0
-            out[:, j] = cur
-        return perm[out]
+            arg = temp.argmax(dim=1)  # first maximum in preference order
+            cur = arg.view(b, 1, 1)
+            picks.append(arg)
+        return perm[torch.stack(picks, dim=1)]
 
 
 # ------------------------------------------------------------------------------------------ ball query
@@ -209,36 +212,55 @@ def ball_query(xyz: Tensor, centres: Tensor, radius: float, nsample: int) -> Ten
     A centre that is itself one of the points always finds at least itself.
 
     Memory: a ``(B, M, N)`` float32 distance matrix and an index key of the same size, then a
-    ``topk`` of the ``min(nsample, N)`` smallest keys.
+    ``topk`` of the ``min(nsample, N)`` smallest keys. :func:`ball_query_multi` answers several
+    (radius, nsample) pairs from one distance matrix.
+    """
+    return ball_query_multi(xyz, centres, (radius,), (nsample,))[0]
+
+
+def ball_query_multi(
+    xyz: Tensor, centres: Tensor, radii: Sequence[float], nsamples: Sequence[int]
+) -> list[Tensor]:
+    """:func:`ball_query` for several scales (``radii[i]``, ``nsamples[i]``) around the same centres.
+
+    Returns one ``(B, M, nsamples[i])`` int64 tensor per scale, each equal to
+    ``ball_query(xyz, centres, radii[i], nsamples[i])``; the squared distances are computed once.
     """
     _check_points("xyz", xyz)
     _check_points("centres", centres, batch=xyz.shape[0])
-    r = float(radius)
-    if not math.isfinite(r) or r <= 0:
-        raise ValueError(f"radius must be a finite number > 0, got radius={radius!r}")
-    _check_int("nsample", nsample, 1)
+    if len(radii) != len(nsamples) or len(radii) == 0:
+        raise ValueError(f"radii and nsamples need one entry per scale, got {len(radii)} and {len(nsamples)}")
+    rs = []
+    for radius in radii:
+        r = float(radius)
+        if not math.isfinite(r) or r <= 0:
+            raise ValueError(f"radius must be a finite number > 0, got radius={radius!r}")
+        rs.append(r)
+    for nsample in nsamples:
+        _check_int("nsample", nsample, 1)
     b, n, _ = xyz.shape
     m = centres.shape[1]
+    out = []
     with torch.no_grad():
-        r2 = torch.tensor(r, dtype=torch.float32, device=xyz.device)
-        r2 = r2 * r2  # ``float radius2 = radius * radius;`` in float32
         d2 = _sq_dist(centres.detach().to(torch.float32), xyz.detach().to(torch.float32))
-        inside = d2 < r2
-        del d2
-        # key = point index where inside, N elsewhere; the smallest keys are the first points found.
-        key = torch.arange(n, device=xyz.device, dtype=torch.int32).expand(b, m, n)
-        key = torch.where(inside, key, torch.full_like(key, n))
-        del inside
-        k = min(nsample, n)
-        first, _ = torch.topk(key, k, dim=-1, largest=False, sorted=True)
-        del key
-        first = first.to(torch.int64)
-        found = first < n
-        pad = torch.where(found[..., :1], first[..., :1], torch.zeros_like(first[..., :1]))
-        idx = torch.where(found, first, pad)
-        if nsample > k:
-            idx = torch.cat([idx, pad.expand(b, m, nsample - k)], dim=-1)
-        return idx.contiguous()
+        arange = torch.arange(n, device=xyz.device, dtype=torch.int32).expand(b, m, n)
+        key = torch.empty(b, m, n, device=xyz.device, dtype=torch.int32)
+        outside = torch.tensor(n, device=xyz.device, dtype=torch.int32)
+        for r, nsample in zip(rs, nsamples):
+            r2 = torch.tensor(r, dtype=torch.float32, device=xyz.device)
+            r2 = r2 * r2  # ``float radius2 = radius * radius;`` in float32
+            # key = point index where inside, N elsewhere; the smallest keys are the first points found.
+            torch.where(d2 < r2, arange, outside, out=key)
+            k = min(nsample, n)
+            first, _ = torch.topk(key, k, dim=-1, largest=False, sorted=True)
+            first = first.to(torch.int64)
+            found = first < n
+            pad = torch.where(found[..., :1], first[..., :1], torch.zeros_like(first[..., :1]))
+            idx = torch.where(found, first, pad)
+            if nsample > k:
+                idx = torch.cat([idx, pad.expand(b, m, nsample - k)], dim=-1)
+            out.append(idx.contiguous())
+    return out
 
 
 # ------------------------------------------------------------------------------------------- gathering
