@@ -256,3 +256,12 @@ def test_ddp_two_cpu_processes_match_single_process(tmp_path: Path, synthetic_ro
     assert a == b
     # each rank evaluated its own block of frames, every frame once
     assert len(list((tmp_path / "ddp" / "results" / "test").glob("*.pkl"))) == 4
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("overrides", [["trainer.precision=bf16-mixed"],
+                                       ["model.compile=true", "model.compile_backend=aot_eager"]],
+                         ids=["bf16-mixed", "compile"])
+def test_mixed_precision_and_compile_step(tmp_path: Path, synthetic_root: Path, overrides: list[str]) -> None:
+    metrics, _ = run_train(tmp_path, synthetic_root, ["trainer.fast_dev_run=true", "kpt=16", *overrides])
+    assert "mean/IoU25" in metrics

@@ -48,3 +48,5 @@ num_viz: 4
 seed: ${seed}
 iou: nocs
 on_nonfinite_loss: raise   # raise: stop with the step, frames and loss terms; skip: skip the step and count it
+compile: false             # torch.compile the network (in place; checkpoints keep their keys)
+compile_backend: inductor

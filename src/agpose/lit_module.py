@@ -78,6 +78,9 @@ class AGPoseModule(L.LightningModule):
         on_nonfinite_loss: ``raise`` stops the run with the step, the batch's frames and the loss terms (no
             checkpoint is written over a good one); ``skip`` skips that optimiser step and counts it
             (``train/skipped_steps``).
+        compile: compile the network's dense modules with ``torch.compile`` (in place: checkpoints keep
+            their keys; the point backbone's sampling loops stay eager).
+        compile_backend: the ``torch.compile`` backend (``inductor``; ``aot_eager`` compiles fast, for checks).
     """
 
     def __init__(
@@ -92,6 +95,8 @@ class AGPoseModule(L.LightningModule):
         seed: int = 0,
         iou: str = "nocs",
         on_nonfinite_loss: str = "raise",
+        compile: bool = False,
+        compile_backend: str = "inductor",
     ) -> None:
         super().__init__()
         self.net = net
@@ -107,9 +112,19 @@ class AGPoseModule(L.LightningModule):
         if on_nonfinite_loss not in ("raise", "skip"):
             raise ValueError(f"on_nonfinite_loss={on_nonfinite_loss!r}: expected 'raise' or 'skip'")
         self.on_nonfinite_loss = on_nonfinite_loss
+        self.compile_net, self.compile_backend = compile, compile_backend
         self.skipped_steps = 0
         self.last_metrics: dict[str, dict[str, float]] = {}
         self._frames_seen = 0
+
+    def setup(self, stage: str) -> None:
+        if self.compile_net and not getattr(self, "_compiled", False):
+            # the dense parts; the point backbone's sampling loops (FPS, ball query) stay eager
+            for name in ("rgb_backbone", "detector", "gafa", "nocs_head", "estimator", "reconstructor"):
+                module = getattr(self.net, name, None)
+                if module is not None:
+                    module.compile(backend=self.compile_backend, dynamic=None)
+            self._compiled = True
 
     # ------------------------------------------------------------------------------------ training
     def on_train_epoch_start(self) -> None:

@@ -141,7 +141,8 @@ class AGPose(nn.Module):
             if self.reconstructor is not None:
                 out["reconstruction"] = recon + centre
         out.update(rotation=R, translation=t, size=s, keypoints_nocs=nocs)
-        return out
+        # under mixed precision the heads run in bf16/fp16: hand out float32 (losses, metric, results)
+        return {k: v.float() if v.dtype in (torch.float16, torch.bfloat16) else v for k, v in out.items()}
 
     def _check_inputs(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, ...]:
         missing = [k for k in ("pts", "rgb", "choose", "category") if k not in batch]

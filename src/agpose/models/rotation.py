@@ -56,6 +56,8 @@ def ortho6d_to_matrix(r: torch.Tensor) -> torch.Tensor:
     """
     if r.dim() != 2 or r.shape[-1] != 6:
         raise ValueError(f"r must have shape (B, 6), got {tuple(r.shape)}")
+    if r.dtype in (torch.float16, torch.bfloat16):  # mixed precision: orthonormalise in float32
+        r = r.float()
     a, b = r[:, :3], r[:, 3:]
     y = _normalise(b)
     z = _normalise(torch.linalg.cross(a, y, dim=-1))
