@@ -1,0 +1,28 @@
+# Table 7: GAFA neighbourhood size K, as a wandb sweep (see sweeps/table7_k.md).
+#   wandb login                                     # the runs stream to wandb (logger.wandb.offline=false)
+#   wandb sweep sweeps/wandb/table7_k.yaml             # creates the sweep, prints <entity>/agpose/<sweep id>
+#   wandb agent <entity>/agpose/<sweep id>          # one agent per GPU, from the repo root; runs the grid
+#   python -m agpose.tables logs/ablate_k/wandb/<sweep id>   # the table, once the runs are done
+# The grid is hydra.sweeper.params of conf/experiment/ablate_k.yaml (K: 8,16,24,32);
+# tests/test_sweeps.py keeps the two equal. Repeat each cell over seeds: add  seed: {values: [1, 2, 3]}
+# Each run is `python -m agpose.train +experiment=ablate_k <parameters>` with its Hydra run folder at
+# logs/ablate_k/wandb/<sweep id>/<run id>: the whole sweep is one folder for agpose.tables.
+program: src/agpose/train.py   # informational: the command below runs the module
+project: agpose
+name: table7_k
+method: grid
+metric:
+  name: test/mean/5deg2cm
+  goal: maximize
+parameters:
+  K:
+    values: [8, 16, 24, 32]
+command:
+  - ${env}
+  - python
+  - -m
+  - agpose.train
+  - +experiment=ablate_k
+  - logger.wandb.offline=false
+  - hydra.run.dir=logs/${task_name}/wandb/${oc.env:WANDB_SWEEP_ID}/${oc.env:WANDB_RUN_ID}
+  - ${args_no_hyphens}
