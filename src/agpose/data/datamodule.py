@@ -166,7 +166,8 @@ class NOCSDataModule(L.LightningDataModule):
             and ``data/synthetic`` for ``synthetic``, which is generated there on first use when missing.
         image_size: crop size S (224 official, 192 paper).
         num_points: points per instance N.
-        batch_size: training samples per batch (official camera_real: 40 = 30 CAMERA + 10 REAL).
+        batch_size: training samples per (global) batch (official camera_real: 40 = 30 CAMERA + 10 REAL);
+            with several processes each draws its share (see :meth:`per_process_batch`).
         mix_ratio: CAMERA : REAL samples per mixed batch (``synthetic`` and ``camera_real``), official 3:1.
         num_mini_batch_per_epoch: training batches per epoch (official 4000); ``None`` for one pass over the
             frames.
@@ -276,10 +277,25 @@ class NOCSDataModule(L.LightningDataModule):
             num_workers=self.num_workers, pin_memory=self.pin_memory, persistent_workers=self.persistent_workers
         )
 
+    def per_process_batch(self) -> list[int]:
+        """Samples of each source per batch on this process.
+
+        ``batch_size`` is the global batch: with W processes each draws ``batch_size / W`` per step (the
+        CAMERA:REAL ratio kept on every process), so a multi-GPU run takes the same number of steps, and
+        follows the same LR schedule, as the single-GPU recipe.
+        """
+        world = _rank_and_world()[1]
+        if any(c % world for c in self.per_batch):
+            raise ValueError(
+                f"data.batch_size={self.batch_size} (per source {self.per_batch}) does not split over {world} "
+                f"processes: choose a batch size whose per-source counts are multiples of {world}"
+            )
+        return [c // world for c in self.per_batch]
+
     def train_batch_sampler(self) -> EpochBatchSampler:
         assert self.train_set is not None, "call setup('fit') first"
         sizes = [len(d) for d in self.train_set.datasets]
-        return EpochBatchSampler(sizes, self.per_batch, self.num_mini_batch_per_epoch, seed=self.seed)
+        return EpochBatchSampler(sizes, self.per_process_batch(), self.num_mini_batch_per_epoch, seed=self.seed)
 
     def train_dataloader(self) -> DataLoader:
         if self.train_set is None:
