@@ -18,22 +18,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from agpose.losses import LossSet
 from agpose.models import AGPose
 from agpose.models.agpose import PRESETS
-
-
-def make_batch(b: int, n: int, s: int, device: torch.device) -> dict[str, torch.Tensor]:
-    g = torch.Generator().manual_seed(0)
-    pts = torch.randn(b, n, 3, generator=g) * 0.05 + torch.tensor([0.0, 0.0, 0.7])
-    batch = {
-        "pts": pts,
-        "rgb": torch.randn(b, 3, s, s, generator=g),
-        "choose": torch.randint(0, s * s, (b, n), generator=g),
-        "category": torch.arange(b) % 6,
-        "rotation": torch.eye(3).expand(b, 3, 3).clone(),
-        "translation": torch.tensor([0.0, 0.0, 0.7]).expand(b, 3).clone(),
-        "size": torch.full((b, 3), 0.1),
-        "model_points": torch.rand(b, 1024, 3, generator=g) - 0.5,
-    }
-    return {k: v.to(device) for k, v in batch.items()}
+from train_step import make_batch  # the same synthetic batch as benchmarks/train_step.py
 
 
 def timed(fn, repeats: int, device: torch.device) -> float:
@@ -52,7 +37,7 @@ def run(preset: str, b: int, n: int, repeats: int, device: torch.device) -> None
     torch.manual_seed(0)
     model = AGPose.from_preset(preset).to(device)
     s = PRESETS[preset]["crop_size"]
-    batch = make_batch(b, n, s, device)
+    batch = {k: v.to(device) for k, v in make_batch(b, n, s).items()}
     losses = LossSet.preset("official" if preset == "official" else "div_ocd")
 
     model.eval()
