@@ -5,7 +5,7 @@
 #   python -m agpose.tables logs/ablate_loss/wandb/<sweep id>   # the table, once the runs are done
 # The grid is hydra.sweeper.params of conf/experiment/ablate_loss.yaml (loss: div_ocd,div_ucd,div,ocd,none);
 # tests/test_sweeps.py keeps the two equal. Repeat each cell over seeds: add  seed: {values: [1, 2, 3]}
-# Each run is `python -m agpose.train +experiment=ablate_loss <parameters>` with its Hydra run folder at
+# Each run is `python -m agpose.train +experiment=ablate_loss data=camera_real <parameters>` with its Hydra run folder at
 # logs/ablate_loss/wandb/<sweep id>/<run id>: the whole sweep is one folder for agpose.tables.
 program: src/agpose/train.py   # informational: the command below runs the module
 project: agpose
@@ -23,6 +23,7 @@ command:
   - -m
   - agpose.train
   - +experiment=ablate_loss
+  - data=camera_real
   - logger.wandb.offline=false
   - hydra.run.dir=logs/${task_name}/wandb/${oc.env:WANDB_SWEEP_ID}/${oc.env:WANDB_RUN_ID}
   - ${args_no_hyphens}
