@@ -1,0 +1,7 @@
+- model/detector=fps
+- +experiment=ablate_detector
+- data=synthetic
+- recipe=demo
+- trainer.max_epochs=10
+- model.scheduler.step_size_up=125
+- logger=csv
