@@ -41,7 +41,7 @@ def run(preset: str, b: int, n: int, repeats: int, device: torch.device) -> None
     losses = LossSet.preset("official" if preset == "official" else "div_ocd")
 
     model.eval()
-    with torch.no_grad(), FlopCounterMode(display=False) as counter:
+    with FlopCounterMode(display=False) as counter:  # (not under no_grad: its module tracker needs autograd)
         model(batch)
     flops = counter.get_total_flops() / b
 
