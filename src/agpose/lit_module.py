@@ -10,7 +10,6 @@ them), which goes into the ``NOCSPoseMAP`` metric and into ``<results_dir>/<stag
 from __future__ import annotations
 
 import logging
-import math
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -181,7 +180,7 @@ class AGPoseModule(L.LightningModule):
                 name = Path(str(frame["path"])).as_posix().replace("/", "_")
                 write_result(self.results_dir / stage / f"results_{name}.pkl", result)
             if stage == "val" and self._frames_seen < self.num_viz and outputs is not None:
-                self._draw(frame, outputs, result)
+                self._draw(frame, outputs)
             self._frames_seen += 1
 
     def validation_step(self, frames: list[dict[str, Any]], batch_idx: int) -> None:
@@ -193,16 +192,13 @@ class AGPoseModule(L.LightningModule):
     def on_validation_epoch_start(self) -> None:
         self._frames_seen = 0
 
-    def on_test_epoch_start(self) -> None:
-        self._frames_seen = self.num_viz  # no drawings at test time
-
     def _finish(self, stage: str) -> None:
         metric = self.val_metric if stage == "val" else self.test_metric
         values = metric.compute()
         metric.reset()
         self.last_metrics[stage] = values
-        loggable = {f"{stage}/{k}": (0.0 if math.isnan(v) else v) for k, v in values.items()}
-        self.log_dict(loggable, sync_dist=False, rank_zero_only=True)
+        # NaN stays NaN (a class predicted but absent from the GT, as the reference gives it)
+        self.log_dict({f"{stage}/{k}": v for k, v in values.items()}, sync_dist=False, rank_zero_only=True)
         if self.trainer.is_global_zero and not self.trainer.sanity_checking:
             print_metric_table(values, title=f"{stage} (epoch {self.current_epoch})")
 
@@ -213,7 +209,7 @@ class AGPoseModule(L.LightningModule):
         self._finish("test")
 
     # ------------------------------------------------------------------------------ drawings
-    def _draw(self, frame: dict[str, Any], outputs: dict[str, torch.Tensor], result: dict[str, np.ndarray]) -> None:
+    def _draw(self, frame: dict[str, Any], outputs: dict[str, torch.Tensor]) -> None:
         if self.viz_dir is None or self.trainer.sanity_checking or not self.trainer.is_global_zero:
             return
         from PIL import Image

@@ -480,7 +480,6 @@ def render_frame(task: FrameTask, models: dict[str, list[ModelInstance]], seed: 
     layout = None
     if task.domain == "real":
         layout = sample_layout(_rng(seed, dom_id, split_id, 1, task.scene), pool, "real")
-    rays = pixel_rays(intr)
     for attempt in range(400):
         if layout is None or (attempt % 10 == 0 and (task.domain == "camera" or attempt >= 40)):
             layout = sample_layout(rng, pool, task.domain)

@@ -51,7 +51,6 @@ import re
 from collections.abc import Sequence
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
 from agpose.ops.points import ball_query_multi, farthest_point_sample, three_nn
