@@ -215,6 +215,14 @@ def _rng_for(seed: int, key: Any) -> tuple[int, np.random.Generator]:
     return index, np.random.default_rng([int(seed), index])
 
 
+def depth_file(root: Path, frame: str) -> Path:
+    """The depth PNG a frame is read with: CAMERA frames use the composed depth under
+    ``camera_full_depths/`` (as AG-Pose), REAL frames their ``_depth.png``."""
+    if frame.startswith("camera/"):
+        return root / ("camera_full_depths" + frame[len("camera") :] + "_composed.png")
+    return root / (frame + "_depth.png")
+
+
 def _window_of(bbox: Any, path: Path) -> tuple[int, int, int, int]:
     b = np.asarray(bbox)
     if b.shape != (4,):
@@ -299,11 +307,6 @@ class NOCSTrainDataset(Dataset):
     def __len__(self) -> int:
         return len(self.frames)
 
-    def depth_path(self, frame: str) -> Path:
-        if self.source == "camera":
-            return self.root / ("camera_full_depths" + frame[len("camera") :] + "_composed.png")
-        return self.root / (frame + "_depth.png")
-
     def __getitem__(self, key: int | tuple[int, int]) -> dict[str, Any]:
         index, rng = _rng_for(self.seed, key)
         for _ in range(self.max_skips + 1):
@@ -344,7 +347,7 @@ class NOCSTrainDataset(Dataset):
             )
 
         window = _window_of(label["bboxes"][k], label_path)
-        depth = load_depth(self.depth_path(frame))
+        depth = load_depth(depth_file(self.root, frame))
         if self.fill_holes:
             depth = pp.fill_missing(depth, window=window)  # exact inside the window, a fraction of the cost
         mask_path = Path(f"{base}_mask.png")
@@ -455,11 +458,6 @@ class NOCSTestDataset(Dataset):
     def __len__(self) -> int:
         return len(self.results)
 
-    def depth_path(self, frame: str) -> Path:
-        if frame.startswith("camera/"):
-            return self.root / ("camera_full_depths" + frame[len("camera") :] + "_composed.png")
-        return self.root / (frame + "_depth.png")
-
     def _empty(self, index: int, path: Path, gt: dict | None, reason: str = "") -> dict[str, Any]:
         s, n = self.image_size, self.num_points
         g = gt or {}
@@ -536,7 +534,7 @@ class NOCSTestDataset(Dataset):
         if m and (masks.ndim != 3 or masks.shape[:2] != (IMAGE_HEIGHT, IMAGE_WIDTH) or masks.shape[2] != m):
             raise BadFrameError(path, f"pred_masks has shape {masks.shape}, expected (480, 640, {m})", _FRAME_FIX)
         windows = [_window_of(b, path) for b in boxes]
-        depth = load_depth(self.depth_path(frame))
+        depth = load_depth(depth_file(self.root, frame))
         if self.fill_holes and windows:
             w = np.asarray(windows)  # one fill, exact inside the union box of all crop windows
             depth = pp.fill_missing(depth, window=(w[:, 0].min(), w[:, 1].max(), w[:, 2].min(), w[:, 3].max()))

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from agpose.data.nocs import (
+    depth_file,
     LABEL_KEYS,
     RESULT_GT_KEYS,
     RESULT_PRED_KEYS,
@@ -104,7 +105,7 @@ def _read_list(path: Path, prefix: str) -> list[str]:
         return [f"{prefix}/{line.strip()}" for line in f if line.strip()]
 
 
-def _check_train_frames(root: Path, frames: list[str], composed: bool) -> list[str]:
+def _check_train_frames(root: Path, frames: list[str]) -> list[str]:
     problems = []
     for frame in frames:
         base = root / frame
@@ -112,10 +113,7 @@ def _check_train_frames(root: Path, frames: list[str], composed: bool) -> list[s
             label = load_pickle(f"{base}_label.pkl", "training label", LABEL_KEYS)
             mask = load_mask(f"{base}_mask.png")
             load_color(f"{base}_color.png")
-            if composed:
-                load_depth(root / ("camera_full_depths" + frame[len("camera"):] + "_composed.png"))
-            else:
-                load_depth(f"{base}_depth.png")
+            load_depth(depth_file(root, frame))
             absent = [int(i) for i in label["instance_ids"] if not (mask == int(i)).any()]
             if absent:
                 problems.append(f"{base}_mask.png: instance ids {absent} of the label have no mask pixel")
@@ -131,9 +129,7 @@ def _check_results(root: Path, files: list[Path]) -> list[str]:
             data = load_pickle(p, "segmentation result", RESULT_GT_KEYS + RESULT_PRED_KEYS)
             frame = _frame_of(data["image_path"])
             load_color(root / f"{frame}_color.png")
-            depth = (root / ("camera_full_depths" + frame[len("camera"):] + "_composed.png")
-                     if frame.startswith("camera/") else root / f"{frame}_depth.png")
-            load_depth(depth)
+            load_depth(depth_file(root, frame))
         except BadFrameError as e:
             problems.append(str(e).split(". Fix:")[0])
     return problems
@@ -161,11 +157,11 @@ def check_root(root: str | Path, dataset: str = "all", frames: int = 8) -> Repor
         rep.checks.append(Check(name, what, str(path), ok, detail, fix, name in needed))
 
     by_name = {c.name: c for c in rep.checks}
-    for src, list_name, composed in (("camera", "camera_train_list", True), ("real", "real_train_list", False)):
+    for src, list_name in (("camera", "camera_train_list"), ("real", "real_train_list")):
         c = by_name[list_name]
         if c.ok and frames > 0:
             sample = _sample(_read_list(Path(c.path), src), frames)
-            problems = _check_train_frames(root, sample, composed)
+            problems = _check_train_frames(root, sample)
             rep.checks.append(Check(
                 f"{src}_sample", f"{src} sample frames", f"{len(sample)} opened", not problems,
                 "; ".join(problems[:3]) + (f" (+{len(problems) - 3} more)" if len(problems) > 3 else ""),
