@@ -221,9 +221,19 @@ def test_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
         tables.main([str(plain), "--table", "table9"])
     err = capsys.readouterr().err
     assert exc.value.code == 2 and "unknown table 'table9'; choose one of table1, table2" in err
-    write_job(tmp_path / "k", 0, ["kpt=48"], metrics=m4(0.5, 0.6, 0.7, 0.8))
-    with pytest.raises(ValueError, match="kpt=48 is not a row of the paper's table4"):
-        build_table(collect_runs(tmp_path / "k"), "table4")
+
+
+def test_values_the_paper_did_not_run_get_rows_of_their_own(tmp_path: Path) -> None:
+    write_job(tmp_path / "k", 0, ["kpt=200"], metrics=m4(0.1, 0.2, 0.3, 0.4))
+    write_job(tmp_path / "k", 1, ["kpt=48"], metrics=m4(0.5, 0.6, 0.7, 0.8))
+    write_job(tmp_path / "k", 2, ["kpt=16"], metrics=m4(0.5, 0.6, 0.7, 0.8))
+    table = build_table(collect_runs(tmp_path / "k"), "table4")
+    assert [r.key for r in table.rows] == ["16", "32", "64", "96", "128", "48", "200"]
+    extra = table.rows[5]
+    assert not extra.in_paper and extra.note == "not in the paper" and extra.status == "ok"
+    assert extra.cells["5deg2cm"].mean == pytest.approx(50.0) and extra.cells["5deg2cm"].paper is None
+    assert table.rows[0].in_paper and table.rows[0].note == ""
+    assert "| 48 |" in table.to_markdown() and "not in the paper" in table.to_csv()
 
 
 def test_row_key_from_hydra_choices(tmp_path: Path) -> None:

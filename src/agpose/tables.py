@@ -14,6 +14,8 @@ A single run folder (``.hydra/`` directly inside) is read as a one-job sweep.
   (``.hydra/hydra.yaml``), then the config's top level; a job that sets none of them runs the default
   (the paper's full model, e.g. ``kpt=96``). Tables 1 and 2 have one row of ours, "AG-Pose (ours)".
   Jobs that differ only in ``seed`` are one cell: mean ± sample std (ddof=1) over the completed seeds.
+  A value the paper did not run (e.g. ``kpt=48``) gets a row of its own after the paper's rows, noted
+  "not in the paper".
 * Failed jobs (``status: failed``) and jobs without metrics.json (reason: the last error line of the
   job's ``*.log``, else "no metrics.json") are kept, as missing cells with the reason in the ``note``
   column; the paper's rows without any job read "not run".
@@ -218,6 +220,7 @@ class Row:
     label: str                    # the paper's row label
     cells: dict[str, Cell]
     runs: list[Run] = field(default_factory=list)
+    in_paper: bool = True         # False: a value the paper did not run (e.g. kpt=48), tabulated after its rows
 
     @property
     def completed(self) -> list[Run]:
@@ -239,6 +242,8 @@ class Row:
         reasons = [f"{r.error}" if r.status == "missing" else f"failed: {r.error}" for r in bad]
         if len(self.runs) > 1:
             reasons = [f"{r.describe()} {text}" for r, text in zip(bad, reasons)]
+        if not self.in_paper:
+            reasons.insert(0, "not in the paper")
         return "; ".join(reasons)
 
 
@@ -446,10 +451,10 @@ def build_table(runs: Sequence[Run], table: str | int | None = None, source: str
         known = {r["key"] for r in paper_rows}
         for run in runs:
             key = run.value(row_key, spec["default"])
-            if key not in known:
-                raise ValueError(f"{run.path}: {row_key}={key} is not a row of the paper's {tid} "
-                                 f"(rows: {', '.join(r['key'] for r in paper_rows)})")
             groups.setdefault(key, []).append(run)
+        extra = [k for k in groups if k not in known]  # values the paper did not run: rows of ours only
+        extra.sort(key=lambda k: (float(k), k) if _is_number(k) else (math.inf, k))
+        paper_rows = [*paper_rows, *({"key": k, "label": k, "values": {}, "extra": True} for k in extra)]
 
     for key, members in groups.items():
         ids = {_identity(r, row_key) for r in members}
@@ -468,10 +473,18 @@ def build_table(runs: Sequence[Run], table: str | int | None = None, source: str
         cells = {m: _cell([100.0 * r.metrics[f"mean/{m}"] for r in members if r.ok and f"mean/{m}" in r.metrics],
                           prow["values"].get(m)) for m in spec["metrics"]}
         label = OURS_LABEL if row_key is None else prow["label"]
-        rows.append(Row(key=prow["key"], label=label, cells=cells, runs=members))
+        rows.append(Row(key=prow["key"], label=label, cells=cells, runs=members, in_paper=not prow.get("extra")))
     return Table(id=tid, caption=spec["caption"], paper_dataset=spec["dataset"], row_header=spec["row_header"],
                  row_key=row_key, metrics=list(spec["metrics"]), rows=rows, datasets=datasets,
                  context=spec["rows"] if row_key is None else [], source=str(source))
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 # --------------------------------------------------------------------------------------------- plot
