@@ -15,3 +15,6 @@ trainer:
 model:
   scheduler:
     step_size_up: 75
+callbacks:
+  last_checkpoint:
+    every_n_train_steps: 10  # about 30 s of CPU training

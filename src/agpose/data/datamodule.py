@@ -131,9 +131,16 @@ class EpochBatchSampler(Sampler):
         self.num_batches, self.seed, self.epoch = int(num_batches), int(seed), 0
         self.batch_size = sum(self.per_batch)
         self.drop_last = True
+        self.skip = 0  # batches of the next epoch already trained on (mid-epoch resume); used once
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = int(epoch)
+
+    def resume(self, epoch: int, batches_done: int) -> None:
+        """Make the next ``__iter__`` draw epoch ``epoch`` and leave out its first ``batches_done`` batches."""
+        if not 0 <= batches_done <= self.num_batches:
+            raise ValueError(f"batches_done must be in 0..{self.num_batches}, got {batches_done}")
+        self.epoch, self.skip = int(epoch), int(batches_done)
 
     def __len__(self) -> int:
         return self.num_batches
@@ -142,19 +149,46 @@ class EpochBatchSampler(Sampler):
         rank = _rank_and_world()[0]
         rng = np.random.default_rng([self.seed, self.epoch, rank])
         self.epoch += 1  # a later epoch differs even when nobody calls set_epoch
+        skip, self.skip = self.skip, 0
         draws = []
         for size, count in zip(self.sizes, self.per_batch):
             n = self.num_batches * count
             frames = rng.choice(size, n, replace=size <= n) if n else np.zeros(0, dtype=np.int64)
             draws.append(frames.reshape(self.num_batches, count))
         seeds = rng.integers(0, 2**63 - 1, size=(self.num_batches, self.batch_size), dtype=np.int64)
-        for b in range(self.num_batches):
+        for b in range(skip, self.num_batches):  # the draws above are those of the whole epoch
             batch, col = [], 0
             for source, frames in enumerate(draws):
                 for f in frames[b]:
                     batch.append((source, int(f), int(seeds[b, col])))
                     col += 1
             yield batch
+
+
+class ResumableDataLoader(DataLoader):
+    """A training loader over an :class:`EpochBatchSampler` whose place in the epoch goes into checkpoints.
+
+    Lightning saves ``state_dict()`` with every checkpoint and, when it resumes mid-epoch, calls
+    ``load_state_dict()`` before it iterates: the sampler then redraws that epoch and leaves out the batches
+    already trained on, so a run killed mid-epoch resumes with no lost or repeated optimiser step. (Lightning
+    does not prefetch from loaders with a length, so the batches handed out are the batches trained on.)
+    """
+
+    def __iter__(self) -> Iterator[Any]:
+        sampler: EpochBatchSampler = self.batch_sampler
+        self._epoch, self._done = sampler.epoch, sampler.skip
+        for batch in super().__iter__():
+            self._done += 1
+            yield batch
+
+    def state_dict(self) -> dict[str, int]:
+        return {"epoch": getattr(self, "_epoch", self.batch_sampler.epoch), "batches_done": getattr(self, "_done", 0)}
+
+    def load_state_dict(self, state: dict[str, int]) -> None:
+        epoch, done = int(state["epoch"]), int(state["batches_done"])
+        if done >= len(self.batch_sampler):  # saved after the epoch's last step: Lightning starts the next one
+            epoch, done = epoch + 1, 0
+        self.batch_sampler.resume(epoch, done)
 
 
 class NOCSDataModule(L.LightningDataModule):
@@ -300,7 +334,11 @@ class NOCSDataModule(L.LightningDataModule):
     def train_dataloader(self) -> DataLoader:
         if self.train_set is None:
             self.setup("fit")
-        return DataLoader(self.train_set, batch_sampler=self.train_batch_sampler(), **self._loader_kwargs())
+        sampler = self.train_batch_sampler()
+        trainer = getattr(self, "trainer", None)
+        if trainer is not None:  # a resumed run: the loader's iterator may be made before on_train_epoch_start
+            sampler.set_epoch(trainer.current_epoch)
+        return ResumableDataLoader(self.train_set, batch_sampler=sampler, **self._loader_kwargs())
 
     def _frames_loader(self, ds: NOCSTestDataset) -> DataLoader:
         return DataLoader(
