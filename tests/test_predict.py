@@ -80,4 +80,4 @@ def test_predict_cli(checkpoint: Path, synthetic_root: Path, tmp_path: Path, cap
     assert [r["instance"] for r in records] == inst
     assert all(np.asarray(r["rotation"]).shape == (3, 3) for r in records)
     assert main([str(tmp_path / "missing.ckpt"), "--color", "a", "--depth", "b", "--mask", "c", "--instance", "1=mug"]) == 2
-    assert "checkpoint not found" in capsys.readouterr().err
+    assert f"{tmp_path / 'missing.ckpt'}: no such checkpoint file" in capsys.readouterr().err

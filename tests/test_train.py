@@ -1,5 +1,5 @@
 """The experiment framework end to end: every config group option with fast_dev_run, loggers, the exact
-ablation command, eval == end-of-training test, exact resume, and bad config values."""
+ablation command, eval == end-of-training test, exact resume (bad input: tests/test_bad_input.py)."""
 
 from __future__ import annotations
 
@@ -174,26 +174,6 @@ def test_ablate_kpt_multirun_command(tmp_path: Path, synthetic_root: Path) -> No
     table = cli(["agpose.tables", str(sweep)], cwd=tmp_path)
     assert table.returncode == 0, table.stderr
     assert "Table 4" in table.stdout and "| 128 |" in table.stdout
-
-
-@pytest.mark.parametrize(
-    "override,needle",
-    [
-        ("kpt=0", "kpt=0"),
-        ("K=5000", "K=5000"),
-        ("data=real275", "data.root="),
-        ("model/gafa=fancy", "model/gafa"),
-    ],
-)
-def test_bad_config_fails_at_start_with_the_key(tmp_path: Path, synthetic_root: Path, override: str, needle: str) -> None:
-    root = tmp_path / "missing" if override.startswith("data=") else synthetic_root
-    proc = cli(["agpose.train", override, f"data.root={root}", "logger=csv", f"hydra.run.dir={tmp_path / 'run'}"],
-               cwd=tmp_path, timeout=120)
-    assert proc.returncode != 0
-    assert needle in proc.stderr
-    if override != "model/gafa=fancy":
-        error_lines = [line for line in proc.stderr.splitlines() if line.startswith("error:")]
-        assert len(error_lines) == 1 and "Traceback" not in proc.stderr
 
 
 @pytest.mark.parametrize("trainer,expected", [("gpu", {"accelerator": "gpu"}), ("ddp", {"strategy": "ddp", "devices": 2})])

@@ -14,25 +14,23 @@ from pathlib import Path
 
 import hydra
 import lightning as L
-import torch
-from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from agpose.train import CONFIG_DIR, ConfigError, finish_loggers, hoist_multirun_flag, instantiate_dict, run
+from agpose.errors import CheckpointError, ConfigError
+from agpose.lit_module import read_checkpoint
+from agpose.train import CONFIG_DIR, build, check_config, finish_loggers, hoist_multirun_flag, run
 
 log = logging.getLogger("agpose.eval")
 
 
 def evaluate(cfg: DictConfig) -> dict[str, float]:
+    if OmegaConf.is_missing(cfg, "ckpt_path"):
+        raise ConfigError("ckpt_path is required, e.g. python -m agpose.eval ckpt_path=logs/train/runs/<time>/checkpoints/last.ckpt")
     path = Path(str(cfg.ckpt_path))
-    if not path.is_file():
-        raise ConfigError(f"ckpt_path={path}: no such checkpoint file (e.g. logs/train/runs/<time>/checkpoints/last.ckpt)")
     try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as err:
-        raise ConfigError(f"ckpt_path={path}: not a readable checkpoint ({type(err).__name__}: {err})") from None
-    if not isinstance(ckpt, dict) or "state_dict" not in ckpt:
-        raise ConfigError(f"ckpt_path={path}: not a Lightning checkpoint of agpose.train (no state_dict)")
+        ckpt = read_checkpoint(path)
+    except CheckpointError as err:
+        raise CheckpointError(f"ckpt_path={err}") from None
     with open_dict(cfg):
         if "agpose_model_config" in ckpt:
             cfg.model.net = OmegaConf.create(ckpt["agpose_model_config"])
@@ -42,16 +40,15 @@ def evaluate(cfg: DictConfig) -> dict[str, float]:
             if cfg.data[key] != value:
                 log.info("data.%s=%s from the checkpoint (configured %s)", key, value, cfg.data[key])
             cfg.data[key] = value
+    check_config(cfg)
     L.seed_everything(cfg.seed, workers=True)
-    datamodule = instantiate(cfg.data)
-    module = instantiate(cfg.model)
+    datamodule, module, trainer = build(cfg, with_callbacks=False)
     missing, unexpected = module.load_state_dict(ckpt["state_dict"], strict=False)
     if missing or unexpected:
         raise ConfigError(
             f"ckpt_path={path}: weights do not match the model ({len(missing)} missing, "
             f"{len(unexpected)} unexpected keys, e.g. {(missing + unexpected)[:3]})"
         )
-    trainer = instantiate(cfg.trainer, logger=instantiate_dict(cfg.get("logger")) or False, callbacks=[])
     try:
         trainer.test(module, datamodule=datamodule, verbose=False)
     finally:

@@ -30,6 +30,8 @@ from torch import nn
 from agpose import CATEGORIES
 from agpose.data import preprocess as pp
 from agpose.data.constants import CAMERA_INTRINSICS, REAL_INTRINSICS
+from agpose.errors import CheckpointError, InputError
+from agpose.lit_module import read_checkpoint
 
 
 class Predictor:
@@ -57,13 +59,9 @@ class Predictor:
         """Load a checkpoint written by ``agpose.train`` (network config and crop size are stored in it)."""
         from hydra.utils import instantiate
 
-        path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"checkpoint not found: {path}")
-        ckpt = torch.load(path, map_location="cpu", weights_only=False)
-        if not isinstance(ckpt, dict) or "agpose_model_config" not in ckpt or "state_dict" not in ckpt:
-            raise ValueError(f"{path} is not a checkpoint of agpose.train (no stored model config); for an "
-                             "official AG-Pose checkpoint use Predictor(agpose.models.load_official(path), 224)")
+        ckpt = read_checkpoint(path)
+        if "agpose_model_config" not in ckpt:
+            raise CheckpointError(f"{path}: has no stored model config (written by an older agpose.train?)")
         net = instantiate(ckpt["agpose_model_config"])
         state = {k[len("net."):]: v for k, v in ckpt["state_dict"].items() if k.startswith("net.")}
         net.load_state_dict(state)
@@ -130,16 +128,31 @@ def _intrinsics(text: str) -> tuple[float, float, float, float]:
         return REAL_INTRINSICS
     if text == "camera":
         return CAMERA_INTRINSICS
-    values = [float(v) for v in text.split(",")]
-    if len(values) != 4:
-        raise argparse.ArgumentTypeError(f"--intrinsics: expected real, camera or fx,fy,cx,cy, got {text!r}")
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) != 4 or not all(np.isfinite(values)) or values[0] <= 0 or values[1] <= 0:
+        raise argparse.ArgumentTypeError(f"expected real, camera or fx,fy,cx,cy (fx, fy > 0), got {text!r}")
     return tuple(values)  # type: ignore[return-value]
 
 
-def main(argv: list[str] | None = None) -> int:
-    from PIL import Image
+def _instance(text: str) -> tuple[int, int]:
+    """``ID=CLASS`` -> (mask value, 0-based class id); CLASS is a category name or a 0-based id."""
+    inst, sep, cls = text.partition("=")
+    if not sep or not inst.strip().isdigit():
+        raise argparse.ArgumentTypeError(f"expected ID=CLASS with an integer mask value, e.g. 1=mug, got {text!r}")
+    if cls in CATEGORIES:
+        return int(inst), CATEGORIES.index(cls)
+    if cls.isdigit() and int(cls) < len(CATEGORIES):
+        return int(inst), int(cls)
+    raise argparse.ArgumentTypeError(
+        f"unknown class {cls!r} in {text!r}: use one of {', '.join(CATEGORIES)} or a 0-based id 0..{len(CATEGORIES) - 1}"
+    )
 
-    from agpose.data.nocs import load_color, load_depth
+
+def main(argv: list[str] | None = None) -> int:
+    from agpose.data.nocs import BadFrameError, load_color, load_depth, load_mask
 
     ap = argparse.ArgumentParser(prog="python -m agpose.predict", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -147,28 +160,32 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--color", required=True, help="RGB image (PNG/JPEG)")
     ap.add_argument("--depth", required=True, help="depth PNG in millimetres (uint16, or NOCS 3-channel)")
     ap.add_argument("--mask", required=True, help="instance mask PNG (8-bit instance ids, background 255)")
-    ap.add_argument("--instance", action="append", default=[], metavar="ID=CLASS",
+    ap.add_argument("--instance", action="append", default=[], type=_instance, metavar="ID=CLASS",
                     help="mask value and its category (name or 0-based id); repeat per instance")
     ap.add_argument("--intrinsics", type=_intrinsics, default=REAL_INTRINSICS, help="real, camera or fx,fy,cx,cy")
     ap.add_argument("--device", default="cpu")
-    ap.add_argument("--out", help="write the poses as JSON here (default: print)")
+    ap.add_argument("--out", type=Path, help="write the poses as JSON here (default: print); never over a file")
     args = ap.parse_args(argv)
     if not args.instance:
         ap.error("give at least one --instance ID=CLASS")
+    if args.out is not None and args.out.exists():
+        ap.error(f"--out {args.out} exists: choose a new file name (agpose never writes over a file)")
     try:
         predictor = Predictor.from_checkpoint(args.checkpoint, device=args.device)
-        color, depth = load_color(args.color), load_depth(args.depth)
-        mask_image = np.asarray(Image.open(args.mask))
-        mask_image = mask_image[..., 2] if mask_image.ndim == 3 else mask_image
-        inst_ids, classes = [], []
-        for item in args.instance:
-            inst, _, cls = item.partition("=")
-            cls_id = CATEGORIES.index(cls) if cls in CATEGORIES else int(cls)
-            inst_ids.append(int(inst))
-            classes.append(cls_id)
+        color, depth, mask_image = load_color(args.color), load_depth(args.depth), load_mask(args.mask)
+        inst_ids, classes = [i for i, _ in args.instance], [c for _, c in args.instance]
+        absent = [i for i in inst_ids if not (mask_image == i).any()]
+        if absent:
+            raise InputError(
+                f"{args.mask}: no pixel has the mask value(s) {absent} given with --instance (values present: "
+                f"{sorted(set(np.unique(mask_image).tolist()) - {255})})"
+            )
         masks = np.stack([mask_image == i for i in inst_ids])
         poses = predictor(color, depth, args.intrinsics, masks, classes)
-    except (OSError, ValueError) as err:
+    except BadFrameError as err:  # a missing or unreadable image named on the command line
+        print(f"error: {err.reason}: {err.path} (check the file given on the command line)", file=sys.stderr)
+        return 2
+    except (OSError, ValueError) as err:  # InputError is a ValueError
         print(f"error: {err}", file=sys.stderr)
         return 2
     records = [
@@ -178,7 +195,8 @@ def main(argv: list[str] | None = None) -> int:
     ]
     text = json.dumps(records, indent=2)
     if args.out:
-        Path(args.out).write_text(text)
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(text)
     else:
         print(text)
     return 0

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import re
 import sys
 import traceback
 from pathlib import Path
@@ -18,29 +19,86 @@ from typing import Any
 import hydra
 import lightning as L
 import torch
+from hydra.core.hydra_config import HydraConfig
+from hydra.errors import InstantiationException
+from hydra.types import RunMode
 from hydra.utils import instantiate
 from lightning.pytorch.utilities import rank_zero_only
 from omegaconf import DictConfig, OmegaConf
+
+from agpose.errors import CheckpointError, ConfigError, InputError
+from agpose.lit_module import read_checkpoint
 
 log = logging.getLogger("agpose.train")
 
 CONFIG_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 
 
-class ConfigError(ValueError):
-    """A bad configuration value, reported as one line naming the key and the fix."""
+#: Values checked at start: key, type, lowest allowed value (``None``: no bound), whether null is allowed,
+#: and an example. Keys absent from a config (e.g. ``model.optimizer`` in eval) are not checked.
+VALUE_CHECKS: tuple[tuple[str, type, float | None, bool, str], ...] = (
+    ("seed", int, 0, False, "seed=1"),
+    ("kpt", int, 1, False, "kpt=96"),
+    ("data.batch_size", int, 1, False, "data.batch_size=24"),
+    ("data.num_points", int, 1, False, "data.num_points=1024"),
+    ("data.image_size", int, 8, False, "data.image_size=192"),
+    ("data.num_workers", int, 0, False, "data.num_workers=2"),
+    ("data.num_mini_batch_per_epoch", int, 1, True, "data.num_mini_batch_per_epoch=4000"),
+    ("data.val_max_frames", int, 1, True, "data.val_max_frames=50"),
+    ("trainer.max_epochs", int, -1, True, "trainer.max_epochs=30"),
+    ("trainer.max_steps", int, -1, False, "trainer.max_steps=-1"),
+    ("trainer.check_val_every_n_epoch", int, 1, True, "trainer.check_val_every_n_epoch=1"),
+    ("model.optimizer.lr", float, 0.0, False, "model.optimizer.lr=5e-4"),
+    ("model.scheduler.base_lr", float, 0.0, False, "model.scheduler.base_lr=2e-5"),
+    ("model.scheduler.max_lr", float, 0.0, False, "model.scheduler.max_lr=5e-4"),
+    ("model.scheduler.step_size_up", int, 1, False, "model.scheduler.step_size_up=2000"),
+    ("model.num_viz", int, 0, False, "model.num_viz=4"),
+    ("callbacks.last_checkpoint.every_n_train_steps", int, 1, False, "callbacks.last_checkpoint.every_n_train_steps=200"),
+)
+#: Keys that take one of a few words.
+CHOICE_CHECKS: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("data.dataset", ("synthetic", "camera25", "real275", "camera_real")),
+    ("data.on_bad_frame", ("raise", "skip")),
+    ("model.on_nonfinite_loss", ("raise", "skip")),
+    ("model.iou", ("nocs", "catre", "exact")),
+)
+_ABSENT = object()
+
+
+def check_value(key: str, value: Any, kind: type, low: float | None, nullable: bool, example: str) -> None:
+    """Raise :class:`ConfigError` unless ``value`` is a ``kind`` >= ``low`` (or null, when allowed)."""
+    if value is None and nullable:
+        return
+    ok_type = (isinstance(value, (int, float)) if kind is float else isinstance(value, kind)) and not isinstance(value, bool)
+    what = "a number" if kind is float else "an integer"
+    if not ok_type:
+        raise ConfigError(f"{key}={value!r}: must be {what}{' or null' if nullable else ''} (e.g. {example})")
+    if low is not None and (value <= low if kind is float else value < low):
+        bound = f"> {low:g}" if kind is float else f">= {low}"
+        raise ConfigError(f"{key}={value!r}: must be {bound} (e.g. {example})")
 
 
 def check_config(cfg: DictConfig) -> None:
-    """Fail fast on values that would only break later (named by key, with the fix)."""
-    kpt = cfg.get("kpt")
-    if not isinstance(kpt, int) or kpt < 1:
-        raise ConfigError(f"kpt={kpt}: the number of keypoints must be an integer >= 1 (e.g. kpt=96)")
-    n = int(cfg.data.num_points)
+    """Fail fast, naming the key and the fix, on values that would only break later (or break obscurely)."""
+    for key, kind, low, nullable, example in VALUE_CHECKS:
+        value = OmegaConf.select(cfg, key, default=_ABSENT)
+        if value is not _ABSENT:
+            check_value(key, value, kind, low, nullable, example)
+    for key, choices in CHOICE_CHECKS:
+        value = OmegaConf.select(cfg, key, default=_ABSENT)
+        if value is not _ABSENT and value not in choices:
+            raise ConfigError(f"{key}={value!r}: must be one of {', '.join(choices)}")
+    size = int(cfg.data.image_size)
+    if size % 8:
+        raise ConfigError(
+            f"data.image_size={size}: the RGB crop must be a multiple of 8 (the backbone's output stride), "
+            f"e.g. data.image_size={max(8, size // 8 * 8)}"
+        )
+    kpt, n = cfg.kpt, int(cfg.data.num_points)
     ks = cfg.model.net.gafa.K
     ks = list(ks) if OmegaConf.is_list(ks) else [ks]
     for k in ks:
-        if not isinstance(k, int) or k < 1 or k > n:
+        if not isinstance(k, int) or isinstance(k, bool) or k < 1 or k > n:
             raise ConfigError(
                 f"K={k}: GAFA neighbours must be an integer in 1..data.num_points={n} (e.g. K=16)"
             )
@@ -53,9 +111,30 @@ def check_config(cfg: DictConfig) -> None:
                 f"data.root={root}: the folder does not exist; point data.root at your NOCS data root "
                 "(README, 'Preparing CAMERA25 / REAL275'; check it with `python -m agpose.data.prepare ROOT`)"
             )
-    ckpt = cfg.get("ckpt_path")
-    if ckpt is not None and not Path(str(ckpt)).is_file():
-        raise ConfigError(f"ckpt_path={ckpt}: no such checkpoint file")
+
+
+def check_resume(cfg: DictConfig) -> None:
+    """Refuse a ``ckpt_path`` that is missing, damaged, or of another model than the configured one."""
+    try:
+        ckpt = read_checkpoint(str(cfg.ckpt_path))
+    except CheckpointError as err:
+        raise CheckpointError(f"ckpt_path={err}") from None
+    stored = ckpt.get("agpose_model_config")
+    current = OmegaConf.to_container(cfg.model.net, resolve=True)
+    if stored is not None and stored != current:
+        diff = sorted(_config_diff(stored, current))
+        raise ConfigError(
+            f"ckpt_path={cfg.ckpt_path}: the checkpoint's model differs from the configured one at "
+            f"{', '.join(diff[:4])}{' ...' if len(diff) > 4 else ''}; resume with the overrides of the run that "
+            "wrote it (its .hydra/overrides.yaml)"
+        )
+
+
+def _config_diff(a: Any, b: Any, prefix: str = "model.net") -> list[str]:
+    """The dotted keys at which two nested config containers differ."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return [d for k in sorted(set(a) | set(b), key=str) for d in _config_diff(a.get(k), b.get(k), f"{prefix}.{k}")]
+    return [] if a == b else [prefix]
 
 
 def instantiate_dict(node: DictConfig | None) -> list[Any]:
@@ -83,6 +162,25 @@ def write_metrics(path: Path, cfg: DictConfig, status: str, metrics: dict[str, f
 
 
 def build(cfg: DictConfig, with_callbacks: bool = True) -> tuple[L.LightningDataModule, L.LightningModule, L.Trainer]:
+    """Instantiate data, model and trainer; a bad value that a constructor refuses becomes a ConfigError."""
+    try:
+        return _build(cfg, with_callbacks)
+    except InstantiationException as err:
+        raise ConfigError(instantiation_message(err)) from None
+
+
+def instantiation_message(err: InstantiationException) -> str:
+    """One line from Hydra's instantiation error: the config node, and the constructor's own message."""
+    text = " ".join(line.strip() for line in str(err).splitlines() if line.strip())
+    node = re.search(r"full_key: (\S+)", text)
+    target = re.search(r"target '([^']+)'", text)
+    cause = err.__cause__ or err.__context__
+    reason = f"{type(cause).__name__}: {cause}" if cause is not None else re.sub(r"\s*full_key: \S+", "", text)
+    where = node.group(1) if node else "config"
+    return f"{where}: {reason}" + (f" (in {target.group(1)}); fix the value under {where}" if target else "")
+
+
+def _build(cfg: DictConfig, with_callbacks: bool) -> tuple[L.LightningDataModule, L.LightningModule, L.Trainer]:
     datamodule = instantiate(cfg.data)
     module = instantiate(cfg.model)
     module.model_config = OmegaConf.to_container(cfg.model.net, resolve=True)
@@ -98,6 +196,8 @@ def build(cfg: DictConfig, with_callbacks: bool = True) -> tuple[L.LightningData
 def train(cfg: DictConfig) -> dict[str, float]:
     """Fit, then test on the configured test split; returns the test metrics."""
     check_config(cfg)
+    if cfg.get("ckpt_path") is not None:
+        check_resume(cfg)
     L.seed_everything(cfg.seed, workers=True)
     datamodule, module, trainer = build(cfg)
     metrics: dict[str, float] = {}
@@ -121,14 +221,23 @@ def finish_loggers(trainer: L.Trainer) -> None:
 
 
 def run(cfg: DictConfig, job: Any) -> dict[str, float]:
-    """Run ``job(cfg)`` inside a Hydra job: metrics.json on success, and on failure too (status failed)."""
+    """Run ``job(cfg)`` inside a Hydra job: metrics.json on success, and on failure too (status failed).
+
+    Bad input (:class:`InputError`) prints one ``error:`` line and exits with status 2; inside a multirun it
+    is raised instead, so Hydra marks that job failed and runs the others.
+    """
     out = Path(str(cfg.paths.output_dir)) / "metrics.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     try:
         metrics = job(cfg)
-    except ConfigError as err:
-        write_metrics(out, cfg, "failed", None, error=str(err))
-        print(f"error: {err}", file=sys.stderr)
+    except InputError as err:
+        # an error re-raised from a DataLoader worker carries the worker's traceback: keep its last line
+        message = re.sub(r"^[\w.]+Error: ", "", str(err).strip().splitlines()[-1])
+        write_metrics(out, cfg, "failed", None, error=message)
+        if _in_multirun():
+            log.error("job failed: %s", message)
+            raise
+        print(f"error: {message}", file=sys.stderr)
         raise SystemExit(2) from None
     except Exception as err:
         write_metrics(out, cfg, "failed", None, error=f"{type(err).__name__}: {err}")
@@ -137,6 +246,10 @@ def run(cfg: DictConfig, job: Any) -> dict[str, float]:
     write_metrics(out, cfg, "completed", metrics)
     log.info("metrics written to %s", out)
     return metrics
+
+
+def _in_multirun() -> bool:
+    return HydraConfig.initialized() and HydraConfig.get().mode == RunMode.MULTIRUN
 
 
 def hoist_multirun_flag(argv: list[str]) -> list[str]:

@@ -38,7 +38,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
-from agpose.data.nocs import NOCSTestDataset, NOCSTrainDataset, OnBadFrame, collate_frames
+from agpose.data.nocs import DataError, NOCSTestDataset, NOCSTrainDataset, OnBadFrame, collate_frames
 
 __all__ = ["NOCSDataModule", "EpochBatchSampler", "MixedDataset", "DATASETS"]
 
@@ -292,7 +292,10 @@ class NOCSDataModule(L.LightningDataModule):
             msg = f"synthetic data not found at {self.root}: generating it ({kwargs})"
             log.warning(msg)
             print(msg, flush=True)
-            synthetic.generate(self.root, **kwargs)
+            try:
+                synthetic.generate(self.root, **kwargs)
+            except (FileExistsError, NotADirectoryError) as err:  # a folder of the user's: never written over
+                raise DataError(f"data.root: {err}") from None
 
     def setup(self, stage: str | None = None) -> None:
         self.prepare_data()  # no-op when present; covers use outside a Trainer

@@ -32,6 +32,7 @@ from PIL import Image
 from torch.utils.data import Dataset
 
 from agpose import CATEGORIES, SYMMETRIC_IDS
+from agpose.errors import InputError
 from agpose.data import preprocess as pp
 from agpose.data.constants import CAMERA_INTRINSICS, IMAGE_HEIGHT, IMAGE_WIDTH, REAL_INTRINSICS
 
@@ -50,7 +51,9 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-PREPARE_HINT = "check the data root with `python -m agpose.data.prepare ROOT` (README section 'Data')"
+PREPARE_HINT = (
+    "check the data root with `python -m agpose.data.prepare ROOT` (README section 'Preparing CAMERA25 / REAL275')"
+)
 
 #: Keys of a training ``_label.pkl`` that the reader needs.
 LABEL_KEYS = ("class_ids", "instance_ids", "bboxes", "scales", "sizes", "rotations", "translations", "model_list")
@@ -74,15 +77,19 @@ TEST_SPLITS: dict[str, tuple[str, tuple[float, float, float, float], int]] = {
 DOMAINS = ("camera", "real")
 
 
-class DataError(RuntimeError):
+class DataError(InputError):
     """A data root, list or model file that is missing or unusable (the message names it and the fix)."""
 
 
 class BadFrameError(DataError):
     """One frame that cannot be used; ``path`` is the offending file, ``reason`` a short label."""
 
-    def __init__(self, path: str | os.PathLike, reason: str, fix: str):
-        self.path, self.reason, self.fix = str(path), reason, fix
+    def __init__(self, path: str | os.PathLike, reason: str | None = None, fix: str | None = None):
+        if reason is None:  # rebuilt from its message (a DataLoader worker re-raises it in the main process)
+            self.path, self.reason, self.fix = "", str(path), ""
+            super().__init__(str(path))
+            return
+        self.path, self.reason, self.fix = str(path), reason, fix or ""
         super().__init__(f"{reason}: {self.path}. Fix: {fix}")
 
 
@@ -156,7 +163,7 @@ def load_pickle(path: str | os.PathLike, what: str, keys: Sequence[str] = ()) ->
         raise BadFrameError(
             path,
             f"{what} lacks key(s) {missing}",
-            "write it with the keys of docs/nocs-data-format.md (an SPD-style label lacks 'sizes': use the "
+            "write it with the keys that the DPDN/AG-Pose preprocessing writes (an SPD-style label lacks 'sizes': use the "
             "DPDN preprocessing); or pass on_bad_frame='skip'",
         )
     return data
@@ -165,8 +172,8 @@ def load_pickle(path: str | os.PathLike, what: str, keys: Sequence[str] = ()) ->
 def _require(path: Path, what: str) -> Path:
     if not path.exists():
         raise DataError(
-            f"missing {what}: {path}. The reader expects the NOCS layout of docs/nocs-data-format.md "
-            f"(camera/, real/, camera_full_depths/, obj_models/, segmentation_results/); {PREPARE_HINT}."
+            f"missing {what}: {path}. The reader expects the NOCS layout (camera/, real/, "
+            f"camera_full_depths/, obj_models/, segmentation_results/); {PREPARE_HINT}."
         )
     return path
 
@@ -175,7 +182,7 @@ def _check_root(root: str | os.PathLike) -> Path:
     root = Path(root)
     if not root.is_dir():
         raise DataError(
-            f"data root {str(root)!r} does not exist. Download and preprocess NOCS (README section 'Data') or "
+            f"data root {str(root)!r} does not exist. Download and preprocess NOCS (README section 'Preparing CAMERA25 / REAL275') or "
             "generate the synthetic set with `python -m agpose.data.prepare ROOT --generate`; "
             f"{PREPARE_HINT}."
         )
@@ -511,7 +518,7 @@ class NOCSTestDataset(Dataset):
             if missing:
                 raise BadFrameError(
                     path, f"segmentation result lacks key(s) {missing}",
-                    "write it with the keys of docs/nocs-data-format.md §5; or pass on_bad_frame='skip'",
+                    "re-create it with the DPDN/AG-Pose segmentation results (they carry these keys); or pass on_bad_frame='skip'",
                 )
             return self.load(index, path, gt, rng)
         except BadFrameError as e:

@@ -175,7 +175,7 @@ def check_root(root: str | Path, dataset: str = "all", frames: int = 8) -> Repor
             rep.checks.append(Check(
                 f"{name}_sample", f"{name.split('_')[0].upper()} sample results", f"{len(sample)} opened",
                 not problems, "; ".join(problems[:3]) + (f" (+{len(problems) - 3} more)" if len(problems) > 3 else ""),
-                "re-create the listed files with the keys of docs/nocs-data-format.md §5", c.needed,
+                "re-create the listed files from the DPDN/AG-Pose segmentation results (they carry every key)", c.needed,
             ))
     return rep
 
@@ -194,7 +194,11 @@ def main(argv: list[str] | None = None) -> int:
         from agpose.data import synthetic
 
         print(f"generating synthetic data in {a.root} (if not already there)")
-        synthetic.generate(a.root, n_train=a.n_train, n_test=a.n_test, seed=a.seed)
+        try:
+            synthetic.generate(a.root, n_train=a.n_train, n_test=a.n_test, seed=a.seed)
+        except (FileExistsError, NotADirectoryError, ValueError) as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
     rep = check_root(a.root, a.dataset, a.frames)
     print(rep.format())
     return 0 if rep.ok else 1

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import pickle
 import sys
 from pathlib import Path
 
@@ -52,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
         results = load_results(args.path, trusted=args.trusted)
         methods = ("nocs", "catre", "exact") if args.iou == "all" else (args.iou,)
         out = {m: evaluate_results(results, iou=m) for m in methods}
-    except (ValueError, FileNotFoundError) as e:
+    except (ValueError, FileNotFoundError, pickle.UnpicklingError) as e:
         console.print(f"[red]error:[/red] {e}")
         return 2
     for m, metrics in out.items():

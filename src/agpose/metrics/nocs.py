@@ -54,8 +54,8 @@ FINE_IOU_THRESHOLDS: tuple[float, ...] = tuple(round(0.01 * i, 2) for i in range
 FINE_DEGREE_THRESHOLDS: tuple[float, ...] = tuple(float(d) for d in range(61))
 FINE_SHIFT_THRESHOLDS: tuple[float, ...] = tuple(0.5 * i for i in range(31))
 
-_GT_KEYS = ("gt_class_ids", "gt_RTs", "gt_scales")
-_PRED_KEYS = ("pred_class_ids", "pred_RTs", "pred_scales", "pred_scores")
+GT_KEYS = ("gt_class_ids", "gt_RTs", "gt_scales")
+PRED_KEYS = ("pred_class_ids", "pred_RTs", "pred_scales", "pred_scores")
 RIGID_ATOL = 1e-3
 
 
@@ -149,7 +149,7 @@ def flatten_results(
     for i, res in enumerate(results):
         if not isinstance(res, Mapping):
             raise ValueError(f"{label(i)}: expected a dict of arrays, got {type(res).__name__}")
-        missing = [k for k in _GT_KEYS + _PRED_KEYS if k not in res]
+        missing = [k for k in GT_KEYS + PRED_KEYS if k not in res]
         if missing:
             raise ValueError(f"{label(i)}: missing {nm(missing[0])}")
     cols: dict[str, list[np.ndarray]] = {}

@@ -19,6 +19,11 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from agpose.metrics.nocs import GT_KEYS, PRED_KEYS
+
+#: The keys the evaluation needs in every per-image result (``gt_handle_visibility`` defaults to ones).
+REQUIRED_KEYS = GT_KEYS + PRED_KEYS
+
 __all__ = ["RESULT_KEYS", "save_results", "write_result", "load_results", "read_result"]
 
 #: Keys of one image's results, as the official code writes them.
@@ -43,7 +48,7 @@ class _SafeUnpickler(pickle.Unpickler):
         if name in _ALLOWED.get(module, ()) or (module.startswith(("numpy.dtypes", "numpy._core.dtypes"))):
             return super().find_class(module, name)
         raise pickle.UnpicklingError(f"refusing to load {module}.{name} from a results pickle "
-                                     "(pass trusted=True to load arbitrary pickles)")
+                                     "(if you trust the file: trusted=True, or --trusted on the command line)")
 
 
 def _to_numpy(v: Any) -> np.ndarray:
@@ -90,7 +95,17 @@ def save_results(directory: str | Path, results: Sequence[Mapping[str, Any]],
 def read_result(path: str | Path, trusted: bool = False) -> Any:
     """Load one results pickle (a dict, or a list of dicts as some tools write)."""
     with open(path, "rb") as f:
-        return pickle.load(f) if trusted else _SafeUnpickler(f).load()
+        try:
+            return pickle.load(f) if trusted else _SafeUnpickler(f).load()
+        except pickle.UnpicklingError as err:
+            if "refusing" in str(err):  # the restricted unpickler's own refusal names the type and the fix
+                raise pickle.UnpicklingError(f"{path}: {err}") from None
+            raise ValueError(f"{path}: not a readable pickle ({err}); re-write it, or remove it from the folder") from None
+        except (EOFError, ValueError, TypeError, AttributeError, IndexError) as err:
+            raise ValueError(
+                f"{path}: not a readable pickle ({type(err).__name__}: {err}; truncated?); re-write it, or remove "
+                "it from the folder"
+            ) from None
 
 
 def load_results(source: str | Path | Sequence[str | Path], trusted: bool = False) -> list[dict[str, np.ndarray]]:
@@ -114,7 +129,14 @@ def load_results(source: str | Path | Sequence[str | Path], trusted: bool = Fals
             if not isinstance(item, Mapping):
                 raise ValueError(f"{fn}: expected a dict or a list of dicts, got {type(item).__name__}")
             item = dict(item)
-            if "gt_handle_visibility" not in item and "gt_class_ids" in item:
+            missing = [k for k in REQUIRED_KEYS if k not in item]
+            if missing:
+                raise ValueError(
+                    f"{fn}: not a NOCS result, it lacks {', '.join(missing)}; each results*.pkl holds the "
+                    f"per-image dict of the NOCS / AG-Pose test scripts ({', '.join(REQUIRED_KEYS)}, ...): convert the "
+                    "other tool's output to it (README, 'The NOCS metric')"
+                )
+            if "gt_handle_visibility" not in item:
                 item["gt_handle_visibility"] = np.ones_like(np.asarray(item["gt_class_ids"]))
             out.append(item)
     return out

@@ -1,0 +1,21 @@
+"""The errors a user can fix: bad input, reported as one line that names the file or key and the fix.
+
+Every entry point (``agpose.train``, ``agpose.eval``, ``agpose.predict``, ``agpose.metrics``,
+``agpose.data.prepare``, ``agpose.data.synthetic``, ``agpose.tables``) prints ``error: <message>`` and exits
+with status 2 on an :class:`InputError`, without a traceback; any other exception is a bug and keeps its
+traceback. Inside a Hydra multirun the job is marked failed (``metrics.json``) and the sweep goes on.
+"""
+
+from __future__ import annotations
+
+
+class InputError(ValueError):
+    """Bad input: a file, a folder, a config value. The message names it and says how to fix it."""
+
+
+class ConfigError(InputError):
+    """A bad configuration value (the message names the key, e.g. ``kpt=0: ...``)."""
+
+
+class CheckpointError(InputError):
+    """A checkpoint file that is missing, unreadable, truncated or of another tool."""

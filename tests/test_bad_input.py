@@ -1,0 +1,276 @@
+"""Bad input at every entry point gives one ``error:`` line that names the file or key and the fix, exit
+status 2 and no traceback: agpose.train, agpose.eval, agpose.predict, agpose.metrics, agpose.data.prepare,
+agpose.data.synthetic (agpose.tables and load_official: tests/test_tables.py, tests/test_official_keys.py).
+
+Config cases run in-process through ``agpose.train.run`` (the function the CLI's Hydra main calls); a few
+run through the real command line, to show what a user sees."""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+from hydra.utils import instantiate
+from omegaconf import OmegaConf
+
+from agpose.errors import CheckpointError
+from agpose.eval import evaluate
+from agpose.lit_module import read_checkpoint
+from agpose.train import CONFIG_DIR, run, train
+from test_train import make_cfg
+
+FRAME = "real/test/scene_1/0000"
+
+
+def one_error_line(text: str) -> str:
+    """The single ``error:`` line of ``text`` (asserting there is exactly one, and no traceback)."""
+    lines = [line for line in text.splitlines() if line.startswith("error:")]
+    assert len(lines) == 1 and "Traceback" not in text, text[-3000:]
+    return lines[0][len("error: "):]
+
+
+def fails(capsys: pytest.CaptureFixture[str], tmp_path: Path, root: Path, overrides: list[str],
+          job=train, config: str = "train") -> str:
+    """Run a job in-process as the CLI does; it must exit 2 with one error line, recorded in metrics.json."""
+    cfg = make_cfg(tmp_path, root, overrides, config)
+    with pytest.raises(SystemExit) as exc:
+        run(cfg, job)
+    assert exc.value.code == 2
+    message = one_error_line(capsys.readouterr().err)
+    record = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert record["status"] == "failed" and record["error"] == message
+    return message
+
+
+def cli(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
+    env = {**os.environ, "HYDRA_FULL_ERROR": "0"}
+    return subprocess.run([sys.executable, "-m", *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=300)
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A checkpoint in the form agpose.train writes, for the paper network with kpt=16."""
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(version_base="1.3", config_dir=CONFIG_DIR):
+        cfg = compose(config_name="train", overrides=["kpt=16"])
+    config = OmegaConf.to_container(cfg.model.net, resolve=True)
+    torch.manual_seed(0)
+    net = instantiate(config)
+    path = tmp_path_factory.mktemp("ckpt") / "last.ckpt"
+    torch.save({"state_dict": {f"net.{k}": v for k, v in net.state_dict().items()}, "agpose_model_config": config,
+                "agpose_data_shape": {"image_size": 32, "num_points": 1024}}, path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def damaged(checkpoint: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """A truncated checkpoint (a job killed while writing it), an official-style bare state dict, and a text file."""
+    folder = tmp_path_factory.mktemp("damaged")
+    data = checkpoint.read_bytes()
+    (folder / "truncated.ckpt").write_bytes(data[: len(data) // 2])
+    state = torch.load(checkpoint, weights_only=False)["state_dict"]
+    torch.save({k[len("net."):]: v for k, v in list(state.items())[:5]}, folder / "official.pth")
+    (folder / "notes.ckpt").write_text("not a checkpoint\n")
+    return {"truncated": folder / "truncated.ckpt", "official": folder / "official.pth", "text": folder / "notes.ckpt"}
+
+
+# ----------------------------------------------------------------------------- agpose.train: config values
+@pytest.mark.parametrize(
+    "override,message",
+    [
+        ("kpt=abc", "kpt='abc': must be an integer (e.g. kpt=96)"),
+        ("kpt=0", "kpt=0: must be >= 1 (e.g. kpt=96)"),
+        ("K=5000", "K=5000: GAFA neighbours must be an integer in 1..data.num_points=1024 (e.g. K=16)"),
+        ("data.batch_size=0", "data.batch_size=0: must be >= 1 (e.g. data.batch_size=24)"),
+        ("data.num_workers=-1", "data.num_workers=-1: must be >= 0 (e.g. data.num_workers=2)"),
+        ("data.image_size=100", "data.image_size=100: the RGB crop must be a multiple of 8"),
+        ("data.on_bad_frame=ignore", "data.on_bad_frame='ignore': must be one of raise, skip"),
+        ("model.optimizer.lr=fast", "model.optimizer.lr='fast': must be a number (e.g. model.optimizer.lr=5e-4)"),
+        ("model.optimizer.lr=0", "model.optimizer.lr=0: must be > 0 (e.g. model.optimizer.lr=5e-4)"),
+        ("trainer.max_epochs=abc", "trainer.max_epochs='abc': must be an integer or null"),
+        ("callbacks.last_checkpoint.every_n_train_steps=0", "callbacks.last_checkpoint.every_n_train_steps=0: must be >= 1"),
+        # refused by a constructor: the config node and the constructor's own words
+        ("trainer.precision=17", "trainer: ValueError: Precision 17 is invalid. Allowed precision values:"),
+        ("data.mix_ratio=[1,-1]", "data: ValueError: mix_ratio must be two non-negative numbers, got [1, -1]"),
+    ],
+)
+def test_train_bad_config_value(capsys, tmp_path: Path, synthetic_root: Path, override: str, message: str) -> None:
+    assert fails(capsys, tmp_path, synthetic_root, [override, "logger=csv"]).startswith(message)
+
+
+def test_train_missing_data_root(capsys, tmp_path: Path) -> None:
+    message = fails(capsys, tmp_path, tmp_path / "nowhere", ["data=real275", "logger=csv"])
+    assert message.startswith(f"data.root={tmp_path / 'nowhere'}: the folder does not exist")
+    assert "python -m agpose.data.prepare ROOT" in message
+
+
+def test_train_data_root_of_the_wrong_layout(capsys, tmp_path: Path) -> None:
+    root = tmp_path / "downloads"
+    (root / "NOCS" / "Real").mkdir(parents=True)  # an unpacked archive, not the prepared layout
+    message = fails(capsys, tmp_path, root, ["data=real275", "logger=csv", "trainer.fast_dev_run=true"])
+    assert message.startswith(f"missing real training list: {root / 'real' / 'train_list.txt'}")
+    assert "python -m agpose.data.prepare ROOT" in message
+
+
+def test_train_synthetic_root_that_is_a_users_folder(capsys, tmp_path: Path) -> None:
+    root = tmp_path / "mine"
+    root.mkdir()
+    (root / "thesis.tex").write_text("my work\n")
+    message = fails(capsys, tmp_path, root, ["logger=csv", "trainer.fast_dev_run=true"])
+    assert f"refusing to write synthetic data into {root}" in message and "choose an empty or new folder" in message
+    assert (root / "thesis.tex").read_text() == "my work\n" and sorted(p.name for p in root.iterdir()) == ["thesis.tex"]
+
+
+def test_train_unreadable_frame_names_the_file(capsys, tmp_path: Path, synthetic_root: Path) -> None:
+    root = tmp_path / "data"
+    shutil.copytree(synthetic_root, root)
+    bad = root / "camera" / "train" / "00000" / "0000_color.png"
+    bad.write_bytes(bad.read_bytes()[:100])  # truncated PNG
+    # every camera frame is drawn in an epoch, and through a worker process
+    message = fails(capsys, tmp_path, root, ["logger=csv", "data.num_workers=1", "data.batch_size=8",
+                                             "trainer.max_epochs=1", "data.num_mini_batch_per_epoch=8", "test=false"])
+    assert message.startswith("unreadable colour image") and str(bad) in message and "on_bad_frame='skip'" in message
+
+
+def test_train_resume_from_a_bad_checkpoint(capsys, tmp_path: Path, synthetic_root: Path, checkpoint: Path,
+                                            damaged: dict[str, Path]) -> None:
+    message = fails(capsys, tmp_path / "a", synthetic_root, [f"ckpt_path={tmp_path / 'gone.ckpt'}", "logger=csv"])
+    assert message.startswith(f"ckpt_path={tmp_path / 'gone.ckpt'}: no such checkpoint file")
+    message = fails(capsys, tmp_path / "b", synthetic_root, [f"ckpt_path={damaged['truncated']}", "logger=csv"])
+    assert message.startswith(f"ckpt_path={damaged['truncated']}: not a readable checkpoint") and "truncated" in message
+    message = fails(capsys, tmp_path / "c", synthetic_root, [f"ckpt_path={checkpoint}", "logger=csv", "kpt=32"])
+    assert message.startswith(f"ckpt_path={checkpoint}: the checkpoint's model differs from the configured one at "
+                              "model.net.detector.kpt")
+    assert message.endswith("resume with the overrides of the run that wrote it (its .hydra/overrides.yaml)")
+
+
+# ------------------------------------------------------------------------------------------- agpose.eval
+def test_eval_bad_checkpoints(capsys, tmp_path: Path, synthetic_root: Path, damaged: dict[str, Path]) -> None:
+    cfg = make_cfg(tmp_path / "none", synthetic_root, ["logger=csv"], "eval")
+    with pytest.raises(SystemExit):
+        run(cfg, evaluate)
+    assert one_error_line(capsys.readouterr().err).startswith("ckpt_path is required, e.g. python -m agpose.eval")
+    cases = {
+        "truncated": "not a readable checkpoint",
+        "text": "not a readable checkpoint",
+        "official": "not a checkpoint of agpose.train (no 'state_dict' entry); an official AG-Pose checkpoint is "
+                    "read with agpose.models.load_official(path)",
+    }
+    for name, words in cases.items():
+        path = damaged[name]
+        message = fails(capsys, tmp_path / name, synthetic_root, [f"ckpt_path={path}", "logger=csv"], evaluate, "eval")
+        assert message.startswith(f"ckpt_path={path}: {words}"), message
+
+
+def test_read_checkpoint_of_another_lightning_program(tmp_path: Path) -> None:
+    path = tmp_path / "other.ckpt"
+    torch.save({"state_dict": {"encoder.weight": torch.zeros(2)}, "epoch": 3}, path)
+    with pytest.raises(CheckpointError, match=r"holds no agpose.train weights \(no 'net\.\*' keys\)"):
+        read_checkpoint(path)
+
+
+# ----------------------------------------------------------------------------------- the real command line
+def test_cli_train_and_eval(tmp_path: Path, synthetic_root: Path, damaged: dict[str, Path]) -> None:
+    proc = cli(["agpose.train", "kpt=0", f"data.root={synthetic_root}", "logger=csv", f"hydra.run.dir={tmp_path / 'a'}"],
+               tmp_path)
+    assert proc.returncode == 2 and one_error_line(proc.stderr) == "kpt=0: must be >= 1 (e.g. kpt=96)"
+    proc = cli(["agpose.eval", f"ckpt_path={damaged['truncated']}", f"data.root={synthetic_root}",
+                f"hydra.run.dir={tmp_path / 'b'}"], tmp_path)
+    assert proc.returncode == 2
+    assert one_error_line(proc.stderr).startswith(f"ckpt_path={damaged['truncated']}: not a readable checkpoint")
+    proc = cli(["agpose.train", "model/gafa=fancy"], tmp_path)  # Hydra's own message lists the options
+    assert proc.returncode == 1 and "Could not find 'model/gafa/fancy'" in proc.stderr and "full" in proc.stderr
+
+
+# ----------------------------------------------------------------------------------------- agpose.predict
+def predict(capsys, args: list[str]) -> tuple[int, str]:
+    from agpose.predict import main
+
+    try:
+        code = main(args)
+    except SystemExit as exc:  # argparse
+        code = exc.code
+    err = capsys.readouterr().err
+    return code, err
+
+
+def test_predict_bad_input(capsys, tmp_path: Path, synthetic_root: Path, checkpoint: Path,
+                           damaged: dict[str, Path]) -> None:
+    frame = {k: str(synthetic_root / f"{FRAME}_{k}.png") for k in ("color", "depth", "mask")}
+    good = ["--color", frame["color"], "--depth", frame["depth"], "--mask", frame["mask"], "--instance", "1=mug"]
+
+    code, err = predict(capsys, [str(damaged["truncated"]), *good])
+    assert code == 2 and one_error_line(err).startswith(f"{damaged['truncated']}: not a readable checkpoint")
+    code, err = predict(capsys, [str(checkpoint), *good[:1], str(tmp_path / "none.png"), *good[2:]])
+    assert code == 2 and one_error_line(err) == f"missing colour image: {tmp_path / 'none.png'} (check the file given on the command line)"
+    code, err = predict(capsys, [str(checkpoint), *good[:-1], "1=cat"])
+    assert code == 2 and "argument --instance: unknown class 'cat' in '1=cat': use one of bottle, bowl, camera, can, laptop, mug" in err
+    code, err = predict(capsys, [str(checkpoint), *good, "--intrinsics", "600,600,320"])
+    assert code == 2 and "argument --intrinsics: expected real, camera or fx,fy,cx,cy" in err
+    code, err = predict(capsys, [str(checkpoint), *good[:-1], "77=mug"])
+    assert code == 2 and one_error_line(err).startswith(f"{frame['mask']}: no pixel has the mask value(s) [77]")
+    out = tmp_path / "poses.json"
+    out.write_text("my earlier poses\n")
+    code, err = predict(capsys, [str(checkpoint), *good, "--out", str(out)])
+    assert code == 2 and f"--out {out} exists: choose a new file name" in err and out.read_text() == "my earlier poses\n"
+
+
+# ----------------------------------------------------------------------------------------- agpose.metrics
+def metrics_cli(capsys, path: Path) -> tuple[int, str]:
+    from agpose.metrics.__main__ import main
+
+    code = main([str(path)])
+    return code, capsys.readouterr().out
+
+
+def test_metrics_folder_of_another_tool(capsys, tmp_path: Path) -> None:
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    code, out = metrics_cli(capsys, empty)
+    assert code == 2 and f"no results*.pkl in {empty}" in out
+    peer = tmp_path / "peer"
+    peer.mkdir()
+    with open(peer / "results_0.pkl", "wb") as f:  # poses under other names, no scores
+        pickle.dump({"gt_class_ids": np.array([1]), "gt_RTs": np.eye(4)[None], "gt_scales": np.ones((1, 3)),
+                     "pred_class_ids": np.array([1]), "pred_poses": np.eye(4)[None]}, f)
+    code, out = metrics_cli(capsys, peer)
+    assert code == 2
+    text = " ".join(out.split())  # Rich wraps long lines
+    assert f"{peer / 'results_0.pkl'}: not a NOCS result, it lacks pred_RTs, pred_scales, pred_scores" in text
+    assert "convert the other tool's output to it" in text
+    (peer / "results_0.pkl").write_bytes(b"\x80\x04\x95")  # truncated
+    code, out = metrics_cli(capsys, peer)
+    assert code == 2 and "not a readable pickle" in " ".join(out.split()) and "results_0.pkl" in out
+
+
+# ------------------------------------------------------------------------------ agpose.data.prepare / synthetic
+def test_prepare_wrong_layout_lists_each_missing_item(capsys, tmp_path: Path) -> None:
+    from agpose.data.prepare import main
+
+    (tmp_path / "NOCS").mkdir()
+    assert main([str(tmp_path), "--dataset", "real275"]) == 1
+    out = capsys.readouterr().out
+    assert re.search(r"\[MISSING\] REAL training list\s+" + re.escape(str(tmp_path / "real" / "train_list.txt")), out)
+    assert "fix:" in out and out.rstrip().endswith("NOT ready: fix the MISSING items above")
+
+
+def test_prepare_and_synthetic_refuse_a_users_folder(capsys, tmp_path: Path) -> None:
+    from agpose.data import prepare, synthetic
+
+    (tmp_path / "notes.txt").write_text("mine\n")
+    assert prepare.main([str(tmp_path), "--generate"]) == 2
+    assert one_error_line(capsys.readouterr().err).startswith(f"refusing to write synthetic data into {tmp_path}")
+    assert synthetic.main([str(tmp_path), "--no-progress"]) == 2
+    assert one_error_line(capsys.readouterr().err).startswith(f"refusing to write synthetic data into {tmp_path}")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt"]
