@@ -7,6 +7,12 @@
 Training samples come from the camera_real mix (3:1) through ``NOCSDataModule``'s loader, so the figures
 include worker start-up amortised over ``--samples``; the test reader is timed in-process (frames and
 kept instances per second). Also prints the cost of the hole filling on a full frame and on one crop window.
+
+Then, side by side, whether the loader keeps up with training (paper preset, ``--batch`` x ``--image-size``,
+``div_ocd``, Adam; torch's default threads): the training step alone, on one batch held in memory, and
+training fed by the loader with the default number of workers (``conf/data``: 2), in samples per second.
+When the two are equal, loading is not the bottleneck (on a small machine the workers share its cores with
+the step, which the second figure includes). ``--steps 0`` leaves this part out.
 """
 
 from __future__ import annotations
@@ -22,6 +28,10 @@ import torch
 from agpose.data import preprocess as pp
 from agpose.data.datamodule import NOCSDataModule
 from agpose.data.nocs import NOCSTestDataset, load_depth
+from agpose.losses import LossSet
+from agpose.models import AGPose
+
+DEFAULT_WORKERS = 2  # conf/data/*.yaml: data.num_workers
 
 
 def time_train(root, workers: int, samples: int, batch: int, args) -> float:
@@ -36,6 +46,32 @@ def time_train(root, workers: int, samples: int, batch: int, args) -> float:
     return n / (time.perf_counter() - t)
 
 
+def time_training(root, workers: int, steps: int, args, fed: bool) -> float:
+    """Samples/s of ``steps`` training steps, each on the loader's next batch (``fed``) or on its first."""
+    dm = NOCSDataModule(
+        "camera_real", root=root, image_size=args.image_size, num_points=args.num_points, batch_size=args.batch,
+        num_mini_batch_per_epoch=steps + 1, num_workers=workers, persistent_workers=False,
+        fill_holes=not args.no_fill, seed=0,
+    )
+    dm.setup("fit")
+    torch.manual_seed(0)
+    model, losses = AGPose.from_preset("paper").train(), LossSet.preset("div_ocd")
+    opt = torch.optim.Adam(model.parameters(), lr=1e-4)
+
+    def step(batch) -> None:
+        opt.zero_grad(set_to_none=True)
+        losses(model(batch), batch)["loss"].backward()
+        opt.step()
+
+    batches = iter(dm.train_dataloader())
+    first = next(batches)
+    step(first)  # warm-up; the workers fill their queues meanwhile
+    t = time.perf_counter()
+    for _ in range(steps):
+        step(next(batches) if fed else first)
+    return steps * args.batch / (time.perf_counter() - t)
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--root", default=None, help="data root (default: generate a small synthetic tree)")
@@ -45,8 +81,10 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--image-size", type=int, default=224)
     p.add_argument("--num-points", type=int, default=1024)
     p.add_argument("--no-fill", action="store_true", help="turn the hole filling off")
+    p.add_argument("--steps", type=int, default=4, help="timed training steps per side-by-side figure (0: none)")
     args = p.parse_args(argv)
-    torch.set_num_threads(1)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # the readers alone, as in a worker
 
     tmp = None
     root = args.root
@@ -80,6 +118,18 @@ def main(argv: list[str] | None = None) -> None:
     inst = sum(int(ds[i]["kept"].sum()) for i in range(n))
     dt = time.perf_counter() - t
     print(f"test reader (REAL275), in-process: {n / dt:.1f} frames/s, {inst / dt:.1f} instances/s")
+
+    if args.steps > 0:
+        torch.set_num_threads(threads)
+        loader = time_train(root, DEFAULT_WORKERS, args.samples, args.batch, args)
+        alone = time_training(root, DEFAULT_WORKERS, args.steps, args, fed=False)
+        fed = time_training(root, DEFAULT_WORKERS, args.steps, args, fed=True)
+        print(f"side by side (paper preset, B={args.batch}, S={args.image_size}, {threads} threads, "
+              f"{DEFAULT_WORKERS} workers):")
+        print(f"  loader alone          {loader:7.2f} samples/s")
+        print(f"  training step alone   {alone:7.2f} samples/s")
+        print(f"  training from loader  {fed:7.2f} samples/s  ({100 * fed / alone:.0f}% of the step alone: "
+              f"{'loading is not the bottleneck' if fed >= 0.9 * alone else 'loading slows training down'})")
     if tmp is not None:
         tmp.cleanup()
 
