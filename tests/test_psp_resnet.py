@@ -113,8 +113,9 @@ def test_load_errors(tmp_path):
         load_resnet18_weights(PSPResNet18(), tmp_path / "nowhere.pth")
 
 
-def test_gather_pixel_features():
-    feat = torch.randn(2, 5, 4, 4)
+@pytest.mark.parametrize("memory_format", [torch.contiguous_format, torch.channels_last])
+def test_gather_pixel_features(memory_format):
+    feat = torch.randn(2, 5, 4, 4).contiguous(memory_format=memory_format)
     choose = torch.tensor([[0, 15, 5, 5], [3, 4, 12, 0]])
     out = gather_pixel_features(feat, choose)
     assert out.shape == (2, 4, 5)
@@ -128,3 +129,25 @@ def test_gather_pixel_features():
         gather_pixel_features(feat, torch.tensor([[0, -1], [1, 2]]))
     with pytest.raises(ValueError, match="choose"):
         gather_pixel_features(feat, torch.zeros(3, 2, dtype=torch.long))
+
+
+def test_channels_last_equals_contiguous_layout():
+    """The NHWC default computes what the NCHW module does (same weights), forward and backward."""
+    torch.manual_seed(0)
+    nhwc = PSPResNet18(out_dim=16).train()
+    nchw = PSPResNet18(out_dim=16, channels_last=False).train()
+    nchw.load_state_dict(nhwc.state_dict())
+    assert nhwc.feats.conv1.weight.is_contiguous(memory_format=torch.channels_last)
+    assert nchw.feats.conv1.weight.is_contiguous()
+    rgb = torch.randn(2, 3, 32, 32)
+    torch.manual_seed(1)  # the same dropout masks
+    a = nhwc(rgb)
+    torch.manual_seed(1)
+    b = nchw(rgb)
+    assert a.is_contiguous(memory_format=torch.channels_last)
+    torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-4)  # float rounding of other conv algorithms
+    a.square().sum().backward()
+    b.square().sum().backward()
+    for name in ("feats.conv1.weight", "up_1.conv.1.weight", "final.0.weight"):  # float32 rounding of BN sums
+        ga, gb = (dict(m.named_parameters())[name].grad for m in (nhwc, nchw))
+        assert (ga - gb).norm() / gb.norm() < 1e-3, name
