@@ -5,8 +5,8 @@
     python benchmarks/train_step.py --batch 4 --crop 192 --repeats 5 --profile
 
 One training step = forward in train mode (online augmentation included), ``LossSet.preset('div_ocd')``,
-backward, ``torch.optim.Adam`` step (``zero_grad(set_to_none=True)`` first). Figures printed per
-configuration:
+backward, ``torch.optim.Adam(fused=True)`` step as configured in ``conf/model/agpose.yaml``
+(``zero_grad(set_to_none=True)`` first). Figures printed per configuration:
 
 * step time: median (and min) over ``--repeats`` timed steps after ``--warmup`` steps, and samples/s;
 * FLOPs per sample: ``torch.utils.flop_counter.FlopCounterMode`` on the forward in eval mode (conv and
@@ -104,7 +104,7 @@ def run(preset: str, b: int, s: int, n: int, warmup: int, repeats: int, peak: fl
     model = AGPose.from_preset(preset)
     batch = make_batch(b, n, s)
     losses = LossSet.preset("div_ocd")
-    opt = torch.optim.Adam(model.parameters(), lr=1e-4)
+    opt = torch.optim.Adam(model.parameters(), lr=1e-4, fused=True)  # as conf/model/agpose.yaml
     flops = forward_flops(model, batch)
     model.train()
 
