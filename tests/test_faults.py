@@ -74,7 +74,7 @@ def test_killed_mid_epoch_resumes_without_lost_or_repeated_steps(tmp_path: Path,
         assert torch.equal(a["exp_avg"], b["exp_avg"]) and torch.equal(a["step"], b["step"])
     assert resumed["lr_schedulers"][0]["last_epoch"] == full["lr_schedulers"][0]["last_epoch"] == total
     assert resumed["loops"]["fit_loop"]["state_dict"]["combined_loader"] == [
-        {"epoch": 1, "batches_done": STEPS_PER_EPOCH}
+        {"epoch": 1, "batches_done": STEPS_PER_EPOCH, "epoch_length": STEPS_PER_EPOCH}
     ]
 
 
@@ -116,8 +116,10 @@ def test_sampler_resume_leaves_out_the_trained_batches() -> None:
                                  collate_fn=lambda items: items)
     it = iter(loader)
     next(it), next(it)
-    assert loader.state_dict() == {"epoch": 0, "batches_done": 2}
-    loader.load_state_dict({"epoch": 0, "batches_done": 4})  # saved after the epoch's last step
+    assert loader.state_dict() == {"epoch": 0, "batches_done": 2, "epoch_length": 4}
+    loader.load_state_dict({"epoch": 0, "batches_done": 4, "epoch_length": 4})  # saved after the epoch's last step
     assert (loader.batch_sampler.epoch, loader.batch_sampler.skip) == (1, 0)
-    loader.load_state_dict({"epoch": 3, "batches_done": 1})
-    assert len(list(loader)) == 3 and loader.state_dict() == {"epoch": 3, "batches_done": 4}
+    loader.load_state_dict({"epoch": 0, "batches_done": 2, "epoch_length": 2})  # an epoch cut by limit_train_batches
+    assert (loader.batch_sampler.epoch, loader.batch_sampler.skip) == (1, 0)
+    loader.load_state_dict({"epoch": 3, "batches_done": 1, "epoch_length": 4})
+    assert len(list(loader)) == 3 and loader.state_dict() == {"epoch": 3, "batches_done": 4, "epoch_length": 4}

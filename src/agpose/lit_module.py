@@ -131,9 +131,12 @@ class AGPoseModule(L.LightningModule):
         # Lightning sets the epoch only on samplers it knows (DistributedSampler-like); the data module's
         # batch sampler draws each epoch's frames from (seed, epoch), so tell it the epoch explicitly (a
         # resumed run then draws what the uninterrupted run drew).
-        sampler = getattr(self.trainer.train_dataloader, "batch_sampler", None)
+        loader = self.trainer.train_dataloader
+        sampler = getattr(loader, "batch_sampler", None)
         if callable(getattr(sampler, "set_epoch", None)):
             sampler.set_epoch(self.current_epoch)
+        if hasattr(loader, "epoch_length"):  # ResumableDataLoader: the epoch may be cut by limit_train_batches
+            loader.epoch_length = int(min(self.trainer.num_training_batches, len(loader)))
 
     def training_step(self, batch: dict[str, Any], batch_idx: int) -> torch.Tensor | None:
         torch.manual_seed(self.seed * 1_000_003 + self.global_step)

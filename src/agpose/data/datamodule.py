@@ -174,6 +174,10 @@ class ResumableDataLoader(DataLoader):
     does not prefetch from loaders with a length, so the batches handed out are the batches trained on.)
     """
 
+    #: batches Lightning takes from this epoch (``len(self)`` unless ``limit_train_batches`` cuts it); set by
+    #: ``AGPoseModule.on_train_epoch_start``
+    epoch_length: int | None = None
+
     def __iter__(self) -> Iterator[Any]:
         sampler: EpochBatchSampler = self.batch_sampler
         self._epoch, self._done = sampler.epoch, sampler.skip
@@ -182,12 +186,13 @@ class ResumableDataLoader(DataLoader):
             yield batch
 
     def state_dict(self) -> dict[str, int]:
-        return {"epoch": getattr(self, "_epoch", self.batch_sampler.epoch), "batches_done": getattr(self, "_done", 0)}
+        return {"epoch": getattr(self, "_epoch", self.batch_sampler.epoch), "batches_done": getattr(self, "_done", 0),
+                "epoch_length": self.epoch_length or len(self.batch_sampler)}
 
     def load_state_dict(self, state: dict[str, int]) -> None:
         epoch, done = int(state["epoch"]), int(state["batches_done"])
-        if done >= len(self.batch_sampler):  # saved after the epoch's last step: Lightning starts the next one
-            epoch, done = epoch + 1, 0
+        if done >= int(state.get("epoch_length", len(self.batch_sampler))):
+            epoch, done = epoch + 1, 0  # saved after the epoch's last step: Lightning starts the next one
         self.batch_sampler.resume(epoch, done)
 
 
