@@ -12,10 +12,9 @@ from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
-from PIL import Image
 
 from agpose.data.constants import REAL_INTRINSICS
-from agpose.data.nocs import load_color, load_depth
+from agpose.data.nocs import load_color, load_depth, load_mask
 from agpose.predict import Predictor, main
 from agpose.train import CONFIG_DIR
 
@@ -40,8 +39,7 @@ def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def frame_inputs(root: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[int], list[int]]:
     color = load_color(root / f"{FRAME}_color.png")
     depth = load_depth(root / f"{FRAME}_depth.png")
-    mask = np.asarray(Image.open(root / f"{FRAME}_mask.png"))
-    mask = mask[..., 2] if mask.ndim == 3 else mask
+    mask = load_mask(root / f"{FRAME}_mask.png")
     meta = [line.split() for line in (root / f"{FRAME}_meta.txt").read_text().splitlines()]
     inst = [int(m[0]) for m in meta if int(m[1]) > 0]
     cls = [int(m[1]) - 1 for m in meta if int(m[1]) > 0]
@@ -81,3 +79,18 @@ def test_predict_cli(checkpoint: Path, synthetic_root: Path, tmp_path: Path, cap
     assert all(np.asarray(r["rotation"]).shape == (3, 3) for r in records)
     assert main([str(tmp_path / "missing.ckpt"), "--color", "a", "--depth", "b", "--mask", "c", "--instance", "1=mug"]) == 2
     assert f"{tmp_path / 'missing.ckpt'}: no such checkpoint file" in capsys.readouterr().err
+
+
+def test_predict_cli_reads_a_colour_mask_by_its_red_channel(checkpoint: Path, synthetic_root: Path,
+                                                            tmp_path: Path) -> None:
+    """NOCS masks saved in colour carry the ids in red (OpenCV's channel 2): the same poses as the grey mask."""
+    from PIL import Image
+
+    _, _, mask, inst, cls = frame_inputs(synthetic_root)
+    rgb = np.stack([mask, np.full_like(mask, 7), 255 - mask], axis=-1)  # green and blue hold other values
+    Image.fromarray(rgb, mode="RGB").save(tmp_path / "mask_rgb.png")
+    common = [str(checkpoint), "--color", str(synthetic_root / f"{FRAME}_color.png"),
+              "--depth", str(synthetic_root / f"{FRAME}_depth.png")] + [f"--instance={i}={c}" for i, c in zip(inst, cls)]
+    assert main([*common, "--mask", str(synthetic_root / f"{FRAME}_mask.png"), "--out", str(tmp_path / "a.json")]) == 0
+    assert main([*common, "--mask", str(tmp_path / "mask_rgb.png"), "--out", str(tmp_path / "b.json")]) == 0
+    assert json.loads((tmp_path / "a.json").read_text()) == json.loads((tmp_path / "b.json").read_text())
