@@ -25,7 +25,9 @@ log = logging.getLogger("agpose.eval")
 
 def evaluate(cfg: DictConfig) -> dict[str, float]:
     if OmegaConf.is_missing(cfg, "ckpt_path"):
-        raise ConfigError("ckpt_path is required, e.g. python -m agpose.eval ckpt_path=logs/train/runs/<time>/checkpoints/last.ckpt")
+        raise ConfigError(
+            "ckpt_path is required, e.g. python -m agpose.eval ckpt_path=logs/train/runs/<time>/checkpoints/last.ckpt"
+        )
     path = Path(str(cfg.ckpt_path))
     try:
         ckpt = read_checkpoint(path)

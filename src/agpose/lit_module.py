@@ -263,10 +263,10 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=False)
     except Exception as err:  # noqa: BLE001 - zip, pickle and EOF errors all mean a damaged file
+        first_line = str(err).splitlines()[0] if str(err) else ""
         raise CheckpointError(
-            f"{path}: not a readable checkpoint ({type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}); "
-            "it may be truncated by a job killed while writing it: use another one (e.g. the previous "
-            "epoch_XXX.ckpt in the same folder)"
+            f"{path}: not a readable checkpoint ({type(err).__name__}: {first_line}); it may be truncated (a "
+            "copy cut short, a full disk): use another one (e.g. the previous epoch_XXX.ckpt in the same folder)"
         ) from None
     if not isinstance(ckpt, dict) or not isinstance(ckpt.get("state_dict"), dict):
         raise CheckpointError(

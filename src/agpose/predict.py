@@ -147,7 +147,8 @@ def _instance(text: str) -> tuple[int, int]:
     if cls.isdigit() and int(cls) < len(CATEGORIES):
         return int(inst), int(cls)
     raise argparse.ArgumentTypeError(
-        f"unknown class {cls!r} in {text!r}: use one of {', '.join(CATEGORIES)} or a 0-based id 0..{len(CATEGORIES) - 1}"
+        f"unknown class {cls!r} in {text!r}: use one of {', '.join(CATEGORIES)} "
+        f"or a 0-based id 0..{len(CATEGORIES) - 1}"
     )
 
 

@@ -53,7 +53,8 @@ VALUE_CHECKS: tuple[tuple[str, type, float | None, bool, str], ...] = (
     ("model.scheduler.max_lr", float, 0.0, False, "model.scheduler.max_lr=5e-4"),
     ("model.scheduler.step_size_up", int, 1, False, "model.scheduler.step_size_up=2000"),
     ("model.num_viz", int, 0, False, "model.num_viz=4"),
-    ("callbacks.last_checkpoint.every_n_train_steps", int, 1, False, "callbacks.last_checkpoint.every_n_train_steps=200"),
+    ("callbacks.last_checkpoint.every_n_train_steps", int, 1, False,
+     "callbacks.last_checkpoint.every_n_train_steps=200"),
 )
 #: Keys that take one of a few words.
 CHOICE_CHECKS: tuple[tuple[str, tuple[str, ...]], ...] = (
@@ -69,7 +70,8 @@ def check_value(key: str, value: Any, kind: type, low: float | None, nullable: b
     """Raise :class:`ConfigError` unless ``value`` is a ``kind`` >= ``low`` (or null, when allowed)."""
     if value is None and nullable:
         return
-    ok_type = (isinstance(value, (int, float)) if kind is float else isinstance(value, kind)) and not isinstance(value, bool)
+    numeric = isinstance(value, (int, float)) if kind is float else isinstance(value, kind)
+    ok_type = numeric and not isinstance(value, bool)
     what = "a number" if kind is float else "an integer"
     if not ok_type:
         raise ConfigError(f"{key}={value!r}: must be {what}{' or null' if nullable else ''} (e.g. {example})")
