@@ -100,7 +100,9 @@ def read_result(path: str | Path, trusted: bool = False) -> Any:
         except pickle.UnpicklingError as err:
             if "refusing" in str(err):  # the restricted unpickler's own refusal names the type and the fix
                 raise pickle.UnpicklingError(f"{path}: {err}") from None
-            raise ValueError(f"{path}: not a readable pickle ({err}); re-write it, or remove it from the folder") from None
+            raise ValueError(
+                f"{path}: not a readable pickle ({err}); re-write it, or remove it from the folder"
+            ) from None
         except (EOFError, ValueError, TypeError, AttributeError, IndexError) as err:
             raise ValueError(
                 f"{path}: not a readable pickle ({type(err).__name__}: {err}; truncated?); re-write it, or remove "
@@ -133,8 +135,8 @@ def load_results(source: str | Path | Sequence[str | Path], trusted: bool = Fals
             if missing:
                 raise ValueError(
                     f"{fn}: not a NOCS result, it lacks {', '.join(missing)}; each results*.pkl holds the "
-                    f"per-image dict of the NOCS / AG-Pose test scripts ({', '.join(REQUIRED_KEYS)}, ...): convert the "
-                    "other tool's output to it (README, 'The NOCS metric')"
+                    f"per-image dict of the NOCS / AG-Pose test scripts ({', '.join(REQUIRED_KEYS)}, ...): "
+                    "convert the other tool's output to it (README, 'The NOCS metric')"
                 )
             if "gt_handle_visibility" not in item:
                 item["gt_handle_visibility"] = np.ones_like(np.asarray(item["gt_class_ids"]))
