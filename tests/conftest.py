@@ -18,3 +18,27 @@ def synthetic_root(tmp_path_factory: pytest.TempPathFactory):
 
     root = tmp_path_factory.mktemp("synthetic") / "data"
     return generate(root, n_train=8, n_test=4, seed=0, n_models_train=2, n_models_test=2, progress=False)
+
+
+@pytest.fixture(scope="session")
+def checkpoint(tmp_path_factory: pytest.TempPathFactory):
+    """A checkpoint in the form agpose.train writes (network config and crop size stored): the paper network
+    with kpt=16, untrained (seed 0), crop 32."""
+    import torch
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.utils import instantiate
+    from omegaconf import OmegaConf
+
+    from agpose.train import CONFIG_DIR
+
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(version_base="1.3", config_dir=CONFIG_DIR):
+        cfg = compose(config_name="train", overrides=["kpt=16"])
+    config = OmegaConf.to_container(cfg.model.net, resolve=True)
+    torch.manual_seed(0)
+    net = instantiate(config)
+    path = tmp_path_factory.mktemp("ckpt") / "last.ckpt"
+    torch.save({"state_dict": {f"net.{k}": v for k, v in net.state_dict().items()}, "agpose_model_config": config,
+                "agpose_data_shape": {"image_size": 32, "num_points": 1024}}, path)
+    return path

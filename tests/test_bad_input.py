@@ -8,27 +8,20 @@ run through the real command line, to show what a user sees."""
 from __future__ import annotations
 
 import json
-import os
 import pickle
 import re
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
-from hydra.core.global_hydra import GlobalHydra
-from hydra.utils import instantiate
-from omegaconf import OmegaConf
 
 from agpose.errors import CheckpointError
 from agpose.eval import evaluate
 from agpose.lit_module import read_checkpoint
-from agpose.train import CONFIG_DIR, run, train
-from test_train import make_cfg
+from agpose.train import run, train
+from test_train import cli, make_cfg
 
 FRAME = "real/test/scene_1/0000"
 
@@ -51,26 +44,6 @@ def fails(capsys: pytest.CaptureFixture[str], tmp_path: Path, root: Path, overri
     record = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert record["status"] == "failed" and record["error"] == message
     return message
-
-
-def cli(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
-    env = {**os.environ, "HYDRA_FULL_ERROR": "0"}
-    return subprocess.run([sys.executable, "-m", *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=300)
-
-
-@pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A checkpoint in the form agpose.train writes, for the paper network with kpt=16."""
-    GlobalHydra.instance().clear()
-    with initialize_config_dir(version_base="1.3", config_dir=CONFIG_DIR):
-        cfg = compose(config_name="train", overrides=["kpt=16"])
-    config = OmegaConf.to_container(cfg.model.net, resolve=True)
-    torch.manual_seed(0)
-    net = instantiate(config)
-    path = tmp_path_factory.mktemp("ckpt") / "last.ckpt"
-    torch.save({"state_dict": {f"net.{k}": v for k, v in net.state_dict().items()}, "agpose_model_config": config,
-                "agpose_data_shape": {"image_size": 32, "num_points": 1024}}, path)
-    return path
 
 
 @pytest.fixture(scope="module")

@@ -7,33 +7,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
-from hydra import compose, initialize_config_dir
-from hydra.core.global_hydra import GlobalHydra
-from hydra.utils import instantiate
-from omegaconf import OmegaConf
 
 from agpose.data.constants import REAL_INTRINSICS
 from agpose.data.nocs import load_color, load_depth, load_mask
 from agpose.predict import Predictor, main
-from agpose.train import CONFIG_DIR
 
 FRAME = "real/test/scene_1/0000"
-
-
-@pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A checkpoint in the form agpose.train writes (network config and crop size stored)."""
-    GlobalHydra.instance().clear()
-    with initialize_config_dir(version_base="1.3", config_dir=CONFIG_DIR):
-        cfg = compose(config_name="train", overrides=["kpt=16"])
-    config = OmegaConf.to_container(cfg.model.net, resolve=True)
-    torch.manual_seed(0)
-    net = instantiate(config)
-    path = tmp_path_factory.mktemp("ckpt") / "last.ckpt"
-    torch.save({"state_dict": {f"net.{k}": v for k, v in net.state_dict().items()},
-                "agpose_model_config": config, "agpose_data_shape": {"image_size": 32, "num_points": 1024}}, path)
-    return path
 
 
 def frame_inputs(root: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[int], list[int]]:
