@@ -25,10 +25,11 @@ RESUME = [*FAST, "data.num_workers=1", f"data.num_mini_batch_per_epoch={STEPS_PE
           "callbacks.last_checkpoint.every_n_train_steps=1"]
 
 
-def cli(args: list[str], cwd: Path, **kwargs) -> subprocess.Popen:
+def cli(args: list[str], cwd: Path) -> subprocess.Popen:
+    """Start ``python -m ARGS``; its output goes to ``cwd/cli.log`` (a pipe nobody reads could fill and stall it)."""
     env = {**os.environ, "HYDRA_FULL_ERROR": "0", "PYTHONPATH": str(REPO / "src")}
-    return subprocess.Popen([sys.executable, "-m", *args], cwd=cwd, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, **kwargs)
+    with open(cwd / "cli.log", "w") as log:
+        return subprocess.Popen([sys.executable, "-m", *args], cwd=cwd, env=env, stdout=log, stderr=subprocess.STDOUT)
 
 
 def saved_step(path: Path) -> int | None:
@@ -53,7 +54,7 @@ def test_killed_mid_epoch_resumes_without_lost_or_repeated_steps(tmp_path: Path,
     deadline = time.monotonic() + 600
     try:
         while (step := saved_step(last)) is None or step < target:
-            assert proc.poll() is None, f"training ended before it could be killed:\n{proc.stdout.read()}"
+            assert proc.poll() is None, f"training ended before it could be killed:\n{(tmp_path / 'cli.log').read_text()}"
             assert time.monotonic() < deadline, "no mid-epoch checkpoint within 10 minutes"
             time.sleep(0.05)
         proc.send_signal(signal.SIGKILL)
@@ -83,7 +84,8 @@ def test_failed_multirun_job_is_reported_and_the_others_finish(tmp_path: Path, s
     sweep = tmp_path / "sweep"
     proc = cli(["agpose.train", "-m", "kpt=16,0,32", f"data.root={synthetic_root}", *FAST,
                 "trainer.fast_dev_run=true", "logger=csv", f"hydra.sweep.dir={sweep}"], cwd=tmp_path)
-    out, _ = proc.communicate(timeout=900)
+    proc.wait(timeout=900)
+    out = (tmp_path / "cli.log").read_text()
     assert proc.returncode != 0, out  # the sweep as a whole reports the failure ...
     status = {n: json.loads((sweep / str(n) / "metrics.json").read_text()) for n in range(3)}
     assert status[0]["status"] == status[2]["status"] == "completed", out  # ... after the later job ran
