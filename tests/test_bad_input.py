@@ -48,14 +48,17 @@ def fails(capsys: pytest.CaptureFixture[str], tmp_path: Path, root: Path, overri
 
 @pytest.fixture(scope="module")
 def damaged(checkpoint: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """A truncated checkpoint (a job killed while writing it), an official-style bare state dict, and a text file."""
+    """A truncated checkpoint (a job killed while writing it), an official-style bare state dict, a text file,
+    and the weights-only fixture with an (empty) training state added, as last.ckpt has one."""
     folder = tmp_path_factory.mktemp("damaged")
     data = checkpoint.read_bytes()
     (folder / "truncated.ckpt").write_bytes(data[: len(data) // 2])
-    state = torch.load(checkpoint, weights_only=False)["state_dict"]
-    torch.save({k[len("net."):]: v for k, v in list(state.items())[:5]}, folder / "official.pth")
+    ckpt = torch.load(checkpoint, weights_only=False)
+    torch.save({k[len("net."):]: v for k, v in list(ckpt["state_dict"].items())[:5]}, folder / "official.pth")
     (folder / "notes.ckpt").write_text("not a checkpoint\n")
-    return {"truncated": folder / "truncated.ckpt", "official": folder / "official.pth", "text": folder / "notes.ckpt"}
+    torch.save({**ckpt, "optimizer_states": [], "lr_schedulers": []}, folder / "last.ckpt")
+    return {"truncated": folder / "truncated.ckpt", "official": folder / "official.pth", "text": folder / "notes.ckpt",
+            "resumable": folder / "last.ckpt"}
 
 
 # ----------------------------------------------------------------------------- agpose.train: config values
@@ -122,10 +125,14 @@ def test_train_resume_from_a_bad_checkpoint(capsys, tmp_path: Path, synthetic_ro
     assert message.startswith(f"ckpt_path={tmp_path / 'gone.ckpt'}: no such checkpoint file")
     message = fails(capsys, tmp_path / "b", synthetic_root, [f"ckpt_path={damaged['truncated']}", "logger=csv"])
     assert message.startswith(f"ckpt_path={damaged['truncated']}: not a readable checkpoint") and "truncated" in message
-    message = fails(capsys, tmp_path / "c", synthetic_root, [f"ckpt_path={checkpoint}", "logger=csv", "kpt=32"])
-    assert message.startswith(f"ckpt_path={checkpoint}: the checkpoint's model differs from the configured one at "
-                              "model.net.detector.kpt")
+    message = fails(capsys, tmp_path / "c", synthetic_root, [f"ckpt_path={damaged['resumable']}", "logger=csv", "kpt=32"])
+    assert message.startswith(f"ckpt_path={damaged['resumable']}: the checkpoint's model differs from the configured "
+                              "one at model.net.detector.kpt")
     assert message.endswith("resume with the overrides of the run that wrote it (its .hydra/overrides.yaml)")
+    # an epoch_XXX.ckpt holds the weights only: resume from last.ckpt
+    message = fails(capsys, tmp_path / "d", synthetic_root, [f"ckpt_path={checkpoint}", "logger=csv", "kpt=16"])
+    assert message.startswith(f"ckpt_path={checkpoint}: holds the weights only (an epoch_XXX.ckpt)")
+    assert "resume from last.ckpt in the same folder" in message
 
 
 # ------------------------------------------------------------------------------------------- agpose.eval

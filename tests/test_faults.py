@@ -19,8 +19,9 @@ from test_train import FAST, run_train
 
 REPO = Path(__file__).resolve().parents[1]
 STEPS_PER_EPOCH = 6
-# one worker process, so the resumed loader's place in the epoch is restored through a worker too
-RESUME = [*FAST, "data.num_workers=1", f"data.num_mini_batch_per_epoch={STEPS_PER_EPOCH}", "trainer.max_epochs=2",
+# one worker process, so the resumed loader's place in the epoch is restored through a worker too; no
+# weights-only epoch files (only last.ckpt is compared; they would cost disk)
+RESUME = ["~callbacks.model_checkpoint", *FAST, "data.num_workers=1", f"data.num_mini_batch_per_epoch={STEPS_PER_EPOCH}", "trainer.max_epochs=2",
           "kpt=16", "logger=csv", "trainer.deterministic=true", "test=false", "data.val_max_frames=1",
           "callbacks.last_checkpoint.every_n_train_steps=1"]
 

@@ -109,8 +109,12 @@ def test_loggers_write_offline(tmp_path: Path, synthetic_root: Path, logger: str
     if logger in ("csv", "many"):
         metrics_csv = list((run / "csv").rglob("metrics.csv"))
         assert metrics_csv and "train/loss" in metrics_csv[0].read_text()
-    # checkpoints every epoch plus last.ckpt
-    assert (run / "checkpoints" / "last.ckpt").is_file() and (run / "checkpoints" / "epoch_000.ckpt").is_file()
+    # the weights every epoch (with the network config), and the whole training state in last.ckpt
+    epoch = torch.load(run / "checkpoints" / "epoch_000.ckpt", weights_only=False)
+    last = torch.load(run / "checkpoints" / "last.ckpt", weights_only=False)
+    assert "optimizer_states" not in epoch and epoch["agpose_model_config"] == last["agpose_model_config"]
+    assert last["optimizer_states"] and last["global_step"] == epoch["global_step"] == 2
+    assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["epoch_000.ckpt", "last.ckpt"]
     assert list((run / "viz" / "epoch_000").glob("*_boxes.png"))
 
 
@@ -120,7 +124,8 @@ def test_eval_reproduces_end_of_training_metrics(tmp_path: Path, synthetic_root:
 
     short = ["trainer.max_epochs=1", "data.num_mini_batch_per_epoch=2", "kpt=16", "logger=csv"]
     train_metrics, _ = run_train(tmp_path / "train", synthetic_root, short)
-    ckpt = tmp_path / "train" / "run" / "checkpoints" / "last.ckpt"
+    # the epoch file (weights only) of the one epoch holds the final weights
+    ckpt = tmp_path / "train" / "run" / "checkpoints" / "epoch_000.ckpt"
     # a different model config on the command line: eval rebuilds the network stored in the checkpoint
     cfg = make_cfg(tmp_path / "eval", synthetic_root, [f"ckpt_path={ckpt}", "kpt=32", "data.image_size=64"], "eval")
     eval_metrics = evaluate(cfg)

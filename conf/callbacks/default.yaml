@@ -1,6 +1,11 @@
-# epoch_XXX.ckpt at the end of every epoch, last.ckpt every `every_n_train_steps` optimiser steps and at
-# the end of every epoch, and the LR per step. Resume with ckpt_path=.../last.ckpt: a run killed mid-epoch
-# goes on from its last step with no lost or repeated optimiser step (the loader's place is in the file).
+# What a run writes to <run dir>/checkpoints (sizes for the paper network):
+#   epoch_XXX.ckpt  the weights at the end of every epoch, with the network config and crop size, so that
+#                   agpose.eval and agpose.predict rebuild the model from the file (about 100 MB each);
+#   last.ckpt       the whole training state: weights, Adam moments, LR schedule and the loader's place in
+#                   the epoch (about 290 MB), every `last_checkpoint.every_n_train_steps` optimiser steps and
+#                   at the end of every epoch.
+# Resume with ckpt_path=.../last.ckpt: a run killed mid-epoch goes on from its last step with no lost or
+# repeated optimiser step. Fewer epoch files: callbacks.model_checkpoint.every_n_epochs=10.
 model_checkpoint:
   _target_: lightning.pytorch.callbacks.ModelCheckpoint
   dirpath: ${paths.output_dir}/checkpoints
@@ -8,14 +13,25 @@ model_checkpoint:
   auto_insert_metric_name: false
   save_top_k: -1
   every_n_epochs: 1
-  save_last: true
-  enable_version_counter: false  # both callbacks keep one last.ckpt (each run has its own folder)
+  save_weights_only: true
+  save_last: false
+  enable_version_counter: false  # each run has its own folder: one file per name, never name-v1.ckpt
 last_checkpoint:
   _target_: lightning.pytorch.callbacks.ModelCheckpoint
   dirpath: ${paths.output_dir}/checkpoints
   save_top_k: 0
-  save_last: true
+  save_last: true  # also at the end of training, when no step checkpoint was written
   every_n_train_steps: 500
+  enable_version_counter: false
+epoch_end_checkpoint:
+  # last.ckpt at the end of every epoch: keep the one file with the highest step
+  _target_: lightning.pytorch.callbacks.ModelCheckpoint
+  dirpath: ${paths.output_dir}/checkpoints
+  filename: last
+  monitor: step
+  mode: max
+  save_top_k: 1
+  every_n_epochs: 1
   enable_version_counter: false
 lr_monitor:
   _target_: lightning.pytorch.callbacks.LearningRateMonitor

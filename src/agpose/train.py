@@ -121,6 +121,12 @@ def check_resume(cfg: DictConfig) -> None:
         ckpt = read_checkpoint(str(cfg.ckpt_path))
     except CheckpointError as err:
         raise CheckpointError(f"ckpt_path={err}") from None
+    if "optimizer_states" not in ckpt:
+        raise CheckpointError(
+            f"ckpt_path={cfg.ckpt_path}: holds the weights only (an epoch_XXX.ckpt), not the training state a "
+            "resume needs; resume from last.ckpt in the same folder, or evaluate this file with "
+            f"`python -m agpose.eval ckpt_path={cfg.ckpt_path}`"
+        )
     stored = ckpt.get("agpose_model_config")
     current = OmegaConf.to_container(cfg.model.net, resolve=True)
     if stored is not None and stored != current:
