@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -15,14 +16,15 @@ import pytest
 import torch
 
 from agpose import tables
-from test_train import FAST, run_train
+from test_train import CKPT, FAST, run_train
 
 REPO = Path(__file__).resolve().parents[1]
 STEPS_PER_EPOCH = 6
 # one worker process, so the resumed loader's place in the epoch is restored through a worker too; no
 # weights-only epoch files (only last.ckpt is compared; they would cost disk)
-RESUME = ["~callbacks.model_checkpoint", *FAST, "data.num_workers=1", f"data.num_mini_batch_per_epoch={STEPS_PER_EPOCH}", "trainer.max_epochs=2",
-          "kpt=16", "logger=csv", "trainer.deterministic=true", "test=false", "data.val_max_frames=1",
+RESUME = [*FAST, *CKPT, "~callbacks.model_checkpoint", "data.num_workers=1",
+          f"data.num_mini_batch_per_epoch={STEPS_PER_EPOCH}", "trainer.max_epochs=2", "kpt=16", "logger=csv",
+          "trainer.deterministic=true", "test=false", "data.val_max_frames=1",
           "callbacks.last_checkpoint.every_n_train_steps=1"]
 
 
@@ -47,6 +49,7 @@ def test_killed_mid_epoch_resumes_without_lost_or_repeated_steps(tmp_path: Path,
     run_train(tmp_path / "full", synthetic_root, RESUME)  # the uninterrupted run
     full = torch.load(tmp_path / "full" / "run" / "checkpoints" / "last.ckpt", weights_only=False)
     assert full["global_step"] == total
+    shutil.rmtree(tmp_path / "full" / "run" / "checkpoints")  # in memory now; the disk holds at most two
 
     killed = tmp_path / "killed"
     last = killed / "checkpoints" / "last.ckpt"

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -19,15 +20,19 @@ from omegaconf import DictConfig, open_dict
 from agpose.train import CONFIG_DIR, train
 
 REPO = Path(__file__).resolve().parents[1]
-# small and fast: CPU, tiny batches and crops, no workers; the network is the configured one
-FAST = ["data.batch_size=2", "data.num_workers=0", "data.image_size=32", "data.val_max_frames=2", "trainer.accelerator=cpu"]
+# small and fast: CPU, tiny batches and crops, no workers, no checkpoint files (100-290 MB each; a test that
+# reads them adds CKPT after FAST); the network is the configured one
+FAST = ["data.batch_size=2", "data.num_workers=0", "data.image_size=32", "data.val_max_frames=2", "trainer.accelerator=cpu",
+        "callbacks=none"]
+CKPT = ["callbacks=default"]
 
 
 def make_cfg(tmp_path: Path, data_root: Path, overrides: list[str], config_name: str = "train") -> DictConfig:
+    fast = FAST if config_name == "train" else [o for o in FAST if o != "callbacks=none"]  # eval has no callbacks
     GlobalHydra.instance().clear()
     with initialize_config_dir(version_base="1.3", config_dir=CONFIG_DIR):
         cfg = compose(config_name=config_name, return_hydra_config=True,
-                      overrides=[f"data.root={data_root}", *FAST, *overrides])
+                      overrides=[f"data.root={data_root}", *fast, *overrides])
     with open_dict(cfg):
         cfg.paths.root_dir = str(tmp_path)
         cfg.paths.output_dir = str(tmp_path / "run")
@@ -64,7 +69,7 @@ GROUP_OPTIONS = [
     ["trainer=cpu"],
     ["recipe=paper"],
     ["recipe=official"],
-    ["callbacks=none"],
+    ["callbacks=default"],
 ]
 
 
@@ -99,7 +104,7 @@ def test_every_paper_experiment_has_a_file() -> None:
 def test_loggers_write_offline(tmp_path: Path, synthetic_root: Path, logger: str, monkeypatch) -> None:
     monkeypatch.delenv("WANDB_MODE", raising=False)
     run_train(tmp_path, synthetic_root, [
-        f"logger={logger}", "trainer.max_epochs=1", "trainer.limit_train_batches=2", "trainer.limit_val_batches=1",
+        *CKPT, f"logger={logger}", "trainer.max_epochs=1", "trainer.limit_train_batches=2", "trainer.limit_val_batches=1",
         "trainer.limit_test_batches=1", "trainer.log_every_n_steps=1", "kpt=16", "data.num_mini_batch_per_epoch=2",
     ])
     run = tmp_path / "run"
@@ -122,7 +127,7 @@ def test_loggers_write_offline(tmp_path: Path, synthetic_root: Path, logger: str
 def test_eval_reproduces_end_of_training_metrics(tmp_path: Path, synthetic_root: Path) -> None:
     from agpose.eval import evaluate
 
-    short = ["trainer.max_epochs=1", "data.num_mini_batch_per_epoch=2", "kpt=16", "logger=csv"]
+    short = [*CKPT, "trainer.max_epochs=1", "data.num_mini_batch_per_epoch=2", "kpt=16", "logger=csv"]
     train_metrics, _ = run_train(tmp_path / "train", synthetic_root, short)
     # the epoch file (weights only) of the one epoch holds the final weights
     ckpt = tmp_path / "train" / "run" / "checkpoints" / "epoch_000.ckpt"
@@ -136,17 +141,19 @@ def test_eval_reproduces_end_of_training_metrics(tmp_path: Path, synthetic_root:
 
 @pytest.mark.slow
 def test_resume_from_last_ckpt_is_exact(tmp_path: Path, synthetic_root: Path) -> None:
-    base = ["data.num_mini_batch_per_epoch=2", "kpt=16", "logger=csv", "trainer.deterministic=true",
-            "test=false", "data.val_max_frames=1"]
+    base = [*CKPT, "~callbacks.model_checkpoint", "data.num_mini_batch_per_epoch=2", "kpt=16", "logger=csv",
+            "trainer.deterministic=true", "test=false", "data.val_max_frames=1"]
 
     def weights(folder: Path) -> dict[str, torch.Tensor]:
         return torch.load(folder / "run" / "checkpoints" / "last.ckpt", weights_only=False)["state_dict"]
 
     run_train(tmp_path / "full", synthetic_root, [*base, "trainer.max_epochs=2"])
+    full = weights(tmp_path / "full")
+    shutil.rmtree(tmp_path / "full" / "run" / "checkpoints")  # in memory now; the disk holds at most two
     run_train(tmp_path / "first", synthetic_root, [*base, "trainer.max_epochs=1"])
     ckpt = tmp_path / "first" / "run" / "checkpoints" / "last.ckpt"
     run_train(tmp_path / "resumed", synthetic_root, [*base, "trainer.max_epochs=2", f"ckpt_path={ckpt}"])
-    full, resumed, first = weights(tmp_path / "full"), weights(tmp_path / "resumed"), weights(tmp_path / "first")
+    resumed, first = weights(tmp_path / "resumed"), weights(tmp_path / "first")
     assert full.keys() == resumed.keys()
     assert any(not torch.equal(full[k], first[k]) for k in full)  # the second epoch changed the weights
     for key in full:
@@ -209,7 +216,7 @@ def test_nonfinite_loss(tmp_path: Path, synthetic_root: Path, monkeypatch, mode:
         return losses
 
     monkeypatch.setattr(LossSet, "__call__", nan_every_other_call)
-    cfg = make_cfg(tmp_path, synthetic_root, [f"model.on_nonfinite_loss={mode}", "kpt=16", "logger=csv",
+    cfg = make_cfg(tmp_path, synthetic_root, [*CKPT, f"model.on_nonfinite_loss={mode}", "kpt=16", "logger=csv",
                                               "trainer.max_epochs=1", "data.num_mini_batch_per_epoch=3", "test=false",
                                               "trainer.log_every_n_steps=1"])
     ckpt = tmp_path / "run" / "checkpoints" / "last.ckpt"
