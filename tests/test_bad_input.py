@@ -135,6 +135,22 @@ def test_train_resume_from_a_bad_checkpoint(capsys, tmp_path: Path, synthetic_ro
     assert "resume from last.ckpt in the same folder" in message
 
 
+def test_train_resume_with_another_crop_warns(caplog, tmp_path: Path, synthetic_root: Path,
+                                              damaged: dict[str, Path]) -> None:
+    from agpose.train import check_resume
+
+    cfg = make_cfg(tmp_path, synthetic_root, [f"ckpt_path={damaged['resumable']}", "kpt=16"])  # crop 32, as stored
+    with caplog.at_level("WARNING", logger="agpose.train"):
+        check_resume(cfg)
+        assert not caplog.records
+        cfg.data.image_size = 64
+        check_resume(cfg)
+    assert [r.getMessage() for r in caplog.records] == [
+        f"resuming {damaged['resumable']} with data.image_size=64 (the checkpoint's run: 32): training goes on, "
+        "but not as the uninterrupted run would"
+    ]
+
+
 # ------------------------------------------------------------------------------------------- agpose.eval
 def test_eval_bad_checkpoints(capsys, tmp_path: Path, synthetic_root: Path, damaged: dict[str, Path]) -> None:
     cfg = make_cfg(tmp_path / "none", synthetic_root, ["logger=csv"], "eval")

@@ -116,7 +116,8 @@ def check_config(cfg: DictConfig) -> None:
 
 
 def check_resume(cfg: DictConfig) -> None:
-    """Refuse a ``ckpt_path`` that is missing, damaged, or of another model than the configured one."""
+    """Refuse a ``ckpt_path`` that is missing, damaged, weights only, or of another model than the configured
+    one; warn when the crop or point count differs from the run that wrote it (allowed, but not exact)."""
     try:
         ckpt = read_checkpoint(str(cfg.ckpt_path))
     except CheckpointError as err:
@@ -136,6 +137,12 @@ def check_resume(cfg: DictConfig) -> None:
             f"{', '.join(diff[:4])}{' ...' if len(diff) > 4 else ''}; resume with the overrides of the run that "
             "wrote it (its .hydra/overrides.yaml)"
         )
+    shape = ckpt.get("agpose_data_shape") or {}
+    changed = [f"data.{k}={cfg.data[k]} (the checkpoint's run: {v})" for k, v in shape.items()
+               if k in cfg.data and cfg.data[k] != v]
+    if changed:
+        log.warning("resuming %s with %s: training goes on, but not as the uninterrupted run would",
+                    cfg.ckpt_path, ", ".join(changed))
 
 
 def _config_diff(a: Any, b: Any, prefix: str = "model.net") -> list[str]:
