@@ -124,6 +124,28 @@ def test_loggers_write_offline(tmp_path: Path, synthetic_root: Path, logger: str
 
 
 @pytest.mark.slow
+def test_last_ckpt_holds_every_epoch_end(tmp_path: Path, synthetic_root: Path, monkeypatch) -> None:
+    """With step checkpoints far apart (500), last.ckpt still holds the state at the end of each epoch."""
+    from agpose.lit_module import AGPoseModule
+
+    last = tmp_path / "run" / "checkpoints" / "last.ckpt"
+    seen: list[int | None] = []
+    original = AGPoseModule.on_train_epoch_start
+
+    def record_last_ckpt(self) -> None:
+        seen.append(torch.load(last, weights_only=False, mmap=True)["global_step"] if last.exists() else None)
+        original(self)
+
+    monkeypatch.setattr(AGPoseModule, "on_train_epoch_start", record_last_ckpt)
+    run_train(tmp_path, synthetic_root, [*CKPT, "trainer.max_epochs=3", "data.num_mini_batch_per_epoch=2", "kpt=16",
+                                         "logger=csv", "test=false", "data.val_max_frames=1"])
+    assert seen == [None, 2, 4]
+    epochs = sorted((tmp_path / "run" / "checkpoints").glob("epoch_*.ckpt"))
+    assert [p.name for p in epochs] == ["epoch_000.ckpt", "epoch_001.ckpt", "epoch_002.ckpt"]
+    assert torch.load(last, weights_only=False, mmap=True)["global_step"] == 6
+
+
+@pytest.mark.slow
 def test_eval_reproduces_end_of_training_metrics(tmp_path: Path, synthetic_root: Path) -> None:
     from agpose.eval import evaluate
 
