@@ -125,8 +125,9 @@ def test_train_resume_from_a_bad_checkpoint(capsys, tmp_path: Path, synthetic_ro
     assert message.startswith(f"ckpt_path={tmp_path / 'gone.ckpt'}: no such checkpoint file")
     message = fails(capsys, tmp_path / "b", synthetic_root, [f"ckpt_path={damaged['truncated']}", "logger=csv"])
     assert message.startswith(f"ckpt_path={damaged['truncated']}: not a readable checkpoint") and "truncated" in message
-    message = fails(capsys, tmp_path / "c", synthetic_root, [f"ckpt_path={damaged['resumable']}", "logger=csv", "kpt=32"])
-    assert message.startswith(f"ckpt_path={damaged['resumable']}: the checkpoint's model differs from the configured "
+    resumable = damaged["resumable"]
+    message = fails(capsys, tmp_path / "c", synthetic_root, [f"ckpt_path={resumable}", "logger=csv", "kpt=32"])
+    assert message.startswith(f"ckpt_path={resumable}: the checkpoint's model differs from the configured "
                               "one at model.net.detector.kpt")
     assert message.endswith("resume with the overrides of the run that wrote it (its .hydra/overrides.yaml)")
     # an epoch_XXX.ckpt holds the weights only: resume from last.ckpt

@@ -22,8 +22,8 @@ from agpose.train import CONFIG_DIR, train
 REPO = Path(__file__).resolve().parents[1]
 # small and fast: CPU, tiny batches and crops, no workers, no checkpoint files (100-290 MB each; a test that
 # reads them adds CKPT after FAST); the network is the configured one
-FAST = ["data.batch_size=2", "data.num_workers=0", "data.image_size=32", "data.val_max_frames=2", "trainer.accelerator=cpu",
-        "callbacks=none"]
+FAST = ["data.batch_size=2", "data.num_workers=0", "data.image_size=32", "data.val_max_frames=2",
+        "trainer.accelerator=cpu", "callbacks=none"]
 CKPT = ["callbacks=default"]
 
 
@@ -104,8 +104,9 @@ def test_every_paper_experiment_has_a_file() -> None:
 def test_loggers_write_offline(tmp_path: Path, synthetic_root: Path, logger: str, monkeypatch) -> None:
     monkeypatch.delenv("WANDB_MODE", raising=False)
     run_train(tmp_path, synthetic_root, [
-        *CKPT, f"logger={logger}", "trainer.max_epochs=1", "trainer.limit_train_batches=2", "trainer.limit_val_batches=1",
-        "trainer.limit_test_batches=1", "trainer.log_every_n_steps=1", "kpt=16", "data.num_mini_batch_per_epoch=2",
+        *CKPT, f"logger={logger}", "trainer.max_epochs=1", "trainer.limit_train_batches=2",
+        "trainer.limit_val_batches=1", "trainer.limit_test_batches=1", "trainer.log_every_n_steps=1", "kpt=16",
+        "data.num_mini_batch_per_epoch=2",
     ])
     run = tmp_path / "run"
     if logger in ("wandb", "many"):
