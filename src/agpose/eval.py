@@ -16,9 +16,8 @@ import hydra
 import lightning as L
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from agpose.errors import CheckpointError, ConfigError
-from agpose.lit_module import read_checkpoint
-from agpose.train import CONFIG_DIR, build, check_config, finish_loggers, hoist_multirun_flag, run
+from agpose.errors import ConfigError
+from agpose.train import CONFIG_DIR, build, check_config, finish_loggers, hoist_multirun_flag, read_ckpt_path, run
 
 log = logging.getLogger("agpose.eval")
 
@@ -29,10 +28,7 @@ def evaluate(cfg: DictConfig) -> dict[str, float]:
             "ckpt_path is required, e.g. python -m agpose.eval ckpt_path=logs/train/runs/<time>/checkpoints/last.ckpt"
         )
     path = Path(str(cfg.ckpt_path))
-    try:
-        ckpt = read_checkpoint(path)
-    except CheckpointError as err:
-        raise CheckpointError(f"ckpt_path={err}") from None
+    ckpt = read_ckpt_path(cfg)
     with open_dict(cfg):
         if "agpose_model_config" in ckpt:
             cfg.model.net = OmegaConf.create(ckpt["agpose_model_config"])

@@ -115,13 +115,18 @@ def check_config(cfg: DictConfig) -> None:
             )
 
 
+def read_ckpt_path(cfg: DictConfig) -> dict[str, Any]:
+    """:func:`read_checkpoint` of ``cfg.ckpt_path``; its error names the key (``ckpt_path=...: ...``)."""
+    try:
+        return read_checkpoint(str(cfg.ckpt_path))
+    except CheckpointError as err:
+        raise CheckpointError(f"ckpt_path={err}") from None
+
+
 def check_resume(cfg: DictConfig) -> None:
     """Refuse a ``ckpt_path`` that is missing, damaged, weights only, or of another model than the configured
     one; warn when the crop or point count differs from the run that wrote it (allowed, but not exact)."""
-    try:
-        ckpt = read_checkpoint(str(cfg.ckpt_path))
-    except CheckpointError as err:
-        raise CheckpointError(f"ckpt_path={err}") from None
+    ckpt = read_ckpt_path(cfg)
     if "optimizer_states" not in ckpt:
         raise CheckpointError(
             f"ckpt_path={cfg.ckpt_path}: holds the weights only (an epoch_XXX.ckpt), not the training state a "
