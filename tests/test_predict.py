@@ -7,12 +7,33 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
+from PIL import Image
 
 from agpose.data.constants import REAL_INTRINSICS
 from agpose.data.nocs import load_color, load_depth, load_mask
 from agpose.predict import Predictor, main
 
 FRAME = "real/test/scene_1/0000"
+#: The size the negative-size checkpoint outputs on y and z, before the absolute value.
+NEG_SIZE = (-0.02, -0.03)
+
+
+@pytest.fixture(scope="module")
+def negative_size_checkpoint(checkpoint: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The test checkpoint with its last size layer set to give the sizes (s_x, -0.02, -0.03)."""
+    ckpt = torch.load(checkpoint, weights_only=False)
+    state = ckpt["state_dict"]
+    state["net.estimator.size_estimator.4.weight"][1:] = 0.0
+    state["net.estimator.size_estimator.4.bias"][1:] = torch.tensor(NEG_SIZE)
+    path = tmp_path_factory.mktemp("negative_size") / "last.ckpt"
+    torch.save(ckpt, path)
+    return path
+
+
+def cli_args(ckpt: Path, root: Path, mask: Path | None = None) -> list[str]:
+    return [str(ckpt), "--color", str(root / f"{FRAME}_color.png"), "--depth", str(root / f"{FRAME}_depth.png"),
+            "--mask", str(mask or root / f"{FRAME}_mask.png")]
 
 
 def frame_inputs(root: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[int], list[int]]:
@@ -46,30 +67,83 @@ def test_predictor_on_a_frame(checkpoint: Path, synthetic_root: Path) -> None:
         predictor(color, depth[:10], REAL_INTRINSICS, masks, cls + [0])
 
 
-def test_predict_cli(checkpoint: Path, synthetic_root: Path, tmp_path: Path, capsys) -> None:
-    _, _, _, inst, cls = frame_inputs(synthetic_root)
+def test_predictor_sizes_are_positive(negative_size_checkpoint: Path, synthetic_root: Path) -> None:
+    """The network's raw sizes may be negative: the API gives their absolute values (metres)."""
+    predictor = Predictor.from_checkpoint(negative_size_checkpoint)
+    color, depth, mask, inst, cls = frame_inputs(synthetic_root)
+    poses = predictor(color, depth, REAL_INTRINSICS, np.stack([mask == i for i in inst]), cls)
+    for pose in poses:
+        assert pose is not None and (pose["size"] > 0).all()
+        np.testing.assert_allclose(pose["size"][1:], np.abs(NEG_SIZE), rtol=1e-6)
+
+
+def test_predict_cli(negative_size_checkpoint: Path, synthetic_root: Path, tmp_path: Path, capsys) -> None:
+    """The JSON: units, intrinsics, checkpoint; per instance 1-based class id, score, status, positive sizes."""
+    _, _, mask, inst, cls = frame_inputs(synthetic_root)
+    tiny = np.flatnonzero(mask.reshape(-1) == 255)[:5]  # 5 background pixels: too few for a pose
+    mask = mask.copy()
+    mask.reshape(-1)[tiny] = 200
+    Image.fromarray(mask, mode="L").save(tmp_path / "mask.png")
     out = tmp_path / "poses.json"
-    args = [str(checkpoint), "--color", str(synthetic_root / f"{FRAME}_color.png"),
-            "--depth", str(synthetic_root / f"{FRAME}_depth.png"), "--mask", str(synthetic_root / f"{FRAME}_mask.png"),
-            "--out", str(out)] + [f"--instance={i}={c}" for i, c in zip(inst, cls)]
-    assert main(args) == 0
-    records = json.loads(out.read_text())
-    assert [r["instance"] for r in records] == inst
-    assert all(np.asarray(r["rotation"]).shape == (3, 3) for r in records)
-    assert main([str(tmp_path / "missing.ckpt"), "--color", "a", "--depth", "b", "--mask", "c", "--instance", "1=mug"]) == 2
+    args = cli_args(negative_size_checkpoint, synthetic_root, tmp_path / "mask.png") + ["--out", str(out)]
+    assert main(args + [f"--instance={i}={c + 1}" for i, c in zip(inst, cls)] + ["--instance=200=mug"]) == 0
+    payload = json.loads(out.read_text())
+    assert set(payload["units"]) >= {"rotation", "translation", "size", "score"}
+    assert payload["units"]["translation"].startswith("m") and payload["units"]["size"].startswith("m")
+    assert "no detector" in payload["units"]["score"]
+    assert payload["intrinsics"] == dict(zip(("fx", "fy", "cx", "cy"), REAL_INTRINSICS))
+    assert payload["checkpoint"] == str(negative_size_checkpoint)
+    records = payload["instances"]
+    assert [r["instance"] for r in records] == inst + [200]
+    assert [r["class_id"] for r in records] == [c + 1 for c in cls] + [6]
+    assert all(r["score"] == 1.0 for r in records)
+    for r in records[:-1]:
+        assert r["status"] == "ok" and np.asarray(r["rotation"]).shape == (3, 3)
+        assert all(v > 0 for v in r["size"]) and r["size"][1:] == pytest.approx(np.abs(NEG_SIZE))
+    assert records[-1]["status"].startswith("no valid depth")
+    assert records[-1]["rotation"] is None and records[-1]["size"] is None
+    missing = [str(tmp_path / "missing.ckpt"), "--color", "a", "--depth", "b", "--mask", "c", "--instance", "1=mug"]
+    assert main(missing) == 2
     assert f"{tmp_path / 'missing.ckpt'}: no such checkpoint file" in capsys.readouterr().err
+
+
+def test_predict_cli_class_by_name_or_1_based_nocs_id(checkpoint: Path, synthetic_root: Path, tmp_path: Path) -> None:
+    """``1=4`` and ``1=can`` are the same: NOCS id 4 is can, given to the network as the 0-based tensor id 3."""
+    color, depth, mask, inst, _ = frame_inputs(synthetic_root)
+    by_id, by_name = tmp_path / "id.json", tmp_path / "name.json"
+    assert main(cli_args(checkpoint, synthetic_root) + ["--instance", f"{inst[0]}=4", "--out", str(by_id)]) == 0
+    assert main(cli_args(checkpoint, synthetic_root) + ["--instance", f"{inst[0]}=can", "--out", str(by_name)]) == 0
+    record = json.loads(by_id.read_text())["instances"][0]
+    assert json.loads(by_name.read_text())["instances"][0] == record
+    assert record["category"] == "can" and record["class_id"] == 4
+    predictor = Predictor.from_checkpoint(checkpoint)
+    api = {}
+    for c in (3, 4):  # can, laptop (0-based)
+        predictor.rng = np.random.default_rng(0)  # the CLI's fresh predictor
+        api[c] = predictor(color, depth, REAL_INTRINSICS, (mask == inst[0])[None], [c])[0]
+    np.testing.assert_allclose(record["size"], api[3]["size"], rtol=1e-6)
+    np.testing.assert_allclose(record["rotation"], api[3]["rotation"], rtol=1e-6)
+    assert not np.allclose(api[4]["size"], api[3]["size"], rtol=1e-6, atol=0)  # the class changes the output
+
+
+@pytest.mark.parametrize("cls", ["0", "7", "cup"])
+def test_predict_cli_refuses_unknown_classes(cls: str, capsys) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["ckpt", "--color", "a", "--depth", "b", "--mask", "c", "--instance", f"1={cls}"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert f"unknown class '{cls}'" in err and "1-based" in err
+    assert "1 bottle, 2 bowl, 3 camera, 4 can, 5 laptop, 6 mug" in err
 
 
 def test_predict_cli_reads_a_colour_mask_by_its_red_channel(checkpoint: Path, synthetic_root: Path,
                                                             tmp_path: Path) -> None:
     """NOCS masks saved in colour carry the ids in red (OpenCV's channel 2): the same poses as the grey mask."""
-    from PIL import Image
-
     _, _, mask, inst, cls = frame_inputs(synthetic_root)
     rgb = np.stack([mask, np.full_like(mask, 7), 255 - mask], axis=-1)  # green and blue hold other values
     Image.fromarray(rgb, mode="RGB").save(tmp_path / "mask_rgb.png")
-    common = [str(checkpoint), "--color", str(synthetic_root / f"{FRAME}_color.png"),
-              "--depth", str(synthetic_root / f"{FRAME}_depth.png")] + [f"--instance={i}={c}" for i, c in zip(inst, cls)]
-    assert main([*common, "--mask", str(synthetic_root / f"{FRAME}_mask.png"), "--out", str(tmp_path / "a.json")]) == 0
-    assert main([*common, "--mask", str(tmp_path / "mask_rgb.png"), "--out", str(tmp_path / "b.json")]) == 0
+    instances = [f"--instance={i}={c + 1}" for i, c in zip(inst, cls)]
+    assert main([*cli_args(checkpoint, synthetic_root), *instances, "--out", str(tmp_path / "a.json")]) == 0
+    assert main([*cli_args(checkpoint, synthetic_root, tmp_path / "mask_rgb.png"), *instances,
+                 "--out", str(tmp_path / "b.json")]) == 0
     assert json.loads((tmp_path / "a.json").read_text()) == json.loads((tmp_path / "b.json").read_text())

@@ -6,10 +6,19 @@ Python::
     predictor = Predictor.from_checkpoint("logs/train/runs/<time>/checkpoints/last.ckpt")
     poses = predictor(color, depth_mm, REAL_INTRINSICS, masks, class_ids)   # one dict (or None) per mask
 
-Command line (masks from a NOCS-style instance PNG; class names or 0-based ids per mask value)::
+There ``class_ids`` are 0-based, as every tensor in agpose (0 bottle, 1 bowl, 2 camera, 3 can, 4 laptop, 5 mug).
+
+Command line (masks from a NOCS-style instance PNG)::
 
     python -m agpose.predict CKPT --color F_color.png --depth F_depth.png --mask F_mask.png \\
-        --instance 1=mug --instance 2=bottle [--intrinsics real|camera|fx,fy,cx,cy] [--out poses.json]
+        --instance 1=mug --instance 2=1 [--intrinsics real|camera|fx,fy,cx,cy] [--out poses.json]
+
+``--instance ID=CLASS``: ID is the mask value, CLASS a category name or its 1-based NOCS id, as in NOCS meta
+files: 1 bottle, 2 bowl, 3 camera, 4 can, 5 laptop, 6 mug (``2=1`` is a bottle). The JSON has ``units``,
+``intrinsics``, ``checkpoint`` and one entry per instance with ``category``, ``class_id`` (1-based),
+``score`` (1.0: the masks are given, there is no detector), ``status`` and the camera-frame pose
+``rotation`` (3x3), ``translation`` (m), ``size`` (m, positive extents); an instance with too few valid depth
+pixels has a ``status`` that says so and null pose fields.
 
 The preprocessing is the test reader's (``agpose.data.preprocess.prepare_detections``): hole filling, the
 official crop window, 1024 sampled pixels, a detection kept only with more than 16 valid pixels.
@@ -73,10 +82,13 @@ class Predictor:
     def __call__(self, color: np.ndarray, depth_mm: np.ndarray, intrinsics: Sequence[float], masks: np.ndarray,
                  class_ids: Sequence[int]) -> list[dict[str, np.ndarray] | None]:
         """Args: ``color`` (H,W,3) uint8 RGB, ``depth_mm`` (H,W) depth in millimetres, ``intrinsics``
-        (fx, fy, cx, cy), ``masks`` (K,H,W) bool, ``class_ids`` (K,) 0-based.
+        (fx, fy, cx, cy), ``masks`` (K,H,W) bool, ``class_ids`` (K,) 0-based (0 bottle ... 5 mug, the order
+        of ``agpose.CATEGORIES``; NOCS files number them from 1).
 
-        Returns one entry per mask: ``{"rotation" (3,3), "translation" (3,) m, "size" (3,) m}`` (camera
-        frame, ``x_cam = R (size * x_nocs) + t``), or ``None`` for a mask with too few valid depth pixels.
+        Returns one entry per mask: ``{"rotation" (3,3), "translation" (3,) m, "size" (3,) m}`` in the camera
+        frame (``x_cam = R @ x_obj + t``, ``x_obj`` metric object coordinates in the box of extents ``size``;
+        the columns of R are the object axes; sizes are absolute values, as the NOCS evaluation takes them), or
+        ``None`` for a mask with ``min_pixels`` or fewer valid depth pixels.
         """
         color, depth_mm, masks = np.asarray(color), np.asarray(depth_mm), np.asarray(masks, dtype=bool)
         if color.ndim != 3 or color.shape[2] != 3 or color.dtype != np.uint8:
@@ -119,8 +131,23 @@ class Predictor:
         }
         out = self.net({k: v.to(self.device) for k, v in batch.items()})
         for row, j in enumerate(np.flatnonzero(kept)):
-            results[j] = {k: out[k][row].float().cpu().numpy() for k in ("rotation", "translation", "size")}
+            pose = {k: out[k][row].float().cpu().numpy() for k in ("rotation", "translation", "size")}
+            pose["size"] = np.abs(pose["size"])  # an extent's sign is meaningless (the metric takes |size| too)
+            results[j] = pose
         return results
+
+
+#: The CLI's class convention: names or 1-based NOCS ids.
+CLASS_LIST = ", ".join(f"{i} {name}" for i, name in enumerate(CATEGORIES, start=1))
+
+#: The ``units`` block of the CLI's JSON.
+UNITS = {
+    "rotation": "3x3 matrix, columns = object axes in the camera frame (x_cam = R @ x_obj + t, x_obj in metres)",
+    "translation": "m, camera frame (OpenCV: x right, y down, z forward)",
+    "size": "m, the box extents along the object axes (absolute values; NOCS coordinates: x_obj = |size| x_nocs)",
+    "score": "detection score; 1.0 for every instance: the masks are given, there is no detector",
+    "class_id": "1-based NOCS id (" + CLASS_LIST + ")",
+}
 
 
 def _intrinsics(text: str) -> tuple[float, float, float, float]:
@@ -138,17 +165,17 @@ def _intrinsics(text: str) -> tuple[float, float, float, float]:
 
 
 def _instance(text: str) -> tuple[int, int]:
-    """``ID=CLASS`` -> (mask value, 0-based class id); CLASS is a category name or a 0-based id."""
+    """``ID=CLASS`` -> (mask value, 0-based class id); CLASS is a category name or a 1-based NOCS id."""
     inst, sep, cls = text.partition("=")
     if not sep or not inst.strip().isdigit():
         raise argparse.ArgumentTypeError(f"expected ID=CLASS with an integer mask value, e.g. 1=mug, got {text!r}")
-    if cls in CATEGORIES:
-        return int(inst), CATEGORIES.index(cls)
-    if cls.isdigit() and int(cls) < len(CATEGORIES):
-        return int(inst), int(cls)
+    cls = cls.strip()
+    if cls.lower() in CATEGORIES:
+        return int(inst), CATEGORIES.index(cls.lower())
+    if cls.isdigit() and 1 <= int(cls) <= len(CATEGORIES):
+        return int(inst), int(cls) - 1
     raise argparse.ArgumentTypeError(
-        f"unknown class {cls!r} in {text!r}: use one of {', '.join(CATEGORIES)} "
-        f"or a 0-based id 0..{len(CATEGORIES) - 1}"
+        f"unknown class {cls!r} in {text!r}: use a name or a 1-based NOCS id, as in NOCS files: {CLASS_LIST}"
     )
 
 
@@ -162,7 +189,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--depth", required=True, help="depth PNG in millimetres (uint16, or NOCS 3-channel)")
     ap.add_argument("--mask", required=True, help="instance mask PNG (8-bit instance ids, background 255)")
     ap.add_argument("--instance", action="append", default=[], type=_instance, metavar="ID=CLASS",
-                    help="mask value and its category (name or 0-based id); repeat per instance")
+                    help=f"mask value and its category, by name or 1-based NOCS id ({CLASS_LIST}), e.g. 1=mug "
+                         "or 1=6; repeat per instance")
     ap.add_argument("--intrinsics", type=_intrinsics, default=REAL_INTRINSICS, help="real, camera or fx,fy,cx,cy")
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--out", type=Path, help="write the poses as JSON here (default: print); never over a file")
@@ -189,12 +217,16 @@ def main(argv: list[str] | None = None) -> int:
     except (OSError, ValueError) as err:  # InputError is a ValueError
         print(f"error: {err}", file=sys.stderr)
         return 2
-    records = [
-        {"instance": i, "category": CATEGORIES[c],
-         **({k: v.tolist() for k, v in p.items()} if p is not None else {"skipped": "too few valid depth pixels"})}
-        for i, c, p in zip(inst_ids, classes, poses)
-    ]
-    text = json.dumps(records, indent=2)
+    fx, fy, cx, cy = (float(v) for v in args.intrinsics)
+    records = []
+    for i, c, p in zip(inst_ids, classes, poses):
+        status = "ok" if p is not None else f"no valid depth: {predictor.min_pixels} or fewer valid depth pixels"
+        pose = {k: (p[k].tolist() if p is not None else None) for k in ("rotation", "translation", "size")}
+        records.append({"instance": i, "category": CATEGORIES[c], "class_id": c + 1, "score": 1.0,
+                        "status": status, **pose})
+    payload = {"units": UNITS, "intrinsics": {"fx": fx, "fy": fy, "cx": cx, "cy": cy},
+               "checkpoint": str(args.checkpoint), "instances": records}
+    text = json.dumps(payload, indent=2)
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(text)
