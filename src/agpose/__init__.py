@@ -2,6 +2,16 @@
 
 __version__ = "0.1.0"
 
+import os as _os
+
+from omegaconf import OmegaConf as _OmegaConf
+
+# ``${agpose.cwd:}`` in conf/paths: the directory a command is launched from. Hydra's ``${hydra:runtime.cwd}``
+# is not resolvable when the basic sweeper computes ``hydra.sweep.dir`` (before the Hydra config is set),
+# which broke every multirun; jobs do not change directory (``hydra.job.chdir: false``), so this is the same.
+if not _OmegaConf.has_resolver("agpose.cwd"):
+    _OmegaConf.register_new_resolver("agpose.cwd", _os.getcwd)
+
 #: Category names in 0-based id order (tensors); NOCS files use 1-based ids.
 CATEGORIES: tuple[str, ...] = ("bottle", "bowl", "camera", "can", "laptop", "mug")
 #: 0-based ids of the categories that are rotationally symmetric about their y axis.
