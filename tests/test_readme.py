@@ -13,7 +13,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 
-from agpose.train import CONFIG_DIR, hoist_multirun_flag
+from agpose.cli import CONFIG_DIR, hoist_multirun_flag
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 

@@ -17,7 +17,9 @@ import lightning as L
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from agpose.errors import ConfigError
-from agpose.train import CONFIG_DIR, build, check_config, finish_loggers, hoist_multirun_flag, read_ckpt_path, run
+from agpose import joblog
+from agpose.cli import CONFIG_DIR, prepare_argv
+from agpose.train import build, check_config, finish_loggers, log_config, read_ckpt_path, run
 
 log = logging.getLogger("agpose.eval")
 
@@ -48,6 +50,7 @@ def evaluate(cfg: DictConfig) -> dict[str, float]:
             f"{len(unexpected)} unexpected keys, e.g. {(missing + unexpected)[:3]})"
         )
     try:
+        log_config(trainer, cfg)
         trainer.test(module, datamodule=datamodule, verbose=False)
     finally:
         finish_loggers(trainer)
@@ -56,10 +59,11 @@ def evaluate(cfg: DictConfig) -> dict[str, float]:
 
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="eval")
 def main(cfg: DictConfig) -> float | None:
+    joblog.setup()
     metrics = run(cfg, evaluate)
     return metrics.get("mean/5deg2cm")
 
 
 if __name__ == "__main__":
-    sys.argv[1:] = hoist_multirun_flag(sys.argv[1:])
+    sys.argv[1:] = prepare_argv(sys.argv[1:], "eval")
     main()

@@ -23,15 +23,17 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.errors import InstantiationException
 from hydra.types import RunMode
 from hydra.utils import instantiate
+from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.utilities import rank_zero_only
 from omegaconf import DictConfig, OmegaConf
 
+from agpose import joblog
+from agpose.cli import CONFIG_DIR, prepare_argv
 from agpose.errors import CheckpointError, ConfigError, InputError
 from agpose.lit_module import read_checkpoint
 
 log = logging.getLogger("agpose.train")
 
-CONFIG_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 
 
 #: Values checked at start: key, type, lowest allowed value (``None``: no bound), whether null is allowed,
@@ -106,13 +108,45 @@ def check_config(cfg: DictConfig) -> None:
             )
     if kpt > n:
         raise ConfigError(f"kpt={kpt}: more keypoints than points (data.num_points={n})")
-    if cfg.data.dataset != "synthetic":
+    if kpt < 2 and _uses_diversity(cfg):
+        raise ConfigError(
+            f"kpt={kpt}: the diversity loss of loss={cfg.loss.get('name')} needs at least 2 keypoints; use kpt>=2 "
+            "(the paper: 96) or a loss set without it (loss=ocd or loss=none)"
+        )
+    if cfg.data.dataset == "synthetic":
+        check_synthetic_root(cfg)
+    else:
         root = Path(str(cfg.data.root))
         if not root.is_dir():
             raise ConfigError(
                 f"data.root={root}: the folder does not exist; point data.root at your NOCS data root "
                 "(README, 'Preparing CAMERA25 / REAL275'; check it with `python -m agpose.data.prepare ROOT`)"
             )
+
+
+def _uses_diversity(cfg: DictConfig) -> bool:
+    """Whether the configured loss set has the keypoint diversity term (a preset's value, or its override)."""
+    from agpose.losses import PRESETS
+
+    loss = cfg.get("loss") or {}
+    preset = PRESETS.get(str(loss.get("name")), {})
+    return bool(loss.get("diversity", preset.get("diversity", False)))
+
+
+def check_synthetic_root(cfg: DictConfig) -> None:
+    """The synthetic tree is generated on first use only at its default place (``<data_dir>/synthetic``):
+    a ``data.root`` elsewhere must hold a generated tree, so that a typo never fills a new folder."""
+    from agpose.data.synthetic import existing_run
+
+    root = Path(str(cfg.data.root)).expanduser()
+    default = Path(str(cfg.paths.data_dir)) / "synthetic"
+    if root.resolve() == default.resolve() or existing_run(root) is not None:
+        return
+    raise ConfigError(
+        f"data.root={root}: no synthetic data there (no .agpose_synthetic.json); check the path, generate it "
+        f"with `python -m agpose.data.synthetic {root}`, or leave data.root out to use {default} (generated "
+        "there on first use)"
+    )
 
 
 def read_ckpt_path(cfg: DictConfig) -> dict[str, Any]:
@@ -205,12 +239,21 @@ def _build(cfg: DictConfig, with_callbacks: bool) -> tuple[L.LightningDataModule
     module = instantiate(cfg.model)
     module.model_config = OmegaConf.to_container(cfg.model.net, resolve=True)
     module.data_shape = {"image_size": int(cfg.data.image_size), "num_points": int(cfg.data.num_points)}
-    trainer = instantiate(
-        cfg.trainer,
-        logger=instantiate_dict(cfg.get("logger")) or False,
-        callbacks=instantiate_dict(cfg.get("callbacks")) if with_callbacks else [],
-    )
+    callbacks = instantiate_dict(cfg.get("callbacks")) if with_callbacks else []
+    if cfg.trainer.get("fast_dev_run") and any(isinstance(c, ModelCheckpoint) for c in callbacks):
+        # Lightning suppresses them, except save_last at the end of training (a 290 MB last.ckpt)
+        callbacks = [c for c in callbacks if not isinstance(c, ModelCheckpoint)]
+        log.info("fast_dev_run: no checkpoints are written")
+    trainer = instantiate(cfg.trainer, logger=instantiate_dict(cfg.get("logger")) or False, callbacks=callbacks)
     return datamodule, module, trainer
+
+
+def log_config(trainer: L.Trainer, cfg: DictConfig) -> None:
+    """Give every logger the resolved config as hyperparameters (wandb's run config, the CSV logger's
+    hparams.yaml), so the runs of a sweep can be grouped by their settings."""
+    hparams = OmegaConf.to_container(cfg, resolve=True)
+    for logger in trainer.loggers:
+        logger.log_hyperparams(hparams)
 
 
 def train(cfg: DictConfig) -> dict[str, float]:
@@ -222,6 +265,7 @@ def train(cfg: DictConfig) -> dict[str, float]:
     datamodule, module, trainer = build(cfg)
     metrics: dict[str, float] = {}
     try:
+        log_config(trainer, cfg)
         if cfg.get("train", True):
             trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
         if cfg.get("test", True):
@@ -272,20 +316,14 @@ def _in_multirun() -> bool:
     return HydraConfig.initialized() and HydraConfig.get().mode == RunMode.MULTIRUN
 
 
-def hoist_multirun_flag(argv: list[str]) -> list[str]:
-    """Move ``-m``/``--multirun`` in front of the overrides: Hydra's parser rejects overrides on both
-    sides of the flag, and ``python -m agpose.train +experiment=ablate_kpt -m kpt=16,32`` should work."""
-    flags = [a for a in argv if a in ("-m", "--multirun")]
-    return flags + [a for a in argv if a not in ("-m", "--multirun")]
-
-
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="train")
 def main(cfg: DictConfig) -> float | None:
+    joblog.setup()
     torch.set_float32_matmul_precision("high")
     metrics = run(cfg, train)
     return metrics.get("mean/5deg2cm")
 
 
 if __name__ == "__main__":
-    sys.argv[1:] = hoist_multirun_flag(sys.argv[1:])
+    sys.argv[1:] = prepare_argv(sys.argv[1:], "train")
     main()

@@ -1,0 +1,139 @@
+"""The command line of ``agpose.train`` / ``agpose.eval`` before Hydra sees it.
+
+:func:`prepare_argv` is run on ``sys.argv[1:]`` by both entry points:
+
+- ``-m`` may stand anywhere (Hydra's parser wants it before the overrides);
+- ``resume=RUN_DIR`` (or ``ckpt_path=RUN_DIR``, a folder) becomes the run's own saved overrides
+  (``RUN_DIR/.hydra/overrides.yaml``) plus ``ckpt_path=RUN_DIR/checkpoints/last.ckpt`` and
+  ``hydra.run.dir=RUN_DIR``: the run goes on in its folder, and overrides typed after it still apply;
+- a mistyped config group option (``model/gafa=lcoal``) or config key (``kpts=16``) is refused with one
+  ``error:`` line and exit status 2, instead of Hydra's multi-line report (exit 1).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import yaml
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+from hydra.core.override_parser.overrides_parser import OverridesParser
+from hydra.core.override_parser.types import Override
+from hydra.errors import HydraException
+from omegaconf.errors import OmegaConfBaseException
+
+from agpose.errors import ConfigError
+
+CONFIG_DIR = str(Path(__file__).resolve().parents[2] / "conf")
+MULTIRUN_FLAGS = ("-m", "--multirun")
+
+
+def hoist_multirun_flag(argv: list[str]) -> list[str]:
+    """Move ``-m``/``--multirun`` in front of the overrides: Hydra's parser rejects overrides on both
+    sides of the flag, and ``python -m agpose.train +experiment=ablate_kpt -m kpt=16,32`` should work."""
+    flags = [a for a in argv if a in MULTIRUN_FLAGS]
+    return flags + [a for a in argv if a not in MULTIRUN_FLAGS]
+
+
+def resume_argv(argv: list[str]) -> list[str]:
+    """Expand ``resume=RUN_DIR`` (or ``ckpt_path=`` a run folder) into the run's saved overrides, its
+    ``last.ckpt`` and its folder; other arguments are kept after them (so they win). Raises ConfigError."""
+    found = [(i, a) for i, a in enumerate(argv) if a.startswith("resume=")
+             or (a.startswith("ckpt_path=") and Path(a.split("=", 1)[1]).is_dir())]
+    if not found:
+        return argv
+    if len(found) > 1:
+        raise ConfigError(f"{found[0][1]} and {found[1][1]}: give one run folder to resume")
+    index, arg = found[0]
+    key, value = arg.split("=", 1)
+    if any(a in MULTIRUN_FLAGS for a in argv):
+        raise ConfigError(f"{arg}: resume one run at a time, without -m (each job folder of a sweep resumes alone)")
+    run_dir = Path(value).expanduser().resolve()
+    saved = run_dir / ".hydra" / "overrides.yaml"
+    last = run_dir / "checkpoints" / "last.ckpt"
+    if not saved.is_file():
+        raise ConfigError(
+            f"{key}={value}: not a run folder of agpose.train (no .hydra/overrides.yaml there); give the folder "
+            "a run writes, logs/<task_name>/runs/<date>_<time> (or a job folder of a multirun)"
+        )
+    if not last.is_file():
+        raise ConfigError(
+            f"{key}={value}: the run folder has no checkpoints/last.ckpt to resume from (a fast_dev_run or "
+            "callbacks=none run writes none); start a new run instead"
+        )
+    try:
+        overrides = yaml.safe_load(saved.read_text()) or []
+    except yaml.YAMLError as err:
+        raise ConfigError(f"{saved}: not readable as YAML ({err}); fix or restore the file") from None
+    kept = [o for o in overrides if not str(o).lstrip("+~").startswith(("ckpt_path=", "resume="))]
+    rest = argv[:index] + argv[index + 1:]
+    return [*kept, f"ckpt_path={last}", f"hydra.run.dir={run_dir}", *rest]
+
+
+def check_overrides(argv: list[str], config_name: str, config_dir: str = CONFIG_DIR) -> None:
+    """Refuse unknown config group options and keys with one line (every value of a sweep is checked
+    for a group; keys are checked by composing the config with the first value of each sweep)."""
+    overrides = [a for a in argv if a not in MULTIRUN_FLAGS and not a.startswith("-")]
+    try:
+        parsed = OverridesParser.create().parse_overrides(overrides)
+    except HydraException as err:
+        raise ConfigError(f"could not parse the overrides: {_one_line(err)}") from None
+    first_values: list[str] = []
+    for override in parsed:
+        group = override.key_or_group
+        is_group = (Path(config_dir) / group).is_dir() and not group.startswith("hydra")
+        if is_group and not override.is_delete() and override.value() is not None:
+            _check_group_choices(override, Path(config_dir))
+        first_values.append(_first_value(override))
+    GlobalHydra.instance().clear()
+    try:
+        with initialize_config_dir(version_base="1.3", config_dir=config_dir):
+            compose(config_name=config_name, overrides=first_values)
+    except (HydraException, OmegaConfBaseException) as err:
+        raise ConfigError(_one_line(err)) from None
+    finally:
+        GlobalHydra.instance().clear()
+
+
+def _check_group_choices(override: Override, config_dir: Path) -> None:
+    group = override.key_or_group
+    values = list(override.sweep_string_iterator()) if override.is_sweep_override() else [override.value()]
+    options = sorted(p.stem for p in (config_dir / group).glob("*.yaml"))
+    for value in values:
+        if not isinstance(value, str) or value not in options:
+            raise ConfigError(
+                f"{override.input_line}: {group} has no option {value!r}; choose one of {', '.join(options)} "
+                f"(the files of conf/{group}/)"
+            )
+
+
+def _first_value(override: Override) -> str:
+    """The override with a sweep replaced by its first value (``kpt=16,32`` -> ``kpt=16``)."""
+    if not override.is_sweep_override():
+        return override.input_line
+    prefix = override.input_line.split("=", 1)[0]
+    return f"{prefix}={next(iter(override.sweep_string_iterator()))}"
+
+
+def _one_line(err: BaseException) -> str:
+    """Hydra's message and its cause's, as one line, less the lines about its internals."""
+    lines: list[str] = []
+    while err is not None and len(lines) < 6:
+        lines += [line.strip().rstrip(".") for line in str(err).splitlines() if line.strip()]
+        err = err.__cause__
+    skip = ("full_key:", "object_type=", "reference_type=", "Config search path", "Set the environment")
+    return "; ".join(dict.fromkeys(line for line in lines if not line.startswith(skip)))
+
+
+def prepare_argv(argv: list[str], config_name: str) -> list[str]:
+    """The argument list Hydra gets; on bad input print one ``error:`` line and exit with status 2."""
+    if any(a in ("-h", "--help", "--hydra-help", "--info", "-c", "--cfg", "--shell-completion", "-sc") for a in argv):
+        return hoist_multirun_flag(argv)
+    try:
+        argv = resume_argv(hoist_multirun_flag(argv))
+        check_overrides(argv, config_name)
+    except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        raise SystemExit(2) from None
+    return argv
