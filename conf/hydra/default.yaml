@@ -9,4 +9,4 @@ job:
 job_logging:
   handlers:
     file:
-      filename: ${hydra.runtime.output_dir}/${task_name}.log
+      filename: ${hydra.runtime.output_dir}/${hydra.job.name}.log  # train.log, eval.log

@@ -9,7 +9,9 @@ them), which goes into the ``NOCSPoseMAP`` metric and into ``<results_dir>/<stag
 
 from __future__ import annotations
 
+import io
 import logging
+import time
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -116,6 +118,8 @@ class AGPoseModule(L.LightningModule):
         self.skipped_steps = 0
         self.last_metrics: dict[str, dict[str, float]] = {}
         self._frames_seen = 0
+        self._epoch_loss = (0.0, 0)  # sum and count of the epoch's training losses
+        self._epoch_start = 0.0
 
     def setup(self, stage: str) -> None:
         if self.compile_net and not getattr(self, "_compiled", False):
@@ -127,7 +131,14 @@ class AGPoseModule(L.LightningModule):
             self._compiled = True
 
     # ------------------------------------------------------------------------------------ training
+    def on_train_start(self) -> None:
+        # a run shorter than the logging interval would log no train/loss at all: log every step then
+        batches = self.trainer.num_training_batches
+        if isinstance(batches, int) and 0 < batches < self.trainer.log_every_n_steps:
+            self.trainer.log_every_n_steps = batches
+
     def on_train_epoch_start(self) -> None:
+        self._epoch_loss, self._epoch_start = (0.0, 0), time.monotonic()
         # Lightning sets the epoch only on samplers it knows (DistributedSampler-like); the data module's
         # batch sampler draws each epoch's frames from (seed, epoch), so tell it the epoch explicitly (a
         # resumed run then draws what the uninterrupted run drew).
@@ -159,7 +170,22 @@ class AGPoseModule(L.LightningModule):
         for name, value in losses.items():
             key = "train/loss" if name == "loss" else f"train/{name}"
             self.log(key, value.detach(), prog_bar=name == "loss", batch_size=b)
+        total, count = self._epoch_loss
+        self._epoch_loss = (total + float(losses["loss"].detach()), count + 1)
         return losses["loss"]
+
+    def on_train_epoch_end(self) -> None:
+        """Log the epoch's mean loss (``train/loss_epoch``) and one summary line for the job log."""
+        total, count = self._epoch_loss
+        if not count:
+            return
+        self.log("train/loss_epoch", total / count, rank_zero_only=True)
+        max_epochs = self.trainer.max_epochs if self.trainer.max_epochs not in (None, -1) else "?"
+        lrs = [group["lr"] for opt in self.trainer.optimizers for group in opt.param_groups][:1]
+        if self.trainer.is_global_zero:
+            log.info("epoch %d/%s: step %d, mean train/loss %.4f over %d batches, lr %s, %.0f s",
+                     self.current_epoch + 1, max_epochs, self.global_step, total / count, count,
+                     f"{lrs[0]:.3g}" if lrs else "-", time.monotonic() - self._epoch_start)
 
     def configure_optimizers(self) -> Any:
         optimizer = self.optimizer_factory(params=self.parameters())
@@ -204,7 +230,7 @@ class AGPoseModule(L.LightningModule):
         # NaN stays NaN (a class predicted but absent from the GT, as the reference gives it)
         self.log_dict({f"{stage}/{k}": v for k, v in values.items()}, sync_dist=False, rank_zero_only=True)
         if self.trainer.is_global_zero and not self.trainer.sanity_checking:
-            print_metric_table(values, title=f"{stage} (epoch {self.current_epoch})")
+            log_metric_table(values, title=f"{stage} (epoch {self.current_epoch})")
 
     def on_validation_epoch_end(self) -> None:
         self._finish("val")
@@ -285,11 +311,14 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
 TABLE_METRICS = ("IoU25", "IoU50", "IoU75", "5deg2cm", "5deg5cm", "10deg2cm", "10deg5cm")
 
 
-def print_metric_table(values: dict[str, float], title: str) -> None:
-    """Print the NOCS metric table (per category and mean, x100, the paper's columns) with Rich."""
+def log_metric_table(values: dict[str, float], title: str) -> None:
+    """Log the NOCS metric table (per category and mean, x100, the paper's columns) as text, so that it is
+    on the console and in the job log alike."""
     from rich.console import Console
 
     from agpose.metrics.__main__ import render
 
     shown = {k: v for k, v in values.items() if k.rsplit("/", 1)[-1] in TABLE_METRICS}
-    Console(width=max(100, Console().width)).print(render(shown, title))
+    console = Console(file=io.StringIO(), width=100, color_system=None)
+    console.print(render(shown, ""))
+    log.info("%s\n%s", title, console.file.getvalue().rstrip())
