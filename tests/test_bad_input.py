@@ -104,7 +104,8 @@ def test_train_synthetic_root_that_is_a_users_folder(capsys, tmp_path: Path) -> 
     root.mkdir()
     (root / "thesis.tex").write_text("my work\n")
     message = fails(capsys, tmp_path, root, ["logger=csv", "trainer.fast_dev_run=true"])
-    assert f"refusing to write synthetic data into {root}" in message and "choose an empty or new folder" in message
+    # a data.root away from the default place must already hold a generated tree: nothing is written there
+    assert message.startswith(f"data.root={root}: no synthetic data there") and "python -m agpose.data.synthetic" in message
     assert (root / "thesis.tex").read_text() == "my work\n" and sorted(p.name for p in root.iterdir()) == ["thesis.tex"]
 
 
@@ -186,8 +187,21 @@ def test_cli_train_and_eval(tmp_path: Path, synthetic_root: Path, damaged: dict[
                 f"hydra.run.dir={tmp_path / 'b'}"], tmp_path)
     assert proc.returncode == 2
     assert one_error_line(proc.stderr).startswith(f"ckpt_path={damaged['truncated']}: not a readable checkpoint")
-    proc = cli(["agpose.train", "model/gafa=fancy"], tmp_path)  # Hydra's own message lists the options
-    assert proc.returncode == 1 and "Could not find 'model/gafa/fancy'" in proc.stderr and "full" in proc.stderr
+    proc = cli(["agpose.train", "model/gafa=lcoal"], tmp_path)  # a group option that does not exist
+    assert proc.returncode == 2 and one_error_line(proc.stderr) == (
+        "model/gafa=lcoal: model/gafa has no option 'lcoal'; choose one of full, global, local, none, vanilla "
+        "(the files of conf/model/gafa/)")
+    proc = cli(["agpose.train", "-m", "model/gafa=full,lcoal"], tmp_path)  # every value of a sweep is checked
+    assert proc.returncode == 2 and "has no option 'lcoal'" in one_error_line(proc.stderr)
+    proc = cli(["agpose.train", "kpts=16"], tmp_path)  # a key that does not exist
+    assert proc.returncode == 2 and one_error_line(proc.stderr).startswith("Could not override 'kpts'")
+    proc = cli(["agpose.train", "kpt=1", f"data.root={synthetic_root}"], tmp_path)  # passes kpt >= 1, not L_div
+    assert proc.returncode == 2 and one_error_line(proc.stderr).startswith(
+        "kpt=1: the diversity loss of loss=div_ocd needs at least 2 keypoints")
+    typo = synthetic_root.parent / "synthetc"
+    proc = cli(["agpose.train", f"data.root={typo}"], tmp_path)  # a mistyped root is not filled with new data
+    assert proc.returncode == 2 and one_error_line(proc.stderr).startswith(f"data.root={typo}: no synthetic data")
+    assert not typo.exists()
 
 
 # ----------------------------------------------------------------------------------------- agpose.predict
@@ -212,7 +226,8 @@ def test_predict_bad_input(capsys, tmp_path: Path, synthetic_root: Path, checkpo
     code, err = predict(capsys, [str(checkpoint), *good[:1], str(tmp_path / "none.png"), *good[2:]])
     assert code == 2 and one_error_line(err) == f"missing colour image: {tmp_path / 'none.png'} (check the file given on the command line)"
     code, err = predict(capsys, [str(checkpoint), *good[:-1], "1=cat"])
-    assert code == 2 and "argument --instance: unknown class 'cat' in '1=cat': use one of bottle, bowl, camera, can, laptop, mug" in err
+    assert code == 2 and "argument --instance: unknown class 'cat' in '1=cat'" in err
+    assert "1 bottle, 2 bowl, 3 camera, 4 can, 5 laptop, 6 mug" in err
     code, err = predict(capsys, [str(checkpoint), *good, "--intrinsics", "600,600,320"])
     assert code == 2 and "argument --intrinsics: expected real, camera or fx,fy,cx,cy" in err
     code, err = predict(capsys, [str(checkpoint), *good[:-1], "77=mug"])
@@ -228,7 +243,9 @@ def metrics_cli(capsys, path: Path) -> tuple[int, str]:
     from agpose.metrics.__main__ import main
 
     code = main([str(path)])
-    return code, capsys.readouterr().out
+    captured = capsys.readouterr()
+    assert not captured.out or code == 0, "an error goes to stderr"
+    return code, captured.err
 
 
 def test_metrics_folder_of_another_tool(capsys, tmp_path: Path) -> None:

@@ -123,12 +123,12 @@ def test_cells_cover_every_grid() -> None:
 # ------------------------------------------------------------------------------------------ composing
 @pytest.mark.parametrize("launcher", list(LAUNCHERS))
 @pytest.mark.parametrize("name,experiment,grid", CELLS, ids=[f"{n}[{','.join(g) or '-'}]" for n, _, g in CELLS])
-def test_every_cell_composes(tmp_path: Path, monkeypatch, name: str, experiment: str, grid: list[str],
-                             launcher: str) -> None:
+def test_every_cell_composes(tmp_path: Path, synthetic_root: Path, monkeypatch, name: str, experiment: str,
+                             grid: list[str], launcher: str) -> None:
     need(launcher)
     monkeypatch.delenv("SLURM_PARTITION", raising=False)
     extra = [] if launcher == "basic" else [f"hydra/launcher={launcher}"]
-    cfg = compose_cfg([f"+experiment={experiment}", *grid, *extra, f"data.root={tmp_path}"], tmp_path)
+    cfg = compose_cfg([f"+experiment={experiment}", *grid, *extra, f"data.root={synthetic_root}"], tmp_path)
     assert cfg.task_name == experiment and cfg.experiment_table == TABLES[name][1]
     assert cfg.hydra.runtime.choices["hydra/launcher"] == launcher
     for item in grid:  # the cell's value reached the config

@@ -113,6 +113,12 @@ def check_config(cfg: DictConfig) -> None:
             f"kpt={kpt}: the diversity loss of loss={cfg.loss.get('name')} needs at least 2 keypoints; use kpt>=2 "
             "(the paper: 96) or a loss set without it (loss=ocd or loss=none)"
         )
+    accelerator = str(OmegaConf.select(cfg, "trainer.accelerator", default="auto"))
+    if accelerator in ("gpu", "cuda") and not torch.cuda.is_available():
+        raise ConfigError(
+            f"trainer.accelerator={accelerator}: this machine has no usable CUDA GPU (torch.cuda.is_available() "
+            "is False); leave trainer=default (any device) or use trainer=cpu"
+        )
     if cfg.data.dataset == "synthetic":
         check_synthetic_root(cfg)
     else:

@@ -1,0 +1,198 @@
+"""The documented commands, run literally as a user types them.
+
+Every multirun of the README and of ``sweeps/`` used to crash as typed (``hydra.sweep.dir`` could not be
+resolved) while the tests passed, because each test added ``hydra.sweep.dir=...`` and ``data.root=...``.
+Here a command runs as a subprocess in a fresh working directory and gets nothing added but
+``trainer.fast_dev_run=true`` where it is not a smoke test already: no ``hydra.*``, path or data override.
+The working directory's ``data/`` holds the session's synthetic tree at the default places, as a user's
+would after the first run: ``data/synthetic`` for ``data=synthetic``, and the same tree's NOCS-layout
+folders directly under ``data/`` for ``data=camera25|real275|camera_real`` (the readers read it as NOCS).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+
+REPO = Path(__file__).resolve().parents[1]
+DOCS = [REPO / "README.md", *sorted((REPO / "sweeps").glob("*.md"))]
+JOB_FOLDER_LIMIT = 5 * 2**20  # bytes: a fast_dev_run job folder (no checkpoints)
+
+
+def documented_commands() -> list[str]:
+    """Every ``python -m agpose...`` command of the README and sweeps/*.md (code blocks and inline code)."""
+    commands = []
+    for doc in DOCS:
+        text = doc.read_text()
+        blocks = re.findall(r"```bash\n(.*?)```", text, flags=re.S)
+        lines = [line for block in blocks for line in block.replace("\\\n", " ").splitlines()]
+        lines += re.findall(r"`(python -m agpose[^`]*)`", text)
+        for line in lines:
+            for part in line.split("#")[0].split("&&"):
+                part = " ".join(part.split())
+                if part.startswith("python -m agpose"):
+                    commands.append(part)
+    return sorted(set(commands))
+
+
+def is_multirun(command: str) -> bool:
+    return any(a in ("-m", "--multirun") for a in command.split()[3:])
+
+
+COMMANDS = documented_commands()
+#: the documented smoke tests of a grid: multiruns with fast_dev_run
+GRID_SMOKE = [c for c in COMMANDS if is_multirun(c) and "trainer.fast_dev_run=true" in c]
+#: single runs of agpose.train without placeholders; DDP over 4 devices / nodes is not for a 2-core CI
+SINGLE_RUNS = [c for c in COMMANDS if c.split()[2] == "agpose.train" and not is_multirun(c) and "<" not in c
+               and "trainer=ddp" not in c]
+
+
+@pytest.fixture
+def workdir(tmp_path: Path, synthetic_root: Path) -> Path:
+    """A fresh working directory with the synthetic tree at data/synthetic and its NOCS folders in data/."""
+    cwd = tmp_path / "work"
+    data = cwd / "data"
+    data.mkdir(parents=True)
+    for child in synthetic_root.iterdir():
+        (data / child.name).symlink_to(child)
+    (data / "synthetic").symlink_to(synthetic_root)
+    return cwd
+
+
+def run_documented(command: str, cwd: Path, *extra: str, timeout: int = 900) -> subprocess.CompletedProcess:
+    """Run ``command`` as typed (``python`` is this interpreter), with ``extra`` arguments appended."""
+    argv = shlex.split(command)
+    assert argv[0] == "python", command
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("HYDRA_", "WANDB_"))}
+    return subprocess.run([sys.executable, *argv[1:], *extra], cwd=cwd, env=env, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def folder_size(folder: Path) -> int:
+    return sum(p.stat().st_size for p in folder.rglob("*") if p.is_file() and not p.is_symlink())
+
+
+def sweep_grid_size(command: str, sweep: Path) -> int:
+    """The number of jobs the command asks for: the product of its sweeps (and the experiment file's)."""
+    params = yaml.safe_load((sweep / "multirun.yaml").read_text())["hydra"]["sweeper"]["params"] or {}
+    sizes = {key: len(str(value).split(",")) for key, value in params.items()}
+    for arg in shlex.split(command):
+        key, _, value = arg.partition("=")
+        if "," in value and not value.startswith("["):
+            sizes[key] = len(value.split(","))
+    n = 1
+    for size in sizes.values():
+        n *= size
+    return n
+
+
+def test_the_docs_have_the_commands() -> None:
+    """The headline command and a smoke test of every ablation grid are documented (and so run below)."""
+    assert "python -m agpose.train +experiment=ablate_kpt -m kpt=16,32 trainer.fast_dev_run=true" in GRID_SMOKE
+    experiments = {re.search(r"\+experiment=(\w+)", c).group(1) for c in GRID_SMOKE}
+    assert {"ablate_detector", "ablate_kpt", "ablate_loss", "ablate_gafa", "ablate_k"} <= experiments
+    assert "python -m agpose.train" in SINGLE_RUNS and len(SINGLE_RUNS) >= 5
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("command", GRID_SMOKE)
+def test_documented_grid_runs_as_typed(command: str, workdir: Path) -> None:
+    """The multirun exits 0, leaves one small folder per job with its metrics.json, and makes its table."""
+    proc = run_documented(command, workdir)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    task = re.search(r"\+experiment=(\w+)", command).group(1)
+    sweeps = list((workdir / "logs" / task / "multiruns").iterdir())
+    assert len(sweeps) == 1, sweeps
+    sweep = sweeps[0]
+    jobs = sorted(p for p in sweep.iterdir() if p.is_dir() and p.name.isdigit())
+    assert len(jobs) == sweep_grid_size(command, sweep)
+    for job in jobs:
+        record = json.loads((job / "metrics.json").read_text())
+        assert record["status"] == "completed" and "mean/5deg2cm" in record["metrics"], record
+        assert not list(job.rglob("*.ckpt")), "a smoke run wrote checkpoints"
+        assert folder_size(job) < JOB_FOLDER_LIMIT, f"{job}: {folder_size(job)} bytes"
+        # the job log holds what the console showed: the metric tables and the epoch summary
+        log = (job / "train.log").read_text()
+        assert "test (epoch" in log and "│ mean" in log and "mean train/loss" in log
+    table = run_documented(f"python -m agpose.tables {sweep}", workdir)
+    assert table.returncode == 0, table.stderr
+    number = int(yaml.safe_load((jobs[0] / ".hydra" / "config.yaml").read_text())["experiment_table"][5:])
+    assert f"Table {number}" in table.stdout and table.stdout.count("synthetic") >= 1
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("command", SINGLE_RUNS)
+def test_documented_single_run_executes(command: str, workdir: Path) -> None:
+    """Each short README command runs (as a fast_dev_run) and writes a completed metrics.json; a GPU
+    command on a machine without one stops at start with one error line."""
+    smoke = "debug=default" in command or "fast_dev_run" in command
+    proc = run_documented(command, workdir, *([] if smoke else ["trainer.fast_dev_run=true"]))
+    if "trainer=gpu" in command and not torch.cuda.is_available():
+        assert proc.returncode == 2 and proc.stderr.strip().splitlines() == [
+            line for line in proc.stderr.strip().splitlines() if line.startswith("error: trainer.accelerator=gpu")
+        ], proc.stderr[-2000:]
+        return
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    console = proc.stdout + proc.stderr
+    assert "Tip:" not in console and "LeafSpec" not in console, "third-party noise on the console"
+    records = list((workdir / "logs").rglob("metrics.json"))
+    assert len(records) == 1 and json.loads(records[0].read_text())["status"] == "completed"
+    assert not list((workdir / "logs").rglob("*.ckpt"))
+
+
+def wandb_run_files(run: Path) -> list[Path]:
+    return sorted(run.glob("wandb/offline-run-*/*.wandb"))
+
+
+@pytest.mark.slow
+def test_resume_a_run_folder_and_evaluate_it(workdir: Path) -> None:
+    """`resume=RUN_DIR` goes on in the run's folder with its saved overrides; the resolved config reaches
+    the loggers (wandb's offline run and the CSV logger's hparams.yaml); eval reads the checkpoint."""
+    short = ["trainer.max_epochs=1", "data.num_mini_batch_per_epoch=2", "data.image_size=32", "data.batch_size=2",
+             "data.val_max_frames=2", "data.num_workers=0", "logger=many", "kpt=12"]
+    first = run_documented("python -m agpose.train", workdir, *short)
+    assert first.returncode == 0, first.stderr[-3000:]
+    (run,) = (workdir / "logs" / "train" / "runs").iterdir()
+    assert (run / "checkpoints" / "last.ckpt").is_file()
+    # the config is in the loggers: the CSV logger's hparams.yaml, and the wandb run (a protobuf stream;
+    # `data.on_bad_frame` is a key of the config and of nothing else that the run logs)
+    (hparams,) = run.glob("csv/version_0/hparams.yaml")
+    assert yaml.safe_load(hparams.read_text())["kpt"] == 12
+    assert all(b"on_bad_frame" in f.read_bytes() for f in wandb_run_files(run)) and wandb_run_files(run)
+
+    resumed = run_documented(f"python -m agpose.train resume={run.relative_to(workdir)}", workdir,
+                             "trainer.max_epochs=2")
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert list((workdir / "logs" / "train" / "runs").iterdir()) == [run], "resume started a new run folder"
+    last = torch.load(run / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)
+    assert last["global_step"] == 4  # 2 epochs of 2 steps: it went on, not restarted
+    assert (run / "checkpoints" / "epoch_001.ckpt").is_file()
+    saved = yaml.safe_load((run / ".hydra" / "overrides.yaml").read_text())
+    assert "kpt=12" in saved and "trainer.max_epochs=2" in saved  # its own overrides, and the new one
+    log = (run / "train.log").read_text()
+    assert log.count("test (epoch") == 2 and "Restored all states" in log
+    assert json.loads((run / "metrics.json").read_text())["status"] == "completed"
+
+    evaluated = run_documented(f"python -m agpose.eval ckpt_path={run}/checkpoints/last.ckpt", workdir)
+    assert evaluated.returncode == 0, evaluated.stderr[-3000:]
+    (eval_run,) = (workdir / "logs" / "eval" / "runs").iterdir()
+    assert (eval_run / "eval.log").is_file() and list((eval_run / "results" / "test").glob("results_*.pkl"))
+
+
+def test_resume_refuses_a_folder_without_its_run(tmp_path: Path) -> None:
+    (tmp_path / "run" / ".hydra").mkdir(parents=True)
+    (tmp_path / "run" / ".hydra" / "overrides.yaml").write_text("- kpt=12\n")
+    for target, expected in ((tmp_path / "nothing", "not a run folder of agpose.train"),
+                             (tmp_path / "run", "has no checkpoints/last.ckpt")):
+        proc = run_documented(f"python -m agpose.train resume={target}", tmp_path)
+        assert proc.returncode == 2 and proc.stderr.startswith(f"error: resume={target}: ") and expected in proc.stderr
+        assert len(proc.stderr.strip().splitlines()) == 1
