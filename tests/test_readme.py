@@ -1,5 +1,5 @@
-"""The README's commands stay true: every `python -m agpose.train/eval ...` line composes with the configs,
-and every other `python -m agpose.*` command exists."""
+"""The README's commands stay true: every `python -m agpose.train/eval ...` line composes with the configs
+(tests/test_commands.py runs them), and every other `python -m agpose.*` command exists."""
 
 from __future__ import annotations
 
@@ -12,8 +12,9 @@ from pathlib import Path
 import pytest
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
+from hydra.core.override_parser.overrides_parser import OverridesParser
 
-from agpose.cli import CONFIG_DIR, hoist_multirun_flag
+from agpose.cli import CONFIG_DIR, first_value, hoist_multirun_flag, resume_argv
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 
@@ -45,19 +46,30 @@ def test_readme_has_the_commands() -> None:
 
 @pytest.mark.parametrize("command", HYDRA_COMMANDS)
 def test_readme_hydra_command_composes(command: str, tmp_path: Path) -> None:
-    args = hoist_multirun_flag(shlex.split(command)[3:])
+    """Each command composes as the CLI would compose it (``resume=`` expanded, a sweep by its first value);
+    tests/test_commands.py runs the short ones."""
+    # placeholders of the README: a run folder with its overrides and last.ckpt, a real data root
+    run = tmp_path / "run"
+    (run / ".hydra").mkdir(parents=True)
+    (run / ".hydra" / "overrides.yaml").write_text("- kpt=32\n")
+    (run / "checkpoints").mkdir()
+    (run / "checkpoints" / "last.ckpt").write_bytes(b"")
+    command = command.replace("logs/train/runs/<time>/checkpoints/last.ckpt", str(run / "checkpoints" / "last.ckpt"))
+    command = command.replace("logs/train/runs/<time>", str(run)).replace("<run dir>", str(run))
+    command = command.replace("/path/to/data", str(tmp_path))
+    args = resume_argv(hoist_multirun_flag(shlex.split(command)[3:]))
     multirun = bool(args) and args[0] in ("-m", "--multirun")
-    overrides = [a for a in args if a not in ("-m", "--multirun")]
-    # placeholders of the README: a real checkpoint path, a real data root
-    overrides = [o.replace("logs/train/runs/<time>/checkpoints/last.ckpt", str(tmp_path / "last.ckpt")) for o in overrides]
-    overrides = [o.replace("/path/to/data", str(tmp_path)) for o in overrides]
+    parsed = OverridesParser.create().parse_overrides([a for a in args if a not in ("-m", "--multirun")])
     name = "eval" if command.split()[2] == "agpose.eval" else "train"
     GlobalHydra.instance().clear()
     with initialize_config_dir(version_base="1.3", config_dir=CONFIG_DIR):
-        cfg = compose(config_name=name, overrides=overrides, return_hydra_config=multirun)
+        cfg = compose(config_name=name, overrides=[first_value(o) for o in parsed], return_hydra_config=True)
     assert cfg.model.net._target_ == "agpose.models.AGPose"
-    if multirun:  # the sweep grid comes from the experiment file
-        assert cfg.hydra.sweeper.params
+    if "resume=" in command:
+        assert cfg.kpt == 32 and cfg.ckpt_path == str(run / "checkpoints" / "last.ckpt")
+        assert cfg.hydra.run.dir == str(run)
+    if multirun:  # the sweep grid comes from the experiment file, or the command
+        assert cfg.hydra.sweeper.params or any(o.is_sweep_override() for o in parsed)
 
 
 @pytest.mark.parametrize("module", OTHER_MODULES)

@@ -85,7 +85,7 @@ def check_overrides(argv: list[str], config_name: str, config_dir: str = CONFIG_
         is_group = (Path(config_dir) / group).is_dir() and not group.startswith("hydra")
         if is_group and not override.is_delete() and override.value() is not None:
             _check_group_choices(override, Path(config_dir))
-        first_values.append(_first_value(override))
+        first_values.append(first_value(override))
     GlobalHydra.instance().clear()
     try:
         with initialize_config_dir(version_base="1.3", config_dir=config_dir):
@@ -108,7 +108,7 @@ def _check_group_choices(override: Override, config_dir: Path) -> None:
             )
 
 
-def _first_value(override: Override) -> str:
+def first_value(override: Override) -> str:
     """The override with a sweep replaced by its first value (``kpt=16,32`` -> ``kpt=16``)."""
     if not override.is_sweep_override():
         return override.input_line
