@@ -274,6 +274,37 @@ def test_ddp_two_cpu_processes_match_single_process(tmp_path: Path, synthetic_ro
 
 
 @pytest.mark.slow
+def test_ddp_trains_on_two_cpu_processes(tmp_path: Path, synthetic_root: Path) -> None:
+    """trainer=ddp trains on 2 CPU processes (gloo, plain BatchNorm): after 3 optimiser steps both ranks hold
+    the same weights, which moved from the initial ones; each rank drew its own point augmentation."""
+    probe = tmp_path / "probe"
+    env_path = os.pathsep.join([str(REPO / "tests"), os.environ.get("PYTHONPATH", "")])
+    args = ["agpose.train", "kpt=16", "logger=csv", f"data.root={synthetic_root}", *FAST, "data.batch_size=8",
+            "trainer=ddp", "trainer.accelerator=cpu", "trainer.devices=2", "trainer.max_steps=3",
+            "trainer.max_epochs=1", "data.num_mini_batch_per_epoch=3", "test=false",
+            "+callbacks.probe._target_=ddp_probe.RankProbe", f"+callbacks.probe.out={probe}",
+            f"hydra.run.dir={tmp_path / 'ddp'}"]
+    env = {**os.environ, "HYDRA_FULL_ERROR": "0", "PYTHONPATH": env_path}
+    proc = subprocess.run([sys.executable, "-m", *args], cwd=tmp_path, env=env, capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "trainer.sync_batchnorm=false" in (tmp_path / "ddp" / "train.log").read_text()
+    ranks = [torch.load(probe / f"rank{r}.pt", weights_only=False) for r in (0, 1)]
+    assert [(r["world_size"], r["step"]) for r in ranks] == [(2, 3), (2, 3)]
+    a, b = ranks[0]["final"], ranks[1]["final"]
+    assert a.keys() == b.keys() == ranks[0]["initial"].keys()
+    for key in a:  # DDP averaged the gradients: every parameter is the same on both ranks
+        assert torch.equal(a[key], b[key]), key
+    for key in a:  # and both started from the same weights (seed=1)
+        assert torch.equal(ranks[0]["initial"][key], ranks[1]["initial"][key]), key
+    moved = sum(not torch.equal(ranks[0]["initial"][k], a[k]) for k in a)
+    assert moved > 0.9 * len(a), f"only {moved} of {len(a)} parameters changed in training"
+    assert len(ranks[0]["rotations"]) == len(ranks[1]["rotations"]) == 3
+    for r0, r1 in zip(ranks[0]["rotations"], ranks[1]["rotations"]):
+        assert r0.shape == (4, 3, 3) and not torch.allclose(r0, r1)  # each rank drew its own augmentation
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("overrides", [["trainer.precision=bf16-mixed"],
                                        ["model.compile=true", "model.compile_backend=aot_eager"]],
                          ids=["bf16-mixed", "compile"])

@@ -63,6 +63,14 @@ def prediction_to_result(frame: dict[str, Any], outputs: dict[str, torch.Tensor]
     }
 
 
+def step_seed(seed: int, step: int, rank: int = 0) -> int:
+    """The seed of one optimiser step's randomness (point augmentation, dropout) on one process: every rank
+    draws its own augmentation, and a resumed run draws what the uninterrupted one drew. Rank 0's seeds are
+    those of a single-process run. Torch's CPU generator keeps the low 32 bits of a seed only, so the rank
+    enters below them (by the golden-ratio constant, far from the seeds of nearby steps)."""
+    return (seed * 1_000_003 + step + rank * 0x9E3779B1) % 2**32
+
+
 class AGPoseModule(L.LightningModule):
     """Lightning wrapper of an ``AGPose`` network and its loss set.
 
@@ -74,8 +82,9 @@ class AGPoseModule(L.LightningModule):
         results_dir: where per-frame NOCS result pickles go (``<results_dir>/<stage>/``); ``None``: not saved.
         viz_dir: where validation drawings go (``<viz_dir>/epoch_XXX/``); ``None``: none.
         num_viz: validation frames drawn per epoch.
-        seed: seeds the per-step randomness (augmentation, dropout) as ``seed, global_step``, so a run
-            resumed from a checkpoint draws exactly what the uninterrupted run would have drawn.
+        seed: seeds the per-step randomness (augmentation, dropout) from ``seed, global_step, rank``
+            (:func:`step_seed`), so a run resumed from a checkpoint draws exactly what the uninterrupted run
+            would have drawn, and each DDP process draws its own.
         iou: IoU of the metric (``nocs`` as in the paper tables, ``catre``, ``exact``).
         on_nonfinite_loss: ``raise`` stops the run with the step, the batch's frames and the loss terms (no
             checkpoint is written over a good one); ``skip`` skips that optimiser step and counts it
@@ -150,7 +159,7 @@ class AGPoseModule(L.LightningModule):
             loader.epoch_length = int(min(self.trainer.num_training_batches, len(loader)))
 
     def training_step(self, batch: dict[str, Any], batch_idx: int) -> torch.Tensor | None:
-        torch.manual_seed(self.seed * 1_000_003 + self.global_step)
+        torch.manual_seed(step_seed(self.seed, self.global_step, self.global_rank))
         outputs = self.net(batch)
         losses = self.loss(outputs, batch)
         b = batch["pts"].shape[0]

@@ -250,8 +250,20 @@ def _build(cfg: DictConfig, with_callbacks: bool) -> tuple[L.LightningDataModule
         # Lightning suppresses them, except save_last at the end of training (a 290 MB last.ckpt)
         callbacks = [c for c in callbacks if not isinstance(c, ModelCheckpoint)]
         log.info("fast_dev_run: no checkpoints are written")
-    trainer = instantiate(cfg.trainer, logger=instantiate_dict(cfg.get("logger")) or False, callbacks=callbacks)
+    trainer_cfg = cfg.trainer
+    if trainer_cfg.get("sync_batchnorm") and not _uses_cuda(trainer_cfg):
+        # SyncBatchNorm runs on CUDA only: each CPU process normalises over its own share of the batch
+        trainer_cfg = OmegaConf.merge(trainer_cfg, {"sync_batchnorm": False})
+        log.info("trainer.sync_batchnorm=false: SyncBatchNorm needs CUDA devices; BatchNorm per process on %s",
+                 trainer_cfg.get("accelerator"))
+    trainer = instantiate(trainer_cfg, logger=instantiate_dict(cfg.get("logger")) or False, callbacks=callbacks)
     return datamodule, module, trainer
+
+
+def _uses_cuda(trainer_cfg: DictConfig) -> bool:
+    """Whether the trainer will run on CUDA devices (``auto`` picks them when present)."""
+    accelerator = str(trainer_cfg.get("accelerator", "auto"))
+    return accelerator in ("gpu", "cuda") or (accelerator == "auto" and torch.cuda.is_available())
 
 
 def log_config(trainer: L.Trainer, cfg: DictConfig) -> None:
