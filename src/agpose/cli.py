@@ -1,6 +1,6 @@
 """The command line of ``agpose.train`` / ``agpose.eval`` before Hydra sees it.
 
-:func:`prepare_argv` is run on ``sys.argv[1:]`` by both entry points:
+:func:`prepare_argv` is run on ``sys.argv[1:]`` by both entry points (``resume=`` by ``agpose.train`` only):
 
 - ``-m`` may stand anywhere (Hydra's parser wants it before the overrides);
 - ``resume=RUN_DIR`` (or ``ckpt_path=RUN_DIR``, a folder) becomes the run's own saved overrides
@@ -127,11 +127,14 @@ def _one_line(err: BaseException) -> str:
 
 
 def prepare_argv(argv: list[str], config_name: str) -> list[str]:
-    """The argument list Hydra gets; on bad input print one ``error:`` line and exit with status 2."""
+    """The argument list Hydra gets for ``conf/<config_name>.yaml`` (``resume=`` for ``train`` only); on bad
+    input print one ``error:`` line and exit with status 2."""
     if any(a in ("-h", "--help", "--hydra-help", "--info", "-c", "--cfg", "--shell-completion", "-sc") for a in argv):
         return hoist_multirun_flag(argv)
     try:
-        argv = resume_argv(hoist_multirun_flag(argv))
+        argv = hoist_multirun_flag(argv)
+        if config_name == "train":
+            argv = resume_argv(argv)
         check_overrides(argv, config_name)
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)

@@ -35,7 +35,6 @@ from agpose.lit_module import read_checkpoint
 log = logging.getLogger("agpose.train")
 
 
-
 #: Values checked at start: key, type, lowest allowed value (``None``: no bound), whether null is allowed,
 #: and an example. Keys absent from a config (e.g. ``model.optimizer`` in eval) are not checked.
 VALUE_CHECKS: tuple[tuple[str, type, float | None, bool, str], ...] = (
