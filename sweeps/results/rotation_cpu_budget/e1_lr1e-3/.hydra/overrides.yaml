@@ -1,0 +1,5 @@
+- logger=csv
+- model.scheduler=null
+- model.optimizer.lr=1e-3
+- trainer.check_val_every_n_epoch=6
+- task_name=e1_lr1e-3
