@@ -3,8 +3,7 @@
 Hydra configures logging for a job: a console handler and ``<run dir>/<train|eval>.log``. Lightning's own
 messages (device summary, seed, "fit stopped"), Python warnings, the metric tables and the epoch summaries
 all go through :mod:`logging`, so the job log holds what the console shows (less the live progress bar).
-:func:`setup` is called first thing in every Hydra entry point; :func:`quiet_third_party` alone by the
-plain command-line tools.
+:func:`setup` is called first thing in the Hydra entry points (``agpose.train``, ``agpose.eval``).
 """
 
 from __future__ import annotations
