@@ -1,0 +1,8 @@
+- logger=csv
+- data.image_size=32
+- data.num_mini_batch_per_epoch=50
+- trainer.max_epochs=7
+- trainer.check_val_every_n_epoch=7
+- model.scheduler.step_size_up=175
+- model.net.augment=false
+- task_name=e4_s32_350steps_no_augment
