@@ -1,0 +1,10 @@
+- logger=csv
+- data.image_size=32
+- data.num_mini_batch_per_epoch=50
+- trainer.max_epochs=7
+- trainer.check_val_every_n_epoch=7
+- model.scheduler.step_size_up=175
+- model.net.augment=false
+- +loss.div_form=official
+- +loss.w_div=10
+- task_name=e5_s32_350steps_no_augment_div_official
