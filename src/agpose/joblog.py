@@ -35,12 +35,6 @@ class DropNoise(logging.Filter):
         return not _NOISE.search(record.getMessage())
 
 
-def quiet_third_party() -> None:
-    """Silence the known third-party warnings (:data:`NOISE`); every other warning is still shown."""
-    for pattern in NOISE:
-        warnings.filterwarnings("ignore", message=f".*{pattern}")
-
-
 def setup() -> None:
     """Route Lightning's loggers and Python warnings into the handlers Hydra set up, minus the noise.
 
@@ -48,7 +42,8 @@ def setup() -> None:
     before logging is configured, so their messages missed the job log; here they propagate to the root
     logger instead, which writes to the console and to the job log.
     """
-    quiet_third_party()
+    for pattern in NOISE:  # the known third-party warnings; every other warning is still shown
+        warnings.filterwarnings("ignore", message=f".*{pattern}")
     logging.captureWarnings(True)
     for name in ("lightning", "lightning.pytorch", "lightning.fabric", "torchmetrics", "py.warnings"):
         logger = logging.getLogger(name)

@@ -127,7 +127,7 @@ class AGPoseModule(L.LightningModule):
         self.skipped_steps = 0
         self.last_metrics: dict[str, dict[str, float]] = {}
         self._frames_seen = 0
-        self._epoch_loss = (0.0, 0)  # sum and count of the epoch's training losses
+        self._epoch_loss: tuple[torch.Tensor | float, int] = (0.0, 0)  # sum (on the device) and count
         self._epoch_start = 0.0
 
     def setup(self, stage: str) -> None:
@@ -180,7 +180,7 @@ class AGPoseModule(L.LightningModule):
             key = "train/loss" if name == "loss" else f"train/{name}"
             self.log(key, value.detach(), prog_bar=name == "loss", batch_size=b)
         total, count = self._epoch_loss
-        self._epoch_loss = (total + float(losses["loss"].detach()), count + 1)
+        self._epoch_loss = (total + losses["loss"].detach(), count + 1)  # read once per epoch: no sync per step
         return losses["loss"]
 
     def on_train_epoch_end(self) -> None:
@@ -188,13 +188,14 @@ class AGPoseModule(L.LightningModule):
         total, count = self._epoch_loss
         if not count:
             return
-        self.log("train/loss_epoch", total / count, rank_zero_only=True)
+        mean = float(total) / count
+        self.log("train/loss_epoch", mean, rank_zero_only=True)
         max_epochs = self.trainer.max_epochs if self.trainer.max_epochs not in (None, -1) else "?"
-        lrs = [group["lr"] for opt in self.trainer.optimizers for group in opt.param_groups][:1]
+        lr = self.trainer.optimizers[0].param_groups[0]["lr"]
         if self.trainer.is_global_zero:
-            log.info("epoch %d/%s: step %d, mean train/loss %.4f over %d batches, lr %s, %.0f s",
-                     self.current_epoch + 1, max_epochs, self.global_step, total / count, count,
-                     f"{lrs[0]:.3g}" if lrs else "-", time.monotonic() - self._epoch_start)
+            log.info("epoch %d/%s: step %d, mean train/loss %.4f over %d batches, lr %.3g, %.0f s",
+                     self.current_epoch + 1, max_epochs, self.global_step, mean, count, lr,
+                     time.monotonic() - self._epoch_start)
 
     def configure_optimizers(self) -> Any:
         optimizer = self.optimizer_factory(params=self.parameters())
