@@ -305,6 +305,48 @@ def test_ddp_trains_on_two_cpu_processes(tmp_path: Path, synthetic_root: Path) -
 
 
 @pytest.mark.slow
+def test_ddp_steps_equal_one_process_on_the_global_batches(tmp_path: Path, synthetic_root: Path) -> None:
+    """3 SGD steps of trainer=ddp on 2 CPU processes (4 samples each) equal, to float tolerance, 3 steps of
+    one process on the 8-sample batches that are the two ranks' batches joined. The network trains in eval
+    mode (BatchNorm on its running statistics, no dropout, no point augmentation: ``ddp_probe.EvalModeTraining``),
+    the configuration in which the two must agree: DDP's gradient is then the mean of the ranks' gradients,
+    that is the gradient of the joined batch's mean loss."""
+    env = {**os.environ, "HYDRA_FULL_ERROR": "0",
+           "PYTHONPATH": os.pathsep.join([str(REPO / "tests"), os.environ.get("PYTHONPATH", "")])}
+    common = ["agpose.train", "kpt=16", "logger=csv", f"data.root={synthetic_root}", *FAST, "data.batch_size=8",
+              "trainer.max_steps=2", "trainer.max_epochs=1", "data.num_mini_batch_per_epoch=2", "test=false",
+              "model.optimizer._target_=torch.optim.SGD", "model.optimizer.lr=0.05", "model.scheduler=null",
+              "+callbacks.eval_mode._target_=ddp_probe.EvalModeTraining",
+              "+callbacks.probe._target_=ddp_probe.RankProbe"]
+    runs = {
+        "ddp": ["trainer=ddp", "trainer.accelerator=cpu", "trainer.devices=2"],
+        "single": ["+callbacks.global_batches._target_=ddp_probe.GlobalBatches"],
+    }
+    final = {}
+    for name, extra in runs.items():
+        out = tmp_path / name
+        proc = subprocess.run([sys.executable, "-m", *common, *extra, f"+callbacks.probe.out={out / 'probe'}",
+                               f"hydra.run.dir={out}"], cwd=tmp_path, env=env, capture_output=True, text=True,
+                              timeout=600)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        final[name] = torch.load(out / "probe" / "rank0.pt", weights_only=False)
+    initial, a, b = final["single"]["initial"], final["single"]["final"], final["ddp"]["final"]
+    assert final["ddp"]["world_size"] == 2 and final["single"]["world_size"] == 1
+    for key in initial:
+        assert torch.equal(initial[key], final["ddp"]["initial"][key]), key
+    moved = {k: (a[k] - initial[k]).abs().max().item() for k in a}
+    assert sum(m > 0 for m in moved.values()) > 0.9 * len(a)
+    # The runs agree to far less than the training moved the weights. Not bit for bit: the sums over the
+    # batch run in another order, and after the first step such differences feed the keypoints' kNN
+    # (measured: median 3e-5 of the move, at most 0.3%, in the point backbone; one rank's batch twice
+    # instead of the joined batch: differences of the order of the move itself).
+    rel = {k: (a[k] - b[k]).abs().max().item() / max(moved[k], 1e-12) for k in a}
+    worst = max(rel, key=rel.get)
+    assert rel[worst] < 0.02, f"{worst}: ddp and single differ by {rel[worst]:.2%} of what training moved it"
+    assert sorted(rel.values())[len(rel) // 2] < 1e-3
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("overrides", [["trainer.precision=bf16-mixed"],
                                        ["model.compile=true", "model.compile_backend=aot_eager"]],
                          ids=["bf16-mixed", "compile"])
