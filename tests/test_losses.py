@@ -310,7 +310,11 @@ def test_lossset_terms_match_functions():
     assert ocd["loss_cd"].item() == pytest.approx(L.ocd_loss(kp, pts, mask).item())
     assert ucd["loss_cd"].item() == pytest.approx(L.ucd_loss(kp, pts).item())
     assert ocd["loss_cd"].item() > ucd["loss_cd"].item()  # keypoints 0-4 sit on the outliers
-    assert ocd["loss_div"].item() == pytest.approx(L.diversity_loss(kp, 0.01, "paper").item())
+    # Table 5 sets: the released diversity term with weight 10; the paper's literal sum is a switch
+    assert ocd["loss_div"].item() == pytest.approx(L.diversity_loss(kp, 0.01, "official").item())
+    assert L.LossSet.preset("div_ocd").weights["div"] == 10.0
+    literal = L.LossSet.preset("div_ocd", div_form="paper", w_div=5.0)
+    assert literal(outputs, batch)["loss_div"].item() == pytest.approx(L.diversity_loss(kp, 0.01, "paper").item())
     # a given pc_mask is used instead of the computed one
     keep_all = dict(batch, pc_mask=torch.ones_like(mask))
     assert L.LossSet.preset("div_ocd")(outputs, keep_all)["loss_cd"].item() == pytest.approx(ucd["loss_cd"].item())

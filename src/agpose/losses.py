@@ -390,13 +390,19 @@ def weighted_mean(
 # ----------------------------------------------------------------------------------------------------
 # the composable total
 # ----------------------------------------------------------------------------------------------------
-#: Loss sets of Table 5 (paper weights) and of the official config ``config/REAL/camera_real.yaml``.
+#: Loss sets of Table 5 and of the official config ``config/REAL/camera_real.yaml``. The Table 5 sets take
+#: the paper's weights (cd 1, nocs 1, pose 0.3) with the released code's diversity term (``div_form="official"``,
+#: the hinge averaged over pairs, weight 10): the code is what produced the paper's numbers, and the paper's
+#: literal sum (``div_form="paper"``, weight 5; reference sheet sec. 6) is 91 times the released term at
+#: k=96 and dominates the total at the start (408 of 409 in the CPU demo). Measured on the synthetic data:
+#: sweeps/results/rotation_cpu_budget (10deg5cm 11.8 -> 20.1 with the released form). The literal form
+#: stays a switch: ``+loss.div_form=paper +loss.w_div=5``.
 PRESETS: dict[str, dict] = {
-    "div_ocd": dict(chamfer="ocd", diversity=True, div_form="paper", w_cd=1.0, w_div=5.0, w_nocs=1.0, w_pose=0.3),
-    "div_ucd": dict(chamfer="ucd", diversity=True, div_form="paper", w_cd=1.0, w_div=5.0, w_nocs=1.0, w_pose=0.3),
-    "div": dict(chamfer=None, diversity=True, div_form="paper", w_cd=1.0, w_div=5.0, w_nocs=1.0, w_pose=0.3),
-    "ocd": dict(chamfer="ocd", diversity=False, div_form="paper", w_cd=1.0, w_div=5.0, w_nocs=1.0, w_pose=0.3),
-    "none": dict(chamfer=None, diversity=False, div_form="paper", w_cd=1.0, w_div=5.0, w_nocs=1.0, w_pose=0.3),
+    "div_ocd": dict(chamfer="ocd", diversity=True, div_form="official", w_cd=1.0, w_div=10.0, w_nocs=1.0, w_pose=0.3),
+    "div_ucd": dict(chamfer="ucd", diversity=True, div_form="official", w_cd=1.0, w_div=10.0, w_nocs=1.0, w_pose=0.3),
+    "div": dict(chamfer=None, diversity=True, div_form="official", w_cd=1.0, w_div=10.0, w_nocs=1.0, w_pose=0.3),
+    "ocd": dict(chamfer="ocd", diversity=False, div_form="official", w_cd=1.0, w_div=10.0, w_nocs=1.0, w_pose=0.3),
+    "none": dict(chamfer=None, diversity=False, div_form="official", w_cd=1.0, w_div=10.0, w_nocs=1.0, w_pose=0.3),
     "official": dict(
         chamfer="ucd",
         diversity=True,
@@ -453,9 +459,9 @@ class LossSet:
         self,
         chamfer: Literal["ocd", "ucd"] | None = "ocd",
         diversity: bool = True,
-        div_form: Literal["official", "paper"] = "paper",
+        div_form: Literal["official", "paper"] = "official",
         w_cd: float = 1.0,
-        w_div: float = 5.0,
+        w_div: float = 10.0,
         w_nocs: float = 1.0,
         w_pose: float = 0.3,
         w_recon: float = 0.0,
@@ -487,8 +493,8 @@ class LossSet:
 
     @classmethod
     def preset(cls, name: str, **overrides) -> LossSet:
-        """A named loss set: ``div_ocd``, ``div_ucd``, ``div``, ``ocd``, ``none`` (Table 5, paper weights:
-        cd 1.0, div 5.0 paper form, nocs 1.0, pose 0.3) or ``official`` (ucd 2.0, div 10.0 official form,
+        """A named loss set: ``div_ocd``, ``div_ucd``, ``div``, ``ocd``, ``none`` (Table 5: cd 1.0,
+        div 10.0 in the released form, nocs 1.0, pose 0.3; see ``PRESETS``) or ``official`` (ucd 2.0, div 10.0 official form,
         nocs 2.0, pose 0.3, recon 15.0, delta 1.0)."""
         if name not in PRESETS:
             raise ValueError(f"unknown loss preset {name!r}; choose from {sorted(PRESETS)}")
