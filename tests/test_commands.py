@@ -51,9 +51,10 @@ def is_multirun(command: str) -> bool:
 COMMANDS = documented_commands()
 #: the documented smoke tests of a grid: multiruns with fast_dev_run
 GRID_SMOKE = [c for c in COMMANDS if is_multirun(c) and "trainer.fast_dev_run=true" in c]
-#: single runs of agpose.train without placeholders; DDP over 4 devices / nodes is not for a 2-core CI
+#: single runs of agpose.train without placeholders; DDP on GPUs or several nodes is not for a 2-core CI (DDP
+#: over 2 CPU processes is)
 SINGLE_RUNS = [c for c in COMMANDS if c.split()[2] == "agpose.train" and not is_multirun(c) and "<" not in c
-               and "trainer=ddp" not in c]
+               and ("trainer=ddp" not in c or "trainer.accelerator=cpu trainer.devices=2" in c)]
 
 
 @pytest.fixture

@@ -5,6 +5,7 @@
 step, the mean over categories of each metric at every validation (``val/mean/<metric>``, in percent), the
 final test values as markers at the last step, and ``train/loss`` (every ``trainer.log_every_n_steps``) on
 a log scale in a second panel. It also prints the validation table (one row per validation) as markdown.
+``--per-category`` draws the first metric once per category instead of the means (``val/<category>/<metric>``).
 """
 
 from __future__ import annotations
@@ -49,13 +50,15 @@ def read_log(path: str | Path) -> dict[str, list[tuple[int, float]]]:
 
 
 def validation_table(series: dict[str, list[tuple[int, float]]], metrics: tuple[str, ...]) -> str:
-    """Markdown: one row per validation step, the mean of each metric in percent."""
-    steps = sorted({s for m in metrics for s, _ in series.get(f"val/mean/{m}", [])})
+    """Markdown: one row per validation step, each metric (``"10deg5cm"`` for the mean over categories,
+    ``"camera/10deg5cm"`` for one category) in percent."""
+    keys = [m if "/" in m else f"mean/{m}" for m in metrics]
+    steps = sorted({s for k in keys for s, _ in series.get(f"val/{k}", [])})
     lines = ["| step | " + " | ".join(metrics) + " |", "|---|" + "---|" * len(metrics)]
     for step in steps:
         cells = []
-        for m in metrics:
-            value = dict(series.get(f"val/mean/{m}", [])).get(step)
+        for k in keys:
+            value = dict(series.get(f"val/{k}", [])).get(step)
             cells.append("" if value is None else f"{100 * value:.1f}")
         lines.append(f"| {step} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
@@ -70,14 +73,14 @@ def plot(series: dict[str, list[tuple[int, float]]], out: str | Path, metrics: t
 
     fig, (ax, ax_loss) = plt.subplots(2, 1, figsize=(7, 6.5), sharex=True, height_ratios=(2.2, 1))
     for i, m in enumerate(metrics):
-        color = f"C{i}"
-        val = series.get(f"val/mean/{m}", [])
+        color, key = f"C{i}", m if "/" in m else f"mean/{m}"
+        val = series.get(f"val/{key}", [])
         if val:
             ax.plot([s for s, _ in val], [100 * v for _, v in val], "-o", ms=3, color=color, label=m)
-        test = series.get(f"test/mean/{m}", [])
+        test = series.get(f"test/{key}", [])
         if test:
             ax.plot([test[-1][0]], [100 * test[-1][1]], "*", ms=11, color=color)
-    ax.set_ylabel("held-out mean over categories (%)")
+    ax.set_ylabel("held-out, %" + ("" if any("/" in m for m in metrics) else " (mean over categories)"))
     ax.set_ylim(0, 100)
     ax.grid(alpha=0.3)
     ax.legend(loc="upper left", fontsize=8, ncol=2, title="lines: validation, stars: test", title_fontsize=8)
@@ -103,14 +106,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("run", help="a run folder of agpose.train (with logger=csv or many), or its metrics.csv")
     parser.add_argument("-o", "--out", help="the PNG to write (default RUN/curves.png)")
     parser.add_argument("--metrics", nargs="+", default=list(DEFAULT_METRICS), help="metric names, e.g. 10deg5cm")
+    parser.add_argument("--per-category", action="store_true", help="the first metric per category, not the means")
     parser.add_argument("--title", default="", help="a title for the figure")
     args = parser.parse_args(argv)
     try:
         path = find_csv(args.run)
         series = read_log(path)
         metrics = tuple(args.metrics)
-        if not any(f"val/mean/{m}" in series or f"test/mean/{m}" in series for m in metrics):
-            raise InputError(f"{path}: no val/mean/* or test/mean/* of {list(metrics)}; check --metrics")
+        if args.per_category:
+            metrics = tuple(sorted({k.split("/")[1] + "/" + metrics[0] for k in series
+                                    if k.startswith("val/") and k.endswith("/" + metrics[0]) and "/mean/" not in k}))
+        keys = [m if "/" in m else f"mean/{m}" for m in metrics]
+        if not any(f"val/{k}" in series or f"test/{k}" in series for k in keys):
+            raise InputError(f"{path}: no validation or test values of {list(args.metrics)}; check --metrics")
         out = Path(args.out) if args.out else (Path(args.run) if Path(args.run).is_dir() else path.parent) / "curves.png"
         if out.exists() and not out.is_file():
             raise InputError(f"{out}: exists and is not a file; choose another -o")

@@ -1,0 +1,3 @@
+- recipe=converge
+- logger=csv
+- task_name=converge
