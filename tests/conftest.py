@@ -40,5 +40,5 @@ def checkpoint(tmp_path_factory: pytest.TempPathFactory):
     net = instantiate(config)
     path = tmp_path_factory.mktemp("ckpt") / "last.ckpt"
     torch.save({"state_dict": {f"net.{k}": v for k, v in net.state_dict().items()}, "agpose_model_config": config,
-                "agpose_data_shape": {"image_size": 32, "num_points": 1024}}, path)
+                "agpose_data_shape": {"image_size": 32, "num_points": int(cfg.data.num_points)}}, path)
     return path

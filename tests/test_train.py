@@ -281,7 +281,7 @@ def test_ddp_trains_on_two_cpu_processes(tmp_path: Path, synthetic_root: Path) -
     env_path = os.pathsep.join([str(REPO / "tests"), os.environ.get("PYTHONPATH", "")])
     args = ["agpose.train", "kpt=16", "logger=csv", f"data.root={synthetic_root}", *FAST, "data.batch_size=8",
             "trainer=ddp", "trainer.accelerator=cpu", "trainer.devices=2", "trainer.max_steps=3",
-            "trainer.max_epochs=1", "data.num_mini_batch_per_epoch=3", "test=false",
+            "trainer.max_epochs=1", "data.num_mini_batch_per_epoch=3", "test=false", "model.net.augment=true",
             "+callbacks.probe._target_=ddp_probe.RankProbe", f"+callbacks.probe.out={probe}",
             f"hydra.run.dir={tmp_path / 'ddp'}"]
     env = {**os.environ, "HYDRA_FULL_ERROR": "0", "PYTHONPATH": env_path}
@@ -305,16 +305,16 @@ def test_ddp_trains_on_two_cpu_processes(tmp_path: Path, synthetic_root: Path) -
 
 
 @pytest.mark.slow
-def test_ddp_steps_equal_one_process_on_the_global_batches(tmp_path: Path, synthetic_root: Path) -> None:
-    """3 SGD steps of trainer=ddp on 2 CPU processes (4 samples each) equal, to float tolerance, 3 steps of
-    one process on the 8-sample batches that are the two ranks' batches joined. The network trains in eval
+def test_ddp_step_equals_one_process_on_the_global_batch(tmp_path: Path, synthetic_root: Path) -> None:
+    """An SGD step of trainer=ddp on 2 CPU processes (4 samples each) equals, to float tolerance, a step of one
+    process on the 8-sample batch that is the two ranks' batches joined. The network trains in eval
     mode (BatchNorm on its running statistics, no dropout, no point augmentation: ``ddp_probe.EvalModeTraining``),
     the configuration in which the two must agree: DDP's gradient is then the mean of the ranks' gradients,
     that is the gradient of the joined batch's mean loss."""
     env = {**os.environ, "HYDRA_FULL_ERROR": "0",
            "PYTHONPATH": os.pathsep.join([str(REPO / "tests"), os.environ.get("PYTHONPATH", "")])}
     common = ["agpose.train", "kpt=16", "logger=csv", f"data.root={synthetic_root}", *FAST, "data.batch_size=8",
-              "trainer.max_steps=2", "trainer.max_epochs=1", "data.num_mini_batch_per_epoch=2", "test=false",
+              "trainer.max_steps=1", "trainer.max_epochs=1", "data.num_mini_batch_per_epoch=1", "test=false",
               "model.optimizer._target_=torch.optim.SGD", "model.optimizer.lr=0.05", "model.scheduler=null",
               "+callbacks.eval_mode._target_=ddp_probe.EvalModeTraining",
               "+callbacks.probe._target_=ddp_probe.RankProbe"]
@@ -336,14 +336,15 @@ def test_ddp_steps_equal_one_process_on_the_global_batches(tmp_path: Path, synth
         assert torch.equal(initial[key], final["ddp"]["initial"][key]), key
     moved = {k: (a[k] - initial[k]).abs().max().item() for k in a}
     assert sum(m > 0 for m in moved.values()) > 0.9 * len(a)
-    # The runs agree to far less than the training moved the weights. Not bit for bit: the sums over the
-    # batch run in another order, and after the first step such differences feed the keypoints' kNN
-    # (measured: median 3e-5 of the move, at most 0.3%, in the point backbone; one rank's batch twice
-    # instead of the joined batch: differences of the order of the move itself).
-    rel = {k: (a[k] - b[k]).abs().max().item() / max(moved[k], 1e-12) for k in a}
+    # The runs agree to far less than the step moved the weights; not bit for bit, as the sums over the batch
+    # run in another order. Measured: at most 4e-4 of the move, median 1.4e-5; with one rank's batch twice
+    # instead of the joined batch, gaps of the order of the move itself. (After further steps such float
+    # gaps reach the keypoints' kNN, a discrete choice, and grow to a few percent: one step is the clean test.
+    # test_ddp_trains_on_two_cpu_processes checks that the ranks stay identical over several steps.)
+    rel = {k: (a[k] - b[k]).abs().max().item() / max(moved[k], 1e-6) for k in a}  # 1e-6: float noise of a still one
     worst = max(rel, key=rel.get)
-    assert rel[worst] < 0.02, f"{worst}: ddp and single differ by {rel[worst]:.2%} of what training moved it"
-    assert sorted(rel.values())[len(rel) // 2] < 1e-3
+    assert rel[worst] < 5e-3, f"{worst}: ddp and single differ by {rel[worst]:.2%} of what training moved it"
+    assert sorted(rel.values())[len(rel) // 2] < 1e-4
 
 
 @pytest.mark.slow

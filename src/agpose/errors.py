@@ -1,7 +1,7 @@
 """The errors a user can fix: bad input, reported as one line that names the file or key and the fix.
 
 Every entry point (``agpose.train``, ``agpose.eval``, ``agpose.predict``, ``agpose.metrics``,
-``agpose.data.prepare``, ``agpose.data.synthetic``, ``agpose.tables``) prints ``error: <message>`` and exits
+``agpose.data.prepare``, ``agpose.data.synthetic``, ``agpose.tables``, ``agpose.curves``) prints ``error: <message>`` and exits
 with status 2 on an :class:`InputError`, without a traceback; any other exception is a bug and keeps its
 traceback. Inside a Hydra multirun the job is marked failed (``metrics.json``) and the sweep goes on.
 """
