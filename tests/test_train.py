@@ -273,20 +273,24 @@ def test_ddp_two_cpu_processes_match_single_process(tmp_path: Path, synthetic_ro
     assert len(list((tmp_path / "ddp" / "results" / "test").glob("*.pkl"))) == 4
 
 
+def probe_env() -> dict[str, str]:
+    """The environment of a training subprocess that loads the callbacks of ``tests/ddp_probe.py``."""
+    return {**os.environ, "HYDRA_FULL_ERROR": "0",
+            "PYTHONPATH": os.pathsep.join([str(REPO / "tests"), os.environ.get("PYTHONPATH", "")])}
+
+
 @pytest.mark.slow
 def test_ddp_trains_on_two_cpu_processes(tmp_path: Path, synthetic_root: Path) -> None:
     """trainer=ddp trains on 2 CPU processes (gloo, plain BatchNorm): after 3 optimiser steps both ranks hold
     the same weights, which moved from the initial ones; each rank drew its own point augmentation."""
     probe = tmp_path / "probe"
-    env_path = os.pathsep.join([str(REPO / "tests"), os.environ.get("PYTHONPATH", "")])
     args = ["agpose.train", "kpt=16", "logger=csv", f"data.root={synthetic_root}", *FAST, "data.batch_size=8",
             "trainer=ddp", "trainer.accelerator=cpu", "trainer.devices=2", "trainer.max_steps=3",
             "trainer.max_epochs=1", "data.num_mini_batch_per_epoch=3", "test=false", "model.net.augment=true",
             "+callbacks.probe._target_=ddp_probe.RankProbe", f"+callbacks.probe.out={probe}",
             f"hydra.run.dir={tmp_path / 'ddp'}"]
-    env = {**os.environ, "HYDRA_FULL_ERROR": "0", "PYTHONPATH": env_path}
-    proc = subprocess.run([sys.executable, "-m", *args], cwd=tmp_path, env=env, capture_output=True, text=True,
-                          timeout=600)
+    proc = subprocess.run([sys.executable, "-m", *args], cwd=tmp_path, env=probe_env(), capture_output=True,
+                          text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "trainer.sync_batchnorm=false" in (tmp_path / "ddp" / "train.log").read_text()
     ranks = [torch.load(probe / f"rank{r}.pt", weights_only=False) for r in (0, 1)]
@@ -311,8 +315,6 @@ def test_ddp_step_equals_one_process_on_the_global_batch(tmp_path: Path, synthet
     mode (BatchNorm on its running statistics, no dropout, no point augmentation: ``ddp_probe.EvalModeTraining``),
     the configuration in which the two must agree: DDP's gradient is then the mean of the ranks' gradients,
     that is the gradient of the joined batch's mean loss."""
-    env = {**os.environ, "HYDRA_FULL_ERROR": "0",
-           "PYTHONPATH": os.pathsep.join([str(REPO / "tests"), os.environ.get("PYTHONPATH", "")])}
     common = ["agpose.train", "kpt=16", "logger=csv", f"data.root={synthetic_root}", *FAST, "data.batch_size=8",
               "trainer.max_steps=1", "trainer.max_epochs=1", "data.num_mini_batch_per_epoch=1", "test=false",
               "model.optimizer._target_=torch.optim.SGD", "model.optimizer.lr=0.05", "model.scheduler=null",
@@ -326,7 +328,7 @@ def test_ddp_step_equals_one_process_on_the_global_batch(tmp_path: Path, synthet
     for name, extra in runs.items():
         out = tmp_path / name
         proc = subprocess.run([sys.executable, "-m", *common, *extra, f"+callbacks.probe.out={out / 'probe'}",
-                               f"hydra.run.dir={out}"], cwd=tmp_path, env=env, capture_output=True, text=True,
+                               f"hydra.run.dir={out}"], cwd=tmp_path, env=probe_env(), capture_output=True, text=True,
                               timeout=600)
         assert proc.returncode == 0, proc.stderr[-3000:]
         final[name] = torch.load(out / "probe" / "rank0.pt", weights_only=False)

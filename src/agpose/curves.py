@@ -21,6 +21,11 @@ from agpose.errors import InputError
 DEFAULT_METRICS = ("IoU50", "IoU75", "5deg2cm", "5deg5cm", "10deg2cm", "10deg5cm")
 
 
+def series_key(metric: str) -> str:
+    """``"10deg5cm"`` -> ``"mean/10deg5cm"`` (the mean over categories); ``"camera/10deg5cm"`` stays as it is."""
+    return metric if "/" in metric else f"mean/{metric}"
+
+
 def find_csv(run_dir: str | Path) -> Path:
     """The CSV log of a run folder (the newest ``csv/version_*``), or :class:`InputError` with the fix."""
     run_dir = Path(run_dir)
@@ -52,7 +57,7 @@ def read_log(path: str | Path) -> dict[str, list[tuple[int, float]]]:
 def validation_table(series: dict[str, list[tuple[int, float]]], metrics: tuple[str, ...]) -> str:
     """Markdown: one row per validation step, each metric (``"10deg5cm"`` for the mean over categories,
     ``"camera/10deg5cm"`` for one category) in percent."""
-    keys = [m if "/" in m else f"mean/{m}" for m in metrics]
+    keys = [series_key(m) for m in metrics]
     steps = sorted({s for k in keys for s, _ in series.get(f"val/{k}", [])})
     lines = ["| step | " + " | ".join(metrics) + " |", "|---|" + "---|" * len(metrics)]
     for step in steps:
@@ -73,7 +78,7 @@ def plot(series: dict[str, list[tuple[int, float]]], out: str | Path, metrics: t
 
     fig, (ax, ax_loss) = plt.subplots(2, 1, figsize=(7, 6.5), sharex=True, height_ratios=(2.2, 1))
     for i, m in enumerate(metrics):
-        color, key = f"C{i}", m if "/" in m else f"mean/{m}"
+        color, key = f"C{i}", series_key(m)
         val = series.get(f"val/{key}", [])
         if val:
             ax.plot([s for s, _ in val], [100 * v for _, v in val], "-o", ms=3, color=color, label=m)
@@ -116,8 +121,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.per_category:
             metrics = tuple(sorted({k.split("/")[1] + "/" + metrics[0] for k in series
                                     if k.startswith("val/") and k.endswith("/" + metrics[0]) and "/mean/" not in k}))
-        keys = [m if "/" in m else f"mean/{m}" for m in metrics]
-        if not any(f"val/{k}" in series or f"test/{k}" in series for k in keys):
+        if not any(f"val/{k}" in series or f"test/{k}" in series for k in map(series_key, metrics)):
             raise InputError(f"{path}: no validation or test values of {list(args.metrics)}; check --metrics")
         out = Path(args.out) if args.out else (Path(args.run) if Path(args.run).is_dir() else path.parent) / "curves.png"
         if out.exists() and not out.is_file():
