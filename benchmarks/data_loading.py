@@ -36,9 +36,16 @@ DEFAULT_WORKERS = 2  # conf/data/*.yaml: data.num_workers
 
 def time_train(root, workers: int, samples: int, batch: int, args) -> float:
     dm = NOCSDataModule(
-        "camera_real", root=root, image_size=args.image_size, num_points=args.num_points, batch_size=batch,
-        num_mini_batch_per_epoch=max(1, samples // batch), num_workers=workers, persistent_workers=False,
-        fill_holes=not args.no_fill, seed=0,
+        "camera_real",
+        root=root,
+        image_size=args.image_size,
+        num_points=args.num_points,
+        batch_size=batch,
+        num_mini_batch_per_epoch=max(1, samples // batch),
+        num_workers=workers,
+        persistent_workers=False,
+        fill_holes=not args.no_fill,
+        seed=0,
     )
     dm.setup("fit")
     t = time.perf_counter()
@@ -49,9 +56,16 @@ def time_train(root, workers: int, samples: int, batch: int, args) -> float:
 def time_training(root, workers: int, steps: int, args, fed: bool) -> float:
     """Samples/s of ``steps`` training steps, each on the loader's next batch (``fed``) or on its first."""
     dm = NOCSDataModule(
-        "camera_real", root=root, image_size=args.image_size, num_points=args.num_points, batch_size=args.batch,
-        num_mini_batch_per_epoch=steps + 1, num_workers=workers, persistent_workers=False,
-        fill_holes=not args.no_fill, seed=0,
+        "camera_real",
+        root=root,
+        image_size=args.image_size,
+        num_points=args.num_points,
+        batch_size=args.batch,
+        num_mini_batch_per_epoch=steps + 1,
+        num_workers=workers,
+        persistent_workers=False,
+        fill_holes=not args.no_fill,
+        seed=0,
     )
     dm.setup("fit")
     torch.manual_seed(0)
@@ -92,8 +106,9 @@ def main(argv: list[str] | None = None) -> None:
         from agpose.data.synthetic import generate
 
         tmp = tempfile.TemporaryDirectory()
-        root = generate(os.path.join(tmp.name, "data"), n_train=10, n_test=max(1, args.test_frames // 2),
-                        seed=0, progress=False)
+        root = generate(
+            os.path.join(tmp.name, "data"), n_train=10, n_test=max(1, args.test_frames // 2), seed=0, progress=False
+        )
     cpus = os.cpu_count() or 1
     print(f"root {root}; S={args.image_size} N={args.num_points} fill_holes={not args.no_fill}; {cpus} CPUs")
 
@@ -107,11 +122,14 @@ def main(argv: list[str] | None = None) -> None:
 
     for workers in (0, 1, cpus):
         rate = time_train(root, workers, args.samples, args.batch, args)
-        print(f"train reader (camera_real), {workers} worker(s){' (in-process)' if workers == 0 else ''}: "
-              f"{rate:.1f} samples/s")
+        print(
+            f"train reader (camera_real), {workers} worker(s){' (in-process)' if workers == 0 else ''}: "
+            f"{rate:.1f} samples/s"
+        )
 
-    ds = NOCSTestDataset(root, "REAL275", image_size=args.image_size, num_points=args.num_points,
-                         fill_holes=not args.no_fill)
+    ds = NOCSTestDataset(
+        root, "REAL275", image_size=args.image_size, num_points=args.num_points, fill_holes=not args.no_fill
+    )
     n = min(len(ds), args.test_frames)
     ds[0]
     t = time.perf_counter()
@@ -124,12 +142,16 @@ def main(argv: list[str] | None = None) -> None:
         loader = time_train(root, DEFAULT_WORKERS, args.samples, args.batch, args)
         alone = time_training(root, DEFAULT_WORKERS, args.steps, args, fed=False)
         fed = time_training(root, DEFAULT_WORKERS, args.steps, args, fed=True)
-        print(f"side by side (paper preset, B={args.batch}, S={args.image_size}, {threads} threads, "
-              f"{DEFAULT_WORKERS} workers):")
+        print(
+            f"side by side (paper preset, B={args.batch}, S={args.image_size}, {threads} threads, "
+            f"{DEFAULT_WORKERS} workers):"
+        )
         print(f"  loader alone          {loader:7.2f} samples/s")
         print(f"  training step alone   {alone:7.2f} samples/s")
-        print(f"  training from loader  {fed:7.2f} samples/s  ({100 * fed / alone:.0f}% of the step alone: "
-              f"{'loading is not the bottleneck' if fed >= 0.9 * alone else 'loading slows training down'})")
+        print(
+            f"  training from loader  {fed:7.2f} samples/s  ({100 * fed / alone:.0f}% of the step alone: "
+            f"{'loading is not the bottleneck' if fed >= 0.9 * alone else 'loading slows training down'})"
+        )
     if tmp is not None:
         tmp.cleanup()
 

@@ -38,7 +38,12 @@ def frame(root: Path, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[
     masks = [mask == int(m[0]) for m in best[1]]
     cls = [int(m[1]) - 1 for m in best[1]]
     reps = -(-k // len(masks))
-    return load_color(base + "_color.png"), load_depth(base + "_depth.png"), np.stack((masks * reps)[:k]), (cls * reps)[:k]
+    return (
+        load_color(base + "_color.png"),
+        load_depth(base + "_depth.png"),
+        np.stack((masks * reps)[:k]),
+        (cls * reps)[:k],
+    )
 
 
 def main() -> None:
@@ -49,8 +54,9 @@ def main() -> None:
     args = p.parse_args()
     print(f"torch {torch.__version__}, {torch.get_num_threads()} CPU threads, preset {args.preset}")
     with tempfile.TemporaryDirectory() as tmp:
-        root = generate(Path(tmp) / "data", n_train=1, n_test=3, seed=0, n_models_train=1, n_models_test=1,
-                        progress=False)
+        root = generate(
+            Path(tmp) / "data", n_train=1, n_test=3, seed=0, n_models_train=1, n_models_test=1, progress=False
+        )
         devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
         for device in devices:
             torch.manual_seed(0)

@@ -22,8 +22,9 @@ import time
 import numpy as np
 
 #: Typical NOCS unit-norm extents per class (bottle, bowl, camera, can, laptop, mug).
-_EXTENTS = np.array([[0.35, 0.9, 0.35], [0.8, 0.35, 0.8], [0.6, 0.45, 0.5], [0.45, 0.8, 0.45],
-                     [0.75, 0.45, 0.6], [0.65, 0.55, 0.5]])
+_EXTENTS = np.array(
+    [[0.35, 0.9, 0.35], [0.8, 0.35, 0.8], [0.6, 0.45, 0.5], [0.45, 0.8, 0.45], [0.75, 0.45, 0.6], [0.65, 0.55, 0.5]]
+)
 _EXTENTS /= np.linalg.norm(_EXTENTS, axis=1, keepdims=True)
 
 
@@ -55,9 +56,18 @@ def _rt(R: np.ndarray, s: np.ndarray, t: np.ndarray, dtype) -> np.ndarray:
     return RT.astype(dtype)
 
 
-def synthesize(n_images: int = 2754, mean_objects: float = 4.7, seed: int = 0,
-               p_miss: float = 0.08, p_dup: float = 0.05, p_wrong: float = 0.03, p_fp: float = 0.12,
-               rot_noise_deg: float = 6.0, t_noise_cm: float = 2.0, s_noise: float = 0.08) -> list[dict]:
+def synthesize(
+    n_images: int = 2754,
+    mean_objects: float = 4.7,
+    seed: int = 0,
+    p_miss: float = 0.08,
+    p_dup: float = 0.05,
+    p_wrong: float = 0.03,
+    p_fp: float = 0.12,
+    rot_noise_deg: float = 6.0,
+    t_noise_cm: float = 2.0,
+    s_noise: float = 0.08,
+) -> list[dict]:
     """Per-image NOCS result dicts (1-based class ids, float32 predictions, distinct scores)."""
     rng = np.random.default_rng(seed)
     results = []
@@ -89,14 +99,21 @@ def synthesize(n_images: int = 2754, mean_objects: float = 4.7, seed: int = 0,
         fR = _rotation(rng, n_fp, 90)
         fext = _EXTENTS[rng.integers(0, 6, n_fp)]
         ft = np.stack([rng.uniform(-0.3, 0.3, n_fp), rng.uniform(-0.25, 0.25, n_fp), rng.uniform(0.5, 1.4, n_fp)], 1)
-        results.append(dict(
-            gt_class_ids=cls.astype(np.int32), gt_RTs=_rt(R, s, t, np.float64), gt_scales=ext,
-            gt_handle_visibility=hv, gt_bboxes=np.ones((n, 4), dtype=np.int32),
-            pred_class_ids=np.concatenate([pcls, rng.integers(1, 7, n_fp)]).astype(np.int64),
-            pred_RTs=np.concatenate([_rt(pR, ps, pt, np.float32), _rt(fR, rng.uniform(0.12, 0.35, n_fp), ft, np.float32)]),
-            pred_scales=np.concatenate([pext, fext]).astype(np.float32),
-            pred_bboxes=np.ones((m + n_fp, 4), dtype=np.int32),
-        ))
+        results.append(
+            dict(
+                gt_class_ids=cls.astype(np.int32),
+                gt_RTs=_rt(R, s, t, np.float64),
+                gt_scales=ext,
+                gt_handle_visibility=hv,
+                gt_bboxes=np.ones((n, 4), dtype=np.int32),
+                pred_class_ids=np.concatenate([pcls, rng.integers(1, 7, n_fp)]).astype(np.int64),
+                pred_RTs=np.concatenate(
+                    [_rt(pR, ps, pt, np.float32), _rt(fR, rng.uniform(0.12, 0.35, n_fp), ft, np.float32)]
+                ),
+                pred_scales=np.concatenate([pext, fext]).astype(np.float32),
+                pred_bboxes=np.ones((m + n_fp, 4), dtype=np.int32),
+            )
+        )
     total = sum(len(r["pred_class_ids"]) for r in results)
     scores = (rng.permutation(total) + 1) / (total + 1)  # distinct, also after the float32 cast
     k = 0
@@ -138,8 +155,14 @@ def main(argv: list[str] | None = None) -> int:
     evaluate_results(results[:50], iou=args.iou)  # warm-up
     ours_t, ours = _time(lambda: evaluate_results(results, iou=args.iou), args.repeat)
     print(f"ours ({args.iou}): {ours_t:.3f} s (median of {args.repeat})")
-    print(f"  mean IoU25 {ours['mean/IoU25']:.4f} IoU50 {ours['mean/IoU50']:.4f} IoU75 {ours['mean/IoU75']:.4f}"
-          + (f" 5deg2cm {ours['mean/5deg2cm']:.4f} 10deg5cm {ours['mean/10deg5cm']:.4f}" if "mean/5deg2cm" in ours else ""))
+    print(
+        f"  mean IoU25 {ours['mean/IoU25']:.4f} IoU50 {ours['mean/IoU50']:.4f} IoU75 {ours['mean/IoU75']:.4f}"
+        + (
+            f" 5deg2cm {ours['mean/5deg2cm']:.4f} 10deg5cm {ours['mean/10deg5cm']:.4f}"
+            if "mean/5deg2cm" in ours
+            else ""
+        )
+    )
     if not args.reference:
         return 0
     if args.iou == "exact":
@@ -157,14 +180,25 @@ def main(argv: list[str] | None = None) -> int:
         if args.iou == "catre":
             iou_aps, pose_aps = ref.compute_CATRE_IoU(results, synset, iou_3d_thresholds=[0.1, 0.25, 0.5, 0.75]), None
         else:
-            iou_aps, pose_aps = ref.compute_independent_mAP(results, synset, degree_thresholds=[5, 10],
-                                                            shift_thresholds=[2, 5],
-                                                            iou_3d_thresholds=[0.1, 0.25, 0.5, 0.75])
+            iou_aps, pose_aps = ref.compute_independent_mAP(
+                results,
+                synset,
+                degree_thresholds=[5, 10],
+                shift_thresholds=[2, 5],
+                iou_3d_thresholds=[0.1, 0.25, 0.5, 0.75],
+            )
         ref_t = time.perf_counter() - t0
     from agpose.metrics.functional import NOCSEvaluation, to_flat_dict
 
-    expected = to_flat_dict(NOCSEvaluation(iou_aps, pose_aps, np.array([0.1, 0.25, 0.5, 0.75]),
-                                           np.array([5.0, 10.0, 360.0]), np.array([2.0, 5.0, 100.0])))
+    expected = to_flat_dict(
+        NOCSEvaluation(
+            iou_aps,
+            pose_aps,
+            np.array([0.1, 0.25, 0.5, 0.75]),
+            np.array([5.0, 10.0, 360.0]),
+            np.array([2.0, 5.0, 100.0]),
+        )
+    )
     worst = max(abs(ours[k] - v) if not (np.isnan(v) and np.isnan(ours[k])) else 0.0 for k, v in expected.items())
     same_keys = set(expected) == set(ours)
     print(f"reference: {ref_t:.3f} s (one run); speed-up x{ref_t / ours_t:.1f}")

@@ -14,11 +14,11 @@ import time
 
 import torch
 from torch.utils.flop_counter import FlopCounterMode
+from train_step import make_batch  # the same synthetic batch as benchmarks/train_step.py
 
 from agpose.losses import LossSet
 from agpose.models import AGPose
 from agpose.models.agpose import PRESETS
-from train_step import make_batch  # the same synthetic batch as benchmarks/train_step.py
 
 
 def timed(fn, repeats: int, device: torch.device) -> float:

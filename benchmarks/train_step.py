@@ -131,7 +131,8 @@ def run(preset: str, b: int, s: int, n: int, warmup: int, repeats: int, peak: fl
         f"{rate / 1e9:6.1f} GFLOP/s = {100 * rate / peak:5.1f}% of matmul  (other processes: {busy:.1f} cores)"
     )
     if profile:
-        from torch.profiler import ProfilerActivity, profile as prof
+        from torch.profiler import ProfilerActivity
+        from torch.profiler import profile as prof
 
         with prof(activities=[ProfilerActivity.CPU], record_shapes=False) as p:
             step()

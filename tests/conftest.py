@@ -39,6 +39,12 @@ def checkpoint(tmp_path_factory: pytest.TempPathFactory):
     torch.manual_seed(0)
     net = instantiate(config)
     path = tmp_path_factory.mktemp("ckpt") / "last.ckpt"
-    torch.save({"state_dict": {f"net.{k}": v for k, v in net.state_dict().items()}, "agpose_model_config": config,
-                "agpose_data_shape": {"image_size": 32, "num_points": int(cfg.data.num_points)}}, path)
+    torch.save(
+        {
+            "state_dict": {f"net.{k}": v for k, v in net.state_dict().items()},
+            "agpose_model_config": config,
+            "agpose_data_shape": {"image_size": 32, "num_points": int(cfg.data.num_points)},
+        },
+        path,
+    )
     return path

@@ -39,9 +39,16 @@ class RankProbe(L.Callback):
 
     def on_train_end(self, trainer: L.Trainer, module: L.LightningModule) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
-        torch.save({"initial": self.initial, "final": {k: v.detach().cpu() for k, v in module.named_parameters()},
-                    "rotations": self.rotations, "world_size": trainer.world_size, "step": trainer.global_step},
-                   self.out / f"rank{trainer.global_rank}.pt")
+        torch.save(
+            {
+                "initial": self.initial,
+                "final": {k: v.detach().cpu() for k, v in module.named_parameters()},
+                "rotations": self.rotations,
+                "world_size": trainer.world_size,
+                "step": trainer.global_step,
+            },
+            self.out / f"rank{trainer.global_rank}.pt",
+        )
 
 
 class EvalModeTraining(L.Callback):

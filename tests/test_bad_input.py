@@ -30,11 +30,17 @@ def one_error_line(text: str) -> str:
     """The single ``error:`` line of ``text`` (asserting there is exactly one, and no traceback)."""
     lines = [line for line in text.splitlines() if line.startswith("error:")]
     assert len(lines) == 1 and "Traceback" not in text, text[-3000:]
-    return lines[0][len("error: "):]
+    return lines[0][len("error: ") :]
 
 
-def fails(capsys: pytest.CaptureFixture[str], tmp_path: Path, root: Path, overrides: list[str],
-          job=train, config: str = "train") -> str:
+def fails(
+    capsys: pytest.CaptureFixture[str],
+    tmp_path: Path,
+    root: Path,
+    overrides: list[str],
+    job=train,
+    config: str = "train",
+) -> str:
     """Run a job in-process as the CLI does; it must exit 2 with one error line, recorded in metrics.json."""
     cfg = make_cfg(tmp_path, root, overrides, config)
     with pytest.raises(SystemExit) as exc:
@@ -54,11 +60,15 @@ def damaged(checkpoint: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[
     data = checkpoint.read_bytes()
     (folder / "truncated.ckpt").write_bytes(data[: len(data) // 2])
     ckpt = torch.load(checkpoint, weights_only=False)
-    torch.save({k[len("net."):]: v for k, v in list(ckpt["state_dict"].items())[:5]}, folder / "official.pth")
+    torch.save({k[len("net.") :]: v for k, v in list(ckpt["state_dict"].items())[:5]}, folder / "official.pth")
     (folder / "notes.ckpt").write_text("not a checkpoint\n")
     torch.save({**ckpt, "optimizer_states": [], "lr_schedulers": []}, folder / "last.ckpt")
-    return {"truncated": folder / "truncated.ckpt", "official": folder / "official.pth", "text": folder / "notes.ckpt",
-            "resumable": folder / "last.ckpt"}
+    return {
+        "truncated": folder / "truncated.ckpt",
+        "official": folder / "official.pth",
+        "text": folder / "notes.ckpt",
+        "resumable": folder / "last.ckpt",
+    }
 
 
 # ----------------------------------------------------------------------------- agpose.train: config values
@@ -75,7 +85,10 @@ def damaged(checkpoint: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[
         ("model.optimizer.lr=fast", "model.optimizer.lr='fast': must be a number (e.g. model.optimizer.lr=5e-4)"),
         ("model.optimizer.lr=0", "model.optimizer.lr=0: must be > 0 (e.g. model.optimizer.lr=5e-4)"),
         ("trainer.max_epochs=abc", "trainer.max_epochs='abc': must be an integer or null"),
-        ("callbacks.last_checkpoint.every_n_train_steps=0", "callbacks.last_checkpoint.every_n_train_steps=0: must be >= 1"),
+        (
+            "callbacks.last_checkpoint.every_n_train_steps=0",
+            "callbacks.last_checkpoint.every_n_train_steps=0: must be >= 1",
+        ),
         # refused by a constructor: the config node and the constructor's own words
         ("trainer.precision=17", "trainer: ValueError: Precision 17 is invalid. Allowed precision values:"),
         ("data.mix_ratio=[1,-1]", "data: ValueError: mix_ratio must be two non-negative numbers, got [1, -1]"),
@@ -105,7 +118,10 @@ def test_train_synthetic_root_that_is_a_users_folder(capsys, tmp_path: Path) -> 
     (root / "thesis.tex").write_text("my work\n")
     message = fails(capsys, tmp_path, root, ["logger=csv", "trainer.fast_dev_run=true"])
     # a data.root away from the default place must already hold a generated tree: nothing is written there
-    assert message.startswith(f"data.root={root}: no synthetic data there") and "python -m agpose.data.synthetic" in message
+    assert (
+        message.startswith(f"data.root={root}: no synthetic data there")
+        and "python -m agpose.data.synthetic" in message
+    )
     assert (root / "thesis.tex").read_text() == "my work\n" and sorted(p.name for p in root.iterdir()) == ["thesis.tex"]
 
 
@@ -115,21 +131,34 @@ def test_train_unreadable_frame_names_the_file(capsys, tmp_path: Path, synthetic
     bad = root / "camera" / "train" / "00000" / "0000_color.png"
     bad.write_bytes(bad.read_bytes()[:100])  # truncated PNG
     # every camera frame is drawn in an epoch, and through a worker process
-    message = fails(capsys, tmp_path, root, ["logger=csv", "data.num_workers=1", "data.batch_size=8",
-                                             "trainer.max_epochs=1", "data.num_mini_batch_per_epoch=8", "test=false"])
+    message = fails(
+        capsys,
+        tmp_path,
+        root,
+        [
+            "logger=csv",
+            "data.num_workers=1",
+            "data.batch_size=8",
+            "trainer.max_epochs=1",
+            "data.num_mini_batch_per_epoch=8",
+            "test=false",
+        ],
+    )
     assert message.startswith("unreadable colour image") and str(bad) in message and "on_bad_frame='skip'" in message
 
 
-def test_train_resume_from_a_bad_checkpoint(capsys, tmp_path: Path, synthetic_root: Path, checkpoint: Path,
-                                            damaged: dict[str, Path]) -> None:
+def test_train_resume_from_a_bad_checkpoint(
+    capsys, tmp_path: Path, synthetic_root: Path, checkpoint: Path, damaged: dict[str, Path]
+) -> None:
     message = fails(capsys, tmp_path / "a", synthetic_root, [f"ckpt_path={tmp_path / 'gone.ckpt'}", "logger=csv"])
     assert message.startswith(f"ckpt_path={tmp_path / 'gone.ckpt'}: no such checkpoint file")
     message = fails(capsys, tmp_path / "b", synthetic_root, [f"ckpt_path={damaged['truncated']}", "logger=csv"])
     assert message.startswith(f"ckpt_path={damaged['truncated']}: not a readable checkpoint") and "truncated" in message
     resumable = damaged["resumable"]
     message = fails(capsys, tmp_path / "c", synthetic_root, [f"ckpt_path={resumable}", "logger=csv", "kpt=32"])
-    assert message.startswith(f"ckpt_path={resumable}: the checkpoint's model differs from the configured "
-                              "one at model.net.detector.kpt")
+    assert message.startswith(
+        f"ckpt_path={resumable}: the checkpoint's model differs from the configured one at model.net.detector.kpt"
+    )
     assert message.endswith("resume with the overrides of the run that wrote it (its .hydra/overrides.yaml)")
     # an epoch_XXX.ckpt holds the weights only: resume from last.ckpt
     message = fails(capsys, tmp_path / "d", synthetic_root, [f"ckpt_path={checkpoint}", "logger=csv", "kpt=16"])
@@ -137,8 +166,9 @@ def test_train_resume_from_a_bad_checkpoint(capsys, tmp_path: Path, synthetic_ro
     assert "resume from last.ckpt in the same folder" in message
 
 
-def test_train_resume_with_another_crop_warns(caplog, tmp_path: Path, synthetic_root: Path,
-                                              damaged: dict[str, Path]) -> None:
+def test_train_resume_with_another_crop_warns(
+    caplog, tmp_path: Path, synthetic_root: Path, damaged: dict[str, Path]
+) -> None:
     from agpose.train import check_resume
 
     cfg = make_cfg(tmp_path, synthetic_root, [f"ckpt_path={damaged['resumable']}", "kpt=16"])  # crop 32, as stored
@@ -163,7 +193,7 @@ def test_eval_bad_checkpoints(capsys, tmp_path: Path, synthetic_root: Path, dama
         "truncated": "not a readable checkpoint",
         "text": "not a readable checkpoint",
         "official": "not a checkpoint of agpose.train (no 'state_dict' entry); an official AG-Pose checkpoint is "
-                    "read with agpose.models.load_official(path)",
+        "read with agpose.models.load_official(path)",
     }
     for name, words in cases.items():
         path = damaged[name]
@@ -180,24 +210,35 @@ def test_read_checkpoint_of_another_lightning_program(tmp_path: Path) -> None:
 
 # ----------------------------------------------------------------------------------- the real command line
 def test_cli_train_and_eval(tmp_path: Path, synthetic_root: Path, damaged: dict[str, Path]) -> None:
-    proc = cli(["agpose.train", "kpt=0", f"data.root={synthetic_root}", "logger=csv", f"hydra.run.dir={tmp_path / 'a'}"],
-               tmp_path)
+    proc = cli(
+        ["agpose.train", "kpt=0", f"data.root={synthetic_root}", "logger=csv", f"hydra.run.dir={tmp_path / 'a'}"],
+        tmp_path,
+    )
     assert proc.returncode == 2 and one_error_line(proc.stderr) == "kpt=0: must be >= 1 (e.g. kpt=96)"
-    proc = cli(["agpose.eval", f"ckpt_path={damaged['truncated']}", f"data.root={synthetic_root}",
-                f"hydra.run.dir={tmp_path / 'b'}"], tmp_path)
+    proc = cli(
+        [
+            "agpose.eval",
+            f"ckpt_path={damaged['truncated']}",
+            f"data.root={synthetic_root}",
+            f"hydra.run.dir={tmp_path / 'b'}",
+        ],
+        tmp_path,
+    )
     assert proc.returncode == 2
     assert one_error_line(proc.stderr).startswith(f"ckpt_path={damaged['truncated']}: not a readable checkpoint")
     proc = cli(["agpose.train", "model/gafa=lcoal"], tmp_path)  # a group option that does not exist
     assert proc.returncode == 2 and one_error_line(proc.stderr) == (
         "model/gafa=lcoal: model/gafa has no option 'lcoal'; choose one of full, global, local, none, vanilla "
-        "(the files of conf/model/gafa/)")
+        "(the files of conf/model/gafa/)"
+    )
     proc = cli(["agpose.train", "-m", "model/gafa=full,lcoal"], tmp_path)  # every value of a sweep is checked
     assert proc.returncode == 2 and "has no option 'lcoal'" in one_error_line(proc.stderr)
     proc = cli(["agpose.train", "kpts=16"], tmp_path)  # a key that does not exist
     assert proc.returncode == 2 and one_error_line(proc.stderr).startswith("Could not override 'kpts'")
     proc = cli(["agpose.train", "kpt=1", f"data.root={synthetic_root}"], tmp_path)  # passes kpt >= 1, not L_div
     assert proc.returncode == 2 and one_error_line(proc.stderr).startswith(
-        "kpt=1: the diversity loss of loss=div_ocd needs at least 2 keypoints")
+        "kpt=1: the diversity loss of loss=div_ocd needs at least 2 keypoints"
+    )
     typo = synthetic_root.parent / "synthetc"
     proc = cli(["agpose.train", f"data.root={typo}"], tmp_path)  # a mistyped root is not filled with new data
     assert proc.returncode == 2 and one_error_line(proc.stderr).startswith(f"data.root={typo}: no synthetic data")
@@ -216,15 +257,20 @@ def predict(capsys, args: list[str]) -> tuple[int, str]:
     return code, err
 
 
-def test_predict_bad_input(capsys, tmp_path: Path, synthetic_root: Path, checkpoint: Path,
-                           damaged: dict[str, Path]) -> None:
+def test_predict_bad_input(
+    capsys, tmp_path: Path, synthetic_root: Path, checkpoint: Path, damaged: dict[str, Path]
+) -> None:
     frame = {k: str(synthetic_root / f"{FRAME}_{k}.png") for k in ("color", "depth", "mask")}
     good = ["--color", frame["color"], "--depth", frame["depth"], "--mask", frame["mask"], "--instance", "1=mug"]
 
     code, err = predict(capsys, [str(damaged["truncated"]), *good])
     assert code == 2 and one_error_line(err).startswith(f"{damaged['truncated']}: not a readable checkpoint")
     code, err = predict(capsys, [str(checkpoint), *good[:1], str(tmp_path / "none.png"), *good[2:]])
-    assert code == 2 and one_error_line(err) == f"missing colour image: {tmp_path / 'none.png'} (check the file given on the command line)"
+    assert (
+        code == 2
+        and one_error_line(err)
+        == f"missing colour image: {tmp_path / 'none.png'} (check the file given on the command line)"
+    )
     code, err = predict(capsys, [str(checkpoint), *good[:-1], "1=cat"])
     assert code == 2 and "argument --instance: unknown class 'cat' in '1=cat'" in err
     assert "1 bottle, 2 bowl, 3 camera, 4 can, 5 laptop, 6 mug" in err
@@ -235,7 +281,9 @@ def test_predict_bad_input(capsys, tmp_path: Path, synthetic_root: Path, checkpo
     out = tmp_path / "poses.json"
     out.write_text("my earlier poses\n")
     code, err = predict(capsys, [str(checkpoint), *good, "--out", str(out)])
-    assert code == 2 and f"--out {out} exists: choose a new file name" in err and out.read_text() == "my earlier poses\n"
+    assert (
+        code == 2 and f"--out {out} exists: choose a new file name" in err and out.read_text() == "my earlier poses\n"
+    )
 
 
 # ----------------------------------------------------------------------------------------- agpose.metrics
@@ -256,8 +304,16 @@ def test_metrics_folder_of_another_tool(capsys, tmp_path: Path) -> None:
     peer = tmp_path / "peer"
     peer.mkdir()
     with open(peer / "results_0.pkl", "wb") as f:  # poses under other names, no scores
-        pickle.dump({"gt_class_ids": np.array([1]), "gt_RTs": np.eye(4)[None], "gt_scales": np.ones((1, 3)),
-                     "pred_class_ids": np.array([1]), "pred_poses": np.eye(4)[None]}, f)
+        pickle.dump(
+            {
+                "gt_class_ids": np.array([1]),
+                "gt_RTs": np.eye(4)[None],
+                "gt_scales": np.ones((1, 3)),
+                "pred_class_ids": np.array([1]),
+                "pred_poses": np.eye(4)[None],
+            },
+            f,
+        )
     code, out = metrics_cli(capsys, peer)
     assert code == 2
     text = " ".join(out.split())  # Rich wraps long lines

@@ -53,8 +53,14 @@ COMMANDS = documented_commands()
 GRID_SMOKE = [c for c in COMMANDS if is_multirun(c) and "trainer.fast_dev_run=true" in c]
 #: single runs of agpose.train without placeholders; DDP on GPUs or several nodes is not for a 2-core CI (DDP
 #: over 2 CPU processes is)
-SINGLE_RUNS = [c for c in COMMANDS if c.split()[2] == "agpose.train" and not is_multirun(c) and "<" not in c
-               and ("trainer=ddp" not in c or "trainer.accelerator=cpu trainer.devices=2" in c)]
+SINGLE_RUNS = [
+    c
+    for c in COMMANDS
+    if c.split()[2] == "agpose.train"
+    and not is_multirun(c)
+    and "<" not in c
+    and ("trainer=ddp" not in c or "trainer.accelerator=cpu trainer.devices=2" in c)
+]
 
 
 @pytest.fixture
@@ -74,8 +80,9 @@ def run_documented(command: str, cwd: Path, *extra: str, timeout: int = 900) -> 
     argv = shlex.split(command)
     assert argv[0] == "python", command
     env = {k: v for k, v in os.environ.items() if not k.startswith(("HYDRA_", "WANDB_"))}
-    return subprocess.run([sys.executable, *argv[1:], *extra], cwd=cwd, env=env, capture_output=True, text=True,
-                          timeout=timeout)
+    return subprocess.run(
+        [sys.executable, *argv[1:], *extra], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout
+    )
 
 
 def folder_size(folder: Path) -> int:
@@ -158,8 +165,16 @@ def wandb_run_files(run: Path) -> list[Path]:
 def test_resume_a_run_folder_and_evaluate_it(workdir: Path) -> None:
     """`resume=RUN_DIR` goes on in the run's folder with its saved overrides; the resolved config reaches
     the loggers (wandb's offline run and the CSV logger's hparams.yaml); eval reads the checkpoint."""
-    short = ["trainer.max_epochs=1", "data.num_mini_batch_per_epoch=2", "data.image_size=32", "data.batch_size=2",
-             "data.val_max_frames=2", "data.num_workers=0", "logger=many", "kpt=12"]
+    short = [
+        "trainer.max_epochs=1",
+        "data.num_mini_batch_per_epoch=2",
+        "data.image_size=32",
+        "data.batch_size=2",
+        "data.val_max_frames=2",
+        "data.num_workers=0",
+        "logger=many",
+        "kpt=12",
+    ]
     first = run_documented("python -m agpose.train", workdir, *short)
     assert first.returncode == 0, first.stderr[-3000:]
     (run,) = (workdir / "logs" / "train" / "runs").iterdir()
@@ -170,8 +185,9 @@ def test_resume_a_run_folder_and_evaluate_it(workdir: Path) -> None:
     assert yaml.safe_load(hparams.read_text())["kpt"] == 12
     assert all(b"on_bad_frame" in f.read_bytes() for f in wandb_run_files(run)) and wandb_run_files(run)
 
-    resumed = run_documented(f"python -m agpose.train resume={run.relative_to(workdir)}", workdir,
-                             "trainer.max_epochs=2")
+    resumed = run_documented(
+        f"python -m agpose.train resume={run.relative_to(workdir)}", workdir, "trainer.max_epochs=2"
+    )
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert list((workdir / "logs" / "train" / "runs").iterdir()) == [run], "resume started a new run folder"
     last = torch.load(run / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)
@@ -192,8 +208,10 @@ def test_resume_a_run_folder_and_evaluate_it(workdir: Path) -> None:
 def test_resume_refuses_a_folder_without_its_run(tmp_path: Path) -> None:
     (tmp_path / "run" / ".hydra").mkdir(parents=True)
     (tmp_path / "run" / ".hydra" / "overrides.yaml").write_text("- kpt=12\n")
-    for target, expected in ((tmp_path / "nothing", "not a run folder of agpose.train"),
-                             (tmp_path / "run", "has no checkpoints/last.ckpt")):
+    for target, expected in (
+        (tmp_path / "nothing", "not a run folder of agpose.train"),
+        (tmp_path / "run", "has no checkpoints/last.ckpt"),
+    ):
         proc = run_documented(f"python -m agpose.train resume={target}", tmp_path)
         assert proc.returncode == 2 and proc.stderr.startswith(f"error: resume={target}: ") and expected in proc.stderr
         assert len(proc.stderr.strip().splitlines()) == 1

@@ -31,8 +31,9 @@ def data_root(request, tmp_path_factory) -> Path:
     if _ROOT_KEY not in stash:
         from agpose.data.synthetic import generate
 
-        stash[_ROOT_KEY] = generate(tmp_path_factory.mktemp("nocs") / "data", n_train=3, n_test=2, seed=0,
-                                    progress=False)
+        stash[_ROOT_KEY] = generate(
+            tmp_path_factory.mktemp("nocs") / "data", n_train=3, n_test=2, seed=0, progress=False
+        )
     return stash[_ROOT_KEY]
 
 
@@ -60,7 +61,7 @@ def mini_root(src: Path, dst: Path, source: str = "real", frames: int = 2, resul
         for suffix in ("_color.png", "_depth.png"):
             _copy(src, dst, f"{frame}{suffix}")
         if source == "camera":
-            _copy(src, dst, f"camera_full_depths/{frame[len('camera/'):]}_composed.png")
+            _copy(src, dst, f"camera_full_depths/{frame[len('camera/') :]}_composed.png")
     return dst
 
 
@@ -79,9 +80,18 @@ def test_train_reader(data_root, source):
     assert len(ds) >= 1
     s = ds[0]
     shapes = {k: tuple(v.shape) for k, v in s.items() if torch.is_tensor(v)}
-    assert shapes == {"pts": (N, 3), "rgb": (3, S, S), "choose": (N,), "category": (), "rotation": (3, 3),
-                      "translation": (3,), "size": (3,), "model_points": shapes["model_points"],
-                      "pc_mask": (N,), "domain": ()}
+    assert shapes == {
+        "pts": (N, 3),
+        "rgb": (3, S, S),
+        "choose": (N,),
+        "category": (),
+        "rotation": (3, 3),
+        "translation": (3,),
+        "size": (3,),
+        "model_points": shapes["model_points"],
+        "pc_mask": (N,),
+        "domain": (),
+    }
     assert shapes["model_points"][1] == 3
     assert s["pts"].dtype == s["rgb"].dtype == torch.float32 and s["choose"].dtype == torch.long
     assert s["pc_mask"].dtype == torch.bool and s["pc_mask"].float().mean() > 0.8  # points lie on the model
@@ -197,7 +207,10 @@ def test_test_frame_without_usable_instance_keeps_gt(data_root, tmp_path):
     item = _test(root)[0]
     g = len(data["gt_class_ids"])
     assert item["pts"].shape == (0, N, 3) and item["kept"].sum() == 0 and not item["skipped"]
-    assert item["gt_RTs"].shape == (g, 4, 4) and item["gt_class_ids"].tolist() == (np.asarray(data["gt_class_ids"]) - 1).tolist()
+    assert (
+        item["gt_RTs"].shape == (g, 4, 4)
+        and item["gt_class_ids"].tolist() == (np.asarray(data["gt_class_ids"]) - 1).tolist()
+    )
     # a missing colour image with on_bad_frame="skip" also keeps the GT (its objects count as misses)
     (root / f"{data['image_path'][5:]}_color.png").unlink()
     item = _test(root, on_bad_frame="skip")[0]
@@ -206,8 +219,9 @@ def test_test_frame_without_usable_instance_keeps_gt(data_root, tmp_path):
 
 # ---------------------------------------------------------------------------------- data module
 def test_datamodule_camera_real_batches(data_root):
-    dm = NOCSDataModule("camera_real", root=data_root, image_size=S, num_points=N, batch_size=4,
-                        num_mini_batch_per_epoch=2, seed=0)
+    dm = NOCSDataModule(
+        "camera_real", root=data_root, image_size=S, num_points=N, batch_size=4, num_mini_batch_per_epoch=2, seed=0
+    )
     dm.setup("fit")
     batches = list(dm.train_dataloader())
     assert len(batches) == 2
@@ -222,8 +236,16 @@ def test_datamodule_camera_real_batches(data_root):
     first = list(sampler)
     sampler.set_epoch(1)
     assert first != list(sampler)
-    dm2 = NOCSDataModule("camera_real", root=data_root, image_size=S, num_points=N, batch_size=4,
-                         num_mini_batch_per_epoch=2, seed=0, num_workers=2)
+    dm2 = NOCSDataModule(
+        "camera_real",
+        root=data_root,
+        image_size=S,
+        num_points=N,
+        batch_size=4,
+        num_mini_batch_per_epoch=2,
+        seed=0,
+        num_workers=2,
+    )
     dm2.setup("fit")
     b2 = next(iter(dm2.train_dataloader()))
     assert torch.equal(b2["pts"], b["pts"]) and torch.equal(b2["rgb"], b["rgb"]) and b2["path"] == b["path"]
@@ -251,8 +273,15 @@ def test_datamodule_generates_synthetic_on_first_use(tmp_path, monkeypatch, data
         return Path(root)
 
     monkeypatch.setattr(synthetic, "generate", fake_generate)
-    dm = NOCSDataModule("synthetic", root=tmp_path / "syn", image_size=S, num_points=N, batch_size=4,
-                        num_mini_batch_per_epoch=1, synthetic={"n_train": 3})
+    dm = NOCSDataModule(
+        "synthetic",
+        root=tmp_path / "syn",
+        image_size=S,
+        num_points=N,
+        batch_size=4,
+        num_mini_batch_per_epoch=1,
+        synthetic={"n_train": 3},
+    )
     dm.setup("fit")
     assert calls == [{"n_train": 3, "n_test": 8, "seed": 0}]
     assert "generating" in capsys.readouterr().out

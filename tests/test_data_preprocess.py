@@ -152,8 +152,9 @@ def test_fill_missing_fills_holes_and_keeps_surface():
     assert (out[200:206, 300:310] > 0).all()  # small hole filled
     assert (out[:30] == 0).all()  # well above the first valid row: left empty (no extrapolation)
     smooth = (slice(100, 180), slice(60, 300))
-    np.testing.assert_allclose(out[smooth], (700 + 0.4 * np.arange(640) + 0.3 * np.arange(480)[:, None])[smooth],
-                               atol=3.0)
+    np.testing.assert_allclose(
+        out[smooth], (700 + 0.4 * np.arange(640) + 0.3 * np.arange(480)[:, None])[smooth], atol=3.0
+    )
     far = np.full((64, 64), 3500, np.uint16)  # beyond the 3 m inversion depth: lost, as officially
     assert (pp.fill_missing(far) <= 0).all()
 
@@ -172,9 +173,13 @@ def test_resize_bilinear_matches_inter_linear_mapping():
     rng = np.random.default_rng(6)
     for src, dst in [(120, 224), (440, 192), (224, 224), (7, 3)]:
         img = rng.random((src, src, 3)).astype(np.float32)
-        ref = torch.nn.functional.interpolate(
-            torch.from_numpy(img).permute(2, 0, 1)[None], size=(dst, dst), mode="bilinear", align_corners=False
-        )[0].permute(1, 2, 0).numpy()
+        ref = (
+            torch.nn.functional.interpolate(
+                torch.from_numpy(img).permute(2, 0, 1)[None], size=(dst, dst), mode="bilinear", align_corners=False
+            )[0]
+            .permute(1, 2, 0)
+            .numpy()
+        )
         np.testing.assert_allclose(pp.resize_bilinear(img, dst), ref, atol=1e-4)
     u8 = rng.integers(0, 256, (100, 100, 3), dtype=np.uint8)
     out = pp.resize_bilinear(u8, 224)

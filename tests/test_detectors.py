@@ -1,7 +1,7 @@
 import pytest
 import torch
 
-from agpose.models.detectors import FPSDetector, IAKD
+from agpose.models.detectors import IAKD, FPSDetector
 from agpose.models.gafa import count_parameters
 
 B, N = 2, 256

@@ -22,10 +22,20 @@ REPO = Path(__file__).resolve().parents[1]
 STEPS_PER_EPOCH = 6
 # one worker process, so the resumed loader's place in the epoch is restored through a worker too; no
 # weights-only epoch files (only last.ckpt is compared; they would cost disk)
-RESUME = [*FAST, *CKPT, "~callbacks.model_checkpoint", "data.num_workers=1",
-          f"data.num_mini_batch_per_epoch={STEPS_PER_EPOCH}", "trainer.max_epochs=2", "kpt=16", "logger=csv",
-          "trainer.deterministic=true", "test=false", "data.val_max_frames=1",
-          "callbacks.last_checkpoint.every_n_train_steps=1"]
+RESUME = [
+    *FAST,
+    *CKPT,
+    "~callbacks.model_checkpoint",
+    "data.num_workers=1",
+    f"data.num_mini_batch_per_epoch={STEPS_PER_EPOCH}",
+    "trainer.max_epochs=2",
+    "kpt=16",
+    "logger=csv",
+    "trainer.deterministic=true",
+    "test=false",
+    "data.val_max_frames=1",
+    "callbacks.last_checkpoint.every_n_train_steps=1",
+]
 
 
 def cli(args: list[str], cwd: Path) -> subprocess.Popen:
@@ -58,7 +68,9 @@ def test_killed_mid_epoch_resumes_without_lost_or_repeated_steps(tmp_path: Path,
     deadline = time.monotonic() + 600
     try:
         while (step := saved_step(last)) is None or step < target:
-            assert proc.poll() is None, f"training ended before it could be killed:\n{(tmp_path / 'cli.log').read_text()}"
+            assert proc.poll() is None, (
+                f"training ended before it could be killed:\n{(tmp_path / 'cli.log').read_text()}"
+            )
             assert time.monotonic() < deadline, "no mid-epoch checkpoint within 10 minutes"
             time.sleep(0.05)
         proc.send_signal(signal.SIGKILL)
@@ -86,8 +98,19 @@ def test_killed_mid_epoch_resumes_without_lost_or_repeated_steps(tmp_path: Path,
 @pytest.mark.slow
 def test_failed_multirun_job_is_reported_and_the_others_finish(tmp_path: Path, synthetic_root: Path) -> None:
     sweep = tmp_path / "sweep"
-    proc = cli(["agpose.train", "-m", "kpt=16,0,32", f"data.root={synthetic_root}", *FAST,
-                "trainer.fast_dev_run=true", "logger=csv", f"hydra.sweep.dir={sweep}"], cwd=tmp_path)
+    proc = cli(
+        [
+            "agpose.train",
+            "-m",
+            "kpt=16,0,32",
+            f"data.root={synthetic_root}",
+            *FAST,
+            "trainer.fast_dev_run=true",
+            "logger=csv",
+            f"hydra.sweep.dir={sweep}",
+        ],
+        cwd=tmp_path,
+    )
     proc.wait(timeout=900)
     out = (tmp_path / "cli.log").read_text()
     assert proc.returncode != 0, out  # the sweep as a whole reports the failure ...
@@ -118,8 +141,9 @@ def test_sampler_resume_leaves_out_the_trained_batches() -> None:
         def __getitem__(self, key):  # (source, frame, seed) -> itself
             return key
 
-    loader = ResumableDataLoader(Keys(), batch_sampler=EpochBatchSampler([14], [2], 4, seed=0),
-                                 collate_fn=lambda items: items)
+    loader = ResumableDataLoader(
+        Keys(), batch_sampler=EpochBatchSampler([14], [2], 4, seed=0), collate_fn=lambda items: items
+    )
     it = iter(loader)
     next(it), next(it)
     assert loader.state_dict() == {"epoch": 0, "batches_done": 2, "epoch_length": 4}

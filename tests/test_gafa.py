@@ -30,10 +30,19 @@ def test_official_param_counts():
     assert count_parameters(GAFA("full", 256, [16, 32])) == 1_945_088
     assert local_stage_params(256) + global_stage_params(256) == 972_544
     block = GAFA("full", 256, 16).blocks[0]
-    sizes = {n: count_parameters(getattr(block, n)) for n in
-             ("fc_in", "fc_delta", "fc_delta_l", "fc_delta_abs", "fc_delta_1", "fuse_mlp", "out_mlp")}
-    assert sizes == {"fc_in": 132_096, "fc_delta": 82_688, "fc_delta_l": 82_688, "fc_delta_abs": 82_688,
-                     "fc_delta_1": 197_120, "fuse_mlp": 263_680, "out_mlp": 131_584}
+    sizes = {
+        n: count_parameters(getattr(block, n))
+        for n in ("fc_in", "fc_delta", "fc_delta_l", "fc_delta_abs", "fc_delta_1", "fuse_mlp", "out_mlp")
+    }
+    assert sizes == {
+        "fc_in": 132_096,
+        "fc_delta": 82_688,
+        "fc_delta_l": 82_688,
+        "fc_delta_abs": 82_688,
+        "fc_delta_1": 197_120,
+        "fuse_mlp": 263_680,
+        "out_mlp": 131_584,
+    }
 
 
 @pytest.mark.parametrize("dim,K", [(256, 16), (256, [16, 32]), (64, [16, 32]), (32, 8)])
@@ -120,7 +129,14 @@ def test_official_key_names():
     assert "blocks.0.fuse_mlp.4.weight" in keys
     assert "blocks.0.fc_delta_l.4.bias" in keys
     assert {key.split(".")[2] for key in keys} == {
-        "fc_in", "fc_delta", "fc_delta_1", "fc_delta_l", "fc_delta_abs", "fuse_mlp", "out_mlp"}
+        "fc_in",
+        "fc_delta",
+        "fc_delta_1",
+        "fc_delta_l",
+        "fc_delta_abs",
+        "fuse_mlp",
+        "out_mlp",
+    }
 
 
 def test_knn_ordering():

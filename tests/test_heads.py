@@ -53,7 +53,7 @@ def test_binned_head_selects_own_category(feats):
         base = h(f, cat)
         # rows of categories nobody in the batch uses: no effect
         for c in (0, 1, 3, 5):
-            last.bias[c * 3 * bins:(c + 1) * 3 * bins] += 10.0 * torch.randn(3 * bins)
+            last.bias[c * 3 * bins : (c + 1) * 3 * bins] += 10.0 * torch.randn(3 * bins)
         assert torch.equal(h(f, cat), base)
         # row (category 4, coordinate 1, bin 7): only sample 1's y coordinate moves, upwards
         last.bias[(4 * 3 + 1) * bins + 7] += 5.0

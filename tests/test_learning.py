@@ -32,11 +32,23 @@ def setup(synthetic_root: Path, tmp_path_factory: pytest.TempPathFactory):
     tmp = tmp_path_factory.mktemp("overfit")
     GlobalHydra.instance().clear()
     with initialize_config_dir(version_base="1.3", config_dir=CONFIG_DIR):
-        cfg = compose(config_name="train", overrides=[
-            f"data.root={synthetic_root}", "data.batch_size=4", "data.image_size=32", "data.num_workers=0",
-            "kpt=16", "model.net.augment=false", "model.optimizer.lr=1e-3", "logger=csv", "callbacks=none",
-            "trainer.accelerator=cpu", "model.results_dir=null", "model.viz_dir=null",
-        ])
+        cfg = compose(
+            config_name="train",
+            overrides=[
+                f"data.root={synthetic_root}",
+                "data.batch_size=4",
+                "data.image_size=32",
+                "data.num_workers=0",
+                "kpt=16",
+                "model.net.augment=false",
+                "model.optimizer.lr=1e-3",
+                "logger=csv",
+                "callbacks=none",
+                "trainer.accelerator=cpu",
+                "model.results_dir=null",
+                "model.viz_dir=null",
+            ],
+        )
     with open_dict(cfg):
         cfg.paths.output_dir = str(tmp)
     torch.manual_seed(0)

@@ -155,8 +155,13 @@ def test_pose_loss_is_per_column():
     # columns: |(-2,0,0)| = 2, |(0,-2,0)| = 2, 0 -> mean 4/3 (Frobenius would be 2 sqrt 2)
     assert L.pose_loss(R, t, s, R_gt, t_gt, s_gt).item() == pytest.approx(4 / 3 + 5 + 1)
     both = L.pose_loss(
-        torch.cat([R, R_gt]), torch.cat([t, t_gt]), torch.cat([s, s_gt]),
-        torch.cat([R_gt, R_gt]), torch.cat([t_gt, t_gt]), torch.cat([s_gt, s_gt]), reduction="none",
+        torch.cat([R, R_gt]),
+        torch.cat([t, t_gt]),
+        torch.cat([s, s_gt]),
+        torch.cat([R_gt, R_gt]),
+        torch.cat([t_gt, t_gt]),
+        torch.cat([s_gt, s_gt]),
+        reduction="none",
     )
     assert both.tolist() == pytest.approx([4 / 3 + 6, 0.0])
 
@@ -261,7 +266,9 @@ def _fake(B=3, k=6, N=50, M=30, g=None, recon=True):
     q = model[:, torch.randint(M, (N,), generator=g)] + 0.01 * torch.randn(B, N, 3, generator=g)
     q[:, :5] += 1.0  # outliers
     pts = scale * q @ R.transpose(1, 2) + t[:, None]
-    batch = dict(pts=pts, rotation=R, translation=t, size=size, model_points=model, category=torch.tensor([2, 4, 5])[:B])
+    batch = dict(
+        pts=pts, rotation=R, translation=t, size=size, model_points=model, category=torch.tensor([2, 4, 5])[:B]
+    )
     outputs = dict(
         rotation=_random_rotation(B, g).requires_grad_(),
         translation=(t + 0.01).requires_grad_(),
@@ -302,7 +309,9 @@ def test_presets_total_and_terms(name, active):
 
 def test_lossset_terms_match_functions():
     outputs, batch = _fake()
-    mask = L.object_aware_mask(batch["pts"], batch["rotation"], batch["translation"], batch["size"], batch["model_points"])
+    mask = L.object_aware_mask(
+        batch["pts"], batch["rotation"], batch["translation"], batch["size"], batch["model_points"]
+    )
     assert not mask[:, :5].any() and mask[:, 5:].float().mean() > 0.9
     ocd = L.LossSet.preset("div_ocd")(outputs, batch)
     ucd = L.LossSet.preset("div_ucd")(outputs, batch)
@@ -326,8 +335,13 @@ def test_lossset_domain_weights_and_errors():
     outputs, batch = _fake()
     ls = L.LossSet.preset("div_ucd", domain_weights=(30, 10))
     per = L.pose_loss(
-        outputs["rotation"], outputs["translation"], outputs["size"],
-        batch["rotation"], batch["translation"], batch["size"], reduction="none",
+        outputs["rotation"],
+        outputs["translation"],
+        outputs["size"],
+        batch["rotation"],
+        batch["translation"],
+        batch["size"],
+        reduction="none",
     )
     out = ls(outputs, dict(batch, domain=torch.tensor([0, 0, 1])))
     expected = (30 * per[:2].mean() + 10 * per[2]) / 40

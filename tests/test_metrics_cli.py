@@ -11,8 +11,7 @@ import pytest
 
 from agpose.metrics import evaluate_results, save_results
 from agpose.metrics.__main__ import main
-
-from test_metrics_reference import OWN, load_inputs  # noqa: E402
+from test_metrics_reference import OWN, load_inputs
 
 LEGACY_NOTE = "IoU = nocs: the legacy NOCS / AG-Pose 3D IoU of the paper tables (lenient"
 

@@ -10,8 +10,7 @@ import pytest
 
 from agpose.metrics import evaluate_results
 from agpose.metrics.functional import METRIC_NAMES
-
-from test_metrics_reference import OWN, load_inputs  # noqa: E402
+from test_metrics_reference import OWN, load_inputs
 
 CATS = ["bottle", "bowl", "camera", "can", "laptop", "mug"]
 
@@ -70,9 +69,15 @@ def test_absent_class_with_false_positives_is_nan(medium) -> None:
 
 def test_empty_inputs() -> None:
     assert all(v == 0.0 for v in evaluate_results([]).values())
-    empty = dict(gt_class_ids=np.zeros(0, int), gt_RTs=np.zeros((0, 4, 4)), gt_scales=np.zeros((0, 3)),
-                 pred_class_ids=np.zeros(0, int), pred_RTs=np.zeros(0), pred_scales=np.zeros(0),
-                 pred_scores=np.zeros(0))
+    empty = dict(
+        gt_class_ids=np.zeros(0, int),
+        gt_RTs=np.zeros((0, 4, 4)),
+        gt_scales=np.zeros((0, 3)),
+        pred_class_ids=np.zeros(0, int),
+        pred_RTs=np.zeros(0),
+        pred_scales=np.zeros(0),
+        pred_scores=np.zeros(0),
+    )
     assert all(v == 0.0 for v in evaluate_results([empty, empty]).values())
 
 
@@ -82,20 +87,30 @@ def _bad(medium, i, **changes):
     return res
 
 
-@pytest.mark.parametrize("change, words", [
-    (lambda r: dict(pred_scores=r["pred_scores"][:-1]), ["image 3", "pred_scores", "mismatched"]),
-    (lambda r: dict(gt_scales=r["gt_scales"][:-1]), ["image 3", "gt_scales"]),
-    (lambda r: dict(gt_handle_visibility=r["gt_handle_visibility"][:-1]), ["image 3", "gt_handle_visibility"]),
-    (lambda r: dict(pred_class_ids=np.where(np.arange(len(r["pred_class_ids"])) == 1, 7, r["pred_class_ids"])),
-     ["image 3", "pred_class_ids[1]", "out of range"]),
-    (lambda r: dict(gt_class_ids=np.where(np.arange(len(r["gt_class_ids"])) == 0, 0, r["gt_class_ids"])),
-     ["image 3", "gt_class_ids[0]", "out of range"]),
-    (lambda r: dict(pred_RTs=_set(r["pred_RTs"], (1, 0, 3), np.nan)), ["image 3", "pred_RTs[1]", "not finite"]),
-    (lambda r: dict(gt_RTs=_set(r["gt_RTs"], (0, 1, 1), r["gt_RTs"][0, 1, 1] * 2)), ["image 3", "gt_RTs[0]", "s*R"]),
-    (lambda r: dict(pred_RTs=_set(r["pred_RTs"], (0, 3, 0), 0.5)), ["image 3", "pred_RTs[0]", "last row"]),
-    (lambda r: dict(pred_scores=_set(r["pred_scores"], (0,), np.inf)), ["image 3", "pred_scores[0]"]),
-    (lambda r: dict(pred_bboxes=np.zeros((len(r["pred_class_ids"]), 4), np.int32)), ["image 3", "pred_bboxes[0]"]),
-])
+@pytest.mark.parametrize(
+    "change, words",
+    [
+        (lambda r: dict(pred_scores=r["pred_scores"][:-1]), ["image 3", "pred_scores", "mismatched"]),
+        (lambda r: dict(gt_scales=r["gt_scales"][:-1]), ["image 3", "gt_scales"]),
+        (lambda r: dict(gt_handle_visibility=r["gt_handle_visibility"][:-1]), ["image 3", "gt_handle_visibility"]),
+        (
+            lambda r: dict(pred_class_ids=np.where(np.arange(len(r["pred_class_ids"])) == 1, 7, r["pred_class_ids"])),
+            ["image 3", "pred_class_ids[1]", "out of range"],
+        ),
+        (
+            lambda r: dict(gt_class_ids=np.where(np.arange(len(r["gt_class_ids"])) == 0, 0, r["gt_class_ids"])),
+            ["image 3", "gt_class_ids[0]", "out of range"],
+        ),
+        (lambda r: dict(pred_RTs=_set(r["pred_RTs"], (1, 0, 3), np.nan)), ["image 3", "pred_RTs[1]", "not finite"]),
+        (
+            lambda r: dict(gt_RTs=_set(r["gt_RTs"], (0, 1, 1), r["gt_RTs"][0, 1, 1] * 2)),
+            ["image 3", "gt_RTs[0]", "s*R"],
+        ),
+        (lambda r: dict(pred_RTs=_set(r["pred_RTs"], (0, 3, 0), 0.5)), ["image 3", "pred_RTs[0]", "last row"]),
+        (lambda r: dict(pred_scores=_set(r["pred_scores"], (0,), np.inf)), ["image 3", "pred_scores[0]"]),
+        (lambda r: dict(pred_bboxes=np.zeros((len(r["pred_class_ids"]), 4), np.int32)), ["image 3", "pred_bboxes[0]"]),
+    ],
+)
 def test_bad_input_names_field_and_image(medium, change, words) -> None:
     res = [dict(r) for r in medium]
     assert len(res[3]["pred_class_ids"]) >= 2 and len(res[3]["gt_class_ids"]) >= 1

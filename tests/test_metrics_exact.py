@@ -24,9 +24,13 @@ def _random_rotation(rng):
     q = rng.normal(size=4)
     q /= np.linalg.norm(q)
     w, x, y, z = q
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def test_closed_forms() -> None:
@@ -89,8 +93,9 @@ def test_exact_iou_between_legacy_and_truth() -> None:
     RT2[:, :3, 3] = rng.normal(0, 0.05, (n, 3)) + [0, 0, 1]
     s1, s2 = rng.uniform(0.3, 1, (n, 3)), rng.uniform(0.3, 1, (n, 3))
     no_sym = np.zeros(n, bool)
-    np.testing.assert_allclose(pair_iou(RT1, s1, RT2, s2, no_sym, "exact"), pair_iou(RT1, s1, RT2, s2, no_sym, "catre"),
-                               rtol=0, atol=1e-12)
+    np.testing.assert_allclose(
+        pair_iou(RT1, s1, RT2, s2, no_sym, "exact"), pair_iou(RT1, s1, RT2, s2, no_sym, "catre"), rtol=0, atol=1e-12
+    )
     # symmetric search: max over the prediction's 20 yaw steps, never below the unrotated value
     sym = np.ones(n, bool)
     assert np.all(pair_iou(RT1, s1, RT2, s2, sym, "exact") >= pair_iou(RT1, s1, RT2, s2, no_sym, "exact") - 1e-12)

@@ -15,8 +15,7 @@ import torch.multiprocessing as mp
 
 from agpose.metrics import NOCSPoseMAP, evaluate_results, evaluate_results_full
 from agpose.metrics.nocs import FINE_DEGREE_THRESHOLDS, FINE_IOU_THRESHOLDS, FINE_SHIFT_THRESHOLDS
-
-from test_metrics_reference import OWN, load_inputs  # noqa: E402
+from test_metrics_reference import OWN, load_inputs
 
 
 def _same(a: dict, b: dict) -> None:
@@ -26,10 +25,18 @@ def _same(a: dict, b: dict) -> None:
 
 
 def _as_tensor_dicts(r: dict) -> tuple[dict, dict]:
-    pred = dict(labels=torch.from_numpy(r["pred_class_ids"] - 1), RTs=torch.from_numpy(r["pred_RTs"]),
-                scales=torch.from_numpy(r["pred_scales"]), scores=torch.from_numpy(r["pred_scores"]))
-    gt = dict(labels=torch.from_numpy(r["gt_class_ids"].astype(np.int64) - 1), RTs=torch.from_numpy(r["gt_RTs"]),
-              scales=torch.from_numpy(r["gt_scales"]), handle_visibility=torch.from_numpy(r["gt_handle_visibility"]))
+    pred = dict(
+        labels=torch.from_numpy(r["pred_class_ids"] - 1),
+        RTs=torch.from_numpy(r["pred_RTs"]),
+        scales=torch.from_numpy(r["pred_scales"]),
+        scores=torch.from_numpy(r["pred_scores"]),
+    )
+    gt = dict(
+        labels=torch.from_numpy(r["gt_class_ids"].astype(np.int64) - 1),
+        RTs=torch.from_numpy(r["gt_RTs"]),
+        scales=torch.from_numpy(r["gt_scales"]),
+        handle_visibility=torch.from_numpy(r["gt_handle_visibility"]),
+    )
     return pred, gt
 
 
@@ -61,8 +68,9 @@ def test_metric_rts_forms(medium) -> None:
         s = torch.linalg.det(RT[:, :3, :3]) ** (1 / 3)
         R, t = RT[:, :3, :3] / s[:, None, None], RT[:, :3, 3]
         m2.update(dict(labels=pred["labels"], R=R, t=t, s=s, scales=pred["scales"], scores=pred["scores"]), gt)
-        m3.update(dict(labels=pred["labels"], R=R, t=t, sizes=pred["scales"].double() * s[:, None],
-                       scores=pred["scores"]), gt)
+        m3.update(
+            dict(labels=pred["labels"], R=R, t=t, sizes=pred["scales"].double() * s[:, None], scores=pred["scores"]), gt
+        )
     a, b, c = m1.compute(), m2.compute(), m3.compute()
     for k in a:  # float64 vs float32 arithmetic: equal up to threshold ties
         assert abs(a[k] - b[k]) < 1e-6 and abs(a[k] - c[k]) < 1e-6, k
@@ -70,7 +78,7 @@ def test_metric_rts_forms(medium) -> None:
 
 def test_metric_bad_input_names_field() -> None:
     m = NOCSPoseMAP()
-    gt = dict(labels=torch.tensor([0]), RTs=torch.eye(4)[None], scales=torch.ones(1, 3) / 3 ** 0.5)
+    gt = dict(labels=torch.tensor([0]), RTs=torch.eye(4)[None], scales=torch.ones(1, 3) / 3**0.5)
     with pytest.raises(ValueError, match=r"image 0: preds.labels\[0\] = 6 is out of range 0..5"):
         m.update(dict(gt, labels=torch.tensor([6]), scores=torch.tensor([0.5])), gt)
     with pytest.raises(ValueError, match="image 1: preds.scores has 2 rows"):
@@ -83,8 +91,12 @@ def test_compute_curves(medium) -> None:
     m = NOCSPoseMAP()
     m.update_nocs(medium)
     cur = m.compute_curves()
-    ev = evaluate_results_full(medium, iou_thresholds=FINE_IOU_THRESHOLDS, degree_thresholds=FINE_DEGREE_THRESHOLDS,
-                               shift_thresholds=FINE_SHIFT_THRESHOLDS)
+    ev = evaluate_results_full(
+        medium,
+        iou_thresholds=FINE_IOU_THRESHOLDS,
+        degree_thresholds=FINE_DEGREE_THRESHOLDS,
+        shift_thresholds=FINE_SHIFT_THRESHOLDS,
+    )
     np.testing.assert_array_equal(cur["iou_ap"].numpy(), ev.iou_aps[1:])
     np.testing.assert_array_equal(cur["pose_ap"].numpy(), ev.pose_aps[1:])
     assert cur["pose_ap"].shape == (7, 62, 32) and cur["degree_thresholds"][-1] == 360

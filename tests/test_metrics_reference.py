@@ -62,8 +62,11 @@ def test_shared_case_aps(case: str) -> None:
     path = _shared(case)
     results = load_inputs(path)
     _check_aps(evaluate_results(results), json.loads((path / "expected.json").read_text())["ap"], IOU_KEYS + POSE_KEYS)
-    _check_aps(evaluate_results(results, iou="catre"), json.loads((path / "catre" / "expected.json").read_text())["ap"],
-               IOU_KEYS)
+    _check_aps(
+        evaluate_results(results, iou="catre"),
+        json.loads((path / "catre" / "expected.json").read_text())["ap"],
+        IOU_KEYS,
+    )
 
 
 @pytest.mark.parametrize("case", SHARED_CASES)
@@ -100,8 +103,12 @@ def test_shared_fine_grid(case: str) -> None:
     path = _shared(case)
     g = np.load(path / "expected_grid.npz")
     np.testing.assert_array_equal(np.array(FINE_IOU_THRESHOLDS), g["iou_thresholds"])
-    ev = evaluate_results_full(load_inputs(path), iou_thresholds=FINE_IOU_THRESHOLDS,
-                               degree_thresholds=FINE_DEGREE_THRESHOLDS, shift_thresholds=FINE_SHIFT_THRESHOLDS)
+    ev = evaluate_results_full(
+        load_inputs(path),
+        iou_thresholds=FINE_IOU_THRESHOLDS,
+        degree_thresholds=FINE_DEGREE_THRESHOLDS,
+        shift_thresholds=FINE_SHIFT_THRESHOLDS,
+    )
     np.testing.assert_array_equal(ev.degree_thresholds, g["degree_thresholds"])
     np.testing.assert_array_equal(ev.shift_thresholds, g["shift_thresholds"])
     np.testing.assert_allclose(ev.iou_aps, g["iou_3d_aps"], rtol=0, atol=1e-6)

@@ -15,8 +15,7 @@ import agpose.metrics.nocs
 from agpose.metrics import evaluate_results, load_results, save_results
 from agpose.metrics.__main__ import main
 from agpose.metrics.results import RESULT_KEYS
-
-from test_metrics_reference import OWN, load_inputs  # noqa: E402
+from test_metrics_reference import OWN, load_inputs
 
 
 def test_roundtrip_and_keys(tmp_path) -> None:
@@ -75,8 +74,12 @@ def test_cli(tmp_path, capsys) -> None:
 
 def test_cli_module_entry(tmp_path) -> None:
     save_results(tmp_path, load_inputs(OWN / "single_image"))
-    out = subprocess.run([sys.executable, "-m", "agpose.metrics", str(tmp_path), "--iou", "catre"],
-                         capture_output=True, text=True, check=True).stdout
+    out = subprocess.run(
+        [sys.executable, "-m", "agpose.metrics", str(tmp_path), "--iou", "catre"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
     assert "IoU50" in out and "mug" in out
 
 

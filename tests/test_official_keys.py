@@ -18,7 +18,7 @@ def _params(prefix=""):
 
 
 def test_official_parameter_counts():
-    count = lambda prefix="": sum(math.prod(s) for s in _params(prefix).values())  # noqa: E731
+    count = lambda prefix="": sum(math.prod(s) for s in _params(prefix).values())
     assert count() == 28_891_254
     assert count("rgb_extractor.") == 17_913_900
     assert count("rgb_extractor.model.feats.fc.") == 513_000

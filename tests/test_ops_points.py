@@ -166,7 +166,9 @@ def test_ball_query_matches_kernel(radius, nsample):
     got = ball_query(xyz, centres, radius, nsample)
     assert got.shape == (2, 30, nsample) and got.dtype == torch.int64
     for bi in range(2):
-        np.testing.assert_array_equal(got[bi].numpy(), ref_ball_query(xyz[bi].numpy(), centres[bi].numpy(), radius, nsample))
+        np.testing.assert_array_equal(
+            got[bi].numpy(), ref_ball_query(xyz[bi].numpy(), centres[bi].numpy(), radius, nsample)
+        )
 
 
 def test_ball_query_boundary_and_empty():

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from test_ops_points import ref_ball_query, ref_fps, ref_three_nn
 
 from agpose.models.pointnet2 import PointNet2MSG, official_key_map, official_to_ours
+from test_ops_points import ref_ball_query, ref_fps, ref_three_nn
 
 
 def _nparams(module: torch.nn.Module) -> int:

@@ -32,8 +32,15 @@ def negative_size_checkpoint(checkpoint: Path, tmp_path_factory: pytest.TempPath
 
 
 def cli_args(ckpt: Path, root: Path, mask: Path | None = None) -> list[str]:
-    return [str(ckpt), "--color", str(root / f"{FRAME}_color.png"), "--depth", str(root / f"{FRAME}_depth.png"),
-            "--mask", str(mask or root / f"{FRAME}_mask.png")]
+    return [
+        str(ckpt),
+        "--color",
+        str(root / f"{FRAME}_color.png"),
+        "--depth",
+        str(root / f"{FRAME}_depth.png"),
+        "--mask",
+        str(mask or root / f"{FRAME}_mask.png"),
+    ]
 
 
 def frame_inputs(root: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[int], list[int]]:
@@ -136,14 +143,24 @@ def test_predict_cli_refuses_unknown_classes(cls: str, capsys) -> None:
     assert "1 bottle, 2 bowl, 3 camera, 4 can, 5 laptop, 6 mug" in err
 
 
-def test_predict_cli_reads_a_colour_mask_by_its_red_channel(checkpoint: Path, synthetic_root: Path,
-                                                            tmp_path: Path) -> None:
+def test_predict_cli_reads_a_colour_mask_by_its_red_channel(
+    checkpoint: Path, synthetic_root: Path, tmp_path: Path
+) -> None:
     """NOCS masks saved in colour carry the ids in red (OpenCV's channel 2): the same poses as the grey mask."""
     _, _, mask, inst, cls = frame_inputs(synthetic_root)
     rgb = np.stack([mask, np.full_like(mask, 7), 255 - mask], axis=-1)  # green and blue hold other values
     Image.fromarray(rgb, mode="RGB").save(tmp_path / "mask_rgb.png")
     instances = [f"--instance={i}={c + 1}" for i, c in zip(inst, cls)]
     assert main([*cli_args(checkpoint, synthetic_root), *instances, "--out", str(tmp_path / "a.json")]) == 0
-    assert main([*cli_args(checkpoint, synthetic_root, tmp_path / "mask_rgb.png"), *instances,
-                 "--out", str(tmp_path / "b.json")]) == 0
+    assert (
+        main(
+            [
+                *cli_args(checkpoint, synthetic_root, tmp_path / "mask_rgb.png"),
+                *instances,
+                "--out",
+                str(tmp_path / "b.json"),
+            ]
+        )
+        == 0
+    )
     assert json.loads((tmp_path / "a.json").read_text()) == json.loads((tmp_path / "b.json").read_text())

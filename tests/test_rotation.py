@@ -62,12 +62,17 @@ def test_elementary_and_euler():
     Ry = rotation_about_y(a)
     assert Ry.shape == (3, 3, 3)
     _assert_rotation(Ry)
-    assert torch.allclose(Ry[0], torch.tensor([[math.cos(0.3), 0, math.sin(0.3)], [0, 1, 0],
-                                               [-math.sin(0.3), 0, math.cos(0.3)]], dtype=torch.float64))
+    assert torch.allclose(
+        Ry[0],
+        torch.tensor(
+            [[math.cos(0.3), 0, math.sin(0.3)], [0, 1, 0], [-math.sin(0.3), 0, math.cos(0.3)]], dtype=torch.float64
+        ),
+    )
     assert rotation_about_y(0.5).shape == (3, 3)
     # right-handed: Rz(90deg) maps x to y
-    assert torch.allclose(rotation_about_z(math.pi / 2) @ torch.tensor([1.0, 0, 0]), torch.tensor([0.0, 1, 0]),
-                          atol=1e-6)
+    assert torch.allclose(
+        rotation_about_z(math.pi / 2) @ torch.tensor([1.0, 0, 0]), torch.tensor([0.0, 1, 0]), atol=1e-6
+    )
     ang = torch.tensor([[0.1, 0.2, 0.3], [-0.4, 0.5, -0.6]], dtype=torch.float64)
     dR = euler_xyz_matrix(ang)
     ref = rotation_about_x(ang[:, 0]) @ rotation_about_y(ang[:, 1]) @ rotation_about_z(ang[:, 2])
@@ -114,8 +119,9 @@ def test_canonicalize_symmetric_properties():
 
 def test_canonicalize_degenerate_flipped_y():
     # y axis pointing to -y: theta = 0, no yaw can be read off; the rotation is returned unchanged
-    R = (rotation_about_x(torch.tensor([math.pi], dtype=torch.float64))
-         @ rotation_about_y(torch.tensor([0.7], dtype=torch.float64)))
+    R = rotation_about_x(torch.tensor([math.pi], dtype=torch.float64)) @ rotation_about_y(
+        torch.tensor([0.7], dtype=torch.float64)
+    )
     C = canonicalize_symmetric(R, torch.tensor([0]))
     assert torch.isfinite(C).all()
     assert torch.allclose(C, R)

@@ -23,7 +23,13 @@ from agpose.train import CONFIG_DIR, check_config
 
 REPO = Path(__file__).resolve().parents[1]
 SWEEPS = REPO / "sweeps"
-FAST = ["data.batch_size=2", "data.num_workers=0", "data.image_size=32", "data.val_max_frames=2", "trainer.accelerator=cpu"]
+FAST = [
+    "data.batch_size=2",
+    "data.num_workers=0",
+    "data.image_size=32",
+    "data.val_max_frames=2",
+    "trainer.accelerator=cpu",
+]
 
 #: sweep entry -> (experiment, paper table)
 TABLES = {
@@ -109,9 +115,14 @@ def test_one_entry_per_table() -> None:
     for name, (experiment, table) in TABLES.items():
         page = (SWEEPS / f"{name}.md").read_text()
         assert f"Table {table.removeprefix('table')}" in page.splitlines()[0]
-        for needle in (f"python -m agpose.train +experiment={experiment}", "hydra/launcher=joblib hydra.launcher.n_jobs=",
-                       "hydra/launcher=slurm", f"wandb sweep sweeps/wandb/{name}.yaml", "wandb agent",
-                       f"python -m agpose.tables logs/{experiment}/"):
+        for needle in (
+            f"python -m agpose.train +experiment={experiment}",
+            "hydra/launcher=joblib hydra.launcher.n_jobs=",
+            "hydra/launcher=slurm",
+            f"wandb sweep sweeps/wandb/{name}.yaml",
+            "wandb agent",
+            f"python -m agpose.tables logs/{experiment}/",
+        ):
             assert needle in page, (name, needle)
         assert f"({name}.md)" in index and f"(wandb/{name}.yaml)" in index
 
@@ -123,8 +134,9 @@ def test_cells_cover_every_grid() -> None:
 # ------------------------------------------------------------------------------------------ composing
 @pytest.mark.parametrize("launcher", list(LAUNCHERS))
 @pytest.mark.parametrize("name,experiment,grid", CELLS, ids=[f"{n}[{','.join(g) or '-'}]" for n, _, g in CELLS])
-def test_every_cell_composes(tmp_path: Path, synthetic_root: Path, monkeypatch, name: str, experiment: str,
-                             grid: list[str], launcher: str) -> None:
+def test_every_cell_composes(
+    tmp_path: Path, synthetic_root: Path, monkeypatch, name: str, experiment: str, grid: list[str], launcher: str
+) -> None:
     need(launcher)
     monkeypatch.delenv("SLURM_PARTITION", raising=False)
     extra = [] if launcher == "basic" else [f"hydra/launcher={launcher}"]
@@ -196,10 +208,24 @@ def test_ablate_detector_through_submitit_local(tmp_path: Path, synthetic_root: 
     sweep = tmp_path / "sweep"
     env = {**os.environ, "HYDRA_FULL_ERROR": "1", "WANDB_MODE": "offline"}
     proc = subprocess.run(
-        [sys.executable, "-m", "agpose.train", "+experiment=ablate_detector", "-m", "hydra/launcher=submitit_local",
-         "trainer.fast_dev_run=true", "kpt=16", f"data.root={synthetic_root}", *FAST,
-         f"hydra.sweep.dir={sweep}"],
-        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300,
+        [
+            sys.executable,
+            "-m",
+            "agpose.train",
+            "+experiment=ablate_detector",
+            "-m",
+            "hydra/launcher=submitit_local",
+            "trainer.fast_dev_run=true",
+            "kpt=16",
+            f"data.root={synthetic_root}",
+            *FAST,
+            f"hydra.sweep.dir={sweep}",
+        ],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
     assert (sweep / ".submitit").is_dir()  # it went through submitit
@@ -210,8 +236,14 @@ def test_ablate_detector_through_submitit_local(tmp_path: Path, synthetic_root: 
         overrides = yaml.safe_load((sweep / job / ".hydra" / "overrides.yaml").read_text())
         detectors[job] = [o for o in overrides if o.startswith("model/detector=")][0].split("=")[1]
     assert sorted(detectors.values()) == ["fps", "iakd"]
-    table = subprocess.run([sys.executable, "-m", "agpose.tables", str(sweep)], cwd=tmp_path, env=env,
-                           capture_output=True, text=True, timeout=120)
+    table = subprocess.run(
+        [sys.executable, "-m", "agpose.tables", str(sweep)],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert table.returncode == 0, table.stderr
     assert table.stdout.startswith("### Table 3")
     rows = [line for line in table.stdout.splitlines() if line.startswith(("| IAKD |", "| FPS |"))]

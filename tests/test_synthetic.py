@@ -53,7 +53,7 @@ def _umeyama(src: np.ndarray, dst: np.ndarray):
     if np.linalg.det(U) * np.linalg.det(Vt) < 0:
         S[2, 2] = -1
     R = U @ S @ Vt
-    s = np.trace(np.diag(D) @ S) / (xs ** 2).sum(1).mean()
+    s = np.trace(np.diag(D) @ S) / (xs**2).sum(1).mean()
     return s, R, md - s * R @ ms
 
 
@@ -99,8 +99,9 @@ def test_tree_and_lists(synthetic_root: Path):
                 assert len(parts[1]) == 5 and len(parts[2]) == 4
             else:
                 assert parts[1].startswith("scene_") and len(parts[2]) == 4
-    assert {p.parts[-2] for p in (root / "real" / "train").glob("scene_*/0000_color.png")} == \
-        {f"scene_{k}" for k in range(1, 8)}
+    assert {p.parts[-2] for p in (root / "real" / "train").glob("scene_*/0000_color.png")} == {
+        f"scene_{k}" for k in range(1, 8)
+    }
     for _, _, line, base in _frames(root):
         for suffix in ("color.png", "depth.png", "mask.png", "coord.png", "meta.txt", "label.pkl"):
             assert Path(f"{base}_{suffix}").is_file(), (base, suffix)
@@ -143,9 +144,13 @@ def test_label_meta_and_images(synthetic_root: Path):
         else:
             assert isinstance(lab["class_ids"], list) and all(type(c) is int for c in lab["class_ids"])
         assert isinstance(lab["instance_ids"], list) and isinstance(lab["model_list"], list)
-        for key, dtype, shape in [("bboxes", np.int32, (n, 4)), ("scales", np.float32, (n,)),
-                                  ("sizes", np.float32, (n, 3)), ("rotations", np.float32, (n, 3, 3)),
-                                  ("translations", np.float32, (n, 3))]:
+        for key, dtype, shape in [
+            ("bboxes", np.int32, (n, 4)),
+            ("scales", np.float32, (n,)),
+            ("sizes", np.float32, (n, 3)),
+            ("rotations", np.float32, (n, 3, 3)),
+            ("translations", np.float32, (n, 3)),
+        ]:
             assert lab[key].dtype == dtype and lab[key].shape == shape, key
         assert np.allclose(np.linalg.norm(lab["sizes"], axis=1), 1, atol=1e-5)
         assert np.allclose(np.linalg.det(lab["rotations"]), 1, atol=1e-5)
@@ -207,8 +212,7 @@ def test_depth_and_coord_recover_the_label_pose(synthetic_root: Path):
         intr = CAMERA_INTRINSICS if domain == "camera" else REAL_INTRINSICS
         depths = [fr["depth"]]  # REAL: the noisy sensor depth; CAMERA: the exact raw depth ...
         if domain == "camera":  # ... and the composed depth the readers use
-            depths.append(np.array(Image.open(str(base).replace("/camera/", "/camera_full_depths/")
-                                              + "_composed.png")))
+            depths.append(np.array(Image.open(str(base).replace("/camera/", "/camera_full_depths/") + "_composed.png")))
         coord = fr["coord"].astype(np.float64) / 255.0
         coord[..., 2] = 1.0 - coord[..., 2]
         for depth in depths:
@@ -276,7 +280,10 @@ def test_model_points_are_first_hits_of_their_rays():
 
 
 def test_segmentation_results(synthetic_root: Path):
-    for sub, domain, pattern in (("CAMERA25", "camera", "results_val_*.pkl"), ("REAL275", "real", "results_test_*.pkl")):
+    for sub, domain, pattern in (
+        ("CAMERA25", "camera", "results_val_*.pkl"),
+        ("REAL275", "real", "results_test_*.pkl"),
+    ):
         files = sorted((synthetic_root / "segmentation_results" / sub).glob(pattern))
         for path in files:
             with open(path, "rb") as f:
@@ -306,7 +313,9 @@ def test_segmentation_results(synthetic_root: Path):
             assert res["pred_bboxes"].shape == (m, 4) and np.issubdtype(res["pred_bboxes"].dtype, np.integer)
             assert np.all(res["pred_bboxes"][:, 2:] > res["pred_bboxes"][:, :2])
             assert res["pred_masks"].shape == (480, 640, m) and res["pred_masks"].dtype == bool
-            assert np.all(np.diff(res["pred_scores"]) <= 0) and np.all((res["pred_scores"] > 0) & (res["pred_scores"] <= 1))
+            assert np.all(np.diff(res["pred_scores"]) <= 0) and np.all(
+                (res["pred_scores"] > 0) & (res["pred_scores"] <= 1)
+            )
             assert set(res["pred_class_ids"].tolist()) <= set(range(1, 7))
             for j in range(m):  # boxes are the mask extents
                 mj = res["pred_masks"][:, :, j]
@@ -328,9 +337,15 @@ def test_oracle_predictions_score_full_marks(synthetic_root: Path):
         with open(path, "rb") as f:
             r = pickle.load(f)
         g = len(r["gt_class_ids"])
-        results.append({k: r[k] for k in ("gt_class_ids", "gt_RTs", "gt_scales", "gt_handle_visibility")}
-                       | {"pred_class_ids": r["gt_class_ids"], "pred_RTs": r["gt_RTs"], "pred_scales": r["gt_scales"],
-                          "pred_scores": np.ones(g, np.float32)})
+        results.append(
+            {k: r[k] for k in ("gt_class_ids", "gt_RTs", "gt_scales", "gt_handle_visibility")}
+            | {
+                "pred_class_ids": r["gt_class_ids"],
+                "pred_RTs": r["gt_RTs"],
+                "pred_scales": r["gt_scales"],
+                "pred_scores": np.ones(g, np.float32),
+            }
+        )
     out = evaluate_results(results)
     assert out["mean/IoU75"] == 1.0 and out["mean/5deg2cm"] == 1.0
 
@@ -348,8 +363,9 @@ def test_frames_are_deterministic_and_independent(synthetic_root: Path, tmp_path
             b = (synthetic_root / "camera" / (rel + suffix)).read_bytes()
             assert a == b, (rel, suffix)
     name = "results_val_00000_0003.pkl"
-    assert (tmp_path / "segmentation_results" / "CAMERA25" / name).read_bytes() == \
-        (synthetic_root / "segmentation_results" / "CAMERA25" / name).read_bytes()
+    assert (tmp_path / "segmentation_results" / "CAMERA25" / name).read_bytes() == (
+        synthetic_root / "segmentation_results" / "CAMERA25" / name
+    ).read_bytes()
     a = syn.render_frame(tasks[("camera", "train/00000/0001")], models, seed=1)
     b = syn.render_frame(tasks[("camera", "train/00000/0001")], models, seed=0)
     assert not np.array_equal(a["color"], b["color"])
@@ -364,8 +380,9 @@ def test_mug_handle_visibility_from_rendering():
     pixels = {}
     for name, R in (("towards", towards), ("away", away)):
         assert np.isclose(np.linalg.det(R), 1)
-        r = syn.render([(mug, 0.15, R, np.array([0.0, 0.0, 0.6]))], CAMERA_INTRINSICS,
-                       np.eye(3), np.array([0.0, 5.0, 0.0]))
+        r = syn.render(
+            [(mug, 0.15, R, np.array([0.0, 0.0, 0.6]))], CAMERA_INTRINSICS, np.eye(3), np.array([0.0, 5.0, 0.0])
+        )
         pixels[name] = int(r.handle.sum())
         assert (r.inst == 0).sum() > 1000
     assert pixels["towards"] >= 10 * syn.HANDLE_MIN_PIXELS
@@ -383,8 +400,10 @@ def test_refuses_foreign_folder_and_skips_own(synthetic_root: Path, tmp_path: Pa
     # same arguments on a finished tree: nothing is rewritten
     probe = synthetic_root / "camera" / "train" / "00000" / "0000_color.png"
     before = probe.stat().st_mtime_ns
-    assert syn.generate(synthetic_root, n_train=8, n_test=4, seed=0, n_models_train=2, n_models_test=2,
-                        progress=False) == synthetic_root
+    assert (
+        syn.generate(synthetic_root, n_train=8, n_test=4, seed=0, n_models_train=2, n_models_test=2, progress=False)
+        == synthetic_root
+    )
     assert probe.stat().st_mtime_ns == before
 
 

@@ -17,23 +17,43 @@ METRICS4 = ("5deg2cm", "5deg5cm", "10deg2cm", "10deg5cm")
 METRICS6 = ("IoU50", "IoU75") + METRICS4
 
 
-def write_job(root: Path, num: int, overrides: list[str], *, dataset: str = "real275", table: str | None = None,
-              metrics: dict[str, float] | None = None, error: str | None = None, no_json: bool = False,
-              log: str | None = None, experiment_table: str | None = None) -> Path:
+def write_job(
+    root: Path,
+    num: int,
+    overrides: list[str],
+    *,
+    dataset: str = "real275",
+    table: str | None = None,
+    metrics: dict[str, float] | None = None,
+    error: str | None = None,
+    no_json: bool = False,
+    log: str | None = None,
+    experiment_table: str | None = None,
+) -> Path:
     job = root / str(num)
     (job / ".hydra").mkdir(parents=True)
     (job / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump(overrides))
     over = dict(o.lstrip("+").split("=", 1) for o in overrides)
-    config = {"kpt": int(over.get("kpt", 96)), "K": int(over.get("K", 16)), "seed": int(over.get("seed", 0)),
-              "task_name": "train", "data": {"dataset": dataset}}
+    config = {
+        "kpt": int(over.get("kpt", 96)),
+        "K": int(over.get("K", 16)),
+        "seed": int(over.get("seed", 0)),
+        "task_name": "train",
+        "data": {"dataset": dataset},
+    }
     if experiment_table:
         config["experiment_table"] = experiment_table
     (job / ".hydra" / "config.yaml").write_text(yaml.safe_dump(config))
     if log is not None:
         (job / "train.log").write_text(log)
     if not no_json:
-        doc = {"status": "failed" if error else "completed", "error": error, "dataset": dataset, "table": table,
-               "metrics": {} if error else {f"mean/{k}": v for k, v in (metrics or {}).items()}}
+        doc = {
+            "status": "failed" if error else "completed",
+            "error": error,
+            "dataset": dataset,
+            "table": table,
+            "metrics": {} if error else {f"mean/{k}": v for k, v in (metrics or {}).items()},
+        }
         (job / "metrics.json").write_text(json.dumps(doc))
     return job
 
@@ -51,10 +71,15 @@ def kpt_sweep(tmp_path: Path) -> Path:
     write_job(root, 0, ["kpt=16", "seed=0"], table="table4", metrics=m4(0.48, 0.55, 0.70, 0.80))
     write_job(root, 1, ["kpt=16", "seed=1"], table="table4", metrics=m4(0.50, 0.56, 0.68, 0.81))
     write_job(root, 2, ["kpt=32", "seed=0"], table="table4", error="CUDA out of memory")
-    write_job(root, 3, ["kpt=64", "seed=0"], no_json=True,
-              log="[2024-06-01 10:00:00,000][agpose.train][INFO] - start\n"
-                  "Traceback (most recent call last):\n"
-                  "[2024-06-01 10:00:01,000][agpose.train][ERROR] - RuntimeError: NaN loss at step 12\n")
+    write_job(
+        root,
+        3,
+        ["kpt=64", "seed=0"],
+        no_json=True,
+        log="[2024-06-01 10:00:00,000][agpose.train][INFO] - start\n"
+        "Traceback (most recent call last):\n"
+        "[2024-06-01 10:00:01,000][agpose.train][ERROR] - RuntimeError: NaN loss at step 12\n",
+    )
     write_job(root, 4, ["kpt=96", "seed=0"], table="table4", metrics=m4(0.547, 0.617, 0.75, 0.83))
     return root
 
@@ -108,7 +133,12 @@ def test_partial_seeds_keep_the_completed_ones_and_name_the_failed(tmp_path: Pat
     write_job(tmp_path, 1, ["K=8", "seed=1"], error="Killed\n(out of memory)")
     table = build_table(collect_runs(tmp_path), "7")
     row = table.rows[0]
-    assert (row.label, row.status, row.cells["5deg2cm"].mean, row.cells["5deg2cm"].std) == ("K=8", "partial", 50.0, None)
+    assert (row.label, row.status, row.cells["5deg2cm"].mean, row.cells["5deg2cm"].std) == (
+        "K=8",
+        "partial",
+        50.0,
+        None,
+    )
     assert row.note == "job 1 (seed=1) failed: Killed (out of memory)"
     assert "| K=8 | 1/2 | 50.0 | 49.9 | +0.1 |" in table.to_markdown()
     assert [r.status for r in table.rows[1:]] == ["not run"] * 3
@@ -116,14 +146,22 @@ def test_partial_seeds_keep_the_completed_ones_and_name_the_failed(tmp_path: Pat
 
 def test_synthetic_label(tmp_path: Path) -> None:
     for i, (gafa, v) in enumerate([("full", 0.3), ("none", 0.2), ("vanilla", 0.25)]):
-        write_job(tmp_path, i, [f"model/gafa={gafa}", "data=synthetic"], dataset="synthetic", table="table6",
-                  metrics=m4(v, v, v, v))
+        write_job(
+            tmp_path,
+            i,
+            [f"model/gafa={gafa}", "data=synthetic"],
+            dataset="synthetic",
+            table="table6",
+            metrics=m4(v, v, v, v),
+        )
     table = build_table(collect_runs(tmp_path))
     md = table.to_markdown()
     assert table.synthetic and not table.comparable
-    assert md.startswith("### Table 6 on synthetic data: Ablation study on two-stage feature aggregation "
-                         "(paper: REAL275)\n\n> **synthetic data — not comparable with the paper's REAL275 numbers; "
-                         "the paper column is shown for orientation only**\n")
+    assert md.startswith(
+        "### Table 6 on synthetic data: Ablation study on two-stage feature aggregation "
+        "(paper: REAL275)\n\n> **synthetic data — not comparable with the paper's REAL275 numbers; "
+        "the paper column is shown for orientation only**\n"
+    )
     assert [r.label for r in table.rows] == ["Full", "w/o GAFA", "w/o Local", "w/o Global", "w/ vanilla attn"]
     assert "| w/o GAFA | 1 | 20.0 | 47.1 | -27.1 |" in md
     assert table.to_csv().splitlines()[1].startswith("table6,synthetic,REAL275,false,full,Full,1,1,30.00,")
@@ -139,7 +177,10 @@ def test_table_inference(tmp_path: Path) -> None:
     write_job(b, 0, ["model/detector=iakd"], metrics=m4(0.5, 0.6, 0.7, 0.8))
     write_job(b, 1, ["model/detector=fps"], metrics=m4(0.4, 0.5, 0.6, 0.7))
     t3 = build_table(collect_runs(b))
-    assert t3.id == "table3" and [(r.label, r.cells["5deg2cm"].mean) for r in t3.rows] == [("FPS", 40.0), ("IAKD", 50.0)]
+    assert t3.id == "table3" and [(r.label, r.cells["5deg2cm"].mean) for r in t3.rows] == [
+        ("FPS", 40.0),
+        ("IAKD", 50.0),
+    ]
     # by dataset: CAMERA25 -> table 2, one row "AG-Pose (ours)" beside the paper's AG-Pose, other methods for context
     c = tmp_path / "c"
     full = dict(zip(METRICS6, (0.93, 0.9, 0.77, 0.82, 0.85, 0.91)))
@@ -238,14 +279,22 @@ def test_values_the_paper_did_not_run_get_rows_of_their_own(tmp_path: Path) -> N
 
 def test_row_key_from_hydra_choices(tmp_path: Path) -> None:
     job = write_job(tmp_path, 0, ["experiment=ablate_gafa"], table="table6", metrics=m4(0.5, 0.6, 0.7, 0.8))
-    (job / ".hydra" / "hydra.yaml").write_text(yaml.safe_dump({"hydra": {"runtime": {"choices": {"model/gafa": "local"}}}}))
+    (job / ".hydra" / "hydra.yaml").write_text(
+        yaml.safe_dump({"hydra": {"runtime": {"choices": {"model/gafa": "local"}}}})
+    )
     rows = build_table(collect_runs(tmp_path)).rows
     assert [r.label for r in rows if r.runs] == ["w/o Global"]
 
 
 def test_single_run_folder_is_one_job(tmp_path: Path) -> None:
-    job = write_job(tmp_path, 0, ["experiment=real275"], dataset="camera_real", table="table1",
-                    metrics=dict(zip(METRICS6, (0.837, 0.795, 0.547, 0.617, 0.747, 0.831))))
+    job = write_job(
+        tmp_path,
+        0,
+        ["experiment=real275"],
+        dataset="camera_real",
+        table="table1",
+        metrics=dict(zip(METRICS6, (0.837, 0.795, 0.547, 0.617, 0.747, 0.831))),
+    )
     t1 = build_table(collect_runs(job))
     assert t1.id == "table1" and t1.rows[0].cells["IoU75"].diff == pytest.approx(0.0)
 

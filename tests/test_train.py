@@ -22,8 +22,14 @@ from agpose.train import CONFIG_DIR, train
 REPO = Path(__file__).resolve().parents[1]
 # small and fast: CPU, tiny batches and crops, no workers, no checkpoint files (100-290 MB each; a test that
 # reads them adds CKPT after FAST); the network is the configured one
-FAST = ["data.batch_size=2", "data.num_workers=0", "data.image_size=32", "data.val_max_frames=2",
-        "trainer.accelerator=cpu", "callbacks=none"]
+FAST = [
+    "data.batch_size=2",
+    "data.num_workers=0",
+    "data.image_size=32",
+    "data.val_max_frames=2",
+    "trainer.accelerator=cpu",
+    "callbacks=none",
+]
 CKPT = ["callbacks=default"]
 
 
@@ -31,8 +37,9 @@ def make_cfg(tmp_path: Path, data_root: Path, overrides: list[str], config_name:
     fast = FAST if config_name == "train" else [o for o in FAST if o != "callbacks=none"]  # eval has no callbacks
     GlobalHydra.instance().clear()
     with initialize_config_dir(version_base="1.3", config_dir=CONFIG_DIR):
-        cfg = compose(config_name=config_name, return_hydra_config=True,
-                      overrides=[f"data.root={data_root}", *fast, *overrides])
+        cfg = compose(
+            config_name=config_name, return_hydra_config=True, overrides=[f"data.root={data_root}", *fast, *overrides]
+        )
     with open_dict(cfg):
         cfg.paths.root_dir = str(tmp_path)
         cfg.paths.output_dir = str(tmp_path / "run")
@@ -96,18 +103,36 @@ def test_fast_dev_run_every_experiment(tmp_path: Path, synthetic_root: Path, exp
 
 
 def test_every_paper_experiment_has_a_file() -> None:
-    assert set(EXPERIMENTS) >= {"ablate_detector", "ablate_kpt", "ablate_loss", "ablate_gafa", "ablate_k", "real275", "camera25"}
+    assert set(EXPERIMENTS) >= {
+        "ablate_detector",
+        "ablate_kpt",
+        "ablate_loss",
+        "ablate_gafa",
+        "ablate_k",
+        "real275",
+        "camera25",
+    }
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("logger", ["wandb", "csv", "many"])
 def test_loggers_write_offline(tmp_path: Path, synthetic_root: Path, logger: str, monkeypatch) -> None:
     monkeypatch.delenv("WANDB_MODE", raising=False)
-    run_train(tmp_path, synthetic_root, [
-        *CKPT, f"logger={logger}", "trainer.max_epochs=1", "trainer.limit_train_batches=2",
-        "trainer.limit_val_batches=1", "trainer.limit_test_batches=1", "trainer.log_every_n_steps=1", "kpt=16",
-        "data.num_mini_batch_per_epoch=2",
-    ])
+    run_train(
+        tmp_path,
+        synthetic_root,
+        [
+            *CKPT,
+            f"logger={logger}",
+            "trainer.max_epochs=1",
+            "trainer.limit_train_batches=2",
+            "trainer.limit_val_batches=1",
+            "trainer.limit_test_batches=1",
+            "trainer.log_every_n_steps=1",
+            "kpt=16",
+            "data.num_mini_batch_per_epoch=2",
+        ],
+    )
     run = tmp_path / "run"
     if logger in ("wandb", "many"):
         offline = list((run / "wandb").glob("offline-run-*"))
@@ -138,8 +163,19 @@ def test_last_ckpt_holds_every_epoch_end(tmp_path: Path, synthetic_root: Path, m
         original(self)
 
     monkeypatch.setattr(AGPoseModule, "on_train_epoch_start", record_last_ckpt)
-    run_train(tmp_path, synthetic_root, [*CKPT, "trainer.max_epochs=3", "data.num_mini_batch_per_epoch=2", "kpt=16",
-                                         "logger=csv", "test=false", "data.val_max_frames=1"])
+    run_train(
+        tmp_path,
+        synthetic_root,
+        [
+            *CKPT,
+            "trainer.max_epochs=3",
+            "data.num_mini_batch_per_epoch=2",
+            "kpt=16",
+            "logger=csv",
+            "test=false",
+            "data.val_max_frames=1",
+        ],
+    )
     assert seen == [None, 2, 4]
     epochs = sorted((tmp_path / "run" / "checkpoints").glob("epoch_*.ckpt"))
     assert [p.name for p in epochs] == ["epoch_000.ckpt", "epoch_001.ckpt", "epoch_002.ckpt"]
@@ -164,8 +200,16 @@ def test_eval_reproduces_end_of_training_metrics(tmp_path: Path, synthetic_root:
 
 @pytest.mark.slow
 def test_resume_from_last_ckpt_is_exact(tmp_path: Path, synthetic_root: Path) -> None:
-    base = [*CKPT, "~callbacks.model_checkpoint", "data.num_mini_batch_per_epoch=2", "kpt=16", "logger=csv",
-            "trainer.deterministic=true", "test=false", "data.val_max_frames=1"]
+    base = [
+        *CKPT,
+        "~callbacks.model_checkpoint",
+        "data.num_mini_batch_per_epoch=2",
+        "kpt=16",
+        "logger=csv",
+        "trainer.deterministic=true",
+        "test=false",
+        "data.val_max_frames=1",
+    ]
 
     def weights(folder: Path) -> dict[str, torch.Tensor]:
         return torch.load(folder / "run" / "checkpoints" / "last.ckpt", weights_only=False)["state_dict"]
@@ -185,17 +229,28 @@ def test_resume_from_last_ckpt_is_exact(tmp_path: Path, synthetic_root: Path) ->
 
 def cli(args: list[str], cwd: Path, timeout: int = 600) -> subprocess.CompletedProcess:
     env = {**os.environ, "HYDRA_FULL_ERROR": "0"}
-    return subprocess.run([sys.executable, "-m", *args], cwd=cwd, env=env, capture_output=True, text=True,
-                          timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout
+    )
 
 
 @pytest.mark.slow
 def test_ablate_kpt_multirun_command(tmp_path: Path, synthetic_root: Path) -> None:
     """`python -m agpose.train +experiment=ablate_kpt -m kpt=16,32,64,96,128` with fast_dev_run."""
     sweep = tmp_path / "sweep"
-    proc = cli(["agpose.train", "+experiment=ablate_kpt", "-m", "kpt=16,32,64,96,128",
-                "trainer.fast_dev_run=true", f"hydra.sweep.dir={sweep}", f"data.root={synthetic_root}", *FAST],
-               cwd=tmp_path)
+    proc = cli(
+        [
+            "agpose.train",
+            "+experiment=ablate_kpt",
+            "-m",
+            "kpt=16,32,64,96,128",
+            "trainer.fast_dev_run=true",
+            f"hydra.sweep.dir={sweep}",
+            f"data.root={synthetic_root}",
+            *FAST,
+        ],
+        cwd=tmp_path,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     jobs = sorted(p for p in sweep.iterdir() if p.is_dir() and p.name.isdigit())
     assert len(jobs) == 5
@@ -204,14 +259,18 @@ def test_ablate_kpt_multirun_command(tmp_path: Path, synthetic_root: Path) -> No
         record = json.loads((job / "metrics.json").read_text())
         assert record["status"] == "completed" and record["table"] == "table4"
         assert "mean/5deg2cm" in record["metrics"]
-        kpts.append(int([o for o in (job / ".hydra" / "overrides.yaml").read_text().split() if "kpt=" in o][0].split("=")[1]))
+        kpts.append(
+            int([o for o in (job / ".hydra" / "overrides.yaml").read_text().split() if "kpt=" in o][0].split("=")[1])
+        )
     assert sorted(kpts) == [16, 32, 64, 96, 128]
     table = cli(["agpose.tables", str(sweep)], cwd=tmp_path)
     assert table.returncode == 0, table.stderr
     assert "Table 4" in table.stdout and "| 128 |" in table.stdout
 
 
-@pytest.mark.parametrize("trainer,expected", [("gpu", {"accelerator": "gpu"}), ("ddp", {"strategy": "ddp", "devices": 2})])
+@pytest.mark.parametrize(
+    "trainer,expected", [("gpu", {"accelerator": "gpu"}), ("ddp", {"strategy": "ddp", "devices": 2})]
+)
 def test_device_trainer_options_compose(tmp_path: Path, synthetic_root: Path, trainer: str, expected: dict) -> None:
     """gpu and ddp need devices this machine may not have: check what they configure."""
     GlobalHydra.instance().clear()
@@ -239,9 +298,20 @@ def test_nonfinite_loss(tmp_path: Path, synthetic_root: Path, monkeypatch, mode:
         return losses
 
     monkeypatch.setattr(LossSet, "__call__", nan_every_other_call)
-    cfg = make_cfg(tmp_path, synthetic_root, [*CKPT, f"model.on_nonfinite_loss={mode}", "kpt=16", "logger=csv",
-                                              "trainer.max_epochs=1", "data.num_mini_batch_per_epoch=3", "test=false",
-                                              "trainer.log_every_n_steps=1"])
+    cfg = make_cfg(
+        tmp_path,
+        synthetic_root,
+        [
+            *CKPT,
+            f"model.on_nonfinite_loss={mode}",
+            "kpt=16",
+            "logger=csv",
+            "trainer.max_epochs=1",
+            "data.num_mini_batch_per_epoch=3",
+            "test=false",
+            "trainer.log_every_n_steps=1",
+        ],
+    )
     ckpt = tmp_path / "run" / "checkpoints" / "last.ckpt"
     if mode == "raise":
         with pytest.raises(FloatingPointError, match=r"non-finite loss at step 1: .*frames \['"):
@@ -263,8 +333,17 @@ def test_ddp_two_cpu_processes_match_single_process(tmp_path: Path, synthetic_ro
     common = ["train=false", "kpt=16", "logger=csv", f"data.root={synthetic_root}", *FAST, "seed=3"]
     single = cli(["agpose.train", *common, f"hydra.run.dir={tmp_path / 'single'}"], cwd=tmp_path)
     assert single.returncode == 0, single.stderr[-3000:]
-    ddp = cli(["agpose.train", *common, "trainer=ddp", "trainer.accelerator=cpu", "trainer.devices=2",
-               f"hydra.run.dir={tmp_path / 'ddp'}"], cwd=tmp_path)
+    ddp = cli(
+        [
+            "agpose.train",
+            *common,
+            "trainer=ddp",
+            "trainer.accelerator=cpu",
+            "trainer.devices=2",
+            f"hydra.run.dir={tmp_path / 'ddp'}",
+        ],
+        cwd=tmp_path,
+    )
     assert ddp.returncode == 0, ddp.stderr[-3000:]
     a = json.loads((tmp_path / "single" / "metrics.json").read_text())["metrics"]
     b = json.loads((tmp_path / "ddp" / "metrics.json").read_text())["metrics"]
@@ -275,8 +354,11 @@ def test_ddp_two_cpu_processes_match_single_process(tmp_path: Path, synthetic_ro
 
 def probe_env() -> dict[str, str]:
     """The environment of a training subprocess that loads the callbacks of ``tests/ddp_probe.py``."""
-    return {**os.environ, "HYDRA_FULL_ERROR": "0",
-            "PYTHONPATH": os.pathsep.join([str(REPO / "tests"), os.environ.get("PYTHONPATH", "")])}
+    return {
+        **os.environ,
+        "HYDRA_FULL_ERROR": "0",
+        "PYTHONPATH": os.pathsep.join([str(REPO / "tests"), os.environ.get("PYTHONPATH", "")]),
+    }
 
 
 @pytest.mark.slow
@@ -284,13 +366,28 @@ def test_ddp_trains_on_two_cpu_processes(tmp_path: Path, synthetic_root: Path) -
     """trainer=ddp trains on 2 CPU processes (gloo, plain BatchNorm): after 3 optimiser steps both ranks hold
     the same weights, which moved from the initial ones; each rank drew its own point augmentation."""
     probe = tmp_path / "probe"
-    args = ["agpose.train", "kpt=16", "logger=csv", f"data.root={synthetic_root}", *FAST, "data.batch_size=8",
-            "trainer=ddp", "trainer.accelerator=cpu", "trainer.devices=2", "trainer.max_steps=3",
-            "trainer.max_epochs=1", "data.num_mini_batch_per_epoch=3", "test=false", "model.net.augment=true",
-            "+callbacks.probe._target_=ddp_probe.RankProbe", f"+callbacks.probe.out={probe}",
-            f"hydra.run.dir={tmp_path / 'ddp'}"]
-    proc = subprocess.run([sys.executable, "-m", *args], cwd=tmp_path, env=probe_env(), capture_output=True,
-                          text=True, timeout=600)
+    args = [
+        "agpose.train",
+        "kpt=16",
+        "logger=csv",
+        f"data.root={synthetic_root}",
+        *FAST,
+        "data.batch_size=8",
+        "trainer=ddp",
+        "trainer.accelerator=cpu",
+        "trainer.devices=2",
+        "trainer.max_steps=3",
+        "trainer.max_epochs=1",
+        "data.num_mini_batch_per_epoch=3",
+        "test=false",
+        "model.net.augment=true",
+        "+callbacks.probe._target_=ddp_probe.RankProbe",
+        f"+callbacks.probe.out={probe}",
+        f"hydra.run.dir={tmp_path / 'ddp'}",
+    ]
+    proc = subprocess.run(
+        [sys.executable, "-m", *args], cwd=tmp_path, env=probe_env(), capture_output=True, text=True, timeout=600
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "trainer.sync_batchnorm=false" in (tmp_path / "ddp" / "train.log").read_text()
     ranks = [torch.load(probe / f"rank{r}.pt", weights_only=False) for r in (0, 1)]
@@ -315,11 +412,23 @@ def test_ddp_step_equals_one_process_on_the_global_batch(tmp_path: Path, synthet
     mode (BatchNorm on its running statistics, no dropout, no point augmentation: ``ddp_probe.EvalModeTraining``),
     the configuration in which the two must agree: DDP's gradient is then the mean of the ranks' gradients,
     that is the gradient of the joined batch's mean loss."""
-    common = ["agpose.train", "kpt=16", "logger=csv", f"data.root={synthetic_root}", *FAST, "data.batch_size=8",
-              "trainer.max_steps=1", "trainer.max_epochs=1", "data.num_mini_batch_per_epoch=1", "test=false",
-              "model.optimizer._target_=torch.optim.SGD", "model.optimizer.lr=0.05", "model.scheduler=null",
-              "+callbacks.eval_mode._target_=ddp_probe.EvalModeTraining",
-              "+callbacks.probe._target_=ddp_probe.RankProbe"]
+    common = [
+        "agpose.train",
+        "kpt=16",
+        "logger=csv",
+        f"data.root={synthetic_root}",
+        *FAST,
+        "data.batch_size=8",
+        "trainer.max_steps=1",
+        "trainer.max_epochs=1",
+        "data.num_mini_batch_per_epoch=1",
+        "test=false",
+        "model.optimizer._target_=torch.optim.SGD",
+        "model.optimizer.lr=0.05",
+        "model.scheduler=null",
+        "+callbacks.eval_mode._target_=ddp_probe.EvalModeTraining",
+        "+callbacks.probe._target_=ddp_probe.RankProbe",
+    ]
     runs = {
         "ddp": ["trainer=ddp", "trainer.accelerator=cpu", "trainer.devices=2"],
         "single": ["+callbacks.global_batches._target_=ddp_probe.GlobalBatches"],
@@ -327,9 +436,14 @@ def test_ddp_step_equals_one_process_on_the_global_batch(tmp_path: Path, synthet
     final = {}
     for name, extra in runs.items():
         out = tmp_path / name
-        proc = subprocess.run([sys.executable, "-m", *common, *extra, f"+callbacks.probe.out={out / 'probe'}",
-                               f"hydra.run.dir={out}"], cwd=tmp_path, env=probe_env(), capture_output=True, text=True,
-                              timeout=600)
+        proc = subprocess.run(
+            [sys.executable, "-m", *common, *extra, f"+callbacks.probe.out={out / 'probe'}", f"hydra.run.dir={out}"],
+            cwd=tmp_path,
+            env=probe_env(),
+            capture_output=True,
+            text=True,
+            timeout=600,
+        )
         assert proc.returncode == 0, proc.stderr[-3000:]
         final[name] = torch.load(out / "probe" / "rank0.pt", weights_only=False)
     initial, a, b = final["single"]["initial"], final["single"]["final"], final["ddp"]["final"]
@@ -350,9 +464,11 @@ def test_ddp_step_equals_one_process_on_the_global_batch(tmp_path: Path, synthet
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("overrides", [["trainer.precision=bf16-mixed"],
-                                       ["model.compile=true", "model.compile_backend=aot_eager"]],
-                         ids=["bf16-mixed", "compile"])
+@pytest.mark.parametrize(
+    "overrides",
+    [["trainer.precision=bf16-mixed"], ["model.compile=true", "model.compile_backend=aot_eager"]],
+    ids=["bf16-mixed", "compile"],
+)
 def test_mixed_precision_and_compile_step(tmp_path: Path, synthetic_root: Path, overrides: list[str]) -> None:
     metrics, _ = run_train(tmp_path, synthetic_root, ["trainer.fast_dev_run=true", "kpt=16", *overrides])
     assert "mean/IoU25" in metrics

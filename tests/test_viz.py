@@ -110,9 +110,7 @@ def test_draw_pose_box_z_axis_blue_and_offscreen_boxes():
 
 def test_frame_poses_gt_green_pred_red():
     pred_t = T + np.array([0.3, 0.0, 0.5])
-    out = viz.draw_frame_poses(
-        blank(), [(np.eye(3), T, SIZE, 2, True)], [(np.eye(3), pred_t, SIZE, 2)], K
-    )
+    out = viz.draw_frame_poses(blank(), [(np.eye(3), T, SIZE, 2, True)], [(np.eye(3), pred_t, SIZE, 2)], K)
     assert px(out, [0.1, 0.1, 1.05]) == (0, 255, 0)
     assert px(out, pred_t + [0.1, 0.1, 0.05]) == (255, 0, 0)
     assert px(out, pred_t + [0.1, -0.1, 0.0]) == (76, 0, 0)
@@ -122,7 +120,7 @@ def test_frame_poses_symmetric_gt_is_canonicalised():
     size = np.array([0.08, 0.2, 0.12])  # unequal x/z so a y rotation would change the box
     R0 = rot(rotation_about_x(f64(0.3)) @ rotation_about_z(f64(0.2)))
     Ry = rot(rotation_about_y(f64(1.0)))
-    draw = lambda R, cat, handle=True: viz.draw_frame_poses(blank(), [(R, T, size, cat, handle)], [], K)  # noqa: E731
+    draw = lambda R, cat, handle=True: viz.draw_frame_poses(blank(), [(R, T, size, cat, handle)], [], K)
     # bottle (0), bowl (1), can (3): the y rotation is removed first
     for cat in (0, 1, 3):
         np.testing.assert_array_equal(draw(R0, cat), draw(R0 @ Ry, cat))

@@ -39,8 +39,11 @@ def hoist_multirun_flag(argv: list[str]) -> list[str]:
 def resume_argv(argv: list[str]) -> list[str]:
     """Expand ``resume=RUN_DIR`` (or ``ckpt_path=`` a run folder) into the run's saved overrides, its
     ``last.ckpt`` and its folder; other arguments are kept after them (so they win). Raises ConfigError."""
-    found = [(i, a) for i, a in enumerate(argv) if a.startswith("resume=")
-             or (a.startswith("ckpt_path=") and Path(a.split("=", 1)[1]).is_dir())]
+    found = [
+        (i, a)
+        for i, a in enumerate(argv)
+        if a.startswith("resume=") or (a.startswith("ckpt_path=") and Path(a.split("=", 1)[1]).is_dir())
+    ]
     if not found:
         return argv
     if len(found) > 1:
@@ -67,7 +70,7 @@ def resume_argv(argv: list[str]) -> list[str]:
     except yaml.YAMLError as err:
         raise ConfigError(f"{saved}: not readable as YAML ({err}); fix or restore the file") from None
     kept = [o for o in overrides if not str(o).lstrip("+~").startswith(("ckpt_path=", "resume="))]
-    rest = argv[:index] + argv[index + 1:]
+    rest = argv[:index] + argv[index + 1 :]
     return [*kept, f"ckpt_path={last}", f"hydra.run.dir={run_dir}", *rest]
 
 

@@ -69,7 +69,9 @@ def validation_table(series: dict[str, list[tuple[int, float]]], metrics: tuple[
     return "\n".join(lines)
 
 
-def plot(series: dict[str, list[tuple[int, float]]], out: str | Path, metrics: tuple[str, ...], title: str = "") -> Path:
+def plot(
+    series: dict[str, list[tuple[int, float]]], out: str | Path, metrics: tuple[str, ...], title: str = ""
+) -> Path:
     """Draw the curves to ``out`` (PNG); returns its path."""
     import matplotlib
 
@@ -119,11 +121,20 @@ def main(argv: list[str] | None = None) -> int:
         series = read_log(path)
         metrics = tuple(args.metrics)
         if args.per_category:
-            metrics = tuple(sorted({k.split("/")[1] + "/" + metrics[0] for k in series
-                                    if k.startswith("val/") and k.endswith("/" + metrics[0]) and "/mean/" not in k}))
+            metrics = tuple(
+                sorted(
+                    {
+                        k.split("/")[1] + "/" + metrics[0]
+                        for k in series
+                        if k.startswith("val/") and k.endswith("/" + metrics[0]) and "/mean/" not in k
+                    }
+                )
+            )
         if not any(f"val/{k}" in series or f"test/{k}" in series for k in map(series_key, metrics)):
             raise InputError(f"{path}: no validation or test values of {list(args.metrics)}; check --metrics")
-        out = Path(args.out) if args.out else (Path(args.run) if Path(args.run).is_dir() else path.parent) / "curves.png"
+        out = (
+            Path(args.out) if args.out else (Path(args.run) if Path(args.run).is_dir() else path.parent) / "curves.png"
+        )
         if out.exists() and not out.is_file():
             raise InputError(f"{out}: exists and is not a file; choose another -o")
     except InputError as e:

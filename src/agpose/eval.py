@@ -16,9 +16,9 @@ import hydra
 import lightning as L
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from agpose.errors import ConfigError
 from agpose import joblog
 from agpose.cli import CONFIG_DIR, prepare_argv
+from agpose.errors import ConfigError
 from agpose.train import build, check_config, finish_loggers, log_config, read_ckpt_path, run
 
 log = logging.getLogger("agpose.eval")

@@ -167,8 +167,12 @@ class AGPoseModule(L.LightningModule):
             terms = {k: float(v) for k, v in losses.items()}
             if self.on_nonfinite_loss == "skip":
                 self.skipped_steps += 1
-                log.warning("non-finite loss at step %d %s: step skipped (%d so far)", self.global_step, terms,
-                            self.skipped_steps)
+                log.warning(
+                    "non-finite loss at step %d %s: step skipped (%d so far)",
+                    self.global_step,
+                    terms,
+                    self.skipped_steps,
+                )
                 self.log("train/skipped_steps", float(self.skipped_steps), batch_size=b)
                 return None  # Lightning skips backward and the optimiser step
             frames = list(batch.get("path", []))
@@ -193,9 +197,16 @@ class AGPoseModule(L.LightningModule):
         max_epochs = self.trainer.max_epochs if self.trainer.max_epochs not in (None, -1) else "?"
         lr = self.trainer.optimizers[0].param_groups[0]["lr"]
         if self.trainer.is_global_zero:
-            log.info("epoch %d/%s: step %d, mean train/loss %.4f over %d batches, lr %.3g, %.0f s",
-                     self.current_epoch + 1, max_epochs, self.global_step, mean, count, lr,
-                     time.monotonic() - self._epoch_start)
+            log.info(
+                "epoch %d/%s: step %d, mean train/loss %.4f over %d batches, lr %.3g, %.0f s",
+                self.current_epoch + 1,
+                max_epochs,
+                self.global_step,
+                mean,
+                count,
+                lr,
+                time.monotonic() - self._epoch_start,
+            )
 
     def configure_optimizers(self) -> Any:
         optimizer = self.optimizer_factory(params=self.parameters())
@@ -298,7 +309,7 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
         )
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as err:  # noqa: BLE001 - zip, pickle and EOF errors all mean a damaged file
+    except Exception as err:
         first_line = str(err).splitlines()[0] if str(err) else ""
         raise CheckpointError(
             f"{path}: not a readable checkpoint ({type(err).__name__}: {first_line}); it may be truncated (a "

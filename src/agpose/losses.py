@@ -517,7 +517,9 @@ class LossSet:
             batch["pts"], batch["rotation"], batch["translation"], batch["size"], batch["model_points"], self.th2
         )
 
-    def __call__(self, outputs: Mapping[str, torch.Tensor], batch: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    def __call__(
+        self, outputs: Mapping[str, torch.Tensor], batch: Mapping[str, torch.Tensor]
+    ) -> dict[str, torch.Tensor]:
         pts = batch["pts"]
         kpts = outputs["keypoints"]
         needs_mask = self.chamfer == "ocd" and "cd" in self.weights

@@ -29,8 +29,9 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -55,8 +56,16 @@ class Predictor:
         seed: seed of the pixel sampling.
     """
 
-    def __init__(self, net: nn.Module, image_size: int = 192, num_points: int = 1024, device: str | torch.device = "cpu",
-                 fill_holes: bool = True, min_pixels: int = 16, seed: int = 0) -> None:
+    def __init__(
+        self,
+        net: nn.Module,
+        image_size: int = 192,
+        num_points: int = 1024,
+        device: str | torch.device = "cpu",
+        fill_holes: bool = True,
+        min_pixels: int = 16,
+        seed: int = 0,
+    ) -> None:
         self.net = net.to(device).eval()
         self.image_size, self.num_points = int(image_size), int(num_points)
         self.device = torch.device(device)
@@ -64,7 +73,7 @@ class Predictor:
         self.rng = np.random.default_rng(seed)
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu", **kwargs: Any) -> "Predictor":
+    def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu", **kwargs: Any) -> Predictor:
         """Load a checkpoint written by ``agpose.train`` (network config and crop size are stored in it)."""
         from hydra.utils import instantiate
 
@@ -72,15 +81,21 @@ class Predictor:
         if "agpose_model_config" not in ckpt:
             raise CheckpointError(f"{path}: has no stored model config (written by an older agpose.train?)")
         net = instantiate(ckpt["agpose_model_config"])
-        state = {k[len("net."):]: v for k, v in ckpt["state_dict"].items() if k.startswith("net.")}
+        state = {k[len("net.") :]: v for k, v in ckpt["state_dict"].items() if k.startswith("net.")}
         net.load_state_dict(state)
         shape = ckpt.get("agpose_data_shape", {})
         kwargs = {**shape, **kwargs}
         return cls(net, device=device, **kwargs)
 
     @torch.no_grad()
-    def __call__(self, color: np.ndarray, depth_mm: np.ndarray, intrinsics: Sequence[float], masks: np.ndarray,
-                 class_ids: Sequence[int]) -> list[dict[str, np.ndarray] | None]:
+    def __call__(
+        self,
+        color: np.ndarray,
+        depth_mm: np.ndarray,
+        intrinsics: Sequence[float],
+        masks: np.ndarray,
+        class_ids: Sequence[int],
+    ) -> list[dict[str, np.ndarray] | None]:
         """Args: ``color`` (H,W,3) uint8 RGB, ``depth_mm`` (H,W) depth in millimetres, ``intrinsics``
         (fx, fy, cx, cy), ``masks`` (K,H,W) bool, ``class_ids`` (K,) 0-based (0 bottle ... 5 mug, the order
         of ``agpose.CATEGORIES``; NOCS files number them from 1).
@@ -115,10 +130,19 @@ class Predictor:
         depth = depth_mm.astype(np.uint16) if depth_mm.dtype != np.uint16 else depth_mm
         if self.fill_holes and windows:
             wins = np.asarray(windows)
-            depth = pp.fill_missing(depth, window=(wins[:, 0].min(), wins[:, 1].max(), wins[:, 2].min(), wins[:, 3].max()))
+            depth = pp.fill_missing(
+                depth, window=(wins[:, 0].min(), wins[:, 1].max(), wins[:, 2].min(), wins[:, 3].max())
+            )
         kept, pts, rgbs, chooses = pp.prepare_detections(
-            color, depth, np.moveaxis(masks, 0, -1), windows, intrinsics, self.image_size, self.num_points,
-            self.min_pixels, self.rng,
+            color,
+            depth,
+            np.moveaxis(masks, 0, -1),
+            windows,
+            intrinsics,
+            self.image_size,
+            self.num_points,
+            self.min_pixels,
+            self.rng,
         )
         results: list[dict[str, np.ndarray] | None] = [None] * len(masks)
         if not kept.any():
@@ -182,15 +206,22 @@ def _instance(text: str) -> tuple[int, int]:
 def main(argv: list[str] | None = None) -> int:
     from agpose.data.nocs import BadFrameError, load_color, load_depth, load_mask
 
-    ap = argparse.ArgumentParser(prog="python -m agpose.predict", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="python -m agpose.predict", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("checkpoint", help="a checkpoint written by agpose.train")
     ap.add_argument("--color", required=True, help="RGB image (PNG/JPEG)")
     ap.add_argument("--depth", required=True, help="depth PNG in millimetres (uint16, or NOCS 3-channel)")
     ap.add_argument("--mask", required=True, help="instance mask PNG (8-bit instance ids, background 255)")
-    ap.add_argument("--instance", action="append", default=[], type=_instance, metavar="ID=CLASS",
-                    help=f"mask value and its category, by name or 1-based NOCS id ({CLASS_LIST}), e.g. 1=mug "
-                         "or 1=6; repeat per instance")
+    ap.add_argument(
+        "--instance",
+        action="append",
+        default=[],
+        type=_instance,
+        metavar="ID=CLASS",
+        help=f"mask value and its category, by name or 1-based NOCS id ({CLASS_LIST}), e.g. 1=mug "
+        "or 1=6; repeat per instance",
+    )
     ap.add_argument("--intrinsics", type=_intrinsics, default=REAL_INTRINSICS, help="real, camera or fx,fy,cx,cy")
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--out", type=Path, help="write the poses as JSON here (default: print); never over a file")
@@ -222,10 +253,15 @@ def main(argv: list[str] | None = None) -> int:
     for i, c, p in zip(inst_ids, classes, poses):
         status = "ok" if p is not None else f"no valid depth: {predictor.min_pixels} or fewer valid depth pixels"
         pose = {k: (p[k].tolist() if p is not None else None) for k in ("rotation", "translation", "size")}
-        records.append({"instance": i, "category": CATEGORIES[c], "class_id": c + 1, "score": 1.0,
-                        "status": status, **pose})
-    payload = {"units": UNITS, "intrinsics": {"fx": fx, "fy": fy, "cx": cx, "cy": cy},
-               "checkpoint": str(args.checkpoint), "instances": records}
+        records.append(
+            {"instance": i, "category": CATEGORIES[c], "class_id": c + 1, "score": 1.0, "status": status, **pose}
+        )
+    payload = {
+        "units": UNITS,
+        "intrinsics": {"fx": fx, "fy": fy, "cx": cx, "cy": cy},
+        "checkpoint": str(args.checkpoint),
+        "instances": records,
+    }
     text = json.dumps(payload, indent=2)
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -42,9 +42,10 @@ import math
 import re
 import statistics
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import yaml
 
@@ -54,8 +55,12 @@ __all__ = ["Run", "Cell", "Row", "Table", "collect_runs", "build_table", "plot_t
 
 #: How the metric keys are printed.
 METRIC_LABELS = {
-    "IoU50": "IoU50", "IoU75": "IoU75",
-    "5deg2cm": "5°2cm", "5deg5cm": "5°5cm", "10deg2cm": "10°2cm", "10deg5cm": "10°5cm",
+    "IoU50": "IoU50",
+    "IoU75": "IoU75",
+    "5deg2cm": "5°2cm",
+    "5deg5cm": "5°5cm",
+    "10deg2cm": "10°2cm",
+    "10deg5cm": "10°5cm",
 }
 #: data.dataset of our runs -> the benchmark it evaluates on (camera_real: trained on CAMERA+REAL, tested on REAL275).
 DATASET_BENCHMARK = {"real275": "REAL275", "camera_real": "REAL275", "camera25": "CAMERA25", "synthetic": "synthetic"}
@@ -70,15 +75,15 @@ NOTE_WIDTH = 80  # reasons are cut to this many characters in Markdown (CSV keep
 class Run:
     """One job of a multirun, as written by ``agpose.train``."""
 
-    job: str                                  # the job folder's name ("0", "1", ...)
+    job: str  # the job folder's name ("0", "1", ...)
     path: Path
-    overrides: dict[str, str]                 # "kpt=16" -> {"kpt": "16"} (leading +/++/~ dropped)
-    config: dict[str, Any]                    # .hydra/config.yaml, as plain YAML
+    overrides: dict[str, str]  # "kpt=16" -> {"kpt": "16"} (leading +/++/~ dropped)
+    config: dict[str, Any]  # .hydra/config.yaml, as plain YAML
     choices: dict[str, str] = field(default_factory=dict)  # hydra.runtime.choices from .hydra/hydra.yaml
-    status: str = "missing"                   # "completed" | "failed" | "missing" (no metrics.json)
-    error: str | None = None                  # why it failed / is missing
-    dataset: str | None = None                # synthetic, camera25, real275, camera_real
-    table: str | None = None                  # "table4" from metrics.json or experiment_table
+    status: str = "missing"  # "completed" | "failed" | "missing" (no metrics.json)
+    error: str | None = None  # why it failed / is missing
+    dataset: str | None = None  # synthetic, camera25, real275, camera_real
+    table: str | None = None  # "table4" from metrics.json or experiment_table
     metrics: dict[str, float] = field(default_factory=dict)  # fractions, "{name}/{metric}"
 
     @property
@@ -149,9 +154,18 @@ def _read_run(folder: Path) -> Run:
     hydra = folder / ".hydra"
     config = _read_yaml(hydra / "config.yaml") or {}
     hydra_cfg = _read_yaml(hydra / "hydra.yaml") or {}
-    choices = ((hydra_cfg.get("hydra") or {}).get("runtime") or {}).get("choices") or {} if isinstance(hydra_cfg, dict) else {}
-    run = Run(job=folder.name, path=folder, overrides=_parse_overrides(_read_yaml(hydra / "overrides.yaml")),
-              config=config if isinstance(config, dict) else {}, choices=dict(choices))
+    choices = (
+        ((hydra_cfg.get("hydra") or {}).get("runtime") or {}).get("choices") or {}
+        if isinstance(hydra_cfg, dict)
+        else {}
+    )
+    run = Run(
+        job=folder.name,
+        path=folder,
+        overrides=_parse_overrides(_read_yaml(hydra / "overrides.yaml")),
+        config=config if isinstance(config, dict) else {},
+        choices=dict(choices),
+    )
     data = run.config.get("data")
     run.dataset = data.get("dataset") if isinstance(data, dict) else None
     run.table = run.config.get("experiment_table")
@@ -170,8 +184,11 @@ def _read_run(folder: Path) -> Run:
         run.error = " ".join(str(doc.get("error") or "no error message").split())
     run.dataset = doc.get("dataset") or run.dataset
     run.table = doc.get("table") or run.table
-    run.metrics = {k: float(v) for k, v in (doc.get("metrics") or {}).items()
-                   if isinstance(v, (int, float)) and not isinstance(v, bool)}
+    run.metrics = {
+        k: float(v)
+        for k, v in (doc.get("metrics") or {}).items()
+        if isinstance(v, (int, float)) and not isinstance(v, bool)
+    }
     return run
 
 
@@ -194,8 +211,10 @@ def collect_runs(sweep_dir: str | Path) -> list[Run]:
     if not jobs:
         if (root / "multirun.yaml").is_file():
             raise ValueError(f"{root}: a Hydra multirun without any job folder (<job>/.hydra/) yet")
-        raise ValueError(f"{root} is not a Hydra multirun folder: no multirun.yaml and no job folders "
-                         f"with .hydra/ (pass the folder that `python -m agpose.train -m ...` printed)")
+        raise ValueError(
+            f"{root} is not a Hydra multirun folder: no multirun.yaml and no job folders "
+            f"with .hydra/ (pass the folder that `python -m agpose.train -m ...` printed)"
+        )
     return [_read_run(p) for p in jobs]
 
 
@@ -216,11 +235,11 @@ class Cell:
 
 @dataclass
 class Row:
-    key: str                      # the config value ("16", "fps", ...) or the method name
-    label: str                    # the paper's row label
+    key: str  # the config value ("16", "fps", ...) or the method name
+    label: str  # the paper's row label
     cells: dict[str, Cell]
     runs: list[Run] = field(default_factory=list)
-    in_paper: bool = True         # False: a value the paper did not run (e.g. kpt=48), tabulated after its rows
+    in_paper: bool = True  # False: a value the paper did not run (e.g. kpt=48), tabulated after its rows
 
     @property
     def completed(self) -> list[Run]:
@@ -228,7 +247,7 @@ class Row:
 
     @property
     def status(self) -> str:
-        """"ok", "partial" (some seeds failed), "failed" (no seed completed) or "not run"."""
+        """ "ok", "partial" (some seeds failed), "failed" (no seed completed) or "not run"."""
         if not self.runs:
             return "not run"
         n = len(self.completed)
@@ -251,16 +270,16 @@ class Row:
 class Table:
     """A paper table with our runs beside it; render with :meth:`to_markdown` / :meth:`to_csv`."""
 
-    id: str                       # "table4"
+    id: str  # "table4"
     caption: str
-    paper_dataset: str            # "REAL275" / "CAMERA25"
+    paper_dataset: str  # "REAL275" / "CAMERA25"
     row_header: str
     row_key: str | None
     metrics: list[str]
     rows: list[Row]
-    datasets: list[str]           # data.dataset of our runs (sorted, unique)
+    datasets: list[str]  # data.dataset of our runs (sorted, unique)
     context: list[dict[str, Any]] = field(default_factory=list)  # tables 1/2: every paper row
-    source: str = ""              # the sweep folder
+    source: str = ""  # the sweep folder
 
     @property
     def number(self) -> int:
@@ -288,11 +307,15 @@ class Table:
 
     def warning(self) -> str | None:
         if self.synthetic:
-            return (f"synthetic data — not comparable with the paper's {self.paper_dataset} numbers; "
-                    f"the paper column is shown for orientation only")
+            return (
+                f"synthetic data — not comparable with the paper's {self.paper_dataset} numbers; "
+                f"the paper column is shown for orientation only"
+            )
         if not self.comparable:
-            return (f"our runs are on {self.benchmark}, the paper's table on {self.paper_dataset}: "
-                    f"not comparable; the paper column is shown for orientation only")
+            return (
+                f"our runs are on {self.benchmark}, the paper's table on {self.paper_dataset}: "
+                f"not comparable; the paper column is shown for orientation only"
+            )
         return None
 
     # ---------------------------------------------------------------- markdown
@@ -305,8 +328,11 @@ class Table:
         if (w := self.warning()) is not None:
             lines += [f"> **{w}**", ""]
         n_jobs = sum(len(r.runs) for r in self.rows)
-        lines += [f"Sweep `{self.source}`: {n_jobs} job{'s' if n_jobs != 1 else ''} on {self.benchmark}. "
-                  f"Values in %; ours = mean ± std over seeds; Δ = ours − paper.", ""]
+        lines += [
+            f"Sweep `{self.source}`: {n_jobs} job{'s' if n_jobs != 1 else ''} on {self.benchmark}. "
+            f"Values in %; ours = mean ± std over seeds; Δ = ours − paper.",
+            "",
+        ]
         header = [self.row_header, "runs"]
         for m in self.metrics:
             header += [f"{METRIC_LABELS.get(m, m)} ours", "paper", "Δ"]
@@ -326,8 +352,12 @@ class Table:
             lines.append(_md_row(head))
             lines.append(_md_row(["---"] * len(head)))
             for prow in self.context:
-                lines.append(_md_row([prow["label"], "yes" if prow.get("shape_prior") else "no"]
-                                     + [_num(prow["values"].get(m)) for m in self.metrics]))
+                lines.append(
+                    _md_row(
+                        [prow["label"], "yes" if prow.get("shape_prior") else "no"]
+                        + [_num(prow["values"].get(m)) for m in self.metrics]
+                    )
+                )
         return "\n".join(lines) + "\n"
 
     # ---------------------------------------------------------------- csv
@@ -342,8 +372,16 @@ class Table:
         head += ["status", "note"]
         writer.writerow(head)
         for row in self.rows:
-            line: list[Any] = [self.id, self.benchmark, self.paper_dataset, str(self.comparable).lower(), row.key,
-                               row.label, len(row.runs), len(row.completed)]
+            line: list[Any] = [
+                self.id,
+                self.benchmark,
+                self.paper_dataset,
+                str(self.comparable).lower(),
+                row.key,
+                row.label,
+                len(row.runs),
+                len(row.completed),
+            ]
             for m in self.metrics:
                 c = row.cells[m]
                 line += [_csv_num(c.mean), _csv_num(c.std), c.n, _csv_num(c.paper), _csv_num(c.diff)]
@@ -409,8 +447,10 @@ def infer_table(runs: Sequence[Run]) -> str:
         return "table1"
     if benches == {"CAMERA25"}:
         return "table2"
-    raise ValueError("cannot infer the table of this sweep (no `table` in metrics.json, no experiment_table, "
-                     "no ablation key varied, dataset not REAL275/CAMERA25); pass --table table1..table7")
+    raise ValueError(
+        "cannot infer the table of this sweep (no `table` in metrics.json, no experiment_table, "
+        "no ablation key varied, dataset not REAL275/CAMERA25); pass --table table1..table7"
+    )
 
 
 def _identity(run: Run, row_key: str | None) -> tuple[tuple[str, str], ...]:
@@ -460,8 +500,10 @@ def build_table(runs: Sequence[Run], table: str | int | None = None, source: str
         ids = {_identity(r, row_key) for r in members}
         if len(ids) > 1:
             detail = "; ".join(" ".join(f"{k}={v}" for k, v in i) or "(none)" for i in sorted(ids))
-            raise ValueError(f"{tid} row {key}: its jobs differ in more than the seed (overrides: {detail}); "
-                             f"tabulate them separately or pass a sweep of one setting")
+            raise ValueError(
+                f"{tid} row {key}: its jobs differ in more than the seed (overrides: {detail}); "
+                f"tabulate them separately or pass a sweep of one setting"
+            )
 
     datasets = sorted({r.dataset for r in runs if r.dataset})
     if len({DATASET_BENCHMARK.get(d, d) for d in datasets}) > 1:
@@ -470,13 +512,27 @@ def build_table(runs: Sequence[Run], table: str | int | None = None, source: str
     rows = []
     for prow in paper_rows:
         members = sorted(groups.get(prow["key"], []), key=lambda r: _job_order(r.path))
-        cells = {m: _cell([100.0 * r.metrics[f"mean/{m}"] for r in members if r.ok and f"mean/{m}" in r.metrics],
-                          prow["values"].get(m)) for m in spec["metrics"]}
+        cells = {
+            m: _cell(
+                [100.0 * r.metrics[f"mean/{m}"] for r in members if r.ok and f"mean/{m}" in r.metrics],
+                prow["values"].get(m),
+            )
+            for m in spec["metrics"]
+        }
         label = OURS_LABEL if row_key is None else prow["label"]
         rows.append(Row(key=prow["key"], label=label, cells=cells, runs=members, in_paper=not prow.get("extra")))
-    return Table(id=tid, caption=spec["caption"], paper_dataset=spec["dataset"], row_header=spec["row_header"],
-                 row_key=row_key, metrics=list(spec["metrics"]), rows=rows, datasets=datasets,
-                 context=spec["rows"] if row_key is None else [], source=str(source))
+    return Table(
+        id=tid,
+        caption=spec["caption"],
+        paper_dataset=spec["dataset"],
+        row_header=spec["row_header"],
+        row_key=row_key,
+        metrics=list(spec["metrics"]),
+        rows=rows,
+        datasets=datasets,
+        context=spec["rows"] if row_key is None else [],
+        source=str(source),
+    )
 
 
 def _is_number(text: str) -> bool:
@@ -518,8 +574,16 @@ def plot_table(table: Table, path: str | Path) -> Path:
             width = 0.8 / (2 * len(table.metrics))
             x = [j + (2 * i) * width - 0.4 + width / 2 for j in range(len(table.rows))]
             ax.bar(x, mean, width, yerr=std, color=color, capsize=2, label=f"{label} {ours_tag}")
-            ax.bar([v + width for v in x], paper, width, color=color, alpha=0.35, hatch="//",
-                   edgecolor=color, label=f"{label} paper")
+            ax.bar(
+                [v + width for v in x],
+                paper,
+                width,
+                color=color,
+                alpha=0.35,
+                hatch="//",
+                edgecolor=color,
+                label=f"{label} paper",
+            )
     if numeric:
         ax.set_xticks([float(r.key) for r in table.rows], [r.key for r in table.rows])
     else:

@@ -54,8 +54,13 @@ VALUE_CHECKS: tuple[tuple[str, type, float | None, bool, str], ...] = (
     ("model.scheduler.max_lr", float, 0.0, False, "model.scheduler.max_lr=5e-4"),
     ("model.scheduler.step_size_up", int, 1, False, "model.scheduler.step_size_up=2000"),
     ("model.num_viz", int, 0, False, "model.num_viz=4"),
-    ("callbacks.last_checkpoint.every_n_train_steps", int, 1, False,
-     "callbacks.last_checkpoint.every_n_train_steps=200"),
+    (
+        "callbacks.last_checkpoint.every_n_train_steps",
+        int,
+        1,
+        False,
+        "callbacks.last_checkpoint.every_n_train_steps=200",
+    ),
 )
 #: Keys that take one of a few words.
 CHOICE_CHECKS: tuple[tuple[str, tuple[str, ...]], ...] = (
@@ -102,9 +107,7 @@ def check_config(cfg: DictConfig) -> None:
     ks = list(ks) if OmegaConf.is_list(ks) else [ks]
     for k in ks:
         if not isinstance(k, int) or isinstance(k, bool) or k < 1 or k > n:
-            raise ConfigError(
-                f"K={k}: GAFA neighbours must be an integer in 1..data.num_points={n} (e.g. K=16)"
-            )
+            raise ConfigError(f"K={k}: GAFA neighbours must be an integer in 1..data.num_points={n} (e.g. K=16)")
     if kpt > n:
         raise ConfigError(f"kpt={kpt}: more keypoints than points (data.num_points={n})")
     if kpt < 2 and _uses_diversity(cfg):
@@ -182,11 +185,17 @@ def check_resume(cfg: DictConfig) -> None:
             "wrote it (its .hydra/overrides.yaml)"
         )
     shape = ckpt.get("agpose_data_shape") or {}
-    changed = [f"data.{k}={cfg.data[k]} (the checkpoint's run: {v})" for k, v in shape.items()
-               if k in cfg.data and cfg.data[k] != v]
+    changed = [
+        f"data.{k}={cfg.data[k]} (the checkpoint's run: {v})"
+        for k, v in shape.items()
+        if k in cfg.data and cfg.data[k] != v
+    ]
     if changed:
-        log.warning("resuming %s with %s: training goes on, but not as the uninterrupted run would",
-                    cfg.ckpt_path, ", ".join(changed))
+        log.warning(
+            "resuming %s with %s: training goes on, but not as the uninterrupted run would",
+            cfg.ckpt_path,
+            ", ".join(changed),
+        )
 
 
 def _config_diff(a: Any, b: Any, prefix: str = "model.net") -> list[str]:
@@ -203,8 +212,14 @@ def instantiate_dict(node: DictConfig | None) -> list[Any]:
     return [instantiate(v) for v in node.values() if isinstance(v, DictConfig) and "_target_" in v]
 
 
-def write_metrics(path: Path, cfg: DictConfig, status: str, metrics: dict[str, float] | None,
-                  error: str | None = None, extra: dict[str, Any] | None = None) -> None:
+def write_metrics(
+    path: Path,
+    cfg: DictConfig,
+    status: str,
+    metrics: dict[str, float] | None,
+    error: str | None = None,
+    extra: dict[str, Any] | None = None,
+) -> None:
     """Write the run's ``metrics.json`` (read by ``agpose.tables``); NaN becomes null. Rank 0 only."""
     if rank_zero_only.rank != 0:
         return
@@ -253,8 +268,10 @@ def _build(cfg: DictConfig, with_callbacks: bool) -> tuple[L.LightningDataModule
     if trainer_cfg.get("sync_batchnorm") and not _uses_cuda(trainer_cfg):
         # SyncBatchNorm runs on CUDA only: each CPU process normalises over its own share of the batch
         trainer_cfg = OmegaConf.merge(trainer_cfg, {"sync_batchnorm": False})
-        log.info("trainer.sync_batchnorm=false: SyncBatchNorm needs CUDA devices; BatchNorm per process on %s",
-                 trainer_cfg.get("accelerator"))
+        log.info(
+            "trainer.sync_batchnorm=false: SyncBatchNorm needs CUDA devices; BatchNorm per process on %s",
+            trainer_cfg.get("accelerator"),
+        )
     trainer = instantiate(trainer_cfg, logger=instantiate_dict(cfg.get("logger")) or False, callbacks=callbacks)
     return datamodule, module, trainer
 

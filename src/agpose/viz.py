@@ -283,7 +283,7 @@ def _draw_box(
     axes: bool,
 ) -> None:
     corners = box_corners(size) @ R.T + t
-    scaled = lambda f: tuple(int(c * f) for c in color)  # noqa: E731  (official int() truncation)
+    scaled = lambda f: tuple(int(c * f) for c in color)
     for edges, col in ((_GROUND_EDGES, scaled(0.3)), (_PILLARS, scaled(0.6)), (_TOP_EDGES, color)):
         for i, j in edges:
             _segment(draw, corners[i], corners[j], K, img_size, col, width)
@@ -454,9 +454,7 @@ def _colors(colors: Any, k: int, default: tuple[int, int, int]) -> list[tuple[in
     return [tuple(int(v) for v in row) for row in c]  # type: ignore[misc]
 
 
-def _circles(
-    img: np.ndarray, uv: np.ndarray, colors: list[tuple[int, int, int]], radius: int
-) -> np.ndarray:
+def _circles(img: np.ndarray, uv: np.ndarray, colors: list[tuple[int, int, int]], radius: int) -> np.ndarray:
     pil = Image.fromarray(np.ascontiguousarray(img))
     draw = ImageDraw.Draw(pil)
     h, w = img.shape[:2]
@@ -639,7 +637,9 @@ def draw_validation_frame(
     from agpose.data.preprocess import crop_window
 
     gt = []
-    for rt, scale, cls, hv in zip(frame["gt_RTs"], frame["gt_scales"], frame["gt_class_ids"], frame["gt_handle_visibility"]):
+    for rt, scale, cls, hv in zip(
+        frame["gt_RTs"], frame["gt_scales"], frame["gt_class_ids"], frame["gt_handle_visibility"]
+    ):
         rt = _to_numpy(rt, "gt_RTs").astype(np.float64)
         s = np.cbrt(np.linalg.det(rt[:3, :3]))
         gt.append((rt[:3, :3] / s, rt[:3, 3], _to_numpy(scale, "gt_scales") * s, int(cls), bool(hv)))

@@ -186,8 +186,11 @@ class ResumableDataLoader(DataLoader):
             yield batch
 
     def state_dict(self) -> dict[str, int]:
-        return {"epoch": getattr(self, "_epoch", self.batch_sampler.epoch), "batches_done": getattr(self, "_done", 0),
-                "epoch_length": self.epoch_length or len(self.batch_sampler)}
+        return {
+            "epoch": getattr(self, "_epoch", self.batch_sampler.epoch),
+            "batches_done": getattr(self, "_done", 0),
+            "epoch_length": self.epoch_length or len(self.batch_sampler),
+        }
 
     def load_state_dict(self, state: dict[str, int]) -> None:
         epoch, done = int(state["epoch"]), int(state["batches_done"])
@@ -266,13 +269,23 @@ class NOCSDataModule(L.LightningDataModule):
         self.persistent_workers = bool(persistent_workers) and self.num_workers > 0
         self.seed = int(seed)
         self.train_kwargs = dict(
-            image_size=image_size, num_points=num_points, outlier_threshold=outlier_threshold,
-            fill_holes=fill_holes, point_noise=point_noise, color_jitter=color_jitter, image_noise=image_noise,
-            on_bad_frame=on_bad_frame, seed=seed,
+            image_size=image_size,
+            num_points=num_points,
+            outlier_threshold=outlier_threshold,
+            fill_holes=fill_holes,
+            point_noise=point_noise,
+            color_jitter=color_jitter,
+            image_noise=image_noise,
+            on_bad_frame=on_bad_frame,
+            seed=seed,
         )
         self.test_kwargs = dict(
-            image_size=image_size, num_points=num_points, fill_holes=fill_holes, min_pixels=min_pixels,
-            on_bad_frame=on_bad_frame, seed=seed,
+            image_size=image_size,
+            num_points=num_points,
+            fill_holes=fill_holes,
+            min_pixels=min_pixels,
+            on_bad_frame=on_bad_frame,
+            seed=seed,
         )
         self.synthetic_kwargs = dict(synthetic or {})
         self.train_set: MixedDataset | None = None
@@ -350,7 +363,10 @@ class NOCSDataModule(L.LightningDataModule):
 
     def _frames_loader(self, ds: NOCSTestDataset) -> DataLoader:
         return DataLoader(
-            ds, batch_size=self.test_batch_size, sampler=RankBlockSampler(len(ds)), collate_fn=collate_frames,
+            ds,
+            batch_size=self.test_batch_size,
+            sampler=RankBlockSampler(len(ds)),
+            collate_fn=collate_frames,
             **self._loader_kwargs(),
         )
 

@@ -32,9 +32,9 @@ from PIL import Image
 from torch.utils.data import Dataset
 
 from agpose import CATEGORIES, SYMMETRIC_IDS
-from agpose.errors import InputError
 from agpose.data import preprocess as pp
 from agpose.data.constants import CAMERA_INTRINSICS, IMAGE_HEIGHT, IMAGE_WIDTH, REAL_INTRINSICS
+from agpose.errors import InputError
 
 __all__ = [
     "DataError",
@@ -154,7 +154,7 @@ def load_pickle(path: str | os.PathLike, what: str, keys: Sequence[str] = ()) ->
     try:
         with open(path, "rb") as f:
             data = pickle.load(f)
-    except Exception as e:  # noqa: BLE001 - any unpickling failure is a bad file
+    except Exception as e:
         raise BadFrameError(path, f"unreadable {what} ({type(e).__name__}: {e})", _FRAME_FIX) from e
     if not isinstance(data, dict):
         raise BadFrameError(path, f"{what} is a {type(data).__name__}, expected a dict", _FRAME_FIX)
@@ -349,9 +349,7 @@ class NOCSTrainDataset(Dataset):
             raise BadFrameError(label_path, f"class id {cat + 1} outside 1..{len(CATEGORIES)}", _FRAME_FIX)
         model_name = str(label["model_list"][k])
         if model_name not in self.models:
-            raise BadFrameError(
-                label_path, f"model {model_name!r} not in the {self.source} model pickle", _FRAME_FIX
-            )
+            raise BadFrameError(label_path, f"model {model_name!r} not in the {self.source} model pickle", _FRAME_FIX)
 
         window = _window_of(label["bboxes"][k], label_path)
         depth = load_depth(depth_file(self.root, frame))
@@ -386,8 +384,13 @@ class NOCSTrainDataset(Dataset):
         translation = np.asarray(label["translations"][k], dtype=np.float32)
         size = (float(label["scales"][k]) * np.asarray(label["sizes"][k], dtype=np.float32)).astype(np.float32)
         pc_mask = pp.outlier_mask(
-            pts.astype(np.float64), rotation.numpy().astype(np.float64), translation.astype(np.float64), size,
-            self.models[model_name], self.outlier_threshold, tree=self._tree(model_name),
+            pts.astype(np.float64),
+            rotation.numpy().astype(np.float64),
+            translation.astype(np.float64),
+            size,
+            self.models[model_name],
+            self.outlier_threshold,
+            tree=self._tree(model_name),
         )
         return {
             "pts": torch.from_numpy(pts),
@@ -482,8 +485,12 @@ class NOCSTestDataset(Dataset):
         }
         item.update(self._gt_fields(g) if gt is not None else self._gt_fields(None))
         item.update(
-            domain=torch.tensor(self.domain), index=torch.tensor(index), path=frame, result_path=str(path),
-            skipped=bool(reason), reason=reason,
+            domain=torch.tensor(self.domain),
+            index=torch.tensor(index),
+            path=frame,
+            result_path=str(path),
+            skipped=bool(reason),
+            reason=reason,
         )
         return item
 
@@ -517,7 +524,8 @@ class NOCSTestDataset(Dataset):
             missing = [k for k in RESULT_PRED_KEYS if k not in gt]
             if missing:
                 raise BadFrameError(
-                    path, f"segmentation result lacks key(s) {missing}",
+                    path,
+                    f"segmentation result lacks key(s) {missing}",
                     "re-create it with the DPDN/AG-Pose segmentation results (they carry these keys); or pass on_bad_frame='skip'",
                 )
             return self.load(index, path, gt, rng)
@@ -536,8 +544,9 @@ class NOCSTestDataset(Dataset):
         scores = np.asarray(data["pred_scores"], dtype=np.float32).reshape(-1)
         m = len(cls)
         if len(boxes) != m or len(scores) != m:
-            raise BadFrameError(path, f"{m} pred_class_ids but {len(boxes)} pred_bboxes, {len(scores)} scores",
-                                _FRAME_FIX)
+            raise BadFrameError(
+                path, f"{m} pred_class_ids but {len(boxes)} pred_bboxes, {len(scores)} scores", _FRAME_FIX
+            )
         if m and (masks.ndim != 3 or masks.shape[:2] != (IMAGE_HEIGHT, IMAGE_WIDTH) or masks.shape[2] != m):
             raise BadFrameError(path, f"pred_masks has shape {masks.shape}, expected (480, 640, {m})", _FRAME_FIX)
         windows = [_window_of(b, path) for b in boxes]
@@ -565,8 +574,12 @@ class NOCSTestDataset(Dataset):
         }
         item.update(self._gt_fields(data))
         item.update(
-            domain=torch.tensor(self.domain), index=torch.tensor(index), path=frame, result_path=str(path),
-            skipped=False, reason="",
+            domain=torch.tensor(self.domain),
+            index=torch.tensor(index),
+            path=frame,
+            result_path=str(path),
+            skipped=False,
+            reason="",
         )
         return item
 

@@ -17,12 +17,12 @@ from pathlib import Path
 import numpy as np
 
 from agpose.data.nocs import (
-    depth_file,
     LABEL_KEYS,
     RESULT_GT_KEYS,
     RESULT_PRED_KEYS,
     BadFrameError,
     _frame_of,
+    depth_file,
     load_color,
     load_depth,
     load_mask,
@@ -39,15 +39,43 @@ _SYN_FIX = "or, for a synthetic stand-in, run `python -m agpose.data.prepare ROO
 
 #: item -> (relative path, what it is, fix)
 ITEMS: dict[str, tuple[str, str, str]] = {
-    "camera_train_list": ("camera/train_list.txt", "CAMERA training list", "run the DPDN preprocessing (writes camera/train_list.txt)"),
+    "camera_train_list": (
+        "camera/train_list.txt",
+        "CAMERA training list",
+        "run the DPDN preprocessing (writes camera/train_list.txt)",
+    ),
     "camera_frames": ("camera/train", "CAMERA training frames", "unpack NOCS 'CAMERA train' into camera/train"),
-    "camera_composed": ("camera_full_depths", "CAMERA composed depth", "unpack NOCS 'camera_composed_depth' into camera_full_depths/"),
-    "camera_models": ("obj_models/camera_train.pkl", "CAMERA model points", "run the SPD shape_data.py preprocessing (obj_models/camera_train.pkl)"),
-    "real_train_list": ("real/train_list.txt", "REAL training list", "run the DPDN preprocessing (writes real/train_list.txt)"),
+    "camera_composed": (
+        "camera_full_depths",
+        "CAMERA composed depth",
+        "unpack NOCS 'camera_composed_depth' into camera_full_depths/",
+    ),
+    "camera_models": (
+        "obj_models/camera_train.pkl",
+        "CAMERA model points",
+        "run the SPD shape_data.py preprocessing (obj_models/camera_train.pkl)",
+    ),
+    "real_train_list": (
+        "real/train_list.txt",
+        "REAL training list",
+        "run the DPDN preprocessing (writes real/train_list.txt)",
+    ),
     "real_frames": ("real/train", "REAL training frames", "unpack NOCS 'Real train' into real/train"),
-    "real_models": ("obj_models/real_train.pkl", "REAL model points", "run the SPD shape_data.py preprocessing (obj_models/real_train.pkl)"),
-    "camera25_results": ("segmentation_results/CAMERA25", "CAMERA25 test detections", "unpack the segmentation results (DPDN/AG-Pose release) into segmentation_results/CAMERA25"),
-    "real275_results": ("segmentation_results/REAL275", "REAL275 test detections", "unpack the segmentation results (DPDN/AG-Pose release) into segmentation_results/REAL275"),
+    "real_models": (
+        "obj_models/real_train.pkl",
+        "REAL model points",
+        "run the SPD shape_data.py preprocessing (obj_models/real_train.pkl)",
+    ),
+    "camera25_results": (
+        "segmentation_results/CAMERA25",
+        "CAMERA25 test detections",
+        "unpack the segmentation results (DPDN/AG-Pose release) into segmentation_results/CAMERA25",
+    ),
+    "real275_results": (
+        "segmentation_results/REAL275",
+        "REAL275 test detections",
+        "unpack the segmentation results (DPDN/AG-Pose release) into segmentation_results/REAL275",
+    ),
 }
 _CAMERA = ("camera_train_list", "camera_frames", "camera_composed", "camera_models")
 _REAL = ("real_train_list", "real_frames", "real_models")
@@ -162,21 +190,33 @@ def check_root(root: str | Path, dataset: str = "all", frames: int = 8) -> Repor
         if c.ok and frames > 0:
             sample = _sample(_read_list(Path(c.path), src), frames)
             problems = _check_train_frames(root, sample)
-            rep.checks.append(Check(
-                f"{src}_sample", f"{src} sample frames", f"{len(sample)} opened", not problems,
-                "; ".join(problems[:3]) + (f" (+{len(problems) - 3} more)" if len(problems) > 3 else ""),
-                "re-create the listed files (or drop those frames from the list file)", c.needed,
-            ))
+            rep.checks.append(
+                Check(
+                    f"{src}_sample",
+                    f"{src} sample frames",
+                    f"{len(sample)} opened",
+                    not problems,
+                    "; ".join(problems[:3]) + (f" (+{len(problems) - 3} more)" if len(problems) > 3 else ""),
+                    "re-create the listed files (or drop those frames from the list file)",
+                    c.needed,
+                )
+            )
     for name in ("camera25_results", "real275_results"):
         c = by_name[name]
         if c.ok and frames > 0:
             sample = _sample(sorted(Path(c.path).glob("results_*.pkl")), frames)
             problems = _check_results(root, sample)
-            rep.checks.append(Check(
-                f"{name}_sample", f"{name.split('_')[0].upper()} sample results", f"{len(sample)} opened",
-                not problems, "; ".join(problems[:3]) + (f" (+{len(problems) - 3} more)" if len(problems) > 3 else ""),
-                "re-create the listed files from the DPDN/AG-Pose segmentation results (they carry every key)", c.needed,
-            ))
+            rep.checks.append(
+                Check(
+                    f"{name}_sample",
+                    f"{name.split('_')[0].upper()} sample results",
+                    f"{len(sample)} opened",
+                    not problems,
+                    "; ".join(problems[:3]) + (f" (+{len(problems) - 3} more)" if len(problems) > 3 else ""),
+                    "re-create the listed files from the DPDN/AG-Pose segmentation results (they carry every key)",
+                    c.needed,
+                )
+            )
     return rep
 
 

@@ -539,9 +539,7 @@ def normalize_rgb(img: np.ndarray) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------------------- points
-def point_noise(
-    pts: np.ndarray, rng: np.random.Generator, sigma: float = 0.001, clip: float = 0.005
-) -> np.ndarray:
+def point_noise(pts: np.ndarray, rng: np.random.Generator, sigma: float = 0.001, clip: float = 0.005) -> np.ndarray:
     """Add ``clip(sigma * N(0, 1), -clip, clip)`` per coordinate (metres), the official training noise."""
     noise = np.clip(sigma * rng.standard_normal(pts.shape), -clip, clip)
     return (pts + noise).astype(np.float32)

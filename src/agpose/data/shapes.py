@@ -81,8 +81,9 @@ class Revolution:
         """Points (build frame) whose bounding box is the primitive's (exact for axis-permuting rot)."""
         r, y = self.profile[:, 0], self.profile[:, 1]
         z = np.zeros_like(r)
-        pts = np.concatenate([np.stack([s * r, y, z], 1) for s in (1, -1)]
-                             + [np.stack([z, y, s * r], 1) for s in (1, -1)])
+        pts = np.concatenate(
+            [np.stack([s * r, y, z], 1) for s in (1, -1)] + [np.stack([z, y, s * r], 1) for s in (1, -1)]
+        )
         return pts @ self.rot.T + self.trans
 
     def area(self) -> np.ndarray:
@@ -100,7 +101,7 @@ class Revolution:
         dr = r1 - r0
         with np.errstate(divide="ignore", invalid="ignore"):
             lin = np.abs(dr) > 1e-12 * np.maximum(r0 + r1, 1e-12)
-            tq = np.where(lin, (-r0 + np.sqrt(np.maximum(r0 ** 2 + u * (r1 ** 2 - r0 ** 2), 0))) / dr, u)
+            tq = np.where(lin, (-r0 + np.sqrt(np.maximum(r0**2 + u * (r1**2 - r0**2), 0))) / dr, u)
         tq = np.clip(np.nan_to_num(tq, nan=0.5), 0, 1)
         rr = r0 + tq * dr
         yy = p0[:, 1] + tq * (p1[:, 1] - p0[:, 1])
@@ -145,8 +146,8 @@ class Revolution:
         oc = ol - self._sphere_c
         dd = np.einsum("ij,ij->i", dl, dl)
         proj = dl @ oc
-        dist2 = oc @ oc - proj ** 2 / dd
-        idx = np.nonzero(dist2 <= self._sphere_r ** 2 * (1 + 1e-9))[0]
+        dist2 = oc @ oc - proj**2 / dd
+        idx = np.nonzero(dist2 <= self._sphere_r**2 * (1 + 1e-9))[0]
         if len(idx) == 0:
             return t_best, normal, part
         dl = dl[idx]
@@ -156,10 +157,10 @@ class Revolution:
         if len(self._cone):
             k, a = self._k[None], self._a[None]
             m = a + k * oy
-            A = dx ** 2 + dz ** 2 - k ** 2 * dy ** 2
+            A = dx**2 + dz**2 - k**2 * dy**2
             B = 2 * (ox * dx + oz * dz - k * dy * m)
-            C = ox ** 2 + oz ** 2 - m ** 2
-            disc = B ** 2 - 4 * A * C
+            C = ox**2 + oz**2 - m**2
+            disc = B**2 - 4 * A * C
             sq = np.sqrt(np.maximum(disc, 0))
             q = -0.5 * (B + np.where(B >= 0, sq, -sq))
             with np.errstate(divide="ignore", invalid="ignore"):
@@ -167,8 +168,14 @@ class Revolution:
                 t2 = C / q
             for tt in (t1, t2):
                 yy = oy + tt * dy
-                ok = (disc >= 0) & np.isfinite(tt) & (tt > 1e-9) & (yy >= self._ylo) & (yy <= self._yhi) \
+                ok = (
+                    (disc >= 0)
+                    & np.isfinite(tt)
+                    & (tt > 1e-9)
+                    & (yy >= self._ylo)
+                    & (yy <= self._yhi)
                     & (a + k * yy >= -1e-12)
+                )
                 cand_t.append(np.where(ok, tt, np.inf))
                 cand_seg.append(np.broadcast_to(self._cone[None], tt.shape))
         if len(self._disk):
@@ -258,7 +265,7 @@ class Box:
         # bounding-sphere cull
         dd = np.einsum("ij,ij->i", dl, dl)
         proj = dl @ ol
-        idx = np.nonzero(ol @ ol - proj ** 2 / dd <= (self.half @ self.half) * (1 + 1e-9))[0]
+        idx = np.nonzero(ol @ ol - proj**2 / dd <= (self.half @ self.half) * (1 + 1e-9))[0]
         if len(idx) == 0:
             return t_best, normal, np.full(n, self.part, np.int64)
         dl = dl[idx]
@@ -386,9 +393,12 @@ def make_bottle(rng: np.random.Generator) -> Shape:
     # shoulder: smooth curve from (R, ys) to (rn, yn)
     u = np.linspace(0, 1, 6)[1:]
     ex = rng.uniform(1.2, 2.5)
-    sh = [(rn + (R - rn) * (1 - ui ** ex) ** (1 / ex), ys + ui * (yn - ys)) for ui in u]
-    prof = [(0, 0), (R - b, 0), (R, b), (R, la), (R, lb), (R, ys)] + sh + \
-        [(rn, H - cap_h), (rc, H - cap_h), (rc, H), (0, H)]
+    sh = [(rn + (R - rn) * (1 - ui**ex) ** (1 / ex), ys + ui * (yn - ys)) for ui in u]
+    prof = (
+        [(0, 0), (R - b, 0), (R, b), (R, la), (R, lb), (R, ys)]
+        + sh
+        + [(rn, H - cap_h), (rc, H - cap_h), (rc, H), (0, H)]
+    )
     # parts: 0 glass/plastic body, 1 label, 2 cap
     parts = [0, 0, 0, 1, 0] + [0] * len(sh) + [0, 2, 2, 2]
     colors = np.stack([_color(rng), _color(rng, s=(0.1, 0.9)), _color(rng, v=(0.2, 0.9))])
@@ -403,7 +413,7 @@ def make_bowl(rng: np.random.Generator) -> Shape:
     th = R * rng.uniform(0.03, 0.07)
     ex = rng.uniform(1.4, 2.6)
     u = np.linspace(0, 1, 8)
-    ry = lambda uu: rf + (R - rf) * (1 - (1 - min(max(uu, 0.0), 1.0)) ** ex)  # noqa: E731
+    ry = lambda uu: rf + (R - rf) * (1 - (1 - min(max(uu, 0.0), 1.0)) ** ex)
     outer = [(ry(ui), fh + ui * (H - fh)) for ui in u]
     yin = fh + th + u[::-1] * (H - fh - th)
     uin = (yin - fh) / (H - fh)
@@ -423,8 +433,17 @@ def make_can(rng: np.random.Generator) -> Shape:
     b = R * rng.uniform(0.06, 0.14)
     rec = b * rng.uniform(0.3, 0.8)
     band = sorted(rng.uniform(0.25, 0.8, 2) * H)
-    prof = [(0, 0), (R - b, 0), (R, b), (R, band[0]), (R, band[1]), (R, H - b), (R - b, H),
-            (R - 1.3 * b, H - rec), (0, H - rec)]
+    prof = [
+        (0, 0),
+        (R - b, 0),
+        (R, b),
+        (R, band[0]),
+        (R, band[1]),
+        (R, H - b),
+        (R - b, H),
+        (R - 1.3 * b, H - rec),
+        (0, H - rec),
+    ]
     # parts: 0 metal, 1 label, 2 second label colour
     parts = [0, 0, 1, 2, 1, 0, 0, 0]
     colors = np.stack([_grey(rng, 0.55, 0.85), _color(rng), _color(rng)])
@@ -438,13 +457,20 @@ def make_camera(rng: np.random.Generator) -> Shape:
     L = rng.uniform(0.02, 0.08)
     L1 = L * rng.uniform(0.3, 0.7)
     rl2 = rl * rng.uniform(0.8, 1.1)
-    prof = [(0, -0.002), (rl, -0.002), (rl, L1), (rl2, L1), (rl2, L), (rl2 * 0.75, L),
-            (rl2 * 0.75, L - 0.004), (0, L - 0.004)]
+    prof = [
+        (0, -0.002),
+        (rl, -0.002),
+        (rl, L1),
+        (rl2, L1),
+        (rl2, L),
+        (rl2 * 0.75, L),
+        (rl2 * 0.75, L - 0.004),
+        (0, L - 0.004),
+    ]
     parts = [1, 1, 1, 1, 1, 1, 2]
     xl = rng.uniform(-0.2, 0.2) * w
     yl = h / 2 + rng.uniform(-0.05, 0.05) * h
-    lens = Revolution(np.array(prof, float), np.array(parts), rot=rot_x(np.pi / 2),
-                      trans=np.array([xl, yl, d / 2]))
+    lens = Revolution(np.array(prof, float), np.array(parts), rot=rot_x(np.pi / 2), trans=np.array([xl, yl, d / 2]))
     prims = [body, lens]
     if rng.random() < 0.6:  # viewfinder / flash bump on top
         bw, bh, bd = w * rng.uniform(0.2, 0.4), h * rng.uniform(0.12, 0.3), d * rng.uniform(0.5, 0.9)
@@ -452,8 +478,13 @@ def make_camera(rng: np.random.Generator) -> Shape:
     if rng.random() < 0.5:  # grip
         gw = w * rng.uniform(0.12, 0.22)
         gd = d * rng.uniform(0.25, 0.5)
-        prims.append(Box([gw / 2, h * 0.42, gd / 2], 3, trans=[(w / 2 - gw / 2) * rng.choice([-1, 1]),
-                                                               h / 2, d / 2 + gd / 2 - 1e-3]))
+        prims.append(
+            Box(
+                [gw / 2, h * 0.42, gd / 2],
+                3,
+                trans=[(w / 2 - gw / 2) * rng.choice([-1, 1]), h / 2, d / 2 + gd / 2 - 1e-3],
+            )
+        )
     body_c = _grey(rng, 0.08, 0.75) if rng.random() < 0.6 else _color(rng)
     colors = np.stack([body_c, _grey(rng, 0.05, 0.2), np.array([0.1, 0.12, 0.25]), 0.8 * body_c])
     return Shape(2, prims, colors)
@@ -468,8 +499,7 @@ def make_laptop(rng: np.random.Generator) -> Shape:
     Rl = rot_x(-alpha)
     hinge = np.array([0, bt, -dp / 2])
     lid = Box([w / 2, lt / 2, L / 2], 1, rot=Rl, trans=hinge + Rl @ np.array([0, lt / 2, L / 2]))
-    screen = Box([w / 2 * 0.9, 0.0008, L / 2 * 0.86], 2, rot=Rl,
-                 trans=hinge + Rl @ np.array([0, 0.0, L / 2 * 1.02]))
+    screen = Box([w / 2 * 0.9, 0.0008, L / 2 * 0.86], 2, rot=Rl, trans=hinge + Rl @ np.array([0, 0.0, L / 2 * 1.02]))
     keys = Box([w / 2 * 0.85, 0.0008, dp / 2 * 0.4], 3, trans=[0, bt, -dp * 0.08])
     c = _grey(rng, 0.15, 0.85) if rng.random() < 0.7 else _color(rng, s=(0.2, 0.6))
     colors = np.stack([c, c, np.array([0.05, 0.06, 0.1]) + rng.uniform(0, 0.15), 0.5 * c])
@@ -493,8 +523,7 @@ def make_mug(rng: np.random.Generator) -> Shape:
     cy = H * rng.uniform(0.45, 0.55)
     ang = np.linspace(0, 2 * np.pi, 9)
     ring = np.stack([rm + rc * np.cos(ang), rc * np.sin(ang) * rng.uniform(0.8, 1.3)], 1)
-    handle = Revolution(ring, np.full(8, 2), rot=rot_x(np.pi / 2), trans=np.array([cx, cy, 0.0]),
-                        clip_radius=R)
+    handle = Revolution(ring, np.full(8, 2), rot=rot_x(np.pi / 2), trans=np.array([cx, cy, 0.0]), clip_radius=R)
     c = _color(rng)
     inside = c if rng.random() < 0.5 else _color(rng, s=(0.0, 0.2), v=(0.75, 0.95))
     return Shape(5, [body, handle], np.stack([c, inside, c]), handle_part=2)

@@ -83,8 +83,17 @@ from agpose.data.constants import (
 )
 from agpose.data.shapes import Shape, build_shape, farthest_point_sample, make_distractor, rot_y
 
-__all__ = ["generate", "existing_run", "build_models", "render_frame", "write_frame", "frame_tasks", "MARKER",
-           "ModelInstance", "main"]
+__all__ = [
+    "generate",
+    "existing_run",
+    "build_models",
+    "render_frame",
+    "write_frame",
+    "frame_tasks",
+    "MARKER",
+    "ModelInstance",
+    "main",
+]
 
 MARKER = ".agpose_synthetic.json"
 GENERATOR_VERSION = 1
@@ -144,10 +153,12 @@ def _rng(seed: int, *key: int) -> np.random.Generator:
 
 
 def _model_jobs(n_models_train: int, n_models_test: int) -> list[tuple[str, int, int, int, int]]:
-    return [(key, dom_id, split_id, cat, i)
-            for (_, _), (dom_id, split_id, key, _) in _SPLITS.items()
-            for cat in range(len(CATEGORIES))
-            for i in range(n_models_train if split_id == 0 else n_models_test)]
+    return [
+        (key, dom_id, split_id, cat, i)
+        for (_, _), (dom_id, split_id, key, _) in _SPLITS.items()
+        for cat in range(len(CATEGORIES))
+        for i in range(n_models_train if split_id == 0 else n_models_test)
+    ]
 
 
 def _build_model(seed: int, job: tuple[str, int, int, int, int]) -> ModelInstance:
@@ -165,8 +176,9 @@ def _build_model(seed: int, job: tuple[str, int, int, int, int]) -> ModelInstanc
     return ModelInstance(name, cat, shape, pts, scale)
 
 
-def build_models(seed: int, n_models_train: int = 5, n_models_test: int = 3, *,
-                 pool=None) -> dict[str, list[ModelInstance]]:
+def build_models(
+    seed: int, n_models_train: int = 5, n_models_test: int = 3, *, pool=None
+) -> dict[str, list[ModelInstance]]:
     """Procedural instances per model split (``camera_train``, ``camera_val``, ``real_train``,
     ``real_test``), ``n_models_*`` per category. Deterministic in ``seed`` (each model has its own
     generator); ``pool`` (a ``multiprocessing`` pool) builds them in parallel."""
@@ -200,8 +212,14 @@ def _axis_angle(axis: np.ndarray, ang: float) -> np.ndarray:
 
 def _distractor(rng: np.random.Generator) -> ModelInstance:
     shape = make_distractor(rng)
-    return ModelInstance(rng.bytes(16).hex(), -1, shape, shape.sample_surface(256, rng),
-                         float(rng.uniform(0.08, 0.25)), str(rng.choice(DISTRACTOR_SYNSETS)))
+    return ModelInstance(
+        rng.bytes(16).hex(),
+        -1,
+        shape,
+        shape.sample_surface(256, rng),
+        float(rng.uniform(0.08, 0.25)),
+        str(rng.choice(DISTRACTOR_SYNSETS)),
+    )
 
 
 def sample_layout(rng: np.random.Generator, pool: list[ModelInstance], domain: str) -> list[Placed]:
@@ -224,8 +242,11 @@ def sample_layout(rng: np.random.Generator, pool: list[ModelInstance], domain: s
         for attempt in range(200):
             half = 0.12 + 0.004 * attempt + 0.08 * len(placed)
             xz = rng.uniform(-half, half, 2)
-            ok = all(np.hypot(*(xz - p.pos_w[[0, 2]])) > radius + 0.5 * p.scale * float(
-                np.hypot(p.inst.shape.sizes[0], p.inst.shape.sizes[2])) + 0.01 for p in placed)
+            ok = all(
+                np.hypot(*(xz - p.pos_w[[0, 2]]))
+                > radius + 0.5 * p.scale * float(np.hypot(p.inst.shape.sizes[0], p.inst.shape.sizes[2])) + 0.01
+                for p in placed
+            )
             if ok:
                 break
         else:
@@ -238,8 +259,11 @@ def sample_layout(rng: np.random.Generator, pool: list[ModelInstance], domain: s
 def sample_camera(rng: np.random.Generator, layout: list[Placed]) -> tuple[np.ndarray, np.ndarray]:
     """World -> camera rotation (rows: x right, y down, z forward) and camera centre."""
     pos = np.stack([p.pos_w for p in layout])
-    spread = max(float(np.max(np.hypot(pos[:, 0] - pos[:, 0].mean(), pos[:, 2] - pos[:, 2].mean())))
-                 + max(p.scale for p in layout) * 0.5, 0.1)
+    spread = max(
+        float(np.max(np.hypot(pos[:, 0] - pos[:, 0].mean(), pos[:, 2] - pos[:, 2].mean())))
+        + max(p.scale for p in layout) * 0.5,
+        0.1,
+    )
     target = np.array([pos[:, 0].mean(), rng.uniform(0.0, 0.06), pos[:, 2].mean()])
     target[[0, 2]] += rng.normal(0, 0.02, 2)
     elev = np.deg2rad(rng.uniform(15, 65))
@@ -299,8 +323,9 @@ class Render:
     cos_view: np.ndarray  # (H, W) |cos| of the angle between surface normal and viewing ray
 
 
-def render(poses: list[tuple[Shape, float, np.ndarray, np.ndarray]], intr, plane_rot: np.ndarray,
-           plane_centre: np.ndarray) -> Render:
+def render(
+    poses: list[tuple[Shape, float, np.ndarray, np.ndarray]], intr, plane_rot: np.ndarray, plane_centre: np.ndarray
+) -> Render:
     """Ray-cast objects ``(shape, s, R, t)`` (x_cam = s R p + t) and the plane y_world = 0 seen by a
     camera with world->camera rotation ``plane_rot`` and centre ``plane_centre``."""
     H, W = IMAGE_HEIGHT, IMAGE_WIDTH
@@ -414,8 +439,11 @@ def shade(rng: np.random.Generator, r: Render, intr, light_c: np.ndarray) -> np.
     objf, planef, wallf = obj.astype(f32), plane.astype(f32), wall.astype(f32)
     img = np.empty((H, W, 3), np.uint8)
     for c in range(3):
-        alb = r.albedo[..., c].astype(f32) * objf + (base[c] + (alt[c] - base[c]) * pat) * planef \
+        alb = (
+            r.albedo[..., c].astype(f32) * objf
+            + (base[c] + (alt[c] - base[c]) * pat) * planef
             + (wall_c[c] * vgrad) * wallf
+        )
         ch = (alb * light + spec) * gain + (rng.random((H, W), dtype=f32) - f32(0.5)) * sigma
         img[..., c] = (np.clip(ch, 0, 1) * 255 + 0.5).astype(np.uint8)
     return img
@@ -522,8 +550,12 @@ def render_frame(task: FrameTask, models: dict[str, list[ModelInstance]], seed: 
     out["translations"] = np.stack([pp[3] for pp in poses]).astype(np.float32)
     out["model_list"] = [p.inst.name for p in layout]
     out["handle_visibility"] = np.array(
-        [int((r.handle & (r.inst == i)).sum() >= HANDLE_MIN_PIXELS) if layout[i].inst.category == 5 else 1
-         for i in range(n)], np.int32)
+        [
+            int((r.handle & (r.inst == i)).sum() >= HANDLE_MIN_PIXELS) if layout[i].inst.category == 5 else 1
+            for i in range(n)
+        ],
+        np.int32,
+    )
     return out
 
 
@@ -595,8 +627,10 @@ def write_frame(root: Path, task: FrameTask, models: dict[str, list[ModelInstanc
     with open(base.with_name(base.name + "_meta.txt"), "w") as f:
         for i, c, syn, name in fr["meta"]:
             f.write(f"{i} {c} {syn} {name}\n" if task.domain == "camera" else f"{i} {c} {name}\n")
-    label = {k: fr[k] for k in ("class_ids", "instance_ids", "bboxes", "scales", "sizes", "rotations",
-                                "translations", "model_list")}
+    label = {
+        k: fr[k]
+        for k in ("class_ids", "instance_ids", "bboxes", "scales", "sizes", "rotations", "translations", "model_list")
+    }
     test = task.split != "train"
     n = len(fr["class_ids"])
     poses = np.zeros((n, 4, 4), np.float32)
@@ -634,15 +668,16 @@ def write_frame(root: Path, task: FrameTask, models: dict[str, list[ModelInstanc
 # ------------------------------------------------------------------------------------------------
 def frame_tasks(n_train: int, n_test: int) -> list[FrameTask]:
     tasks = []
-    for (domain, split) in _SPLITS:
+    for domain, split in _SPLITS:
         n = n_train if split == "train" else n_test
         if domain == "camera":
             tasks += [FrameTask(domain, split, i, f"{split}/{i // 10:05d}/{i % 10:04d}", 0) for i in range(n)]
         else:
             chunks = np.array_split(np.arange(n), min(_N_SCENES[(domain, split)], n)) if n else []
             for k, chunk in enumerate(chunks, start=1):
-                tasks += [FrameTask(domain, split, int(i), f"{split}/scene_{k}/{j:04d}", k)
-                          for j, i in enumerate(chunk)]
+                tasks += [
+                    FrameTask(domain, split, int(i), f"{split}/scene_{k}/{j:04d}", k) for j, i in enumerate(chunk)
+                ]
     return tasks
 
 
@@ -658,8 +693,12 @@ def _work(task: FrameTask) -> tuple[FrameTask, str]:
 
 
 def _same_run(info: dict | None, args: dict) -> bool:
-    return bool(info and info.get("complete") and info.get("args") == args
-                and info.get("generator_version") == GENERATOR_VERSION)
+    return bool(
+        info
+        and info.get("complete")
+        and info.get("args") == args
+        and info.get("generator_version") == GENERATOR_VERSION
+    )
 
 
 def _check_root(root: Path, args: dict, overwrite: bool) -> bool:
@@ -674,7 +713,8 @@ def _check_root(root: Path, args: dict, overwrite: bool) -> bool:
     if not marker.is_file():
         raise FileExistsError(
             f"refusing to write synthetic data into {root}: the folder is not empty and was not created by "
-            f"agpose.data.synthetic (no {MARKER}); choose an empty or new folder")
+            f"agpose.data.synthetic (no {MARKER}); choose an empty or new folder"
+        )
     try:
         info = json.loads(marker.read_text())
     except (OSError, ValueError):
@@ -708,9 +748,18 @@ def existing_run(root: str | os.PathLike) -> dict | None:
         return None
 
 
-def generate(root: str | os.PathLike, n_train: int = 150, n_test: int = 50, seed: int = 0, *,
-             n_models_train: int = 5, n_models_test: int = 3, workers: int | None = None,
-             progress: bool = True, overwrite: bool = False) -> Path:
+def generate(
+    root: str | os.PathLike,
+    n_train: int = 150,
+    n_test: int = 50,
+    seed: int = 0,
+    *,
+    n_models_train: int = 5,
+    n_models_test: int = 3,
+    workers: int | None = None,
+    progress: bool = True,
+    overwrite: bool = False,
+) -> Path:
     """Write a synthetic CAMERA25/REAL275-style tree under ``root`` and return its path.
 
     ``n_train`` / ``n_test``: frames per training / test split of each domain (CAMERA-like and
@@ -723,13 +772,23 @@ def generate(root: str | os.PathLike, n_train: int = 150, n_test: int = 50, seed
     if n_models_train < 1 or n_models_test < 1:
         raise ValueError("n_models_train and n_models_test must be >= 1")
     root = Path(root)
-    args = {"n_train": int(n_train), "n_test": int(n_test), "seed": int(seed),
-            "n_models_train": int(n_models_train), "n_models_test": int(n_models_test)}
+    args = {
+        "n_train": int(n_train),
+        "n_test": int(n_test),
+        "seed": int(seed),
+        "n_models_train": int(n_models_train),
+        "n_models_test": int(n_models_test),
+    }
     if not _check_root(root, args, overwrite):
         return root
     root.mkdir(parents=True, exist_ok=True)
-    marker = {"generator": "agpose.data.synthetic", "generator_version": GENERATOR_VERSION,
-              "agpose_version": __version__, "args": args, "complete": False}
+    marker = {
+        "generator": "agpose.data.synthetic",
+        "generator_version": GENERATOR_VERSION,
+        "agpose_version": __version__,
+        "args": args,
+        "complete": False,
+    }
     (root / MARKER).write_text(json.dumps(marker, indent=2))
     t0 = time.time()
     tasks = frame_tasks(n_train, n_test)
@@ -782,16 +841,30 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
     t0 = time.time()
-    args = {"n_train": a.n_train, "n_test": a.n_test, "seed": a.seed, "n_models_train": a.n_models_train,
-            "n_models_test": a.n_models_test}
+    args = {
+        "n_train": a.n_train,
+        "n_test": a.n_test,
+        "seed": a.seed,
+        "n_models_train": a.n_models_train,
+        "n_models_test": a.n_models_test,
+    }
     if _same_run(existing_run(a.root), args) and not a.overwrite:
-        print(f"{a.root} already holds this synthetic tree (same arguments); nothing to do "
-              "(--overwrite regenerates it)")
+        print(
+            f"{a.root} already holds this synthetic tree (same arguments); nothing to do (--overwrite regenerates it)"
+        )
         return 0
     try:
-        root = generate(a.root, a.n_train, a.n_test, a.seed, n_models_train=a.n_models_train,
-                        n_models_test=a.n_models_test, workers=a.workers, progress=not a.no_progress,
-                        overwrite=a.overwrite)
+        root = generate(
+            a.root,
+            a.n_train,
+            a.n_test,
+            a.seed,
+            n_models_train=a.n_models_train,
+            n_models_test=a.n_models_test,
+            workers=a.workers,
+            progress=not a.no_progress,
+            overwrite=a.overwrite,
+        )
     except (FileExistsError, NotADirectoryError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -27,14 +27,13 @@ from agpose.metrics.functional import CATEGORIES, IOU_METHODS, METRIC_NAMES
 from agpose.metrics.nocs import evaluate_results
 from agpose.metrics.results import load_results
 
-
 #: The footnote under each table: what its IoU columns measure.
 CAPTIONS = {
     "nocs": "IoU = nocs: the legacy NOCS / AG-Pose 3D IoU of the paper tables (lenient: per-corner intervals, "
-            "not a geometric IoU; --iou catre or --iou exact for a corrected IoU)",
+    "not a geometric IoU; --iou catre or --iou exact for a corrected IoU)",
     "catre": "IoU = catre: CATRE's corrected IoU (axis-aligned boxes in the camera frame); IoU APs only",
     "exact": "IoU = exact: the true intersection volume of the oriented boxes (not comparable with any published "
-             "table); IoU APs only",
+    "table); IoU APs only",
 }
 
 #: Subfolders that training writes results to (``<results_dir>/<stage>/``), in the order they are preferred.
@@ -86,13 +85,19 @@ def render(metrics: dict[str, float], title: str) -> Table:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m agpose.metrics", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("path", type=Path,
-                    help="folder with results*.pkl (or one pickle); RUN/results or RUN: its test/ (else val/)")
-    ap.add_argument("--iou", default="nocs", choices=IOU_METHODS + ("all",),
-                    help="as evaluate_results(iou=...): nocs (default): legacy IoU (paper tables, lenient) + pose "
-                         "APs; catre / exact: corrected IoUs, IoU APs only; all: the three")
+    ap = argparse.ArgumentParser(
+        prog="python -m agpose.metrics", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument(
+        "path", type=Path, help="folder with results*.pkl (or one pickle); RUN/results or RUN: its test/ (else val/)"
+    )
+    ap.add_argument(
+        "--iou",
+        default="nocs",
+        choices=IOU_METHODS + ("all",),
+        help="as evaluate_results(iou=...): nocs (default): legacy IoU (paper tables, lenient) + pose "
+        "APs; catre / exact: corrected IoUs, IoU APs only; all: the three",
+    )
     ap.add_argument("--json", type=Path, help="write the metrics (fractions) to this JSON file")
     ap.add_argument("--trusted", action="store_true", help="load pickles with the unrestricted unpickler")
     args = ap.parse_args(argv)

@@ -21,8 +21,9 @@ prediction arrays goes with row k of the GT arrays).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Literal, Sequence
+from typing import Literal
 
 import numpy as np
 
@@ -67,14 +68,26 @@ POSE_IOU_THRESHOLD = 0.1
 #: Flat metric names, in report order.
 IOU_METRIC_NAMES: tuple[str, ...] = ("IoU10", "IoU25", "IoU50", "IoU75")
 POSE_METRIC_NAMES: tuple[str, ...] = (
-    "5deg2cm", "5deg5cm", "10deg2cm", "10deg5cm", "5deg", "10deg", "2cm", "5cm",
+    "5deg2cm",
+    "5deg5cm",
+    "10deg2cm",
+    "10deg5cm",
+    "5deg",
+    "10deg",
+    "2cm",
+    "5cm",
 )
 METRIC_NAMES: tuple[str, ...] = IOU_METRIC_NAMES + POSE_METRIC_NAMES
 #: (degree, cm) of each pose metric; 360 / 100 mean "no limit".
 _POSE_METRIC_THRESHOLDS = {
-    "5deg2cm": (5, 2), "5deg5cm": (5, 5), "10deg2cm": (10, 2), "10deg5cm": (10, 5),
-    "5deg": (5, NO_SHIFT_LIMIT), "10deg": (10, NO_SHIFT_LIMIT),
-    "2cm": (NO_DEGREE_LIMIT, 2), "5cm": (NO_DEGREE_LIMIT, 5),
+    "5deg2cm": (5, 2),
+    "5deg5cm": (5, 5),
+    "10deg2cm": (10, 2),
+    "10deg5cm": (10, 5),
+    "5deg": (5, NO_SHIFT_LIMIT),
+    "10deg": (10, NO_SHIFT_LIMIT),
+    "2cm": (NO_DEGREE_LIMIT, 2),
+    "5cm": (NO_DEGREE_LIMIT, 5),
 }
 
 NUM_CLASSES = len(CATEGORIES)
@@ -166,8 +179,11 @@ def _yawed_corners(RTs: np.ndarray, scales: np.ndarray) -> np.ndarray:
 def _intervals(corners: np.ndarray, method: str) -> tuple[np.ndarray, np.ndarray]:
     """lo/hi of the "boxes" the IoU compares: per corner over x, y, z (``nocs``) or per axis over corners."""
     # elementwise chains rather than reductions over a short axis: exact, and much faster
-    parts = ([corners[..., j, :] for j in range(corners.shape[-2])] if method == "nocs"
-             else [corners[..., j] for j in range(corners.shape[-1])])
+    parts = (
+        [corners[..., j, :] for j in range(corners.shape[-2])]
+        if method == "nocs"
+        else [corners[..., j] for j in range(corners.shape[-1])]
+    )
     lo, hi = parts[0], parts[0]
     for q in parts[1:]:
         lo, hi = np.minimum(lo, q), np.maximum(hi, q)
@@ -237,7 +253,10 @@ def pair_iou(
     if symmetric.any():
         out[symmetric] = _max_over_yaw(
             *_sym_intervals(pred_RTs[symmetric], np.asarray(pred_scales)[symmetric], method),
-            gt_lo[symmetric], gt_hi[symmetric], gt_vol[symmetric])
+            gt_lo[symmetric],
+            gt_hi[symmetric],
+            gt_vol[symmetric],
+        )
     return out
 
 
@@ -280,8 +299,14 @@ def _box_planes(corners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return n, np.einsum("nfk,nfk->nf", n, v[:, :, 0])
 
 
-def _clip_faces(faces: np.ndarray, face_n: np.ndarray, planes_n: np.ndarray, planes_o: np.ndarray,
-                eps: np.ndarray, keep_same_direction: bool) -> tuple[np.ndarray, np.ndarray]:
+def _clip_faces(
+    faces: np.ndarray,
+    face_n: np.ndarray,
+    planes_n: np.ndarray,
+    planes_o: np.ndarray,
+    eps: np.ndarray,
+    keep_same_direction: bool,
+) -> tuple[np.ndarray, np.ndarray]:
     """Clip convex polygons by the half-spaces of the other box (Sutherland-Hodgman, batched).
 
     faces ``(N, F, 4, 3)``, face normals ``(N, F, 3)``, planes ``(N, 6, 3)``/``(N, 6)``, eps ``(N,)``.
@@ -381,7 +406,7 @@ def _pair_iou_exact(pred_RTs, pred_scales, gt_RTs, gt_scales, symmetric, chunk: 
     pr_c = np.swapaxes(transform_boxes(pred_RTs, pred_scales), -1, -2).astype(np.float64)
     out = np.zeros(len(symmetric))
     # boxes whose circumscribed spheres are apart have IoU 0 (a yaw about the centre keeps the sphere)
-    radius = lambda c: np.linalg.norm(c[:, 0] - c[:, 7], axis=-1) / 2  # noqa: E731
+    radius = lambda c: np.linalg.norm(c[:, 0] - c[:, 7], axis=-1) / 2
     gap = np.linalg.norm(pr_c.mean(1) - gt_c.mean(1), axis=-1) - radius(pr_c) - radius(gt_c)
     near = ~(gap > 0)
     ns = np.flatnonzero(~symmetric & near)
@@ -493,8 +518,9 @@ def greedy_match_by_iou(overlaps: np.ndarray, thresholds: Sequence[float]) -> tu
     return _greedy(order, eligible)
 
 
-def greedy_match_by_pose(deg: np.ndarray, cm: np.ndarray, degree_thresholds: Sequence[float],
-                         shift_thresholds: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+def greedy_match_by_pose(
+    deg: np.ndarray, cm: np.ndarray, degree_thresholds: Sequence[float], shift_thresholds: Sequence[float]
+) -> tuple[np.ndarray, np.ndarray]:
     """The reference's pose matching for a block of same-sized groups of kept pairs.
 
     Args:
@@ -677,8 +703,12 @@ def nocs_evaluate(
         ov = overlaps[o : o + B * a * b].reshape(B, a, b)
         pm, gm = greedy_match_by_iou(ov, iou_thresholds)
         bi = np.arange(B)[None, :, None]
-        pred_iou_match[Pm[None].repeat(T, 0), np.broadcast_to(tidx, pm.shape)] = np.where(pm >= 0, Gm[bi, np.maximum(pm, 0)], -1)
-        gt_iou_match[Gm[None].repeat(T, 0), np.broadcast_to(tidx, gm.shape)] = np.where(gm >= 0, Pm[bi, np.maximum(gm, 0)], -1)
+        pred_iou_match[Pm[None].repeat(T, 0), np.broadcast_to(tidx, pm.shape)] = np.where(
+            pm >= 0, Gm[bi, np.maximum(pm, 0)], -1
+        )
+        gt_iou_match[Gm[None].repeat(T, 0), np.broadcast_to(tidx, gm.shape)] = np.where(
+            gm >= 0, Pm[bi, np.maximum(gm, 0)], -1
+        )
         if not want_pose:
             continue
         kp, kg = pm[pose_t] >= 0, gm[pose_t] >= 0  # (B, a), (B, b): the IoU-0.1 matches
@@ -717,11 +747,18 @@ def nocs_evaluate(
 
     out = NOCSEvaluation(iou_aps, pose_aps, np.asarray(iou_thresholds), np.asarray(deg_list), np.asarray(cm_list))
     if details:
-        out.details = dict(pred_iou_match=pred_iou_match, gt_iou_match=gt_iou_match, pair_pred=pair_pred,
-                           pair_gt=pair_gt, pair_iou=pair_ious, pair_symmetric=sym)
+        out.details = dict(
+            pred_iou_match=pred_iou_match,
+            gt_iou_match=gt_iou_match,
+            pair_pred=pair_pred,
+            pair_gt=pair_gt,
+            pair_iou=pair_ious,
+            pair_symmetric=sym,
+        )
         if want_pose:
-            out.details.update(pred_pose_match=pred_pose_match, gt_pose_match=gt_pose_match, pair_deg=pair_deg,
-                               pair_cm=pair_cm)
+            out.details.update(
+                pred_pose_match=pred_pose_match, gt_pose_match=gt_pose_match, pair_deg=pair_deg, pair_cm=pair_cm
+            )
     return out
 
 
@@ -729,8 +766,7 @@ def _pairwise_iou(pred_RTs, pred_scales, gt_RTs, gt_scales, pair_pred, pair_gt, 
     """:func:`pair_iou` for index pairs, with the per-box work done once per box rather than per pair."""
     K = len(pair_pred)
     if method == "exact":
-        return _pair_iou_exact(pred_RTs[pair_pred], pred_scales[pair_pred], gt_RTs[pair_gt],
-                               gt_scales[pair_gt], sym)
+        return _pair_iou_exact(pred_RTs[pair_pred], pred_scales[pair_pred], gt_RTs[pair_gt], gt_scales[pair_gt], sym)
     out = np.zeros(K, dtype=np.float64)
     if K == 0:
         return out

@@ -20,7 +20,8 @@ values are fractions, NaN where the reference gives NaN (a class predicted but a
 
 from __future__ import annotations
 
-from typing import Any, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -81,8 +82,16 @@ def _shaped(arr: np.ndarray, n: int, tail: tuple[int, ...], field: str, image: s
     return arr
 
 
-def _column(results, key: str, tail: tuple[int, ...], counts: list[int] | None, field: str, count_field: str,
-            label, default=None) -> list[np.ndarray]:
+def _column(
+    results,
+    key: str,
+    tail: tuple[int, ...],
+    counts: list[int] | None,
+    field: str,
+    count_field: str,
+    label,
+    default=None,
+) -> list[np.ndarray]:
     """One field of every image as arrays, with shape checks (fast path: one pass of cheap Python)."""
     out = []
     for i, r in enumerate(results):
@@ -106,20 +115,34 @@ def _first_bad(bad: np.ndarray, image_of_row: np.ndarray, row_in_image: np.ndarr
 
 def _check_transforms(RTs: np.ndarray, field: str, img: np.ndarray, row: np.ndarray, label) -> None:
     flat = RTs.reshape(len(RTs), 16)
-    _first_bad(~np.isfinite(flat).all(axis=1), img, row,
-               lambda i, j, r: f"{label(i)}: {field}[{j}] is not finite (NaN or inf pose)")
+    _first_bad(
+        ~np.isfinite(flat).all(axis=1),
+        img,
+        row,
+        lambda i, j, r: f"{label(i)}: {field}[{j}] is not finite (NaN or inf pose)",
+    )
     last = RTs[:, 3, :]
-    _first_bad(~np.all(last == np.array([0, 0, 0, 1], dtype=RTs.dtype), axis=1), img, row,
-               lambda i, j, r: f"{label(i)}: {field}[{j}] last row is {RTs[r, 3].tolist()}, must be exactly [0, 0, 0, 1]")
+    _first_bad(
+        ~np.all(last == np.array([0, 0, 0, 1], dtype=RTs.dtype), axis=1),
+        img,
+        row,
+        lambda i, j, r: f"{label(i)}: {field}[{j}] last row is {RTs[r, 3].tolist()}, must be exactly [0, 0, 0, 1]",
+    )
     M = RTs[:, :3, :3].astype(np.float64)
     gram = np.matmul(np.swapaxes(M, -1, -2), M)
     s2 = np.trace(gram, axis1=-2, axis2=-1) / 3
     with np.errstate(invalid="ignore", divide="ignore"):
         dev = np.abs(gram / s2[:, None, None] - np.eye(3)).max(axis=(-2, -1))
     bad = ~(dev <= RIGID_ATOL) | ~(np.linalg.det(M) > 0)
-    _first_bad(bad, img, row, lambda i, j, r: (
-        f"{label(i)}: {field}[{j}] 3x3 block is not s*R (a rotation times one positive scale): "
-        f"max |M^T M / s^2 - I| = {dev[r]:.3g}, det = {np.linalg.det(M[r]):.3g}"))
+    _first_bad(
+        bad,
+        img,
+        row,
+        lambda i, j, r: (
+            f"{label(i)}: {field}[{j}] 3x3 block is not s*R (a rotation times one positive scale): "
+            f"max |M^T M / s^2 - I| = {dev[r]:.3g}, det = {np.linalg.det(M[r]):.3g}"
+        ),
+    )
 
 
 def flatten_results(
@@ -144,8 +167,8 @@ def flatten_results(
             scales, or an all-zero ``pred_bboxes`` row (where the reference asserts).
     """
     names = dict(names or {})
-    nm = lambda k: names.get(k, k)  # noqa: E731
-    label = lambda i: image_label.format(i=i + first_index, local=i)  # noqa: E731
+    nm = lambda k: names.get(k, k)
+    label = lambda i: image_label.format(i=i + first_index, local=i)
     for i, res in enumerate(results):
         if not isinstance(res, Mapping):
             raise ValueError(f"{label(i)}: expected a dict of arrays, got {type(res).__name__}")
@@ -161,21 +184,38 @@ def flatten_results(
         cf = nm(f"{side}_class_ids")
         cols[f"{side}_RTs"] = _column(results, f"{side}_RTs", (4, 4), counts, nm(f"{side}_RTs"), cf, label)
         cols[f"{side}_scales"] = _column(results, f"{side}_scales", (3,), counts, nm(f"{side}_scales"), cf, label)
-    cols["gt_handle_visibility"] = _column(results, "gt_handle_visibility", (), n_gt, nm("gt_handle_visibility"),
-                                           nm("gt_class_ids"), label, default=lambda n: np.ones(n, dtype=np.int64))
+    cols["gt_handle_visibility"] = _column(
+        results,
+        "gt_handle_visibility",
+        (),
+        n_gt,
+        nm("gt_handle_visibility"),
+        nm("gt_class_ids"),
+        label,
+        default=lambda n: np.ones(n, dtype=np.int64),
+    )
     cols["pred_scores"] = _column(results, "pred_scores", (), n_pred, nm("pred_scores"), nm("pred_class_ids"), label)
     with_boxes = [i for i, res in enumerate(results) if res.get("pred_bboxes") is not None]
     if with_boxes:
         sub = [results[i] for i in with_boxes]
-        boxes = _column(sub, "pred_bboxes", (4,), [n_pred[i] for i in with_boxes], nm("pred_bboxes"),
-                        nm("pred_class_ids"), lambda k: label(with_boxes[k]))
+        boxes = _column(
+            sub,
+            "pred_bboxes",
+            (4,),
+            [n_pred[i] for i in with_boxes],
+            nm("pred_bboxes"),
+            nm("pred_class_ids"),
+            lambda k: label(with_boxes[k]),
+        )
         allb = np.concatenate([b.reshape(-1, 4) for b in boxes])
         zero = np.flatnonzero(np.all(allb == 0, axis=1))
         if len(zero):
             counts = np.array([len(b) for b in boxes])
             k = int(np.searchsorted(np.cumsum(counts), zero[0], side="right"))
             j = int(zero[0] - (np.cumsum(counts)[k] - counts[k]))
-            raise ValueError(f"{label(with_boxes[k])}: {nm('pred_bboxes')}[{j}] is all zeros (the reference asserts on it)")
+            raise ValueError(
+                f"{label(with_boxes[k])}: {nm('pred_bboxes')}[{j}] is all zeros (the reference asserts on it)"
+            )
 
     def cat(k, tail, dtype=None):
         parts = cols[k]
@@ -185,10 +225,14 @@ def flatten_results(
         return out if dtype is None else out.astype(dtype)
 
     out = dict(
-        gt_class_ids=cat("gt_class_ids", (), np.int64), gt_RTs=cat("gt_RTs", (4, 4)),
-        gt_scales=cat("gt_scales", (3,)), gt_handle_visibility=cat("gt_handle_visibility", (), np.int64),
-        pred_class_ids=cat("pred_class_ids", (), np.int64), pred_RTs=cat("pred_RTs", (4, 4)),
-        pred_scales=cat("pred_scales", (3,)), pred_scores=cat("pred_scores", ()),
+        gt_class_ids=cat("gt_class_ids", (), np.int64),
+        gt_RTs=cat("gt_RTs", (4, 4)),
+        gt_scales=cat("gt_scales", (3,)),
+        gt_handle_visibility=cat("gt_handle_visibility", (), np.int64),
+        pred_class_ids=cat("pred_class_ids", (), np.int64),
+        pred_RTs=cat("pred_RTs", (4, 4)),
+        pred_scales=cat("pred_scales", (3,)),
+        pred_scores=cat("pred_scores", ()),
     )
     n_gt, n_pred = np.asarray(n_gt, dtype=np.int64), np.asarray(n_pred, dtype=np.int64)
     out["gt_image"] = np.repeat(np.arange(len(n_gt)), n_gt)
@@ -198,12 +242,20 @@ def flatten_results(
         row = np.arange(len(img)) - np.repeat(np.cumsum(n) - n, n)
         cls = out[f"{side}_class_ids"]
         lo, hi = class_base, class_base + NUM_CLASSES - 1
-        _first_bad((cls < lo) | (cls > hi), img, row, lambda i, j, r: (
-            f"{label(i)}: {nm(side + '_class_ids')}[{j}] = {cls[r]} is out of range {lo}..{hi}"))
+        _first_bad(
+            (cls < lo) | (cls > hi),
+            img,
+            row,
+            lambda i, j, r: f"{label(i)}: {nm(side + '_class_ids')}[{j}] = {cls[r]} is out of range {lo}..{hi}",
+        )
         _check_transforms(out[f"{side}_RTs"], nm(f"{side}_RTs"), img, row, label)
         sc = out[f"{side}_scales"]
-        _first_bad(~(np.isfinite(sc).all(axis=1) & (sc > 0).all(axis=1)), img, row,
-                   lambda i, j, r: f"{label(i)}: {nm(side + '_scales')}[{j}] = {sc[r].tolist()} must be finite and > 0")
+        _first_bad(
+            ~(np.isfinite(sc).all(axis=1) & (sc > 0).all(axis=1)),
+            img,
+            row,
+            lambda i, j, r: f"{label(i)}: {nm(side + '_scales')}[{j}] = {sc[r].tolist()} must be finite and > 0",
+        )
         if side == "pred":
             s = out["pred_scores"]
             _first_bad(~np.isfinite(s), img, row, lambda i, j, r: f"{label(i)}: {nm('pred_scores')}[{j}] is not finite")
@@ -233,8 +285,14 @@ def evaluate_results_full(
     """:func:`evaluate_results` with the raw AP arrays (any threshold grids, e.g. the fine ``FINE_*`` ones)."""
     _check_iou(iou)
     flat = flatten_results(results)
-    return nocs_evaluate(**flat, iou=iou, iou_thresholds=iou_thresholds, degree_thresholds=degree_thresholds,
-                         shift_thresholds=shift_thresholds, details=details)
+    return nocs_evaluate(
+        **flat,
+        iou=iou,
+        iou_thresholds=iou_thresholds,
+        degree_thresholds=degree_thresholds,
+        shift_thresholds=shift_thresholds,
+        details=details,
+    )
 
 
 def evaluate_results(results: Sequence[Mapping[str, Any]], iou: str = "nocs") -> dict[str, float]:
@@ -356,8 +414,11 @@ class NOCSPoseMAP(Metric):
         self.add_state("pred_rows", default=[], dist_reduce_fx="cat")
         self._images_seen = 0
 
-    def update(self, preds: Mapping[str, Any] | Sequence[Mapping[str, Any]],
-               target: Mapping[str, Any] | Sequence[Mapping[str, Any]] | None = None) -> None:
+    def update(
+        self,
+        preds: Mapping[str, Any] | Sequence[Mapping[str, Any]],
+        target: Mapping[str, Any] | Sequence[Mapping[str, Any]] | None = None,
+    ) -> None:
         """Add images: ``preds`` / ``target`` dicts (or lists of them), or NOCS result dicts alone (no target)."""
         if target is None:
             results = [preds] if isinstance(preds, Mapping) else list(preds)
@@ -383,12 +444,28 @@ class NOCSPoseMAP(Metric):
             gRT, gsc = _pose_from(g, "target", len(gl), image)
             pRT, psc = _pose_from(p, "preds", len(pl), image)
             hv = g.get("handle_visibility")
-            results.append(dict(gt_class_ids=gl, gt_RTs=gRT, gt_scales=gsc,
-                                gt_handle_visibility=None if hv is None else _as_array(hv),
-                                pred_class_ids=pl, pred_RTs=pRT, pred_scales=psc, pred_scores=_as_array(p["scores"])))
-        names = {"gt_class_ids": "target.labels", "gt_RTs": "target.RTs", "gt_scales": "target.scales",
-                 "gt_handle_visibility": "target.handle_visibility", "pred_class_ids": "preds.labels",
-                 "pred_RTs": "preds.RTs", "pred_scales": "preds.scales", "pred_scores": "preds.scores"}
+            results.append(
+                dict(
+                    gt_class_ids=gl,
+                    gt_RTs=gRT,
+                    gt_scales=gsc,
+                    gt_handle_visibility=None if hv is None else _as_array(hv),
+                    pred_class_ids=pl,
+                    pred_RTs=pRT,
+                    pred_scales=psc,
+                    pred_scores=_as_array(p["scores"]),
+                )
+            )
+        names = {
+            "gt_class_ids": "target.labels",
+            "gt_RTs": "target.RTs",
+            "gt_scales": "target.scales",
+            "gt_handle_visibility": "target.handle_visibility",
+            "pred_class_ids": "preds.labels",
+            "pred_RTs": "preds.RTs",
+            "pred_scales": "preds.scales",
+            "pred_scores": "preds.scores",
+        }
         self._append(results, class_base=0, names=names)
 
     def update_nocs(self, results: Mapping[str, Any] | Sequence[Mapping[str, Any]]) -> None:
@@ -411,8 +488,11 @@ class NOCSPoseMAP(Metric):
         p[:, _P_IMG] = image_id + flat["pred_image"]
         p[:, _P_CLS] = flat["pred_class_ids"]
         p[:, _P_SCORE] = flat["pred_scores"]
-        p[:, _P_F32] = (flat["pred_RTs"].dtype == np.float32 and flat["pred_scales"].dtype == np.float32
-                        and flat["pred_scores"].dtype == np.float32)
+        p[:, _P_F32] = (
+            flat["pred_RTs"].dtype == np.float32
+            and flat["pred_scales"].dtype == np.float32
+            and flat["pred_scores"].dtype == np.float32
+        )
         p[:, _RT] = flat["pred_RTs"].reshape(P, 16)
         p[:, _SC] = flat["pred_scales"]
         self.gt_rows.append(torch.as_tensor(g, device=self.device))
@@ -439,12 +519,19 @@ class NOCSPoseMAP(Metric):
             return a.astype(np.float32) if f32 else a
 
         return nocs_evaluate(
-            gt_image=g[:, _G_IMG].astype(np.int64), gt_class_ids=g[:, _G_CLS].astype(np.int64),
-            gt_RTs=restore(g, _G_F32, _RT).reshape(-1, 4, 4), gt_scales=restore(g, _G_F32, _SC),
+            gt_image=g[:, _G_IMG].astype(np.int64),
+            gt_class_ids=g[:, _G_CLS].astype(np.int64),
+            gt_RTs=restore(g, _G_F32, _RT).reshape(-1, 4, 4),
+            gt_scales=restore(g, _G_F32, _SC),
             gt_handle_visibility=g[:, _G_HV].astype(np.int64),
-            pred_image=p[:, _P_IMG].astype(np.int64), pred_class_ids=p[:, _P_CLS].astype(np.int64),
-            pred_RTs=restore(p, _P_F32, _RT).reshape(-1, 4, 4), pred_scales=restore(p, _P_F32, _SC),
-            pred_scores=restore(p, _P_F32, _P_SCORE), iou=self.iou, **grids)
+            pred_image=p[:, _P_IMG].astype(np.int64),
+            pred_class_ids=p[:, _P_CLS].astype(np.int64),
+            pred_RTs=restore(p, _P_F32, _RT).reshape(-1, 4, 4),
+            pred_scales=restore(p, _P_F32, _SC),
+            pred_scores=restore(p, _P_F32, _P_SCORE),
+            iou=self.iou,
+            **grids,
+        )
 
     def compute(self) -> dict[str, float]:
         return to_flat_dict(self._evaluate())
@@ -461,15 +548,19 @@ class NOCSPoseMAP(Metric):
         ``shift_thresholds`` (S+1,) (with the appended 360 / 100) and ``pose_ap`` (7, D+1, S+1); rows are the six
         categories then the mean.
         """
-        with self.sync_context(dist_sync_fn=self.dist_sync_fn, should_sync=self._to_sync,
-                               should_unsync=self._should_unsync):
-            ev = self._evaluate(iou_thresholds=iou_thresholds, degree_thresholds=degree_thresholds,
-                                shift_thresholds=shift_thresholds)
+        with self.sync_context(
+            dist_sync_fn=self.dist_sync_fn, should_sync=self._to_sync, should_unsync=self._should_unsync
+        ):
+            ev = self._evaluate(
+                iou_thresholds=iou_thresholds, degree_thresholds=degree_thresholds, shift_thresholds=shift_thresholds
+            )
         out = {"iou_thresholds": torch.as_tensor(ev.iou_thresholds), "iou_ap": torch.as_tensor(ev.iou_aps[1:])}
         if ev.pose_aps is not None:
-            out.update(degree_thresholds=torch.as_tensor(ev.degree_thresholds),
-                       shift_thresholds=torch.as_tensor(ev.shift_thresholds),
-                       pose_ap=torch.as_tensor(ev.pose_aps[1:]))
+            out.update(
+                degree_thresholds=torch.as_tensor(ev.degree_thresholds),
+                shift_thresholds=torch.as_tensor(ev.shift_thresholds),
+                pose_ap=torch.as_tensor(ev.pose_aps[1:]),
+            )
         return out
 
     def reset(self) -> None:

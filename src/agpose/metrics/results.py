@@ -14,8 +14,9 @@ restricted unpickler accepts only numpy arrays, numpy scalars and plain containe
 from __future__ import annotations
 
 import pickle
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -28,8 +29,16 @@ __all__ = ["RESULT_KEYS", "save_results", "write_result", "load_results", "read_
 
 #: Keys of one image's results, as the official code writes them.
 RESULT_KEYS: tuple[str, ...] = (
-    "gt_class_ids", "gt_bboxes", "gt_RTs", "gt_scales", "gt_handle_visibility",
-    "pred_class_ids", "pred_bboxes", "pred_scores", "pred_RTs", "pred_scales",
+    "gt_class_ids",
+    "gt_bboxes",
+    "gt_RTs",
+    "gt_scales",
+    "gt_handle_visibility",
+    "pred_class_ids",
+    "pred_bboxes",
+    "pred_scores",
+    "pred_RTs",
+    "pred_scales",
 )
 
 _ALLOWED = {
@@ -47,8 +56,10 @@ class _SafeUnpickler(pickle.Unpickler):
     def find_class(self, module: str, name: str) -> Any:
         if name in _ALLOWED.get(module, ()) or (module.startswith(("numpy.dtypes", "numpy._core.dtypes"))):
             return super().find_class(module, name)
-        raise pickle.UnpicklingError(f"refusing to load {module}.{name} from a results pickle "
-                                     "(if you trust the file: trusted=True, or --trusted on the command line)")
+        raise pickle.UnpicklingError(
+            f"refusing to load {module}.{name} from a results pickle "
+            "(if you trust the file: trusted=True, or --trusted on the command line)"
+        )
 
 
 def _to_numpy(v: Any) -> np.ndarray:
@@ -78,8 +89,9 @@ def write_result(path: str | Path, result: Mapping[str, Any]) -> Path:
     return path
 
 
-def save_results(directory: str | Path, results: Sequence[Mapping[str, Any]],
-                 names: Iterable[str] | None = None) -> list[Path]:
+def save_results(
+    directory: str | Path, results: Sequence[Mapping[str, Any]], names: Iterable[str] | None = None
+) -> list[Path]:
     """Write ``results_<name>.pkl`` per image into ``directory`` (names default to zero-padded indices).
 
     The official evaluator (and :func:`load_results`) read the files in sorted name order; with explicit

@@ -79,7 +79,7 @@ class AGPose(nn.Module):
         self.num_categories = num_categories
 
     @classmethod
-    def from_preset(cls, name: str = "paper", **overrides: Any) -> "AGPose":
+    def from_preset(cls, name: str = "paper", **overrides: Any) -> AGPose:
         """Build a preset (``"paper"`` or ``"official"``) in plain Python; see ``PRESETS``.
 
         ``overrides`` replace top-level preset entries: ``kpt``, ``K``, ``detector`` (``"iakd"``/``"fps"``),
@@ -161,9 +161,7 @@ class AGPose(nn.Module):
             raise ValueError(f"category must be (B,)=({b},), got {tuple(batch['category'].shape)}")
         bad = category[(category < 0) | (category >= self.num_categories)]
         if bad.numel():
-            raise ValueError(
-                f"category id {int(bad[0])} out of range: expected 0..{self.num_categories - 1} (0-based)"
-            )
+            raise ValueError(f"category id {int(bad[0])} out of range: expected 0..{self.num_categories - 1} (0-based)")
         return pts, rgb, choose.long(), category.long()
 
 
@@ -174,14 +172,32 @@ class AGPose(nn.Module):
 #: (224 crops, GAFA K=[16,32], binned NOCS head, Reconstructor). ``crop_size`` is for the data config.
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": dict(
-        kpt=96, K=16, detector="iakd", gafa="full", nocs_head="mlp", reconstructor=False, augment=True,
-        augmentation=dict(angle_range_deg=(0.0, 20.0)), gafa_input="keypoint_features",
-        num_categories=6, resnet_weights=None, crop_size=192,
+        kpt=96,
+        K=16,
+        detector="iakd",
+        gafa="full",
+        nocs_head="mlp",
+        reconstructor=False,
+        augment=True,
+        augmentation=dict(angle_range_deg=(0.0, 20.0)),
+        gafa_input="keypoint_features",
+        num_categories=6,
+        resnet_weights=None,
+        crop_size=192,
     ),
     "official": dict(
-        kpt=96, K=[16, 32], detector="iakd", gafa="full", nocs_head="binned", reconstructor=True,
-        augment=True, augmentation=dict(angle_range_deg=(-20.0, 20.0)), gafa_input="keypoint_features",
-        num_categories=6, resnet_weights=None, crop_size=224,
+        kpt=96,
+        K=[16, 32],
+        detector="iakd",
+        gafa="full",
+        nocs_head="binned",
+        reconstructor=True,
+        augment=True,
+        augmentation=dict(angle_range_deg=(-20.0, 20.0)),
+        gafa_input="keypoint_features",
+        num_categories=6,
+        resnet_weights=None,
+        crop_size=224,
     ),
 }
 

@@ -77,8 +77,9 @@ class IAKD(nn.Module):
         self.queries = nn.Parameter(torch.empty(kpt, dim))
         nn.init.xavier_normal_(self.queries)
         self.blocks = nn.ModuleList(
-            AttentionBlock(dim, heads, ffn_dim, cross_attention=True, self_attention=self_attention, ffn=ffn,
-                           norm_first=norm_first)
+            AttentionBlock(
+                dim, heads, ffn_dim, cross_attention=True, self_attention=self_attention, ffn=ffn, norm_first=norm_first
+            )
             for _ in range(num_blocks)
         )
 

@@ -71,8 +71,7 @@ def hidden_for_budget(dim: int, budget: int, layers: int = 1, fixed: int = 0) ->
     hidden = round(free / per_unit)
     if hidden < 1:
         raise ValueError(
-            f"parameter budget {budget} (fixed part {fixed}) is too small for {layers} residual MLP(s) "
-            f"of dim {dim}"
+            f"parameter budget {budget} (fixed part {fixed}) is too small for {layers} residual MLP(s) of dim {dim}"
         )
     return int(hidden)
 
@@ -94,7 +93,7 @@ class ResidualMLP(nn.Module):
         )
 
     @classmethod
-    def for_budget(cls, dim: int, budget: int, layers: int = 1, out_relu: bool = False) -> "ResidualMLP":
+    def for_budget(cls, dim: int, budget: int, layers: int = 1, out_relu: bool = False) -> ResidualMLP:
         """The ResidualMLP whose parameter count is closest to ``budget``."""
         return cls(dim, hidden_for_budget(dim, budget, layers), layers, out_relu)
 
@@ -114,9 +113,7 @@ def count_parameters(module: nn.Module) -> int:
 # building blocks (official names and Sequential indices)
 # --------------------------------------------------------------------------------------------------
 def _position_encoder(dim: int) -> nn.Sequential:
-    return nn.Sequential(
-        nn.Linear(3, 64), nn.ReLU(), nn.Linear(64, dim), nn.ReLU(), nn.Linear(dim, dim)
-    )
+    return nn.Sequential(nn.Linear(3, 64), nn.ReLU(), nn.Linear(64, dim), nn.ReLU(), nn.Linear(dim, dim))
 
 
 def _local_modules(dim: int) -> dict[str, nn.Module]:
@@ -134,8 +131,12 @@ def _global_modules(dim: int) -> dict[str, nn.Module]:
         "fc_delta_l": _position_encoder(dim),
         "fc_delta_abs": _position_encoder(dim),
         "fuse_mlp": nn.Sequential(
-            nn.Conv1d(3 * dim, dim, 1), nn.BatchNorm1d(dim), nn.ReLU(),
-            nn.Conv1d(dim, dim, 1), nn.BatchNorm1d(dim), nn.ReLU(),
+            nn.Conv1d(3 * dim, dim, 1),
+            nn.BatchNorm1d(dim),
+            nn.ReLU(),
+            nn.Conv1d(dim, dim, 1),
+            nn.BatchNorm1d(dim),
+            nn.ReLU(),
         ),
         "out_mlp": nn.Sequential(nn.Linear(dim, dim), nn.ReLU(), nn.Linear(dim, dim)),
     }

@@ -78,8 +78,7 @@ class _SelfAttnLayer(nn.Module):
     def __init__(self, dim: int, heads: int, ffn_dim: int, blocks: int):
         super().__init__()
         self.attn_blocks = nn.ModuleList(
-            AttentionBlock(dim, heads, ffn_dim, cross_attention=False, self_attention=True, ffn=True,
-                           norm_first=True)
+            AttentionBlock(dim, heads, ffn_dim, cross_attention=False, self_attention=True, ffn=True, norm_first=True)
             for _ in range(blocks)
         )
 
@@ -102,8 +101,15 @@ class BinnedNOCSHead(nn.Module):
     Forward: ``f (B, k, dim)``, ``category (B,)`` 0-based -> ``nocs (B, k, 3)``.
     """
 
-    def __init__(self, dim: int = 256, num_categories: int = 6, bins: int = 64, heads: int = 4,
-                 ffn_dim: int = 256, attn_blocks: int = 2):
+    def __init__(
+        self,
+        dim: int = 256,
+        num_categories: int = 6,
+        bins: int = 64,
+        heads: int = 4,
+        ffn_dim: int = 256,
+        attn_blocks: int = 2,
+    ):
         super().__init__()
         self.dim, self.num_categories, self.bins = dim, num_categories, bins
         self.nocs_mlp = _conv_mlp([dim, 512, 512, dim], bn=True)
@@ -137,8 +143,9 @@ class MLPNOCSHead(nn.Module):
     Forward: ``f (B, k, dim)``, ``category (B,)`` 0-based -> ``nocs (B, k, 3)``.
     """
 
-    def __init__(self, dim: int = 256, hidden: Sequence[int] = (256, 128), num_categories: int = 6,
-                 per_category: bool = True):
+    def __init__(
+        self, dim: int = 256, hidden: Sequence[int] = (256, 128), num_categories: int = 6, per_category: bool = True
+    ):
         super().__init__()
         self.dim, self.num_categories, self.per_category = dim, num_categories, per_category
         out = 3 * num_categories if per_category else 3

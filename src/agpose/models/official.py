@@ -68,7 +68,11 @@ def official_to_ours(key: str) -> str | None:
     m = re.fullmatch(r"nocs_predictor\.self_attn_layer\.attn_blocks\.(\d+)\.(.+)", key)
     if m:
         return f"nocs_head.self_attn_layer.attn_blocks.{m.group(1)}.{_rename_block(m.group(2), _SELF_BLOCK)}"
-    for official, ours in (("nocs_predictor.", "nocs_head."), ("estimator.", "estimator."), ("reconstructor.", "reconstructor.")):
+    for official, ours in (
+        ("nocs_predictor.", "nocs_head."),
+        ("estimator.", "estimator."),
+        ("reconstructor.", "reconstructor."),
+    ):
         if key.startswith(official):
             return ours + key[len(official) :]
     raise KeyError(key)
@@ -113,9 +117,7 @@ def convert_official_state_dict(official: dict[str, torch.Tensor], model: AGPose
     return converted
 
 
-def load_official(
-    state_dict_or_path: dict[str, torch.Tensor] | str | PathLike, **preset_overrides: Any
-) -> AGPose:
+def load_official(state_dict_or_path: dict[str, torch.Tensor] | str | PathLike, **preset_overrides: Any) -> AGPose:
     """Build ``AGPose.from_preset("official", **preset_overrides)`` and load an official checkpoint into it.
 
     ``state_dict_or_path``: a state dict or the path of a file saved by the official code (a bare state

@@ -205,9 +205,7 @@ class FeaturePropagation(nn.Module):
         self.mlp = _shared_mlp([int(in_channels), *map(int, mlp)])
         self.out_channels = int(mlp[-1])
 
-    def forward(
-        self, unknown: Tensor, known: Tensor, unknown_feats: Tensor | None, known_feats: Tensor
-    ) -> Tensor:
+    def forward(self, unknown: Tensor, known: Tensor, unknown_feats: Tensor | None, known_feats: Tensor) -> Tensor:
         m = known.shape[1]
         dist, idx = three_nn(unknown, known)  # (B, n, 3)
         recip = 1.0 / (dist + 1e-8)
@@ -280,9 +278,7 @@ class PointNet2MSG(nn.Module):
         if not isinstance(pts, Tensor) or pts.dim() != 3 or pts.shape[-1] != 3:
             raise ValueError(f"pts must have shape (B, N, 3), got {tuple(getattr(pts, 'shape', ()))}")
         if pts.shape[1] < self.npoints[0]:
-            raise ValueError(
-                f"PointNet2MSG needs at least npoints[0]={self.npoints[0]} points, got N={pts.shape[1]}"
-            )
+            raise ValueError(f"PointNet2MSG needs at least npoints[0]={self.npoints[0]} points, got N={pts.shape[1]}")
         b, n, _ = pts.shape
         xyz = [pts.contiguous()]
         feats: list[Tensor | None] = [None]  # batch-folded (C, B * points)

@@ -115,9 +115,7 @@ class PSPModule(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         h, w = x.shape[-2:]
-        priors = [
-            F.interpolate(stage(x), size=(h, w), mode="bilinear", align_corners=False) for stage in self.stages
-        ]
+        priors = [F.interpolate(stage(x), size=(h, w), mode="bilinear", align_corners=False) for stage in self.stages]
         return self.relu(self.bottleneck(torch.cat(priors + [x], dim=1)))
 
 
@@ -151,8 +149,9 @@ class PSPResNet18(nn.Module):
     channels_last too, which :func:`gather_pixel_features` reads without a copy.
     """
 
-    def __init__(self, out_dim: int = 128, pretrained_path: str | os.PathLike | None = None,
-                 channels_last: bool = True):
+    def __init__(
+        self, out_dim: int = 128, pretrained_path: str | os.PathLike | None = None, channels_last: bool = True
+    ):
         super().__init__()
         self.out_dim = out_dim
         self.feats = ResNet18Trunk()
@@ -213,8 +212,11 @@ def load_resnet18_weights(module: nn.Module, path: str | os.PathLike) -> None:
             f"{path} is not a torchvision-format ResNet-18 state dict: "
             f"missing keys {missing}, unexpected keys {unexpected}"
         )
-    bad = [f"{k}: file {tuple(v.shape)} vs model {tuple(own[k].shape)}"
-           for k, v in state.items() if tuple(v.shape) != tuple(own[k].shape)]
+    bad = [
+        f"{k}: file {tuple(v.shape)} vs model {tuple(own[k].shape)}"
+        for k, v in state.items()
+        if tuple(v.shape) != tuple(own[k].shape)
+    ]
     if bad:
         raise ValueError(f"{path}: shape mismatch for {bad}")
     full = dict(own)
@@ -242,8 +244,6 @@ def gather_pixel_features(feat: torch.Tensor, choose: torch.Tensor) -> torch.Ten
     if choose.numel():
         lo, hi = int(choose.min()), int(choose.max())
         if lo < 0 or hi >= h * w:
-            raise ValueError(
-                f"choose indices must lie in [0, {h * w - 1}] for a {h}x{w} map; got min {lo}, max {hi}"
-            )
+            raise ValueError(f"choose indices must lie in [0, {h * w - 1}] for a {h}x{w} map; got min {lo}, max {hi}")
     flat = feat.permute(0, 2, 3, 1).reshape(b, h * w, c)  # a view when feat is channels_last
     return torch.gather(flat, 1, choose[:, :, None].expand(b, choose.shape[1], c))

@@ -218,9 +218,7 @@ def ball_query(xyz: Tensor, centres: Tensor, radius: float, nsample: int) -> Ten
     return ball_query_multi(xyz, centres, (radius,), (nsample,))[0]
 
 
-def ball_query_multi(
-    xyz: Tensor, centres: Tensor, radii: Sequence[float], nsamples: Sequence[int]
-) -> list[Tensor]:
+def ball_query_multi(xyz: Tensor, centres: Tensor, radii: Sequence[float], nsamples: Sequence[int]) -> list[Tensor]:
     """:func:`ball_query` for several scales (``radii[i]``, ``nsamples[i]``) around the same centres.
 
     Returns one ``(B, M, nsamples[i])`` int64 tensor per scale, each equal to

@@ -41,9 +41,16 @@ def umeyama_rotation(P: torch.Tensor, Q: torch.Tensor) -> torch.Tensor:
 
 
 def errors(net, cfg, source: str, n_items: int) -> tuple[dict, dict, dict]:
-    ds = nocs.NOCSTrainDataset(cfg.data.root, source, image_size=cfg.data.image_size,
-                               num_points=cfg.data.num_points, point_noise=False, color_jitter=False,
-                               image_noise=False, seed=123)
+    ds = nocs.NOCSTrainDataset(
+        cfg.data.root,
+        source,
+        image_size=cfg.data.image_size,
+        num_points=cfg.data.num_points,
+        point_noise=False,
+        color_jitter=False,
+        image_noise=False,
+        seed=123,
+    )
     full, up, fit = ({c: [] for c in range(len(CATEGORIES))} for _ in range(3))
     with torch.no_grad():
         for start in range(0, n_items, 16):
@@ -53,8 +60,11 @@ def errors(net, cfg, source: str, n_items: int) -> tuple[dict, dict, dict]:
             R, R_gt = out["rotation"], batch["rotation"]
             for j, c in enumerate(batch["category"].tolist()):
                 R_fit = umeyama_rotation(out["keypoints"][j].double(), out["keypoints_nocs"][j].double()).float()
-                fit[c].append(angle_deg((R_fit[:, 1] * R_gt[j, :, 1]).sum()) if c in SYMMETRIC_IDS
-                              else angle_deg(((R_fit.T @ R_gt[j]).trace() - 1) / 2))
+                fit[c].append(
+                    angle_deg((R_fit[:, 1] * R_gt[j, :, 1]).sum())
+                    if c in SYMMETRIC_IDS
+                    else angle_deg(((R_fit.T @ R_gt[j]).trace() - 1) / 2)
+                )
                 y_err = angle_deg((R[j, :, 1] * R_gt[j, :, 1]).sum())
                 up[c].append(y_err)
                 full[c].append(y_err if c in SYMMETRIC_IDS else angle_deg(((R[j].T @ R_gt[j]).trace() - 1) / 2))
@@ -78,8 +88,10 @@ def main() -> None:
         for c, name in enumerate(CATEGORIES):
             a = np.array(full[c])
             if len(a):
-                print(f"{name:>7} n={len(a):3d} median {np.median(a):6.1f}  <10deg {100 * np.mean(a < 10):5.1f}%  "
-                      f"up-axis median {np.median(up[c]):5.1f}  nocs-fit median {np.median(fit[c]):6.1f}  histogram {BINS}: {np.histogram(a, BINS)[0].tolist()}")
+                print(
+                    f"{name:>7} n={len(a):3d} median {np.median(a):6.1f}  <10deg {100 * np.mean(a < 10):5.1f}%  "
+                    f"up-axis median {np.median(up[c]):5.1f}  nocs-fit median {np.median(fit[c]):6.1f}  histogram {BINS}: {np.histogram(a, BINS)[0].tolist()}"
+                )
 
 
 if __name__ == "__main__":
