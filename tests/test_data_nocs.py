@@ -11,10 +11,10 @@ import pytest
 import torch
 from PIL import Image
 
-from agpose import SYMMETRIC_IDS
 from agpose.data import prepare
 from agpose.data.datamodule import NOCSDataModule
 from agpose.data.nocs import BadFrameError, DataError, NOCSTestDataset, NOCSTrainDataset, collate_frames
+from agpose.geometry import SYMMETRIC_IDS
 
 S, N = 64, 128  # small crops and point counts keep the tests fast
 _ROOT_KEY = pytest.StashKey[Path]()

@@ -8,7 +8,8 @@ import pytest
 import torch
 
 from agpose import losses as L
-from agpose.models.rotation import canonicalize_symmetric, rotation_about_y, rotation_about_z
+from agpose.geometry import canonicalize_symmetric
+from agpose.models.rotation import rotation_about_y, rotation_about_z
 
 torch.manual_seed(0)
 

@@ -221,6 +221,6 @@ def test_training_step_matches_official_layout():
     (out * target).sum().backward()
     (expected * target).sum().backward()
     for (name, p), q in zip(net.named_parameters(), ref.parameters()):
-        torch.testing.assert_close(p.grad, q.grad, rtol=1e-3, atol=1e-4, msg=lambda m: f"{name}: {m}")
+        torch.testing.assert_close(p.grad, q.grad, rtol=1e-3, atol=1e-4, msg=lambda m, name=name: f"{name}: {m}")
     for (name, b), c in zip(net.named_buffers(), ref.buffers()):
-        torch.testing.assert_close(b, c, rtol=1e-4, atol=1e-6, msg=lambda m: f"{name}: {m}")
+        torch.testing.assert_close(b, c, rtol=1e-4, atol=1e-6, msg=lambda m, name=name: f"{name}: {m}")

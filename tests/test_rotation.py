@@ -3,9 +3,8 @@ import math
 import pytest
 import torch
 
-from agpose import SYMMETRIC_IDS
+from agpose.geometry import SYMMETRIC_IDS, canonicalize_symmetric
 from agpose.models.rotation import (
-    canonicalize_symmetric,
     euler_xyz_matrix,
     geodesic_angle_deg,
     ortho6d_to_matrix,

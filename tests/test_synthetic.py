@@ -102,7 +102,7 @@ def test_tree_and_lists(synthetic_root: Path):
     assert {p.parts[-2] for p in (root / "real" / "train").glob("scene_*/0000_color.png")} == {
         f"scene_{k}" for k in range(1, 8)
     }
-    for _, _, line, base in _frames(root):
+    for _, _, _line, base in _frames(root):
         for suffix in ("color.png", "depth.png", "mask.png", "coord.png", "meta.txt", "label.pkl"):
             assert Path(f"{base}_{suffix}").is_file(), (base, suffix)
         if "/camera/" in str(base):
@@ -117,7 +117,7 @@ def test_obj_models(synthetic_root: Path):
         with open(synthetic_root / "obj_models" / f"{key}.pkl", "rb") as f:
             models[key] = pickle.load(f)
         assert len(models[key]) == 6 * 2
-        for name, pts in models[key].items():
+        for _name, pts in models[key].items():
             assert pts.shape == (1024, 3) and pts.dtype == np.float64
             ext = pts.max(0) - pts.min(0)
             assert 0.9 < np.linalg.norm(ext) <= 1.0 + 1e-9, "unit bounding-box diagonal"
@@ -192,7 +192,7 @@ def test_label_meta_and_images(synthetic_root: Path):
 def test_camera_frames_hold_distractors(synthetic_root: Path):
     """Distractors: class 0 in _meta.txt, an id in the mask, no label entry, coord 0 (seed 0 has some)."""
     found = 0
-    for domain, split, _, base in _frames(synthetic_root):
+    for domain, _split, _, base in _frames(synthetic_root):
         fr = _load(base)
         extra = [int(m[0]) for m in fr["meta"] if int(m[1]) == 0]
         assert domain == "camera" or not extra
@@ -206,7 +206,7 @@ def test_camera_frames_hold_distractors(synthetic_root: Path):
 def test_depth_and_coord_recover_the_label_pose(synthetic_root: Path):
     """Back-projected masked depth vs decoded coords (Umeyama) gives the label's s, R, t."""
     worst = {"rot": 0.0, "trans": 0.0, "scale": 0.0}
-    for domain, split, _, base in _frames(synthetic_root):
+    for domain, _split, _, base in _frames(synthetic_root):
         fr = _load(base)
         lab = fr["label"]
         intr = CAMERA_INTRINSICS if domain == "camera" else REAL_INTRINSICS
@@ -232,7 +232,7 @@ def test_model_points_lie_on_the_rendered_surface(synthetic_root: Path):
     for key in ("camera_train", "camera_val", "real_train", "real_test"):
         with open(synthetic_root / "obj_models" / f"{key}.pkl", "rb") as f:
             models.update(pickle.load(f))
-    for domain, split, _, base in _frames(synthetic_root):
+    for domain, _split, _, base in _frames(synthetic_root):
         if domain != "camera":  # the raw CAMERA depth is exact: a sharp test of the surface
             continue
         fr = _load(base)

@@ -50,26 +50,6 @@ def test_project_points_known_values():
     assert uv.shape == (3, 2) and uv.dtype == np.float64
 
 
-def test_box_corners_official_order():
-    c = viz.box_corners([2.0, 4.0, 6.0])
-    expected = [
-        [1, 2, 3], [1, 2, -3], [-1, 2, 3], [-1, 2, -3],
-        [1, -2, 3], [1, -2, -3], [-1, -2, 3], [-1, -2, -3],
-    ]  # fmt: skip
-    np.testing.assert_array_equal(c, expected)
-    assert c.shape == (8, 3)
-
-
-def test_canonical_rotation_only_symmetric():
-    R = rot(rotation_about_x(f64(0.4)) @ rotation_about_y(f64(1.1)))
-    Rc = viz.canonical_rotation(R, 0)  # bottle
-    np.testing.assert_allclose(Rc[:, 1], R[:, 1], atol=1e-12)
-    np.testing.assert_allclose(Rc, rot(rotation_about_x(f64(0.4))), atol=1e-12)
-    np.testing.assert_array_equal(viz.canonical_rotation(R, 2), R)  # camera
-    np.testing.assert_array_equal(viz.canonical_rotation(R, 5, handle_visible=True), R)
-    np.testing.assert_allclose(viz.canonical_rotation(R, 5, handle_visible=False), Rc, atol=1e-12)
-
-
 # ----------------------------------------------------------------------------------------- boxes
 
 
@@ -228,7 +208,6 @@ def test_save_image(tmp_path):
     [
         (lambda: viz.project_points(np.zeros(3), K), "pts"),
         (lambda: viz.project_points(np.zeros((2, 3)), (1.0, 2.0, 3.0)), "intrinsics"),
-        (lambda: viz.box_corners([1.0, 2.0]), "size"),
         (lambda: viz.draw_pose_box(np.zeros((H, W)), np.eye(3), T, SIZE, K), "image"),
         (lambda: viz.draw_pose_box(np.zeros((H, W, 3)), np.eye(3), T, SIZE, K), "image"),
         (lambda: viz.draw_pose_box(blank(), np.eye(4), T, SIZE, K), "R"),

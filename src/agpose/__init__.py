@@ -11,8 +11,3 @@ from omegaconf import OmegaConf as _OmegaConf
 # which broke every multirun; jobs do not change directory (``hydra.job.chdir: false``), so this is the same.
 if not _OmegaConf.has_resolver("agpose.cwd"):
     _OmegaConf.register_new_resolver("agpose.cwd", _os.getcwd)
-
-#: Category names in 0-based id order (tensors); NOCS files use 1-based ids.
-CATEGORIES: tuple[str, ...] = ("bottle", "bowl", "camera", "can", "laptop", "mug")
-#: 0-based ids of the categories that are rotationally symmetric about their y axis.
-SYMMETRIC_IDS: tuple[int, ...] = (0, 1, 3)

@@ -37,10 +37,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from agpose import CATEGORIES
 from agpose.data import preprocess as pp
 from agpose.data.constants import CAMERA_INTRINSICS, REAL_INTRINSICS
 from agpose.errors import CheckpointError, InputError
+from agpose.geometry import CATEGORIES
 from agpose.lit_module import read_checkpoint
 
 

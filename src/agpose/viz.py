@@ -34,17 +34,14 @@ import numpy as np
 import torch
 from PIL import Image, ImageDraw
 
-from agpose import CATEGORIES, SYMMETRIC_IDS
 from agpose.data.preprocess import IMAGENET_MEAN, IMAGENET_STD
-from agpose.models.rotation import canonicalize_symmetric
+from agpose.geometry import CATEGORIES, MUG_ID, box_corners, canonicalize_symmetric, symmetric_ids
 
 __all__ = [
     "GT_COLOR",
     "PRED_COLOR",
     "KPT_COLOR",
     "project_points",
-    "box_corners",
-    "canonical_rotation",
     "draw_pose_box",
     "draw_frame_poses",
     "keypoints_to_crop_pixels",
@@ -64,7 +61,6 @@ _GREEN = np.array([0.0, 255.0, 0.0])
 _BLUE = (0, 0, 255)
 
 #: Mug category id (0-based): symmetric about y only when its handle is hidden.
-_MUG_ID = 5
 #: Near plane (metres) at which box edges are clipped.
 _NEAR = 1e-3
 #: Drawing coordinates are clipped to the image grown by this many pixels on each side.
@@ -158,53 +154,11 @@ def project_points(pts: Any, intrinsics: Any) -> np.ndarray:
     return np.stack([u, v], axis=1)
 
 
-def box_corners(size: Any) -> np.ndarray:
-    """The 8 corners ``(±x/2, ±y/2, ±z/2)`` of a box centred at the origin, in the official order.
-
-    Order: the +y face ``(+x,+z), (+x,-z), (-x,+z), (-x,-z)``, then the same for the -y face.
-    Edges: +y face ``0-1, 1-3, 3-2, 2-0``; -y face ``4-5, 5-7, 7-6, 6-4``; pillars ``i-(i+4)``.
-
-    Args:
-        size: ``(3,)`` extents (metric, or NOCS-normalised for a NOCS-frame box).
-
-    Returns:
-        ``(8, 3)`` float64.
-    """
-    half = _float_array(size, "size", (3,)) / 2.0
-    signs = np.array(
-        [
-            [+1, +1, +1],
-            [+1, +1, -1],
-            [-1, +1, +1],
-            [-1, +1, -1],
-            [+1, -1, +1],
-            [+1, -1, -1],
-            [-1, -1, +1],
-            [-1, -1, -1],
-        ],
-        dtype=np.float64,
-    )
-    return signs * half
-
-
-def canonical_rotation(R: Any, category: Any, handle_visible: bool = True) -> np.ndarray:
-    """Remove the free y rotation of a symmetric object (bottle, bowl, can; mug with hidden handle).
-
-    Uses :func:`agpose.models.rotation.canonicalize_symmetric`; other categories come back unchanged.
-
-    Args:
-        R: ``(3, 3)`` rotation.
-        category: 0-based category id.
-        handle_visible: for mugs, whether the handle is visible (then the mug is not symmetric).
-
-    Returns:
-        ``(3, 3)`` float64.
-    """
-    Rn = _float_array(R, "R", (3, 3))
-    cat = _category(category)
-    ids = tuple(SYMMETRIC_IDS) + (() if handle_visible else (_MUG_ID,))
-    out = canonicalize_symmetric(torch.from_numpy(Rn)[None], torch.tensor([cat]), symmetric_ids=ids)
-    return out[0].numpy()
+def _canonical(R: np.ndarray, category: int, handle_visible: bool) -> np.ndarray:
+    """``(3, 3)`` float64 ``R`` without the free y rotation of a symmetric object (bottle, bowl, can; a mug
+    whose handle is hidden), by :func:`agpose.geometry.canonicalize_symmetric`; others come back unchanged."""
+    ids = symmetric_ids(handle_visible)
+    return canonicalize_symmetric(torch.from_numpy(R)[None], torch.tensor([category]), symmetric_ids=ids)[0].numpy()
 
 
 def _clip_near(p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
@@ -282,7 +236,7 @@ def _draw_box(
     width: int,
     axes: bool,
 ) -> None:
-    corners = box_corners(size) @ R.T + t
+    corners = box_corners(_float_array(size, "size", (3,))) @ R.T + t
     scaled = lambda f: tuple(int(c * f) for c in color)
     for edges, col in ((_GROUND_EDGES, scaled(0.3)), (_PILLARS, scaled(0.6)), (_TOP_EDGES, color)):
         for i, j in edges:
@@ -309,7 +263,7 @@ def draw_pose_box(
 ) -> np.ndarray:
     """Draw one posed 3D box (and its axes) on a copy of ``image``.
 
-    Corners ``R c + t`` of :func:`box_corners` ``(size)`` are projected; the -y face is drawn at 0.3x
+    Corners ``R c + t`` of :func:`agpose.geometry.box_corners` ``(size)`` are projected; the -y face is drawn at 0.3x
     ``color``, the pillars at 0.6x, the +y face at full ``color``; then the axes from ``t`` of length
     ``0.3 ||size||``: z blue, x red, y green (last).
 
@@ -352,7 +306,7 @@ def draw_frame_poses(
     """GT boxes (green) and predicted boxes (red) of one frame on a copy of ``image``.
 
     GT of bottle/bowl/can (ids 0, 1, 3), and of mugs (5) whose handle is hidden, have their y rotation
-    removed first (:func:`canonical_rotation`), as in the official ``visualize.py``. With
+    removed first (:func:`agpose.geometry.canonicalize_symmetric`), as in the official ``visualize.py``. With
     ``canonicalize_pred`` the same is done to predictions (the official code does not), so a symmetric
     prediction lines up with its GT box. A prediction may carry its own ``handle_visible`` as a fifth
     element; otherwise a mug prediction takes the flag of the only mug GT of the frame, and is treated as
@@ -380,7 +334,7 @@ def draw_frame_poses(
             raise ValueError(f"gt[{i}] must be (R, t, size, category, handle_visible), got {len(g)} items")
         R, t, s = _check_pose(*g[:3])
         parsed_gt.append((R, t, s, _category(g[3], f"gt[{i}] category"), bool(g[4])))
-    mug_flags = [h for (_, _, _, c, h) in parsed_gt if c == _MUG_ID]
+    mug_flags = [h for (_, _, _, c, h) in parsed_gt if c == MUG_ID]
     parsed_pred = []
     for i, p in enumerate(pred):
         if len(p) not in (4, 5):
@@ -397,9 +351,9 @@ def draw_frame_poses(
     draw = ImageDraw.Draw(pil)
     wh = (img.shape[1], img.shape[0])
     for R, t, s, cat, handle in parsed_gt:
-        _draw_box(draw, canonical_rotation(R, cat, handle), t, s, K, wh, gcol, int(width), axes)
+        _draw_box(draw, _canonical(R, cat, handle), t, s, K, wh, gcol, int(width), axes)
     for R, t, s, cat, handle in parsed_pred:
-        Rd = canonical_rotation(R, cat, handle) if canonicalize_pred else R
+        Rd = _canonical(R, cat, handle) if canonicalize_pred else R
         _draw_box(draw, Rd, t, s, K, wh, pcol, int(width), axes)
     return np.asarray(pil, dtype=np.uint8).copy()
 
@@ -554,7 +508,7 @@ def keypoint_error_map(
     ``nocs_gt = R^T (p - t) / ||size||`` for each camera-frame keypoint ``p`` under the GT pose, the error
     is ``||nocs_gt - nocs_pred||`` and the colour goes linearly from green (0) to red (``>= threshold``),
     see :func:`keypoint_error_colors`. With ``category`` given, the GT rotation is first canonicalised
-    for symmetric objects (:func:`canonical_rotation`), as the official script does.
+    for symmetric objects (:func:`agpose.geometry.canonicalize_symmetric`), as the official script does.
 
     Args:
         image: ``(H, W, 3)`` uint8 RGB frame.
@@ -575,7 +529,7 @@ def keypoint_error_map(
     q = _float_array(kpts_nocs_pred, "kpts_nocs_pred", (p.shape[0], 3))
     Rn, tn, sn = _check_pose(R, t, size)
     if category is not None:
-        Rn = canonical_rotation(Rn, category, handle_visible)
+        Rn = _canonical(Rn, _category(category), handle_visible)
     scale = float(np.linalg.norm(sn))
     if not scale > 0:
         raise ValueError(f"size must have a positive norm, got {sn.tolist()}")

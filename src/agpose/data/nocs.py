@@ -31,10 +31,10 @@ import torch
 from PIL import Image
 from torch.utils.data import Dataset
 
-from agpose import CATEGORIES, SYMMETRIC_IDS
 from agpose.data import preprocess as pp
 from agpose.data.constants import CAMERA_INTRINSICS, IMAGE_HEIGHT, IMAGE_WIDTH, REAL_INTRINSICS
 from agpose.errors import InputError
+from agpose.geometry import CATEGORIES, SYMMETRIC_IDS, canonicalize_symmetric
 
 __all__ = [
     "DataError",
@@ -378,8 +378,6 @@ class NOCSTrainDataset(Dataset):
 
         rotation = torch.as_tensor(np.asarray(label["rotations"][k], dtype=np.float32))
         if cat in SYMMETRIC_IDS:
-            from agpose.models.rotation import canonicalize_symmetric
-
             rotation = canonicalize_symmetric(rotation[None], torch.tensor([cat]))[0]
         translation = np.asarray(label["translations"][k], dtype=np.float32)
         size = (float(label["scales"][k]) * np.asarray(label["sizes"][k], dtype=np.float32)).astype(np.float32)

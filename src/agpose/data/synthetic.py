@@ -71,7 +71,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from agpose import CATEGORIES, __version__
+from agpose import __version__
 from agpose.data.constants import (
     CAMERA_INTRINSICS,
     DEPTH_SCALE,
@@ -82,6 +82,7 @@ from agpose.data.constants import (
     SYNSETS,
 )
 from agpose.data.shapes import Shape, build_shape, farthest_point_sample, make_distractor, rot_y
+from agpose.geometry import CATEGORIES, box_corners
 
 __all__ = [
     "generate",
@@ -302,11 +303,6 @@ def _unit_rays(intr) -> np.ndarray:
     return _RAYS[key]
 
 
-def _box_corners(sizes: np.ndarray) -> np.ndarray:
-    s = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1], indexing="ij")).reshape(3, -1).T
-    return s * sizes / 2
-
-
 @dataclass
 class Render:
     depth: np.ndarray  # (H, W) metres, objects and plane, exact (0 = none)
@@ -339,7 +335,7 @@ def render(
     handle = np.zeros((H, W), bool)
     unocc = np.zeros(len(poses), np.int64)
     for i, (shape, s, R, t) in enumerate(poses):
-        cam = (s * _box_corners(shape.sizes)) @ R.T + t
+        cam = (s * box_corners(shape.sizes)) @ R.T + t
         u = cam[:, 0] / cam[:, 2] * fx + cx
         v = cam[:, 1] / cam[:, 2] * fy + cy
         u0, u1 = max(int(np.floor(u.min())), 0), min(int(np.ceil(u.max())) + 1, W)
@@ -490,7 +486,7 @@ def _valid(r: Render, depth_png: np.ndarray, n: int) -> bool:
 def _in_view(layout: list[Placed], rot_wc: np.ndarray, centre: np.ndarray, intr) -> bool:
     fx, fy, cx, cy = intr
     for p in layout:
-        cam = ((p.scale * _box_corners(p.inst.shape.sizes)) @ p.rot_w.T + p.pos_w - centre) @ rot_wc.T
+        cam = ((p.scale * box_corners(p.inst.shape.sizes)) @ p.rot_w.T + p.pos_w - centre) @ rot_wc.T
         if cam[:, 2].min() < 0.25 or cam[:, 2].max() > MAX_DEPTH - 0.2:
             return False
         u = cam[:, 0] / cam[:, 2] * fx + cx

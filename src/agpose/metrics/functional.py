@@ -27,7 +27,7 @@ from typing import Literal
 
 import numpy as np
 
-from agpose import CATEGORIES
+from agpose.geometry import CATEGORIES, CORNER_SIGNS, NOCS_MUG_ID, NOCS_SYMMETRIC_IDS, box_corners
 
 __all__ = [
     "CATEGORIES",
@@ -92,16 +92,10 @@ _POSE_METRIC_THRESHOLDS = {
 
 NUM_CLASSES = len(CATEGORIES)
 #: 1-based NOCS ids of the y-symmetric classes (bottle, bowl, can) and of the mug.
-_SYMMETRIC_IDS = (1, 2, 4)
-_MUG_ID = 6
 _NUM_YAW_STEPS = 20
 
 # Corner order of the reference: the four +y corners, then the four -y ones; within each, (+x,+z), (+x,-z),
 # (-x,+z), (-x,-z). Only the pairing of corners by sign pattern matters for the legacy IoU.
-_CORNER_SIGNS = np.array(
-    [[1, 1, 1], [1, 1, -1], [-1, 1, 1], [-1, 1, -1], [1, -1, 1], [1, -1, -1], [-1, -1, 1], [-1, -1, -1]],
-    dtype=np.int8,
-)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -111,19 +105,6 @@ _CORNER_SIGNS = np.array(
 
 def _float_dtype(a: np.ndarray) -> np.dtype:
     return a.dtype if np.issubdtype(a.dtype, np.floating) else np.dtype(np.float64)
-
-
-def box_corners(scales: np.ndarray) -> np.ndarray:
-    """Corners of origin-centred boxes with extents ``scales``.
-
-    Args:
-        scales: ``(..., 3)`` box extents.
-    Returns:
-        ``(..., 8, 3)`` corners in the reference order, same float dtype as ``scales``.
-    """
-    scales = np.asarray(scales)
-    scales = scales.astype(_float_dtype(scales), copy=False)
-    return (scales / 2)[..., None, :] * _CORNER_SIGNS.astype(scales.dtype)
 
 
 def transform_boxes(RTs: np.ndarray, scales: np.ndarray) -> np.ndarray:
@@ -172,7 +153,7 @@ def _yawed_corners(RTs: np.ndarray, scales: np.ndarray) -> np.ndarray:
     u = (c * m0 - s * m2) * h[:, None, None, 0]
     v = m1 * h[:, None, None, 1]
     w = (s * m0 + c * m2) * h[:, None, None, 2]
-    sx, sy, sz = (_CORNER_SIGNS[:, j].astype(np.float64) for j in range(3))
+    sx, sy, sz = (CORNER_SIGNS[:, j].astype(np.float64) for j in range(3))
     return (t[:, None, :, None] + v[..., None] * sy) + (u[..., None] * sx + w[..., None] * sz)
 
 
@@ -214,9 +195,9 @@ def is_symmetric_pair(class_ids: np.ndarray, gt_handle_visibility: np.ndarray, m
     mug as visible-handled.
     """
     class_ids = np.asarray(class_ids)
-    sym = np.isin(class_ids, _SYMMETRIC_IDS)
+    sym = np.isin(class_ids, NOCS_SYMMETRIC_IDS)
     if method != "catre":
-        sym |= (class_ids == _MUG_ID) & (np.asarray(gt_handle_visibility) == 0)
+        sym |= (class_ids == NOCS_MUG_ID) & (np.asarray(gt_handle_visibility) == 0)
     return sym
 
 
@@ -278,7 +259,7 @@ _FACES = np.array([[0, 1, 5, 4], [2, 3, 7, 6], [0, 1, 3, 2], [4, 5, 7, 6], [0, 2
 
 
 def _orient_faces() -> np.ndarray:
-    c = _CORNER_SIGNS.astype(np.float64)
+    c = CORNER_SIGNS.astype(np.float64)
     faces = _FACES.copy()
     for f in range(len(faces)):
         v = c[faces[f]]
@@ -645,7 +626,7 @@ def nocs_evaluate(
     gt_scales, pred_scales = np.asarray(gt_scales), np.asarray(pred_scales)
     pred_scores = np.asarray(pred_scores)
     # Handle visibility only matters for mugs; forced to 1 elsewhere (and for every class in CATRE).
-    hv = np.where(gt_cls == _MUG_ID, np.asarray(gt_handle_visibility).astype(np.int64), 1)
+    hv = np.where(gt_cls == NOCS_MUG_ID, np.asarray(gt_handle_visibility).astype(np.int64), 1)
     if iou == "catre":
         hv = np.ones_like(hv)
     G, P = len(gt_cls), len(pred_cls)

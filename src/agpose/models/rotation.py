@@ -16,15 +16,10 @@ Conventions used everywhere in ``agpose``:
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 import torch
-
-from agpose import SYMMETRIC_IDS
 
 __all__ = [
     "ortho6d_to_matrix",
-    "canonicalize_symmetric",
     "euler_xyz_matrix",
     "rotation_about_x",
     "rotation_about_y",
@@ -111,61 +106,6 @@ def euler_xyz_matrix(angles: torch.Tensor) -> torch.Tensor:
     if angles.dim() != 2 or angles.shape[-1] != 3:
         raise ValueError(f"angles must have shape (B, 3), got {tuple(angles.shape)}")
     return rotation_about_x(angles[:, 0]) @ rotation_about_y(angles[:, 1]) @ rotation_about_z(angles[:, 2])
-
-
-def canonicalize_symmetric(
-    R: torch.Tensor,
-    category: torch.Tensor,
-    symmetric_ids: Sequence[int] = SYMMETRIC_IDS,
-    eps: float = 1e-6,
-) -> torch.Tensor:
-    """Remove the free rotation about the object y axis for y-symmetric categories.
-
-    Official rule (``provider/nocs_dataset.py``): ``θx = R00 + R22``, ``θy = R02 - R20``,
-    ``(c, s) = (θx, θy) / |(θx, θy)|`` and ``R <- R @ M`` with
-    ``M = [[c, 0, -s], [0, 1, 0], [s, 0, c]]`` (that is, ``M = rotation_about_y(-atan2(θy, θx))``).
-    The y column of ``R`` is unchanged, the result satisfies ``R02 == R20`` and ``R00 + R22 >= 0``,
-    the map is idempotent, and ``R @ rotation_about_y(a)`` gives the same result for every ``a``.
-    Samples whose category is not in ``symmetric_ids`` are returned unchanged.
-
-    Degenerate case: ``|(θx, θy)| = 0`` happens exactly when the object's y axis points along the
-    camera's -y (``R11 = -1``); then every rotation about y gives the same ``(θx, θy) = (0, 0)`` and
-    no canonical yaw can be read off. The official code divides by zero there (NaN). Here, when
-    ``|(θx, θy)| < eps``, ``M`` is the identity (``R`` is returned unchanged), which keeps the result a
-    finite rotation with the correct y axis.
-
-    Args:
-        R: ``(B, 3, 3)`` rotations.
-        category: ``(B,)`` 0-based category ids.
-        symmetric_ids: 0-based ids of the y-symmetric categories (default bottle, bowl, can).
-        eps: threshold for the degenerate case.
-
-    Returns:
-        ``(B, 3, 3)``.
-    """
-    if R.dim() != 3 or R.shape[-2:] != (3, 3):
-        raise ValueError(f"R must have shape (B, 3, 3), got {tuple(R.shape)}")
-    category = torch.as_tensor(category, device=R.device).reshape(-1)
-    if category.shape[0] != R.shape[0]:
-        raise ValueError(f"category must have shape ({R.shape[0]},), got {tuple(category.shape)}")
-    theta_x = R[:, 0, 0] + R[:, 2, 2]
-    theta_y = R[:, 0, 2] - R[:, 2, 0]
-    norm = torch.sqrt(theta_x**2 + theta_y**2)
-    ok = norm >= eps
-    safe = torch.where(ok, norm, torch.ones_like(norm))
-    c = torch.where(ok, theta_x / safe, torch.ones_like(norm))
-    s = torch.where(ok, theta_y / safe, torch.zeros_like(norm))
-    one, zero = torch.ones_like(c), torch.zeros_like(c)
-    M = torch.stack(
-        [
-            torch.stack([c, zero, -s], dim=-1),
-            torch.stack([zero, one, zero], dim=-1),
-            torch.stack([s, zero, c], dim=-1),
-        ],
-        dim=-2,
-    )
-    sym = torch.isin(category, torch.as_tensor(list(symmetric_ids), dtype=category.dtype, device=R.device))
-    return torch.where(sym[:, None, None], R @ M, R)
 
 
 def geodesic_angle_deg(R1: torch.Tensor, R2: torch.Tensor) -> torch.Tensor:
