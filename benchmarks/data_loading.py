@@ -69,7 +69,7 @@ def time_training(root, workers: int, steps: int, args, fed: bool) -> float:
     )
     dm.setup("fit")
     torch.manual_seed(0)
-    model, losses = AGPose.from_preset("paper").train(), LossSet.preset("div_ocd")
+    model, losses = AGPose.from_preset("agpose").train(), LossSet.from_preset("div_ocd")
     opt = torch.optim.Adam(model.parameters(), lr=1e-4, fused=True)  # as conf/model/agpose.yaml
 
     def step(batch) -> None:

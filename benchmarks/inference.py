@@ -1,6 +1,6 @@
 """Inference speed of ``agpose.predict.Predictor``: frames per second on a synthetic REAL-like frame.
 
-    python benchmarks/inference.py [--preset paper|official] [--instances 5] [--repeats 5]
+    python benchmarks/inference.py [--preset agpose|agpose_official] [--instances 5] [--repeats 5]
 
 Reports one instance per frame (batch 1) and a typical REAL275 frame (about 4.7 detections: 12,942 GT
 objects over 2,754 images), end to end (hole filling, cropping, sampling, network), on CPU and on CUDA
@@ -21,7 +21,8 @@ from PIL import Image
 from agpose.data.constants import REAL_INTRINSICS
 from agpose.data.nocs import load_color, load_depth
 from agpose.data.synthetic import generate
-from agpose.models import PRESETS, AGPose
+from agpose.config import compose, options
+from agpose.models import AGPose
 from agpose.predict import Predictor
 
 
@@ -48,7 +49,7 @@ def frame(root: Path, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--preset", default="paper", choices=sorted(PRESETS))
+    p.add_argument("--preset", default="agpose", choices=options("model"), help="a file of conf/model/")
     p.add_argument("--instances", type=int, default=5, help="detections of the 'typical frame' case")
     p.add_argument("--repeats", type=int, default=5)
     args = p.parse_args()
@@ -60,7 +61,9 @@ def main() -> None:
         devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
         for device in devices:
             torch.manual_seed(0)
-            predictor = Predictor(AGPose.from_preset(args.preset), PRESETS[args.preset]["crop_size"], device=device)
+            recipe = "official" if args.preset == "agpose_official" else "paper"
+            crop = int(compose("train", [f"recipe={recipe}"]).data.image_size)  # 224 / 192
+            predictor = Predictor(AGPose.from_preset(args.preset), crop, device=device)
             for k in (1, args.instances):
                 color, depth, masks, cls = frame(root, k)
                 predictor(color, depth, REAL_INTRINSICS, masks, cls)  # warm-up

@@ -1,7 +1,7 @@
 """Forward and forward+backward time per sample and FLOPs per sample of an AG-Pose preset.
 
     python benchmarks/model_step.py                 # paper preset, B=8, CPU (and CUDA when present)
-    python benchmarks/model_step.py --batch 2 --preset official --repeats 3
+    python benchmarks/model_step.py --batch 2 --preset agpose_official --repeats 3
 
 FLOPs are counted with ``torch.utils.flop_counter.FlopCounterMode`` (conv and matmul only, 1 MAC = 2 FLOPs,
 as in the reference sheet), forward in eval mode at the given batch, reported per sample.
@@ -18,7 +18,7 @@ from train_step import make_batch  # the same synthetic batch as benchmarks/trai
 
 from agpose.losses import LossSet
 from agpose.models import AGPose
-from agpose.models.agpose import PRESETS
+from agpose.config import compose, options
 
 
 def timed(fn, repeats: int, device: torch.device) -> float:
@@ -36,9 +36,10 @@ def timed(fn, repeats: int, device: torch.device) -> float:
 def run(preset: str, b: int, n: int, repeats: int, device: torch.device) -> None:
     torch.manual_seed(0)
     model = AGPose.from_preset(preset).to(device)
-    s = PRESETS[preset]["crop_size"]
+    official = preset == "agpose_official"
+    s = int(compose("train", [f"recipe={'official' if official else 'paper'}"]).data.image_size)  # 224 / 192
     batch = {k: v.to(device) for k, v in make_batch(b, n, s).items()}
-    losses = LossSet.preset("official" if preset == "official" else "div_ocd")
+    losses = LossSet.from_preset("official" if official else "div_ocd")
 
     model.eval()
     with FlopCounterMode(display=False) as counter:  # (not under no_grad: its module tracker needs autograd)
@@ -64,7 +65,7 @@ def run(preset: str, b: int, n: int, repeats: int, device: torch.device) -> None
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--preset", default="paper", choices=sorted(PRESETS))
+    p.add_argument("--preset", default="agpose", choices=options("model"), help="a file of conf/model/")
     p.add_argument("--batch", type=int, action="append", help="batch size(s); default 8")
     p.add_argument("--points", type=int, default=1024)
     p.add_argument("--repeats", type=int, default=3)

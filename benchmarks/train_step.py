@@ -4,7 +4,7 @@
     python benchmarks/train_step.py --batch 8 --crop 64  # one configuration
     python benchmarks/train_step.py --batch 4 --crop 192 --repeats 5 --profile
 
-One training step = forward in train mode (online augmentation included), ``LossSet.preset('div_ocd')``,
+One training step = forward in train mode (online augmentation included), ``LossSet.from_preset('div_ocd')``,
 backward, ``torch.optim.Adam(fused=True)`` step as configured in ``conf/model/agpose.yaml``
 (``zero_grad(set_to_none=True)`` first). Figures printed per configuration:
 
@@ -103,7 +103,7 @@ def run(preset: str, b: int, s: int, n: int, warmup: int, repeats: int, peak: fl
     torch.manual_seed(0)
     model = AGPose.from_preset(preset)
     batch = make_batch(b, n, s)
-    losses = LossSet.preset("div_ocd")
+    losses = LossSet.from_preset("div_ocd")
     opt = torch.optim.Adam(model.parameters(), lr=1e-4, fused=True)  # as conf/model/agpose.yaml
     flops = forward_flops(model, batch)
     model.train()
@@ -141,7 +141,7 @@ def run(preset: str, b: int, s: int, n: int, warmup: int, repeats: int, peak: fl
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--preset", default="paper", choices=("paper", "official"))
+    p.add_argument("--preset", default="agpose", choices=("agpose", "agpose_official"), help="a file of conf/model/")
     p.add_argument("--batch", type=int, help="batch size (with --crop: one configuration)")
     p.add_argument("--crop", type=int, help="crop side S (multiple of 8)")
     p.add_argument("--points", type=int, default=1024)

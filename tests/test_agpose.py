@@ -8,7 +8,8 @@ import pytest
 import torch
 
 from agpose.losses import LossSet
-from agpose.models import PRESETS, AGPose, build_agpose
+from agpose.config import compose
+from agpose.models import AGPose
 from agpose.models.augmentation import sample_point_augmentation
 from agpose.models.gafa import VARIANTS
 
@@ -34,7 +35,7 @@ def n_params(module: torch.nn.Module) -> int:
 
 
 def test_official_preset_parameter_counts_match_reference() -> None:
-    model = AGPose.from_preset("official")
+    model = AGPose.from_preset("agpose_official")
     counts = {
         "rgb_backbone": n_params(model.rgb_backbone),
         "point_backbone": n_params(model.point_backbone),
@@ -58,11 +59,22 @@ def test_official_preset_parameter_counts_match_reference() -> None:
 
 
 def test_paper_preset_switches() -> None:
-    model = AGPose.from_preset("paper")
+    model = AGPose.from_preset("agpose")
     assert model.reconstructor is None
     assert type(model.nocs_head).__name__ == "MLPNOCSHead"
     assert len(model.gafa.blocks) == 1
-    assert PRESETS["paper"]["crop_size"] == 192 and PRESETS["official"]["crop_size"] == 224
+    # the crop size is the recipe's (data config), not the network's
+    assert compose("train", ["recipe=paper"]).data.image_size == 192
+    assert compose("train", ["recipe=official", "model=agpose_official"]).data.image_size == 224
+
+
+def small(*overrides: str, name: str = "agpose") -> AGPose:
+    """A 16-keypoint, K=8 network of ``conf/model/<name>.yaml`` (the composed config, as training builds it)."""
+    return AGPose.from_preset(name, ["kpt=16", "K=8", *overrides])
+
+
+RECONSTRUCTOR = "model.net.reconstructor={_target_:agpose.models.heads.Reconstructor,dim:256}"
+BINNED_HEAD = "model.net.nocs_head._target_=agpose.models.heads.BinnedNOCSHead"
 
 
 @pytest.mark.slow
@@ -72,7 +84,12 @@ def test_paper_preset_switches() -> None:
 )
 def test_every_variant_forward_backward(detector: str, gafa: str, nocs_head: str, reconstructor: bool) -> None:
     torch.manual_seed(0)
-    model = build_agpose(kpt=16, K=8, detector=detector, gafa=gafa, nocs_head=nocs_head, reconstructor=reconstructor)
+    overrides = [f"model/detector={detector}", f"model/gafa={gafa}"]
+    overrides += [BINNED_HEAD] if nocs_head == "binned" else []
+    overrides += [RECONSTRUCTOR] if reconstructor else []
+    model = small(*overrides)
+    assert type(model.nocs_head).__name__ == ("BinnedNOCSHead" if nocs_head == "binned" else "MLPNOCSHead")
+    assert model.gafa.variant == gafa and (model.reconstructor is not None) == reconstructor
     batch = make_batch()
     model.train()
     out = model(batch)
@@ -95,7 +112,7 @@ def test_every_variant_forward_backward(detector: str, gafa: str, nocs_head: str
 
 def test_eval_is_deterministic_and_centred() -> None:
     torch.manual_seed(0)
-    model = build_agpose(kpt=16, K=8).eval()
+    model = small().eval()
     batch = make_batch()
     with torch.no_grad():
         a, b = model(batch), model(batch)
@@ -108,7 +125,7 @@ def test_eval_is_deterministic_and_centred() -> None:
 def test_translation_follows_the_cloud_in_eval() -> None:
     """t is a residual on the point-cloud mean: shifting the cloud shifts t by the same amount."""
     torch.manual_seed(0)
-    model = build_agpose(kpt=16, K=8).eval()
+    model = small().eval()
     batch = make_batch()
     shifted = {**batch, "pts": batch["pts"] + torch.tensor([0.1, 0.0, 0.2])}
     with torch.no_grad():
@@ -150,7 +167,7 @@ def test_augmentation_maps_back_consistently() -> None:
     ],
 )
 def test_bad_inputs_raise(change, pattern: str) -> None:
-    model = build_agpose(kpt=16, K=8).eval()
+    model = small().eval()
     batch = make_batch()
     change(batch)
     with pytest.raises(ValueError, match=pattern):
@@ -159,14 +176,14 @@ def test_bad_inputs_raise(change, pattern: str) -> None:
 
 def test_bad_sizes_raise() -> None:
     with pytest.raises(ValueError, match="kpt"):
-        build_agpose(kpt=0)
-    model = build_agpose(kpt=16, K=8).eval()
+        AGPose.from_preset("agpose", ["kpt=0"])
+    model = small().eval()
     with pytest.raises(ValueError, match="N"):
         model(make_batch(n=256))  # fewer points than PointNet++'s first npoint (512)
-    model = build_agpose(kpt=16, K=2000).eval()
+    model = AGPose.from_preset("agpose", ["kpt=16", "K=2000"]).eval()
     with pytest.raises(ValueError, match="K"):
         model(make_batch())
-    with pytest.raises(ValueError, match="preset"):
+    with pytest.raises(ValueError, match=r"model='cvpr'.*agpose_official"):
         AGPose.from_preset("cvpr")
-    with pytest.raises(ValueError, match="override"):
-        AGPose.from_preset("paper", kpts=8)
+    with pytest.raises(ValueError, match="kpts"):
+        AGPose.from_preset("agpose", ["kpts=8"])

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import pytest
 import torch
@@ -296,7 +297,7 @@ def _fake(B=3, k=6, N=50, M=30, g=None, recon=True):
 )
 def test_presets_total_and_terms(name, active):
     outputs, batch = _fake()
-    ls = L.LossSet.preset(name)
+    ls = L.LossSet.from_preset(name)
     out = ls(outputs, batch)
     assert set(out) == {"loss"} | {f"loss_{a}" for a in active}
     total = sum(ls.weights[a] * out[f"loss_{a}"] for a in active)
@@ -314,27 +315,27 @@ def test_lossset_terms_match_functions():
         batch["pts"], batch["rotation"], batch["translation"], batch["size"], batch["model_points"]
     )
     assert not mask[:, :5].any() and mask[:, 5:].float().mean() > 0.9
-    ocd = L.LossSet.preset("div_ocd")(outputs, batch)
-    ucd = L.LossSet.preset("div_ucd")(outputs, batch)
+    ocd = L.LossSet.from_preset("div_ocd")(outputs, batch)
+    ucd = L.LossSet.from_preset("div_ucd")(outputs, batch)
     kp, pts = outputs["keypoints"], batch["pts"]
     assert ocd["loss_cd"].item() == pytest.approx(L.ocd_loss(kp, pts, mask).item())
     assert ucd["loss_cd"].item() == pytest.approx(L.ucd_loss(kp, pts).item())
     assert ocd["loss_cd"].item() > ucd["loss_cd"].item()  # keypoints 0-4 sit on the outliers
     # Table 5 sets: the released diversity term with weight 10; the paper's literal sum is a switch
     assert ocd["loss_div"].item() == pytest.approx(L.diversity_loss(kp, 0.01, "official").item())
-    assert L.LossSet.preset("div_ocd").weights["div"] == 10.0
-    literal = L.LossSet.preset("div_ocd", div_form="paper", w_div=5.0)
+    assert L.LossSet.from_preset("div_ocd").weights["div"] == 10.0
+    literal = L.LossSet.from_preset("div_ocd", ["loss.div_form=paper", "loss.w_div=5"])
     assert literal(outputs, batch)["loss_div"].item() == pytest.approx(L.diversity_loss(kp, 0.01, "paper").item())
     # a given pc_mask is used instead of the computed one
     keep_all = dict(batch, pc_mask=torch.ones_like(mask))
-    assert L.LossSet.preset("div_ocd")(outputs, keep_all)["loss_cd"].item() == pytest.approx(ucd["loss_cd"].item())
-    off = L.LossSet.preset("official")(outputs, batch)
+    assert L.LossSet.from_preset("div_ocd")(outputs, keep_all)["loss_cd"].item() == pytest.approx(ucd["loss_cd"].item())
+    off = L.LossSet.from_preset("official")(outputs, batch)
     assert off["loss_recon"].item() == pytest.approx(L.reconstruction_loss(outputs["reconstruction"], pts, mask).item())
 
 
 def test_lossset_domain_weights_and_errors():
     outputs, batch = _fake()
-    ls = L.LossSet.preset("div_ucd", domain_weights=(30, 10))
+    ls = L.LossSet.from_preset("div_ucd", ["loss.domain_weights=[30,10]"])
     per = L.pose_loss(
         outputs["rotation"],
         outputs["translation"],
@@ -347,24 +348,36 @@ def test_lossset_domain_weights_and_errors():
     out = ls(outputs, dict(batch, domain=torch.tensor([0, 0, 1])))
     expected = (30 * per[:2].mean() + 10 * per[2]) / 40
     assert out["loss_pose"].item() == pytest.approx(expected.item(), rel=1e-6)
-    out_w = L.LossSet.preset("none")(outputs, dict(batch, sample_weight=torch.tensor([1.0, 0.0, 0.0])))
+    out_w = L.LossSet.from_preset("none")(outputs, dict(batch, sample_weight=torch.tensor([1.0, 0.0, 0.0])))
     assert out_w["loss_pose"].item() == pytest.approx(per[0].item(), rel=1e-6)
     outputs_nr, _ = _fake(recon=False)
     with pytest.raises(KeyError, match="reconstruction"):
-        L.LossSet.preset("official")(outputs_nr, batch)
+        L.LossSet.from_preset("official")(outputs_nr, batch)
     with pytest.raises(KeyError, match="model_points"):
-        L.LossSet.preset("ocd")(outputs, {k: v for k, v in batch.items() if k != "model_points"})
+        L.LossSet.from_preset("ocd")(outputs, {k: v for k, v in batch.items() if k != "model_points"})
     with pytest.raises(ValueError, match="chamfer"):
-        L.LossSet(chamfer="bad")
-    with pytest.raises(ValueError, match="unknown loss preset"):
-        L.LossSet.preset("div_xcd")
+        L.LossSet.from_preset("div_ocd", ["loss.chamfer=bad"])
+    with pytest.raises(ValueError, match=r"loss='div_xcd'.*div_ocd"):
+        L.LossSet.from_preset("div_xcd")
 
 
-def test_lossset_hydra_instantiate():
-    hydra_utils = pytest.importorskip("hydra.utils")
-    from omegaconf import OmegaConf
+def test_loss_configs_are_deltas_on_one_base():
+    """conf/loss/base.yaml holds every LossSet argument; each loss set changes a few of them."""
+    import inspect
 
-    cfg = OmegaConf.create({"_target_": "agpose.losses.LossSet", **L.PRESETS["official"]})
-    ls = hydra_utils.instantiate(cfg)
-    assert isinstance(ls, L.LossSet) and ls.weights == L.LossSet.preset("official").weights
-    assert ls.div_form == "official" and ls.chamfer == "ucd"
+    import yaml
+
+    from agpose.config import CONFIG_DIR, options
+
+    base = yaml.safe_load((Path(CONFIG_DIR) / "loss" / "base.yaml").read_text())
+    assert set(base) - {"_target_"} == set(inspect.signature(L.LossSet).parameters)
+    for name in options("loss"):
+        if name != "base":
+            delta = yaml.safe_load((Path(CONFIG_DIR) / "loss" / f"{name}.yaml").read_text())
+            assert delta["defaults"] == ["base", "_self_"] and len(delta) <= 6, name
+    table5 = dict(cd=1.0, div=10.0, nocs=1.0, pose=0.3)
+    assert L.LossSet.from_preset("div_ocd").weights == table5
+    assert L.LossSet.from_preset("none").weights == dict(nocs=1.0, pose=0.3)
+    official = L.LossSet.from_preset("official")
+    assert official.weights == dict(cd=2.0, div=10.0, nocs=2.0, pose=0.3, recon=15.0, delta=1.0)
+    assert official.div_form == "official" and official.chamfer == "ucd" and official.recon_masked

@@ -1,4 +1,11 @@
-# the released code's loss: unmasked chamfer 2, normalised diversity 10, nocs 2, pose 0.3, reconstruction 15, offsets 1 (needs the Reconstructor: model=agpose_official)
-# The weights live once, in agpose.losses.PRESETS; override any of them here, e.g. loss.w_div=10.
-_target_: agpose.losses.LossSet.preset
-name: official
+# The released code's loss: chamfer to all points 2, diversity 10, NOCS 2, pose 0.3, reconstruction 15
+# (masked), offsets 1. Needs the Reconstructor: model=agpose_official (or +experiment=official).
+defaults:
+  - base
+  - _self_
+
+chamfer: ucd
+w_cd: 2.0
+w_nocs: 2.0
+w_recon: 15.0
+w_delta: 1.0

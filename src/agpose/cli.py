@@ -23,9 +23,9 @@ from hydra.core.override_parser.types import Override
 from hydra.errors import HydraException
 from omegaconf.errors import OmegaConfBaseException
 
+from agpose.config import CONFIG_DIR
 from agpose.errors import ConfigError
 
-CONFIG_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 MULTIRUN_FLAGS = ("-m", "--multirun")
 
 

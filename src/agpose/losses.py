@@ -33,6 +33,8 @@ from typing import Literal
 import torch
 import torch.nn.functional as F
 
+from agpose.config import instantiate_preset
+
 __all__ = [
     "pairwise_distances",
     "diversity_loss",
@@ -48,7 +50,6 @@ __all__ = [
     "offset_loss",
     "weighted_mean",
     "LossSet",
-    "PRESETS",
 ]
 
 Reduction = Literal["mean", "none"]
@@ -390,34 +391,6 @@ def weighted_mean(
 # ----------------------------------------------------------------------------------------------------
 # the composable total
 # ----------------------------------------------------------------------------------------------------
-#: Loss sets of Table 5 and of the official config ``config/REAL/camera_real.yaml``. The Table 5 sets take
-#: the paper's weights (cd 1, nocs 1, pose 0.3) with the released code's diversity term (``div_form="official"``,
-#: the hinge averaged over pairs, weight 10): the code is what produced the paper's numbers, and the paper's
-#: literal sum (``div_form="paper"``, weight 5; reference sheet sec. 6) is 91 times the released term at
-#: k=96 and dominates the total at the start (408 of 409 in the CPU demo). Measured on the synthetic data:
-#: sweeps/results/rotation_cpu_budget (10deg5cm 11.8 -> 20.1 with the released form). The literal form
-#: stays a switch: ``+loss.div_form=paper +loss.w_div=5``.
-PRESETS: dict[str, dict] = {
-    "div_ocd": dict(chamfer="ocd", diversity=True, div_form="official", w_cd=1.0, w_div=10.0, w_nocs=1.0, w_pose=0.3),
-    "div_ucd": dict(chamfer="ucd", diversity=True, div_form="official", w_cd=1.0, w_div=10.0, w_nocs=1.0, w_pose=0.3),
-    "div": dict(chamfer=None, diversity=True, div_form="official", w_cd=1.0, w_div=10.0, w_nocs=1.0, w_pose=0.3),
-    "ocd": dict(chamfer="ocd", diversity=False, div_form="official", w_cd=1.0, w_div=10.0, w_nocs=1.0, w_pose=0.3),
-    "none": dict(chamfer=None, diversity=False, div_form="official", w_cd=1.0, w_div=10.0, w_nocs=1.0, w_pose=0.3),
-    "official": dict(
-        chamfer="ucd",
-        diversity=True,
-        div_form="official",
-        w_cd=2.0,
-        w_div=10.0,
-        w_nocs=2.0,
-        w_pose=0.3,
-        w_recon=15.0,
-        w_delta=1.0,
-        recon_masked=True,
-    ),
-}
-
-
 class LossSet:
     """A configurable total loss: keypoint losses (chamfer, diversity), NOCS, pose and, for the official
     extended model, reconstruction and offset terms.
@@ -426,7 +399,8 @@ class LossSet:
     over the active terms. A term is active when its switch is on and its weight is non-zero:
     ``L_cd`` needs ``chamfer`` in {"ocd", "ucd"}, ``L_div`` needs ``diversity=True``.
 
-    Built from plain arguments (for ``hydra.utils.instantiate``); :meth:`preset` gives the Table 5 sets.
+    Built from keyword arguments, every one of them given: ``conf/loss/base.yaml`` holds them once, the other
+    files of ``conf/loss/`` are deltas on it, and :meth:`from_preset` builds one of them.
 
     Call: ``loss_set(outputs, batch) -> dict`` with ``"loss"`` (weighted total) and the **unweighted**
     active terms ``"loss_cd"``, ``"loss_div"``, ``"loss_nocs"``, ``"loss_pose"``, ``"loss_recon"``,
@@ -450,27 +424,28 @@ class LossSet:
     ``L_recon`` as in the official code.
 
     Example:
-        >>> ls = LossSet.preset("div_ocd")
+        >>> ls = LossSet.from_preset("div_ocd")
         >>> sorted(ls.active)
         ['cd', 'div', 'nocs', 'pose']
     """
 
     def __init__(
         self,
-        chamfer: Literal["ocd", "ucd"] | None = "ocd",
-        diversity: bool = True,
-        div_form: Literal["official", "paper"] = "official",
-        w_cd: float = 1.0,
-        w_div: float = 10.0,
-        w_nocs: float = 1.0,
-        w_pose: float = 0.3,
-        w_recon: float = 0.0,
-        w_delta: float = 0.0,
-        th1: float = 0.01,
-        th2: float = 0.1,
-        nocs_beta: float = 0.1,
-        recon_masked: bool = True,
-        domain_weights: Sequence[float] | None = None,
+        *,
+        chamfer: Literal["ocd", "ucd"] | None,
+        diversity: bool,
+        div_form: Literal["official", "paper"],
+        w_cd: float,
+        w_div: float,
+        w_nocs: float,
+        w_pose: float,
+        w_recon: float,
+        w_delta: float,
+        th1: float,
+        th2: float,
+        nocs_beta: float,
+        recon_masked: bool,
+        domain_weights: Sequence[float] | None,
     ) -> None:
         if chamfer not in ("ocd", "ucd", None):
             raise ValueError(f"loss.chamfer must be 'ocd', 'ucd' or None, got {chamfer!r}")
@@ -492,13 +467,14 @@ class LossSet:
         }
 
     @classmethod
-    def preset(cls, name: str, **overrides) -> LossSet:
-        """A named loss set: ``div_ocd``, ``div_ucd``, ``div``, ``ocd``, ``none`` (Table 5: cd 1.0,
-        div 10.0 in the released form, nocs 1.0, pose 0.3; see ``PRESETS``) or ``official`` (ucd 2.0, div 10.0 official form,
-        nocs 2.0, pose 0.3, recon 15.0, delta 1.0)."""
-        if name not in PRESETS:
-            raise ValueError(f"unknown loss preset {name!r}; choose from {sorted(PRESETS)}")
-        return cls(**{**PRESETS[name], **overrides})
+    def from_preset(cls, name: str = "div_ocd", overrides: Sequence[str] = ()) -> LossSet:
+        """The loss set of ``conf/loss/<name>.yaml`` as training builds it: ``div_ocd``, ``div_ucd``, ``div``,
+        ``ocd``, ``none`` (Table 5) or ``official``. ``overrides`` are command-line overrides, e.g.
+        ``["loss.div_form=paper", "loss.w_div=5"]``."""
+        loss = instantiate_preset("loss", name, "loss", overrides)
+        if not isinstance(loss, cls):
+            raise TypeError(f"conf/loss/{name}.yaml builds {type(loss).__name__}, not {cls.__name__}")
+        return loss
 
     @property
     def active(self) -> tuple[str, ...]:

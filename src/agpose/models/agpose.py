@@ -17,17 +17,15 @@ Data flow (reference sheet sec. 1), B batch, N points, S crop side, k keypoints,
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import torch
 from torch import nn
 
+from agpose.config import instantiate_preset
 from agpose.models.augmentation import sample_point_augmentation
-from agpose.models.detectors import IAKD, FPSDetector
-from agpose.models.gafa import GAFA
-from agpose.models.heads import BinnedNOCSHead, MLPNOCSHead, PoseSizeEstimator, Reconstructor
-from agpose.models.pointnet2 import PointNet2MSG
-from agpose.models.psp_resnet import PSPResNet18, gather_pixel_features
+from agpose.models.psp_resnet import gather_pixel_features
 
 GAFA_INPUTS = ("keypoint_features", "queries")
 
@@ -79,21 +77,17 @@ class AGPose(nn.Module):
         self.num_categories = num_categories
 
     @classmethod
-    def from_preset(cls, name: str = "paper", **overrides: Any) -> AGPose:
-        """Build a preset (``"paper"`` or ``"official"``) in plain Python; see ``PRESETS``.
+    def from_preset(cls, name: str = "agpose", overrides: Sequence[str] = ()) -> AGPose:
+        """The network of ``conf/model/<name>.yaml``, built as training builds it (the one definition).
 
-        ``overrides`` replace top-level preset entries: ``kpt``, ``K``, ``detector`` (``"iakd"``/``"fps"``),
-        ``gafa`` (variant name), ``nocs_head`` (``"mlp"``/``"binned"``), ``reconstructor`` (bool),
-        ``augment``, ``augmentation``, ``gafa_input``, ``num_categories``, ``resnet_weights``.
+        ``agpose`` is the paper preset, ``agpose_official`` the released code's extended version.
+        ``overrides`` are command-line overrides, e.g. ``["kpt=16", "K=8", "model/detector=fps",
+        "model/gafa=local", "model.net.reconstructor=null"]``.
         """
-        if name not in PRESETS:
-            raise ValueError(f"preset={name!r}: expected one of {sorted(PRESETS)}")
-        spec = {**PRESETS[name]}
-        unknown = set(overrides) - set(spec)
-        if unknown:
-            raise ValueError(f"unknown preset override(s) {sorted(unknown)}; allowed: {sorted(spec)}")
-        spec.update(overrides)
-        return build_agpose(**spec)
+        model = instantiate_preset("model", name, "model.net", overrides)
+        if not isinstance(model, cls):
+            raise TypeError(f"conf/model/{name}.yaml builds {type(model).__name__}, not {cls.__name__}")
+        return model
 
     def forward(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """Args: ``batch`` with ``pts`` (B,N,3) camera-frame metres, ``rgb`` (B,3,S,S) normalised crop,
@@ -163,81 +157,3 @@ class AGPose(nn.Module):
         if bad.numel():
             raise ValueError(f"category id {int(bad[0])} out of range: expected 0..{self.num_categories - 1} (0-based)")
         return pts, rgb, choose.long(), category.long()
-
-
-#: Presets. ``paper`` follows the CVPR text where it is explicit (192 crops, one GAFA block with K=16,
-#: an MLP NOCS head, no reconstruction, rotation augmentation U(0,20) deg); where the text is schematic
-#: (IAKD's transformer layers, the GAFA block internals) it uses the released code's modules, the only
-#: form known to produce the paper's numbers. ``official`` is the released code's extended version
-#: (224 crops, GAFA K=[16,32], binned NOCS head, Reconstructor). ``crop_size`` is for the data config.
-PRESETS: dict[str, dict[str, Any]] = {
-    "paper": dict(
-        kpt=96,
-        K=16,
-        detector="iakd",
-        gafa="full",
-        nocs_head="mlp",
-        reconstructor=False,
-        augment=True,
-        augmentation=dict(angle_range_deg=(0.0, 20.0)),
-        gafa_input="keypoint_features",
-        num_categories=6,
-        resnet_weights=None,
-        crop_size=192,
-    ),
-    "official": dict(
-        kpt=96,
-        K=[16, 32],
-        detector="iakd",
-        gafa="full",
-        nocs_head="binned",
-        reconstructor=True,
-        augment=True,
-        augmentation=dict(angle_range_deg=(-20.0, 20.0)),
-        gafa_input="keypoint_features",
-        num_categories=6,
-        resnet_weights=None,
-        crop_size=224,
-    ),
-}
-
-
-def build_agpose(
-    kpt: int = 96,
-    K: int | list[int] = 16,
-    detector: str = "iakd",
-    gafa: str = "full",
-    nocs_head: str = "mlp",
-    reconstructor: bool = False,
-    augment: bool = True,
-    augmentation: dict[str, Any] | None = None,
-    gafa_input: str = "keypoint_features",
-    num_categories: int = 6,
-    resnet_weights: str | None = None,
-    crop_size: int | None = None,
-    dim: int = 256,
-) -> AGPose:
-    """Build AG-Pose from a flat description (the arguments of ``AGPose.from_preset``)."""
-    if detector not in ("iakd", "fps"):
-        raise ValueError(f"detector={detector!r}: expected 'iakd' or 'fps'")
-    if nocs_head not in ("mlp", "binned"):
-        raise ValueError(f"nocs_head={nocs_head!r}: expected 'mlp' or 'binned'")
-    det_cls = IAKD if detector == "iakd" else FPSDetector
-    head = (
-        MLPNOCSHead(dim=dim, num_categories=num_categories)
-        if nocs_head == "mlp"
-        else BinnedNOCSHead(dim=dim, num_categories=num_categories)
-    )
-    return AGPose(
-        rgb_backbone=PSPResNet18(out_dim=dim // 2, pretrained_path=resnet_weights),
-        point_backbone=PointNet2MSG(),
-        detector=det_cls(kpt=kpt, dim=dim),
-        gafa=GAFA(variant=gafa, dim=dim, K=K),
-        nocs_head=head,
-        estimator=PoseSizeEstimator(dim=dim),
-        reconstructor=Reconstructor(dim=dim) if reconstructor else None,
-        augment=augment,
-        augmentation=augmentation,
-        gafa_input=gafa_input,
-        num_categories=num_categories,
-    )

@@ -1,7 +1,7 @@
 """Load a checkpoint of the official AG-Pose code into the ``official`` preset.
 
 The official checkpoints are plain ``torch.save(Net.state_dict())`` files (ResNet RGB backbone). Their keys
-map onto ``AGPose.from_preset("official")`` by a fixed renaming:
+map onto ``AGPose.from_preset("agpose_official")`` by a fixed renaming:
 
 | official prefix | ours |
 |---|---|
@@ -22,8 +22,8 @@ The NOCS bin centres are a constant (not in either state dict).
 from __future__ import annotations
 
 import re
+from collections.abc import Sequence
 from os import PathLike
-from typing import Any
 
 import torch
 
@@ -117,8 +117,11 @@ def convert_official_state_dict(official: dict[str, torch.Tensor], model: AGPose
     return converted
 
 
-def load_official(state_dict_or_path: dict[str, torch.Tensor] | str | PathLike, **preset_overrides: Any) -> AGPose:
-    """Build ``AGPose.from_preset("official", **preset_overrides)`` and load an official checkpoint into it.
+def load_official(
+    state_dict_or_path: dict[str, torch.Tensor] | str | PathLike, overrides: Sequence[str] = ()
+) -> AGPose:
+    """Build ``AGPose.from_preset("agpose_official", overrides)`` (``conf/model/agpose_official.yaml``) and load an
+    official checkpoint into it.
 
     ``state_dict_or_path``: a state dict or the path of a file saved by the official code (a bare state
     dict, or a dict holding it under ``state_dict`` / ``model``). Returns the model in eval mode.
@@ -138,6 +141,6 @@ def load_official(state_dict_or_path: dict[str, torch.Tensor] | str | PathLike, 
                 state = state[wrapper]
     if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
         raise ValueError("expected an official AG-Pose state dict (a mapping of key -> tensor)")
-    model = AGPose.from_preset("official", **preset_overrides)
+    model = AGPose.from_preset("agpose_official", overrides)
     model.load_state_dict(convert_official_state_dict(state, model), strict=True)
     return model.eval()
