@@ -102,7 +102,7 @@ def test_every_variant_forward_backward(detector: str, gafa: str, nocs_head: str
     assert torch.allclose(R @ R.transpose(1, 2), torch.eye(3).expand(b, 3, 3), atol=1e-5)
     assert torch.allclose(torch.linalg.det(R), torch.ones(b), atol=1e-5)
 
-    losses = LossSet.preset("official" if reconstructor else "div_ocd")(out, batch)
+    losses = LossSet.from_preset("official" if reconstructor else "div_ocd")(out, batch)
     losses["loss"].backward()
     missing = [name for name, p in model.named_parameters() if p.requires_grad and p.grad is None]
     assert not missing, f"parameters without gradient: {missing[:5]}"
