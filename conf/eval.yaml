@@ -1,21 +1,10 @@
 # Evaluate a checkpoint: `python -m agpose.eval ckpt_path=PATH [data=real275 data.root=...]`.
-# The network is rebuilt from the model config stored in the checkpoint (falls back to `model`).
+# The train config with a CSV logger; the network is rebuilt from the model config stored in the checkpoint
+# (falls back to `model`), and callbacks, `train` and `test` are not used.
 defaults:
+  - train
+  - override logger: csv
   - _self_
-  - data: synthetic
-  - model: agpose
-  - loss: div_ocd
-  - trainer: default
-  - logger: csv
-  - paths: default
-  - hydra: default
-  - recipe: demo
-  - debug: null
 
 task_name: eval
-tags: [dev]
-kpt: 96
-K: 16
-seed: 1
 ckpt_path: ???
-experiment_table: null

@@ -19,6 +19,14 @@ tags: [dev]
 # the ablation values of the paper (Tables 4 and 7), interpolated into the model
 kpt: 96
 K: 16
+# every augmentation switch, of the data and of the network (training frames only; test frames never are)
+augment:
+  points: true        # the network's online point augmentation: rotation (range: model.net.augmentation), scale, shift
+  point_noise: true   # data: clipped Gaussian noise on the sampled points
+  color_jitter: true  # data: colour jitter of the RGB crop
+  image_noise: true   # data: the official image noise
+# the feature width C of the network (F_obj, keypoint features, GAFA, heads), interpolated into conf/model/
+dim: 256
 seed: 1
 # resume training from this checkpoint (e.g. .../checkpoints/last.ckpt)
 ckpt_path: null

@@ -18,13 +18,13 @@ net:
     _target_: agpose.models.pointnet2.PointNet2MSG
   nocs_head:
     _target_: agpose.models.heads.MLPNOCSHead
-    dim: 256
+    dim: ${dim}
     num_categories: 6
   estimator:
     _target_: agpose.models.heads.PoseSizeEstimator
-    dim: 256
+    dim: ${dim}
   reconstructor: null
-  augment: true
+  augment: ${augment.points}
   augmentation:
     angle_range_deg: [0.0, 20.0]
   gafa_input: keypoint_features
@@ -34,7 +34,7 @@ optimizer:
   _target_: torch.optim.Adam
   _partial_: true
   lr: 5.0e-4
-  fused: true  # one kernel per parameter (CPU and CUDA): the same update, 65 -> 27 ms per step on a 2-core CPU
+  fused: true  # one kernel for all parameters (CPU and CUDA): the same update, faster (benchmarks/README.md)
 scheduler:
   _target_: torch.optim.lr_scheduler.CyclicLR
   _partial_: true

@@ -1,6 +1,6 @@
 # AG-Pose, the released code's extended version (ResNet backbone): two GAFA blocks K=[16,32], the binned
 # NOCS head with self-attention, the Reconstructor, rotation augmentation U(-20,20) deg, torch CyclicLR
-# "triangular" with a 20k-iteration half cycle. Pair it with loss=official and recipe=official, or use
+# "triangular" with a 20k-iteration half cycle (recipe=official). Pair it with loss=official and recipe=official, or use
 # +experiment=official. Checkpoints of the official code load with agpose.models.load_official.
 defaults:
   - agpose
@@ -8,17 +8,13 @@ defaults:
 
 net:
   nocs_head:
-    _target_: agpose.models.heads.BinnedNOCSHead
-    dim: 256
-    num_categories: 6
+    _target_: agpose.models.heads.BinnedNOCSHead  # dim and num_categories from agpose.yaml
     bins: 64
   reconstructor:
     _target_: agpose.models.heads.Reconstructor
-    dim: 256
+    dim: ${dim}
     points_per_keypoint: 10
   augmentation:
     angle_range_deg: [-20.0, 20.0]
   gafa:
     K: [16, 32]
-scheduler:
-  mode: triangular

@@ -1,5 +1,5 @@
 # @package _global_
-# Convergence budget for a CPU (about an hour on 2 cores): the paper network on the synthetic data at a 32x32
+# Convergence budget for a CPU (measured: sweeps/results/converge_cpu): the paper network on the synthetic data at a 32x32
 # crop (paper 192), batches of 8, 11 epochs of 150 batches (1,650 steps), one triangular LR cycle
 # 2e-5..5e-4..2e-5, the held-out validation (25 frames) after every epoch for the learning curve, without the
 # online point augmentation (at this budget it costs rotation accuracy: sweeps/results/rotation_cpu_budget).
@@ -9,14 +9,11 @@ data:
   batch_size: 8
   num_mini_batch_per_epoch: 150
   val_max_frames: 25
-  synthetic:
-    n_train: 150
-    n_test: 50
 trainer:
   max_epochs: 11
+augment:
+  points: false
 model:
-  net:
-    augment: false
   scheduler:
     step_size_up: 825
 callbacks:

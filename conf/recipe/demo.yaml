@@ -1,6 +1,6 @@
 # @package _global_
-# CPU-sized training budget for the synthetic main job (about 10 minutes on 2 cores, data generation
-# included): the paper network at a 32x32 crop (paper 192) on 512 points (paper 1024), batches of 8, 7 epochs
+# CPU-sized training budget for the synthetic main job (measured times: README, 'What the main job learns'):
+# the paper network at a 32x32 crop (paper 192) on 512 points (paper 1024), batches of 8, 7 epochs
 # of 50 batches (350 steps), one triangular LR cycle 2e-5..5e-4..2e-5, without the online point
 # augmentation (at this budget it costs rotation accuracy: sweeps/results/rotation_cpu_budget).
 # This is a budget, not a different network: the same modules and widths as the paper preset.
@@ -10,16 +10,13 @@ data:
   batch_size: 8
   num_mini_batch_per_epoch: 50
   val_max_frames: 12
-  synthetic:
-    n_train: 150
-    n_test: 50
 trainer:
   max_epochs: 7
+augment:
+  points: false
 model:
-  net:
-    augment: false
   scheduler:
     step_size_up: 175
 callbacks:
   last_checkpoint:
-    every_n_train_steps: 50  # about 90 s of CPU training
+    every_n_train_steps: 50  # a resumable point every 50 steps

@@ -1,14 +1,13 @@
 # @package _global_
-# The released code's recipe: 224x224 crops, 40 samples per batch (30 CAMERA + 10 REAL), torch CyclicLR
-# "triangular" 2e-5..5e-4 with a 20k half cycle, 30 epochs of 4000 batches (120k iterations).
+# The released code's recipe: 224x224 crops, 40 samples per batch (30 CAMERA + 10 REAL with the 3:1 mix of
+# data=camera_real), torch CyclicLR "triangular" 2e-5..5e-4 with a 20k half cycle (conf/model/agpose.yaml's
+# rates and half cycle), 30 epochs of 4000 batches (120k iterations).
 data:
   image_size: 224
   batch_size: 40
-  mix_ratio: [3, 1]
   num_mini_batch_per_epoch: 4000
 trainer:
   max_epochs: 30
 model:
   scheduler:
     mode: triangular
-    step_size_up: 20000

@@ -3,7 +3,7 @@
 # step is num_blocks=1 norm_first=false self_attention=false ffn=false).
 _target_: agpose.models.detectors.IAKD
 kpt: ${kpt}
-dim: 256
+dim: ${dim}
 num_blocks: 4
 heads: 4
 ffn_dim: 256

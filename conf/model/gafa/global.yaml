@@ -1,6 +1,7 @@
 # @package model.net.gafa
 # Table 6 'w/o Local': global stage only (parameter-matched MLP in place of the local stage)
-_target_: agpose.models.gafa.GAFA
+defaults:
+  - full
+  - _self_
+
 variant: global
-dim: 256
-K: ${K}

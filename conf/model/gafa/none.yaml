@@ -1,6 +1,7 @@
 # @package model.net.gafa
 # Table 6 'w/o GAFA': parameter-matched MLPs in place of GAFA
-_target_: agpose.models.gafa.GAFA
+defaults:
+  - full
+  - _self_
+
 variant: none
-dim: 256
-K: ${K}

@@ -1,0 +1,17 @@
+# What every dataset of conf/data/ shares: the NOCS reader's settings at the paper's values (recipes change
+# the budget: crop, points, batch, batches per epoch). The other files of conf/data/ are deltas on this one.
+_target_: agpose.data.datamodule.NOCSDataModule
+dataset: ???               # synthetic, camera25, real275 or camera_real: set by each file
+root: ${paths.data_dir}
+image_size: 192
+num_points: 1024
+batch_size: 24
+num_mini_batch_per_epoch: 4000
+val_max_frames: 500
+num_workers: 8
+pin_memory: true
+seed: ${seed}
+on_bad_frame: raise
+point_noise: ${augment.point_noise}
+color_jitter: ${augment.color_jitter}
+image_noise: ${augment.image_noise}
