@@ -1,0 +1,61 @@
+"""The house rules of issue 13, checked on the source: short functions, imports that point down, one
+definition of each preset."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+SRC = Path(__file__).resolve().parents[1] / "src" / "agpose"
+MAX_FUNCTION_LINES = 80
+
+
+def _modules() -> list[Path]:
+    return sorted(SRC.rglob("*.py"))
+
+
+def _imports(path: Path) -> set[str]:
+    """Every module that ``path`` imports (absolute names, ``from x import y`` gives ``x`` and ``x.y``)."""
+    names: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module)
+            names.update(f"{node.module}.{alias.name}" for alias in node.names)
+    return names
+
+
+def test_no_function_over_80_lines() -> None:
+    long = []
+    for path in _modules():
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                lines = node.end_lineno - node.lineno + 1  # type: ignore[operator]
+                if lines > MAX_FUNCTION_LINES:
+                    long.append(f"{path.relative_to(SRC)}:{node.lineno} {node.name} ({lines} lines)")
+    assert not long, long
+
+
+@pytest.mark.parametrize("package", ["data", "metrics"])
+def test_readers_and_metric_know_no_network(package: str) -> None:
+    """The readers and the metric sit below the network and the Lightning module: they import neither."""
+    wrong = {
+        f"{path.relative_to(SRC)} imports {name}"
+        for path in (SRC / package).rglob("*.py")
+        for name in _imports(path)
+        if name.startswith(("agpose.models", "agpose.lit_module", "agpose.train", "agpose.eval"))
+    }
+    assert not wrong, sorted(wrong)
+
+
+def test_geometry_is_below_everything() -> None:
+    assert not {name for name in _imports(SRC / "geometry.py") if name.startswith("agpose")}
+
+
+def test_presets_are_defined_once_in_conf() -> None:
+    """No Python table of presets beside conf/model/ and conf/loss/."""
+    for path in [*(SRC / "models").rglob("*.py"), SRC / "losses.py"]:
+        assert "PRESETS" not in path.read_text(), path
