@@ -507,6 +507,7 @@ class LossSet:
             valid = None
             if name == "cd":
                 if self.chamfer == "ocd":
+                    assert pc_mask is not None  # _pc_mask gives one whenever chamfer="ocd"
                     value = chamfer_keypoints_to_points(kpts, pts, pc_mask, reduction="none")
                     valid = pc_mask.any(dim=1)
                 else:

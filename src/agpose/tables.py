@@ -491,7 +491,7 @@ def build_table(runs: Sequence[Run], table: str | int | None = None, source: str
         known = {r["key"] for r in paper_rows}
         for run in runs:
             key = run.value(row_key, spec["default"])
-            groups.setdefault(key, []).append(run)
+            groups.setdefault(str(key), []).append(run)  # a str: tables 3-7 have a default row key
         extra = [k for k in groups if k not in known]  # values the paper did not run: rows of ours only
         extra.sort(key=lambda k: (float(k), k) if _is_number(k) else (math.inf, k))
         paper_rows = [*paper_rows, *({"key": k, "label": k, "values": {}, "extra": True} for k in extra)]
@@ -544,6 +544,10 @@ def _is_number(text: str) -> bool:
 
 
 # --------------------------------------------------------------------------------------------- plot
+def _or_nan(value: float | None) -> float:
+    return math.nan if value is None else value
+
+
 def plot_table(table: Table, path: str | Path) -> Path:
     """A PNG of the table: per metric ours (error bars: std over seeds) beside the paper.
 
@@ -563,9 +567,9 @@ def plot_table(table: Table, path: str | Path) -> Path:
     for i, m in enumerate(table.metrics):
         color = colors[i % len(colors)]
         label = METRIC_LABELS.get(m, m)
-        mean = [r.cells[m].mean if r.cells[m].mean is not None else math.nan for r in table.rows]
+        mean = [_or_nan(r.cells[m].mean) for r in table.rows]
         std = [r.cells[m].std or 0.0 for r in table.rows]
-        paper = [r.cells[m].paper if r.cells[m].paper is not None else math.nan for r in table.rows]
+        paper = [_or_nan(r.cells[m].paper) for r in table.rows]
         if numeric:
             x = [float(r.key) for r in table.rows]
             ax.errorbar(x, mean, yerr=std, color=color, marker="o", capsize=3, label=f"{label} {ours_tag}")

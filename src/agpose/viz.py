@@ -116,10 +116,10 @@ def _color(color: Any, name: str = "color") -> tuple[int, int, int]:
 
 
 def _category(category: Any, name: str = "category") -> int:
-    c = _to_numpy(category, name)
-    if c.size != 1 or not np.issubdtype(c.dtype, np.integer):
+    arr = _to_numpy(category, name)
+    if arr.size != 1 or not np.issubdtype(arr.dtype, np.integer):
         raise ValueError(f"{name} must be one integer 0-based category id, got {category!r}")
-    c = int(c.reshape(-1)[0])
+    c = int(arr.reshape(-1)[0])
     if not 0 <= c < len(CATEGORIES):
         raise ValueError(f"{name} must be a 0-based id in [0, {len(CATEGORIES)}), got {c}")
     return c
@@ -237,13 +237,13 @@ def _draw_box(
     axes: bool,
 ) -> None:
     corners = box_corners(_float_array(size, "size", (3,))) @ R.T + t
-    scaled = lambda f: tuple(int(c * f) for c in color)
+    scaled = lambda f: (int(color[0] * f), int(color[1] * f), int(color[2] * f))
     for edges, col in ((_GROUND_EDGES, scaled(0.3)), (_PILLARS, scaled(0.6)), (_TOP_EDGES, color)):
         for i, j in edges:
             _segment(draw, corners[i], corners[j], K, img_size, col, width)
     if axes:
         length = 0.3 * float(np.linalg.norm(size))
-        for k, col in ((2, _BLUE), (0, tuple(int(c) for c in _RED)), (1, tuple(int(c) for c in _GREEN))):
+        for k, col in ((2, _BLUE), (0, _color(_RED)), (1, _color(_GREEN))):
             _segment(draw, t, t + length * R[:, k], K, img_size, col, width)
 
 
@@ -608,7 +608,7 @@ def draw_validation_frame(
     for rgb, bbox, kpts in zip(frame["rgb"], frame["pred_bboxes"], outputs["keypoints"]):
         window = crop_window([int(v) for v in bbox])
         pixels = keypoints_to_crop_pixels(kpts, intrinsics, window, size)
-        crop = np.asarray(Image.fromarray(denormalize_rgb(rgb)).resize((shown, shown), Image.NEAREST))
+        crop = np.asarray(Image.fromarray(denormalize_rgb(rgb)).resize((shown, shown), Image.Resampling.NEAREST))
         crops.append(draw_keypoints(crop, (pixels + 0.5) * (shown / size) - 0.5))
     keypoints = np.concatenate(crops, axis=1) if crops else np.zeros((shown, shown, 3), np.uint8)
     return {"boxes": boxes, "keypoints": keypoints}
