@@ -40,7 +40,7 @@ def setup(synthetic_root: Path, tmp_path_factory: pytest.TempPathFactory):
                 "data.image_size=32",
                 "data.num_workers=0",
                 "kpt=16",
-                "model.net.augment=false",
+                "augment.points=false",
                 "model.optimizer.lr=1e-3",
                 "logger=csv",
                 "callbacks=none",

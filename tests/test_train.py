@@ -380,7 +380,7 @@ def test_ddp_trains_on_two_cpu_processes(tmp_path: Path, synthetic_root: Path) -
         "trainer.max_epochs=1",
         "data.num_mini_batch_per_epoch=3",
         "test=false",
-        "model.net.augment=true",
+        "augment.points=true",
         "+callbacks.probe._target_=ddp_probe.RankProbe",
         f"+callbacks.probe.out={probe}",
         f"hydra.run.dir={tmp_path / 'ddp'}",
