@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agpose.metrics.functional import box_corners, oriented_box_iou, pair_iou, transform_boxes
+from agpose.geometry import box_corners
+from agpose.metrics.boxes import oriented_box_iou, pair_iou, transform_boxes
 
 
 def _corners(R, s, t, scales):

@@ -23,7 +23,9 @@ from rich.console import Console
 from rich.table import Table
 
 from agpose.errors import InputError
-from agpose.metrics.functional import CATEGORIES, IOU_METHODS, METRIC_NAMES
+from agpose.geometry import CATEGORIES
+from agpose.metrics.boxes import IOU_METHODS
+from agpose.metrics.functional import METRIC_NAMES
 from agpose.metrics.nocs import evaluate_results
 from agpose.metrics.results import load_results
 

@@ -3,59 +3,49 @@
 Everything here is a plain function on arrays. The protocol, with every quirk it reproduces, is written up
 in ``docs/nocs-metric.md`` of the shared docs; the short version:
 
-* 3D IoU (three variants, see :data:`IOU_METHODS`), stored as float32, with a 20-step search over rotations
-  of the *prediction* about its own y axis for symmetric pairs (bottle, bowl, can, and a mug whose GT handle
-  is hidden);
+* 3D IoU (three variants, see :data:`agpose.metrics.boxes.IOU_METHODS`), stored as float32, with a 20-step
+  search over rotations of the *prediction* about its own y axis for symmetric pairs (bottle, bowl, can, and a
+  mug whose GT handle is hidden);
 * greedy matching per image and class, predictions by descending score, a match needs IoU strictly above
   the threshold (compared in float32);
 * the pose metrics use only the predictions and GTs matched at IoU 0.10, matched again greedily by
   degrees + centimetres with inclusive thresholds (a NaN angle passes every degree threshold);
 * VOC all-point AP with float32 recall, and a mean over the six classes that is not NaN-aware.
 
-Conventions: class ids are the 1-based NOCS ids (1 bottle ... 6 mug) in this module; ``RTs`` are 4x4
-similarity transforms ``[s*R | t]`` (t in metres) whose last row is exactly ``0, 0, 0, 1``; ``scales`` are the
-unit-norm box extents (the metric box is ``s * scales``). Pairs are given as aligned arrays (row k of the
-prediction arrays goes with row k of the GT arrays).
+The box geometry is in :mod:`agpose.metrics.boxes` and the pose errors in :mod:`agpose.metrics.pose_errors`;
+this module holds the matching and the AP protocol. Conventions: class ids are the 1-based NOCS ids (1 bottle
+... 6 mug) in this module; ``RTs`` are 4x4 similarity transforms ``[s*R | t]`` (t in metres) whose last row
+is exactly ``0, 0, 0, 1``; ``scales`` are the unit-norm box extents (the metric box is ``s * scales``).
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import TypeVar
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
-from agpose.geometry import CATEGORIES, CORNER_SIGNS, NOCS_MUG_ID, NOCS_SYMMETRIC_IDS, box_corners
+from agpose.geometry import CATEGORIES, NOCS_MUG_ID
+from agpose.metrics.boxes import IouMethod, check_iou_method, is_symmetric_pair, pair_iou_by_index
+from agpose.metrics.pose_errors import rotation_error_deg, translation_error_cm
 
 __all__ = [
-    "CATEGORIES",
-    "IOU_METHODS",
     "IOU_THRESHOLDS",
     "DEGREE_THRESHOLDS",
     "SHIFT_THRESHOLDS",
     "METRIC_NAMES",
     "IOU_METRIC_NAMES",
+    "POSE_METRIC_NAMES",
+    "NUM_CLASSES",
     "NOCSEvaluation",
-    "box_corners",
-    "transform_boxes",
-    "pair_iou",
-    "oriented_box_iou",
-    "rotation_error_deg",
-    "translation_error_cm",
-    "is_symmetric_pair",
     "greedy_match_by_iou",
     "greedy_match_by_pose",
     "average_precision",
     "nocs_evaluate",
     "to_flat_dict",
 ]
-
-IouMethod = Literal["nocs", "catre", "exact"]
-#: ``nocs``: the legacy NOCS/AG-Pose IoU (paper tables); ``catre``: CATRE's axis-aligned fix;
-#: ``exact``: true intersection volume of the two oriented boxes.
-IOU_METHODS: tuple[str, ...] = ("nocs", "catre", "exact")
 
 #: The thresholds AG-Pose's ``evaluate()`` passes; the evaluator appends 360 degrees and 100 cm.
 IOU_THRESHOLDS: tuple[float, ...] = (0.10, 0.25, 0.50, 0.75)
@@ -90,366 +80,11 @@ _POSE_METRIC_THRESHOLDS = {
     "5cm": (NO_DEGREE_LIMIT, 5),
 }
 
+#: Number of object classes; AP rows are 0 background, 1..NUM_CLASSES the classes, NUM_CLASSES + 1 the mean.
 NUM_CLASSES = len(CATEGORIES)
-#: 1-based NOCS ids of the y-symmetric classes (bottle, bowl, can) and of the mug.
-_NUM_YAW_STEPS = 20
 
-# Corner order of the reference: the four +y corners, then the four -y ones; within each, (+x,+z), (+x,-z),
-# (-x,+z), (-x,-z). Only the pairing of corners by sign pattern matters for the legacy IoU.
-
-
-# --------------------------------------------------------------------------------------------------
-# Boxes and IoU
-# --------------------------------------------------------------------------------------------------
-
-
-def _float_dtype(a: np.ndarray) -> np.dtype:
-    return a.dtype if np.issubdtype(a.dtype, np.floating) else np.dtype(np.float64)
-
-
-def transform_boxes(RTs: np.ndarray, scales: np.ndarray) -> np.ndarray:
-    """Box corners mapped by 4x4 transforms, computed as the reference does (``RT @ [corners; 1]``).
-
-    The arithmetic (dtypes, order of the sums) is that of numpy's matmul, so float32 predictions give the
-    reference's float32 corners bit for bit. Assumes the last row of each RT is ``0, 0, 0, 1``.
-
-    Args:
-        RTs: ``(N, 4, 4)``; scales: ``(N, 3)``.
-    Returns:
-        ``(N, 3, 8)`` corner coordinates (rows x, y, z).
-    """
-    corners = np.swapaxes(box_corners(scales), -1, -2)  # (N, 3, 8)
-    ones = np.ones(corners.shape[:-2] + (1, 8), dtype=np.float32)
-    homog = np.concatenate([corners, ones], axis=-2)
-    return np.matmul(np.asarray(RTs), homog)[..., :3, :]
-
-
-def _yaw_rotations() -> np.ndarray:
-    """The 20 rotations about y of the reference, ``(20, 3, 3)`` float64 (scalar ``np.cos`` on the same angles)."""
-    out = np.zeros((_NUM_YAW_STEPS, 3, 3))
-    for i in range(_NUM_YAW_STEPS):
-        theta = 2 * math.pi * i / float(_NUM_YAW_STEPS)
-        c, s = np.cos(theta), np.sin(theta)
-        out[i] = [[c, 0, s], [0, 1, 0], [-s, 0, c]]
-    return out
-
-
-_YAW = _yaw_rotations()
-
-
-def _yawed_corners(RTs: np.ndarray, scales: np.ndarray) -> np.ndarray:
-    """Corners of each box under the 20 y rotations applied on the right of its RT, float64 ``(N, 20, 3, 8)``.
-
-    ``RT @ Y_i`` maps the half-extent axes to ``c*M0 - s*M2``, ``M1``, ``s*M0 + c*M2`` (M the 3x3 block); the
-    corners are ``t`` plus signed sums of those. Float64 throughout (the reference is float64 here too; the
-    order of the sums differs, by about 1e-16, far below the float32 rounding of the stored IoU).
-    """
-    RTs = np.asarray(RTs)
-    M = RTs[:, :3, :3].astype(np.float64)
-    t = RTs[:, :3, 3].astype(np.float64)
-    h = np.asarray(scales).astype(np.float64) / 2
-    c, s = _YAW[:, 0, 0][None, :, None], _YAW[:, 0, 2][None, :, None]
-    m0, m1, m2 = M[:, None, :, 0], M[:, None, :, 1], M[:, None, :, 2]
-    u = (c * m0 - s * m2) * h[:, None, None, 0]
-    v = m1 * h[:, None, None, 1]
-    w = (s * m0 + c * m2) * h[:, None, None, 2]
-    sx, sy, sz = (CORNER_SIGNS[:, j].astype(np.float64) for j in range(3))
-    return (t[:, None, :, None] + v[..., None] * sy) + (u[..., None] * sx + w[..., None] * sz)
-
-
-def _intervals(corners: np.ndarray, method: str) -> tuple[np.ndarray, np.ndarray]:
-    """lo/hi of the "boxes" the IoU compares: per corner over x, y, z (``nocs``) or per axis over corners."""
-    # elementwise chains rather than reductions over a short axis: exact, and much faster
-    parts = (
-        [corners[..., j, :] for j in range(corners.shape[-2])]
-        if method == "nocs"
-        else [corners[..., j] for j in range(corners.shape[-1])]
-    )
-    lo, hi = parts[0], parts[0]
-    for q in parts[1:]:
-        lo, hi = np.minimum(lo, q), np.maximum(hi, q)
-    return lo, hi
-
-
-def _iou_from_intervals(lo1, hi1, vol1, lo2, hi2, vol2) -> np.ndarray:
-    """IoU of interval products, with the reference's numpy dtype promotion."""
-    d = np.minimum(hi1, hi2) - np.maximum(lo1, lo2)
-    inter = _prod_last(d)
-    inter[(d < 0).any(axis=-1)] = 0
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return inter / (vol1 + vol2 - inter)
-
-
-def _prod_last(a: np.ndarray) -> np.ndarray:
-    """``np.prod(a, axis=-1)`` as a left-to-right chain (numpy's multiply reduce is sequential: same bits)."""
-    out = a[..., 0].copy()
-    for j in range(1, a.shape[-1]):
-        out *= a[..., j]
-    return out
-
-
-def is_symmetric_pair(class_ids: np.ndarray, gt_handle_visibility: np.ndarray, method: str = "nocs") -> np.ndarray:
-    """Whether the IoU of a (pred, GT) pair uses the 20-step y search (1-based class ids of the pair).
-
-    bottle, bowl and can always; a mug when its GT handle is hidden, except for ``catre``, which treats every
-    mug as visible-handled.
-    """
-    class_ids = np.asarray(class_ids)
-    sym = np.isin(class_ids, NOCS_SYMMETRIC_IDS)
-    if method != "catre":
-        sym |= (class_ids == NOCS_MUG_ID) & (np.asarray(gt_handle_visibility) == 0)
-    return sym
-
-
-def pair_iou(
-    pred_RTs: np.ndarray,
-    pred_scales: np.ndarray,
-    gt_RTs: np.ndarray,
-    gt_scales: np.ndarray,
-    symmetric: np.ndarray,
-    method: IouMethod = "nocs",
-) -> np.ndarray:
-    """3D IoU of aligned (pred, GT) pairs, before the float32 rounding.
-
-    Args:
-        pred_RTs, gt_RTs: ``(K, 4, 4)``; pred_scales, gt_scales: ``(K, 3)``; symmetric: ``(K,)`` bool
-            (see :func:`is_symmetric_pair`), the pairs that take the max over 20 yaw steps of the prediction.
-        method: ``"nocs"`` (legacy), ``"catre"`` or ``"exact"``; see :data:`IOU_METHODS` and
-            :class:`agpose.metrics.NOCSPoseMAP` for which published numbers each one is comparable with.
-    Returns:
-        ``(K,)`` IoU (float64 for the symmetric pairs and mixed-precision inputs, as the reference).
-    """
-    pred_RTs, gt_RTs = np.asarray(pred_RTs), np.asarray(gt_RTs)
-    symmetric = np.asarray(symmetric, dtype=bool)
-    k = len(symmetric)
-    if method == "exact":
-        return _pair_iou_exact(pred_RTs, pred_scales, gt_RTs, gt_scales, symmetric)
-    gt_lo, gt_hi = _intervals(transform_boxes(gt_RTs, gt_scales), method)
-    gt_vol = np.prod(gt_hi - gt_lo, axis=-1)
-    out = np.zeros(k, dtype=np.float64)
-    ns = ~symmetric
-    if ns.any():
-        lo, hi = _intervals(transform_boxes(pred_RTs[ns], np.asarray(pred_scales)[ns]), method)
-        out[ns] = _iou_from_intervals(lo, hi, np.prod(hi - lo, axis=-1), gt_lo[ns], gt_hi[ns], gt_vol[ns])
-    if symmetric.any():
-        out[symmetric] = _max_over_yaw(
-            *_sym_intervals(pred_RTs[symmetric], np.asarray(pred_scales)[symmetric], method),
-            gt_lo[symmetric],
-            gt_hi[symmetric],
-            gt_vol[symmetric],
-        )
-    return out
-
-
-def _sym_intervals(RTs, scales, method):
-    lo, hi = _intervals(_yawed_corners(RTs, scales), method)  # (N, 20, m)
-    return lo, hi, _prod_last(hi - lo)
-
-
-def _max_over_yaw(lo, hi, vol, gt_lo, gt_hi, gt_vol) -> np.ndarray:
-    iou = _iou_from_intervals(lo, hi, vol, gt_lo[:, None], gt_hi[:, None], gt_vol[:, None])
-    # max(0, iou_0, ..., iou_19) with Python's max: NaN never wins.
-    return np.max(np.where(np.isnan(iou), 0.0, iou), axis=-1, initial=0.0)
-
-
-# --- exact oriented-box IoU -------------------------------------------------------------------------
-
-# Faces as cyclic corner quads, oriented below so that (v1 - v0) x (v2 - v0) points outwards.
-_FACES = np.array([[0, 1, 5, 4], [2, 3, 7, 6], [0, 1, 3, 2], [4, 5, 7, 6], [0, 2, 6, 4], [1, 3, 7, 5]])
-
-
-def _orient_faces() -> np.ndarray:
-    c = CORNER_SIGNS.astype(np.float64)
-    faces = _FACES.copy()
-    for f in range(len(faces)):
-        v = c[faces[f]]
-        n = np.cross(v[1] - v[0], v[2] - v[0])
-        if np.dot(n, v.mean(0)) < 0:
-            faces[f] = faces[f][::-1]
-    return faces
-
-
-_FACES = _orient_faces()
-
-
-def _box_planes(corners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Outward unit normals ``(N, 6, 3)`` and offsets ``(N, 6)`` of boxes given by corners ``(N, 8, 3)``."""
-    v = corners[:, _FACES]  # (N, 6, 4, 3)
-    n = np.cross(v[:, :, 1] - v[:, :, 0], v[:, :, 2] - v[:, :, 0])
-    n /= np.linalg.norm(n, axis=-1, keepdims=True)
-    return n, np.einsum("nfk,nfk->nf", n, v[:, :, 0])
-
-
-def _clip_faces(
-    faces: np.ndarray,
-    face_n: np.ndarray,
-    planes_n: np.ndarray,
-    planes_o: np.ndarray,
-    eps: np.ndarray,
-    keep_same_direction: bool,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Clip convex polygons by the half-spaces of the other box (Sutherland-Hodgman, batched).
-
-    faces ``(N, F, 4, 3)``, face normals ``(N, F, 3)``, planes ``(N, 6, 3)``/``(N, 6)``, eps ``(N,)``.
-    A face lying on a clipping plane (within eps) is kept whole when ``keep_same_direction`` and the normals
-    agree, and dropped otherwise, so that a shared face counts exactly once. Returns the clipped polygons
-    ``(N*F, V, 3)`` and their vertex counts.
-    """
-    n_box, n_face = faces.shape[:2]
-    poly = faces.reshape(n_box * n_face, 4, 3)
-    count = np.full(len(poly), 4)
-    fn = face_n.reshape(-1, 3)
-    box = np.repeat(np.arange(n_box), n_face)
-    eps_f = eps[box]
-    for p in range(planes_n.shape[1]):
-        n, o = planes_n[box, p], planes_o[box, p]
-        nv = poly.shape[1]
-        idx = np.arange(nv)
-        valid = idx[None] < count[:, None]
-        d = np.einsum("mvk,mk->mv", poly, n) - o[:, None]
-        inside = d <= 0
-        on_plane = np.all((np.abs(d) <= eps_f[:, None]) | ~valid, axis=1)
-        if keep_same_direction:
-            keep_whole = on_plane & (np.einsum("mk,mk->m", fn, n) > 0)
-        else:
-            keep_whole = np.zeros_like(on_plane)
-        inside = np.where(on_plane[:, None], keep_whole[:, None], inside)
-        last = idx[None] == (count[:, None] - 1)  # the edge from the last vertex closes onto vertex 0
-
-        def nxt(a):
-            shifted = np.concatenate([a[:, 1:], a[:, :1]], axis=1)
-            return np.where(last if a.ndim == 2 else last[..., None], a[:, :1], shifted)
-
-        d_next, in_next, p_next = nxt(d), nxt(inside), nxt(poly)
-        den = d - d_next
-        w = np.divide(d, den, out=np.zeros_like(d), where=den != 0)
-        cand = np.empty((len(poly), nv, 2, 3))
-        cand[:, :, 0] = poly
-        cand[:, :, 1] = poly + w[..., None] * (p_next - poly)
-        cand = cand.reshape(len(poly), 2 * nv, 3)
-        cand_ok = np.empty((len(poly), nv, 2), dtype=bool)
-        cand_ok[:, :, 0] = inside & valid
-        cand_ok[:, :, 1] = (inside != in_next) & valid
-        cand_ok = cand_ok.reshape(len(poly), 2 * nv)
-        count = cand_ok.sum(axis=1)
-        slot = np.cumsum(cand_ok, axis=1) - 1  # compaction by scatter (a clipped convex polygon gains <= 1 vertex)
-        rows, cols = np.nonzero(cand_ok)
-        poly = np.zeros((len(cand), nv + 1, 3))  # padding slots stay finite
-        poly[rows, slot[rows, cols]] = cand[rows, cols]
-    return poly, count
-
-
-def _polygon_flux(poly: np.ndarray, count: np.ndarray) -> np.ndarray:
-    """Sum over the fan triangles of det(v0, vi, vi+1) / 6 (signed volume w.r.t. the origin)."""
-    v0 = poly[:, :1]
-    tri = np.einsum("mvk,mvk->mv", np.broadcast_to(v0, poly[:, 1:-1].shape), np.cross(poly[:, 1:-1], poly[:, 2:]))
-    ok = (np.arange(1, poly.shape[1] - 1)[None] + 1) < count[:, None]
-    return np.where(ok, tri, 0.0).sum(axis=1) / 6.0
-
-
-def oriented_box_iou(corners1: np.ndarray, corners2: np.ndarray) -> np.ndarray:
-    """Exact IoU of pairs of oriented boxes (true intersection volume), batched.
-
-    The intersection is the polyhedron bounded by the faces of each box clipped to the other box; its volume
-    is the divergence-theorem sum over those clipped faces. Shared (coplanar) faces count once.
-
-    Args:
-        corners1, corners2: ``(N, 8, 3)`` box corners in the order of :func:`box_corners` (rectangular boxes).
-    Returns:
-        ``(N,)`` float64 IoU in [0, 1].
-    """
-    c1 = np.asarray(corners1, dtype=np.float64)
-    c2 = np.asarray(corners2, dtype=np.float64)
-    centre = c2.mean(axis=1, keepdims=True)
-    c1, c2 = c1 - centre, c2 - centre  # flux about a nearby origin: less cancellation
-    n1, o1 = _box_planes(c1)
-    n2, o2 = _box_planes(c2)
-    size = np.maximum(np.abs(c1).max(axis=(1, 2)), np.abs(c2).max(axis=(1, 2)))
-    eps = 1e-10 * size
-    vol1 = _box_volume(c1)
-    vol2 = _box_volume(c2)
-    poly, cnt = _clip_faces(c1[:, _FACES], n1, n2, o2, eps, keep_same_direction=True)
-    inter = _polygon_flux(poly, cnt).reshape(len(c1), -1).sum(axis=1)
-    poly, cnt = _clip_faces(c2[:, _FACES], n2, n1, o1, eps, keep_same_direction=False)
-    inter = inter + _polygon_flux(poly, cnt).reshape(len(c1), -1).sum(axis=1)
-    inter = np.clip(inter, 0.0, np.minimum(vol1, vol2))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return inter / (vol1 + vol2 - inter)
-
-
-def _box_volume(c: np.ndarray) -> np.ndarray:
-    e = np.stack([c[:, 0] - c[:, 2], c[:, 0] - c[:, 4], c[:, 0] - c[:, 1]], axis=1)
-    return np.abs(np.linalg.det(e))
-
-
-def _pair_iou_exact(pred_RTs, pred_scales, gt_RTs, gt_scales, symmetric, chunk: int = 4096) -> np.ndarray:
-    gt_c = np.swapaxes(transform_boxes(gt_RTs, gt_scales), -1, -2).astype(np.float64)
-    pr_c = np.swapaxes(transform_boxes(pred_RTs, pred_scales), -1, -2).astype(np.float64)
-    out = np.zeros(len(symmetric))
-    # boxes whose circumscribed spheres are apart have IoU 0 (a yaw about the centre keeps the sphere)
-    radius = lambda c: np.linalg.norm(c[:, 0] - c[:, 7], axis=-1) / 2
-    gap = np.linalg.norm(pr_c.mean(1) - gt_c.mean(1), axis=-1) - radius(pr_c) - radius(gt_c)
-    near = ~(gap > 0)
-    ns = np.flatnonzero(~symmetric & near)
-    for s in range(0, len(ns), chunk):
-        i = ns[s : s + chunk]
-        out[i] = oriented_box_iou(pr_c[i], gt_c[i])
-    sym = np.flatnonzero(symmetric & near)
-    step = max(1, chunk // _NUM_YAW_STEPS)
-    for s in range(0, len(sym), step):
-        i = sym[s : s + step]
-        yc = np.swapaxes(_yawed_corners(pred_RTs[i], np.asarray(pred_scales)[i]), -1, -2)  # (n, 20, 8, 3)
-        g = np.repeat(gt_c[i], _NUM_YAW_STEPS, axis=0)
-        iou = oriented_box_iou(yc.reshape(-1, 8, 3), g).reshape(len(i), _NUM_YAW_STEPS)
-        out[i] = np.max(np.where(np.isnan(iou), 0.0, iou), axis=-1, initial=0.0)
-    return out
-
-
-# --------------------------------------------------------------------------------------------------
-# Pose errors
-# --------------------------------------------------------------------------------------------------
-
-
-def _rotations(RTs: np.ndarray) -> np.ndarray:
-    """``RT[:3, :3] / cbrt(det)``, per matrix, in the input's float dtype."""
-    M = np.asarray(RTs)[:, :3, :3]
-    return M / np.cbrt(np.linalg.det(M))[:, None, None]
-
-
-def _rowdot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise 3-vector dot products, with numpy's ``ndarray.dot`` arithmetic (bit for bit)."""
-    return np.matmul(a[:, None, :], b[:, :, None])[:, 0, 0]
-
-
-def rotation_error_deg(pred_RTs: np.ndarray, gt_RTs: np.ndarray, symmetric: np.ndarray) -> np.ndarray:
-    """Rotation error in degrees of aligned (pred, GT) pairs.
-
-    Symmetric pairs (bottle, bowl, can, a mug with hidden GT handle: ``is_symmetric_pair`` with the GT's class
-    and visibility) use the angle between the two y axes, with the reference's *unclipped* arccos (NaN when
-    rounding puts the cosine above 1); the others the geodesic angle with the cosine clipped to [-1, 1].
-    Rotations are the 3x3 blocks divided by the cube root of their determinant.
-    """
-    symmetric = np.asarray(symmetric, dtype=bool)
-    R1 = _rotations(pred_RTs).astype(np.float64)
-    R2 = _rotations(gt_RTs).astype(np.float64)
-    theta = np.empty(len(symmetric))
-    if symmetric.any():
-        y1, y2 = R1[symmetric, :, 1], R2[symmetric, :, 1]
-        n1, n2 = np.sqrt(_rowdot(y1, y1)), np.sqrt(_rowdot(y2, y2))
-        with np.errstate(invalid="ignore"):
-            theta[symmetric] = np.arccos(_rowdot(y1, y2) / (n1 * n2))
-    ns = ~symmetric
-    if ns.any():
-        R = np.matmul(R1[ns], np.swapaxes(R2[ns], -1, -2))
-        theta[ns] = np.arccos(np.clip((np.trace(R, axis1=-2, axis2=-1) - 1) / 2, -1.0, 1.0))
-    return theta * (180 / np.pi)
-
-
-def translation_error_cm(pred_RTs: np.ndarray, gt_RTs: np.ndarray) -> np.ndarray:
-    """Distance between the translations of aligned pairs, in centimetres (absolute, not scale-relative)."""
-    d = np.asarray(pred_RTs)[:, :3, 3] - np.asarray(gt_RTs)[:, :3, 3]
-    d = d.astype(np.float64)
-    return np.sqrt(_rowdot(d, d)) * 100
+_Index = NDArray[np.intp]
+_ScalarT = TypeVar("_ScalarT", bound=np.generic)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -457,7 +92,7 @@ def translation_error_cm(pred_RTs: np.ndarray, gt_RTs: np.ndarray) -> np.ndarray
 # --------------------------------------------------------------------------------------------------
 
 
-def _greedy(order: np.ndarray, eligible: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _greedy(order: _Index, eligible: NDArray[np.bool_]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     """Greedy assignment in blocks of same-sized groups.
 
     order ``(B, nP, nG)``: for each prediction (rows already in processing order) the GT columns in the order
@@ -470,17 +105,19 @@ def _greedy(order: np.ndarray, eligible: np.ndarray) -> tuple[np.ndarray, np.nda
     pred_match = np.full((T, B, nP), -1, dtype=np.int64)
     tt, bb = np.meshgrid(np.arange(T), np.arange(B), indexing="ij")
     for p in range(nP):
-        o = np.broadcast_to(order[:, p, :], (T, B, nG))
-        free = np.take_along_axis(gt_match, o, axis=-1) < 0
+        tried = np.broadcast_to(order[:, p, :], (T, B, nG))
+        free = np.take_along_axis(gt_match, tried, axis=-1) < 0
         cand = eligible[:, :, p, :] & free
         has = cand.any(axis=-1)
-        g = o[tt, bb, cand.argmax(axis=-1)]
+        g = tried[tt, bb, cand.argmax(axis=-1)]
         pred_match[:, :, p] = np.where(has, g, -1)
         gt_match[tt[has], bb[has], g[has]] = p
     return pred_match, gt_match
 
 
-def greedy_match_by_iou(overlaps: np.ndarray, thresholds: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+def greedy_match_by_iou(
+    overlaps: ArrayLike, thresholds: Sequence[float]
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     """The reference's IoU matching for a block of same-sized (image, class) groups.
 
     Args:
@@ -500,8 +137,11 @@ def greedy_match_by_iou(overlaps: np.ndarray, thresholds: Sequence[float]) -> tu
 
 
 def greedy_match_by_pose(
-    deg: np.ndarray, cm: np.ndarray, degree_thresholds: Sequence[float], shift_thresholds: Sequence[float]
-) -> tuple[np.ndarray, np.ndarray]:
+    deg: NDArray[np.float64],
+    cm: NDArray[np.float64],
+    degree_thresholds: Sequence[float],
+    shift_thresholds: Sequence[float],
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     """The reference's pose matching for a block of same-sized groups of kept pairs.
 
     Args:
@@ -522,7 +162,7 @@ def greedy_match_by_pose(
     return pm.reshape(len(D), len(S), *pm.shape[1:]), gm.reshape(len(D), len(S), *gm.shape[1:])
 
 
-def average_precision(tp: np.ndarray, scores: np.ndarray, n_gt: int) -> np.ndarray:
+def average_precision(tp: ArrayLike, scores: ArrayLike, n_gt: int) -> NDArray[np.float64]:
     """VOC all-point AP, exactly as ``compute_ap_from_matches_scores``.
 
     Args:
@@ -567,12 +207,12 @@ class NOCSEvaluation:
     and every same-class (pred, GT) pair inside an image with its IoU (before float32 rounding) and errors.
     """
 
-    iou_aps: np.ndarray
-    pose_aps: np.ndarray | None
-    iou_thresholds: np.ndarray
-    degree_thresholds: np.ndarray
-    shift_thresholds: np.ndarray
-    details: dict[str, np.ndarray] = field(default_factory=dict)
+    iou_aps: NDArray[np.float64]
+    pose_aps: NDArray[np.float64] | None
+    iou_thresholds: NDArray[np.float64]
+    degree_thresholds: NDArray[np.float64]
+    shift_thresholds: NDArray[np.float64]
+    details: dict[str, NDArray[np.generic]] = field(default_factory=dict)
 
 
 def _groups(gid: np.ndarray):
@@ -607,8 +247,7 @@ def nocs_evaluate(
     assumed valid (see :func:`agpose.metrics.nocs.flatten_results` for the checks). ``iou="catre"`` and
     ``"exact"`` compute no pose metrics (``pose_aps`` is None), as the CATRE reference.
     """
-    if iou not in IOU_METHODS:
-        raise ValueError(f"iou must be one of {IOU_METHODS}, got {iou!r}")
+    iou = check_iou_method(iou)
     iou_thresholds = [float(t) for t in iou_thresholds]
     want_pose = iou == "nocs"
     if iou_pose_threshold not in iou_thresholds:
@@ -666,7 +305,7 @@ def nocs_evaluate(
 
     pair_cls = gt_cls[pair_gt]
     sym = is_symmetric_pair(pair_cls, hv[pair_gt], iou)
-    pair_ious = _pairwise_iou(pred_RTs, pred_scales, gt_RTs, gt_scales, pair_pred, pair_gt, sym, iou)
+    pair_ious = pair_iou_by_index(pred_RTs, pred_scales, gt_RTs, gt_scales, pair_pred, pair_gt, sym, iou)
     overlaps = pair_ious.astype(np.float32)
     if want_pose:
         pose_sym = is_symmetric_pair(pair_cls, hv[pair_gt], "nocs")
@@ -740,34 +379,6 @@ def nocs_evaluate(
             out.details.update(
                 pred_pose_match=pred_pose_match, gt_pose_match=gt_pose_match, pair_deg=pair_deg, pair_cm=pair_cm
             )
-    return out
-
-
-def _pairwise_iou(pred_RTs, pred_scales, gt_RTs, gt_scales, pair_pred, pair_gt, sym, method) -> np.ndarray:
-    """:func:`pair_iou` for index pairs, with the per-box work done once per box rather than per pair."""
-    K = len(pair_pred)
-    if method == "exact":
-        return _pair_iou_exact(pred_RTs[pair_pred], pred_scales[pair_pred], gt_RTs[pair_gt], gt_scales[pair_gt], sym)
-    out = np.zeros(K, dtype=np.float64)
-    if K == 0:
-        return out
-    gt_used = np.unique(pair_gt)
-    g_lo, g_hi = _intervals(transform_boxes(gt_RTs[gt_used], gt_scales[gt_used]), method)
-    g_pos = np.searchsorted(gt_used, pair_gt)
-    g_lo, g_hi = g_lo[g_pos], g_hi[g_pos]
-    g_vol = np.prod(g_hi - g_lo, axis=-1)
-    ns = ~sym
-    if ns.any():
-        used = np.unique(pair_pred[ns])
-        lo, hi = _intervals(transform_boxes(pred_RTs[used], pred_scales[used]), method)
-        vol = np.prod(hi - lo, axis=-1)
-        pos = np.searchsorted(used, pair_pred[ns])
-        out[ns] = _iou_from_intervals(lo[pos], hi[pos], vol[pos], g_lo[ns], g_hi[ns], g_vol[ns])
-    if sym.any():
-        used = np.unique(pair_pred[sym])
-        lo, hi, vol = _sym_intervals(pred_RTs[used], pred_scales[used], method)
-        pos = np.searchsorted(used, pair_pred[sym])
-        out[sym] = _max_over_yaw(lo[pos], hi[pos], vol[pos], g_lo[sym], g_hi[sym], g_vol[sym])
     return out
 
 

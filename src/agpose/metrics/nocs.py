@@ -27,10 +27,10 @@ import numpy as np
 import torch
 from torchmetrics import Metric
 
+from agpose.geometry import CATEGORIES
+from agpose.metrics.boxes import IOU_METHODS
 from agpose.metrics.functional import (
-    CATEGORIES,
     DEGREE_THRESHOLDS,
-    IOU_METHODS,
     IOU_THRESHOLDS,
     NUM_CLASSES,
     SHIFT_THRESHOLDS,
