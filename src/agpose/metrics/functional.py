@@ -215,23 +215,257 @@ class NOCSEvaluation:
     details: dict[str, NDArray[np.generic]] = field(default_factory=dict)
 
 
-def _groups(gid: np.ndarray):
-    order = np.argsort(gid, kind="stable")
-    u, start, count = np.unique(gid[order], return_index=True, return_counts=True)
-    return order, u, start, count
+@dataclass(frozen=True)
+class _Grids:
+    """Threshold grids of one evaluation: ``iou`` (T,), ``degrees`` (D,) and ``shifts`` (S,) with the
+    appended 360 / 100, and ``pose_index``, the position in ``iou`` of the IoU whose matches the pose APs use."""
+
+    iou: list[float]
+    degrees: list[float]
+    shifts: list[float]
+    pose_index: int
+
+
+def _threshold_grids(
+    iou_thresholds: Sequence[float],
+    degree_thresholds: Sequence[float],
+    shift_thresholds: Sequence[float],
+    iou_pose_threshold: float,
+) -> _Grids:
+    """The grids as float lists, with the no-limit degree / shift appended; checks the pose IoU is in the grid."""
+    iou = [float(t) for t in iou_thresholds]
+    if iou_pose_threshold not in iou:
+        raise ValueError(f"iou_pose_threshold {iou_pose_threshold} must be one of iou_thresholds {iou}")
+    return _Grids(
+        iou=iou,
+        degrees=[float(d) for d in degree_thresholds] + [float(NO_DEGREE_LIMIT)],
+        shifts=[float(s) for s in shift_thresholds] + [float(NO_SHIFT_LIMIT)],
+        pose_index=iou.index(iou_pose_threshold),
+    )
+
+
+@dataclass(frozen=True)
+class _Block:
+    """Same-sized (image, class) groups: ``pred_rows`` ``(B, a)`` by descending score, ``gt_rows`` ``(B, b)``
+    in input order; their ``B * a * b`` pairs (pred-major) start at ``offset`` of the pair arrays."""
+
+    pred_rows: _Index
+    gt_rows: _Index
+    offset: int
+
+
+def _group_rows(keys: NDArray[np.int64]) -> tuple[_Index, NDArray[np.int64], _Index, _Index]:
+    """Rows ``(N,)`` grouped by key: stable sort order, unique keys, start of each group in it, group sizes."""
+    order = np.argsort(keys, kind="stable")
+    unique, start, count = np.unique(keys[order], return_index=True, return_counts=True)
+    return order, unique, start, count
+
+
+def _sort_groups_by_score(
+    order: _Index, start: _Index, count: _Index, scores: NDArray[np.floating]
+) -> tuple[_Index, _Index]:
+    """Prediction rows group-major with descending score inside each group ``(P,)``, and each row's rank in it."""
+    sorted_rows = np.empty(len(order), dtype=np.int64)
+    rank = np.empty(len(order), dtype=np.int64)
+    for size in np.unique(count):
+        starts = start[count == size]
+        slots = starts[:, None] + np.arange(size)
+        rows = order[slots]  # (groups, size)
+        by_score = np.argsort(scores[rows], axis=-1)[:, ::-1]
+        group_sorted = np.take_along_axis(rows, by_score, axis=-1)
+        sorted_rows[slots] = group_sorted
+        rank[group_sorted] = np.arange(size)
+    return sorted_rows, rank
+
+
+def _pair_blocks(
+    gt_keys: NDArray[np.int64], pred_keys: NDArray[np.int64], pred_scores: NDArray[np.floating]
+) -> tuple[list[_Block], _Index, _Index, _Index]:
+    """Every (pred, GT) pair of the same image and class, in blocks of same-sized groups.
+
+    Keys ``(G,)`` / ``(P,)`` are ``image * (NUM_CLASSES + 1) + class``. Returns the blocks, the pair rows
+    ``pair_pred``, ``pair_gt`` ``(K,)`` (block by block, each block pred-major) and each prediction's rank by
+    descending score inside its group ``(P,)``.
+    """
+    gt_order, gt_unique, gt_start, gt_count = _group_rows(gt_keys)
+    pred_order, pred_unique, pred_start, pred_count = _group_rows(pred_keys)
+    pred_sorted, rank = _sort_groups_by_score(pred_order, pred_start, pred_count, pred_scores)
+    _, gt_group, pred_group = np.intersect1d(gt_unique, pred_unique, assume_unique=True, return_indices=True)
+    n_pred, n_gt = pred_count[pred_group], gt_count[gt_group]
+    pred_first, gt_first = pred_start[pred_group], gt_start[gt_group]
+    size_key = n_pred * (len(gt_keys) + 1) + n_gt
+    blocks: list[_Block] = []
+    pair_pred: list[_Index] = []
+    pair_gt: list[_Index] = []
+    offset = 0
+    for key in np.unique(size_key):
+        groups = np.flatnonzero(size_key == key)
+        a, b = int(n_pred[groups[0]]), int(n_gt[groups[0]])
+        pred_rows = pred_sorted[pred_first[groups][:, None] + np.arange(a)]  # (B, a) by descending score
+        gt_rows = gt_order[gt_first[groups][:, None] + np.arange(b)]  # (B, b) in input order
+        pair_pred.append(np.broadcast_to(pred_rows[:, :, None], (len(groups), a, b)).ravel())
+        pair_gt.append(np.broadcast_to(gt_rows[:, None, :], (len(groups), a, b)).ravel())
+        blocks.append(_Block(pred_rows, gt_rows, offset))
+        offset += len(groups) * a * b
+    empty = np.zeros(0, np.int64)
+    return (
+        blocks,
+        np.concatenate(pair_pred) if pair_pred else empty,
+        np.concatenate(pair_gt) if pair_gt else empty,
+        rank,
+    )
+
+
+def _block_view(values: NDArray[_ScalarT], block: _Block) -> NDArray[_ScalarT]:
+    """A block's slice of per-pair values ``(K,)`` as ``(B, a, b)``."""
+    n_groups, a = block.pred_rows.shape
+    b = block.gt_rows.shape[1]
+    return values[block.offset : block.offset + n_groups * a * b].reshape(n_groups, a, b)
+
+
+def _to_global(local: NDArray[np.int64], rows: _Index, group_axis: int) -> NDArray[np.int64]:
+    """Match indices into the groups (``-1`` unmatched) as the matched global rows; ``rows`` ``(B, n)``.
+
+    ``local`` has the group index on axis ``group_axis`` and the indices into ``rows`` as values.
+    """
+    group = np.arange(rows.shape[0]).reshape((-1,) + (1,) * (local.ndim - 1 - group_axis))
+    out: NDArray[np.int64] = np.where(local >= 0, rows[group, np.maximum(local, 0)], -1)
+    return out
+
+
+def _match_by_iou(
+    blocks: list[_Block], overlaps: NDArray[np.float32], thresholds: list[float], n_pred: int, n_gt: int
+) -> tuple[NDArray[np.int64], NDArray[np.int64], list[tuple[NDArray[np.int64], NDArray[np.int64]]]]:
+    """Greedy IoU matching of every block at every threshold.
+
+    Returns the matched GT row of each prediction ``(P, T)`` and the matched prediction row of each GT
+    ``(G, T)`` (-1 unmatched), and per block its in-group matches ``(T, B, a)``, ``(T, B, b)``.
+    """
+    n_thr = len(thresholds)
+    pred_match = np.full((n_pred, n_thr), -1, dtype=np.int64)
+    gt_match = np.full((n_gt, n_thr), -1, dtype=np.int64)
+    threshold_index = np.arange(n_thr)[:, None, None]
+    local: list[tuple[NDArray[np.int64], NDArray[np.int64]]] = []
+    for block in blocks:
+        pred_local, gt_local = greedy_match_by_iou(_block_view(overlaps, block), thresholds)
+        pred_rows = block.pred_rows[None].repeat(n_thr, 0)
+        gt_rows = block.gt_rows[None].repeat(n_thr, 0)
+        pred_match[pred_rows, np.broadcast_to(threshold_index, pred_local.shape)] = _to_global(
+            pred_local, block.gt_rows, 1
+        )
+        gt_match[gt_rows, np.broadcast_to(threshold_index, gt_local.shape)] = _to_global(gt_local, block.pred_rows, 1)
+        local.append((pred_local, gt_local))
+    return pred_match, gt_match, local
+
+
+def _match_by_pose(
+    blocks: list[_Block],
+    iou_local: list[tuple[NDArray[np.int64], NDArray[np.int64]]],
+    pair_deg: NDArray[np.float64],
+    pair_cm: NDArray[np.float64],
+    grids: _Grids,
+    n_pred: int,
+    n_gt: int,
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Greedy pose matching of the predictions and GTs matched at the pose IoU threshold, block by block.
+
+    Returns the matched GT row of each prediction ``(P, D, S)`` and the matched prediction row of each GT
+    ``(G, D, S)``: -1 unmatched, -2 not matched at the pose IoU threshold (not in the pose set).
+    """
+    shape = (len(grids.degrees), len(grids.shifts))
+    pred_match = np.full((n_pred, *shape), -2, dtype=np.int64)
+    gt_match = np.full((n_gt, *shape), -2, dtype=np.int64)
+    for block, (pred_local, gt_local) in zip(blocks, iou_local):
+        a, b = block.pred_rows.shape[1], block.gt_rows.shape[1]
+        pred_kept = pred_local[grids.pose_index] >= 0  # (B, a)
+        gt_kept = gt_local[grids.pose_index] >= 0  # (B, b)
+        n_kept = pred_kept.sum(axis=1)
+        for k in np.unique(n_kept[n_kept > 0]):
+            groups = np.flatnonzero(n_kept == k)
+            pred_cols = np.argsort(~pred_kept[groups], axis=1, kind="stable")[:, :k]  # kept preds, score order
+            gt_cols = np.argsort(~gt_kept[groups], axis=1, kind="stable")[:, :k]  # kept GTs, input order
+            pairs = block.offset + groups[:, None, None] * a * b + pred_cols[:, :, None] * b + gt_cols[:, None, :]
+            pred_pose, gt_pose = greedy_match_by_pose(pair_deg[pairs], pair_cm[pairs], grids.degrees, grids.shifts)
+            pred_rows = block.pred_rows[groups[:, None], pred_cols]  # (Bk, k)
+            gt_rows = block.gt_rows[groups[:, None], gt_cols]
+            pred_match[pred_rows] = np.moveaxis(_to_global(pred_pose, gt_rows, 2), (0, 1), (-2, -1))
+            gt_match[gt_rows] = np.moveaxis(_to_global(gt_pose, pred_rows, 2), (0, 1), (-2, -1))
+    return pred_match, gt_match
+
+
+def _evaluation_order(
+    gt_image: NDArray[np.int64], pred_image: NDArray[np.int64], pred_cls: NDArray[np.int64], rank: _Index
+) -> _Index:
+    """Prediction rows ``(P,)`` in the reference's accumulation order: by class, images in order, by score."""
+    image_rank = np.unique(np.concatenate([gt_image, pred_image]), return_inverse=True)[1][len(gt_image) :]
+    return np.lexsort((rank, image_rank, pred_cls))
+
+
+def _iou_aps(
+    order: _Index,
+    pred_cls: NDArray[np.int64],
+    gt_cls: NDArray[np.int64],
+    pred_scores: NDArray[np.floating],
+    pred_match: NDArray[np.int64],
+) -> NDArray[np.float64]:
+    """IoU APs ``(8, T)`` (background, classes, mean) from the IoU matches ``(P, T)``; ``order`` ``(P,)``."""
+    aps = np.zeros((NUM_CLASSES + 2, pred_match.shape[1]))
+    for c in range(1, NUM_CLASSES + 1):
+        rows = order[pred_cls[order] == c]
+        scores = pred_scores[rows].astype(np.float64)
+        aps[c] = average_precision((pred_match[rows] > -1).T, scores, int(np.sum(gt_cls == c)))
+    aps[-1, :] = np.mean(aps[1:-1, :], axis=0)
+    return aps
+
+
+def _pose_aps(
+    order: _Index,
+    pred_cls: NDArray[np.int64],
+    gt_cls: NDArray[np.int64],
+    pred_scores: NDArray[np.floating],
+    pred_match: NDArray[np.int64],
+    gt_match: NDArray[np.int64],
+) -> NDArray[np.float64]:
+    """Pose APs ``(8, D, S)`` from the pose matches ``(P, D, S)`` / ``(G, D, S)``; ``order`` ``(P,)``."""
+    n_deg, n_shift = pred_match.shape[1:]
+    aps = np.zeros((NUM_CLASSES + 2, n_deg, n_shift))
+    for c in range(1, NUM_CLASSES + 1):
+        rows = order[pred_cls[order] == c]
+        kept = rows[pred_match[rows, 0, 0] > -2]
+        n_kept = int(np.sum((gt_cls == c) & (gt_match[:, 0, 0] > -2)))
+        tp = (pred_match[kept] > -1).reshape(len(kept), n_deg * n_shift).T
+        aps[c] = average_precision(tp, pred_scores[kept].astype(np.float64), n_kept).reshape(n_deg, n_shift)
+    for i in range(n_deg):
+        for j in range(n_shift):
+            aps[-1, i, j] = np.mean(aps[1:-1, i, j])
+    return aps
+
+
+def _handle_visibility(gt_cls: NDArray[np.int64], visibility: ArrayLike, iou: IouMethod) -> NDArray[np.int64]:
+    """GT handle visibility ``(G,)``: only mugs use it; 1 for the other classes, and for every class in CATRE."""
+    visible = np.where(gt_cls == NOCS_MUG_ID, np.asarray(visibility).astype(np.int64), 1)
+    return np.ones_like(visible) if iou == "catre" else visible
+
+
+def _pair_pose_errors(
+    pred_RTs: NDArray[np.floating], gt_RTs: NDArray[np.floating], gt_cls: NDArray[np.int64], visible: NDArray[np.int64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Degree and cm errors ``(K,)`` of aligned pairs ``(K, 4, 4)``; symmetric by the GT's class and visibility."""
+    symmetric = is_symmetric_pair(gt_cls, visible, "nocs")
+    return rotation_error_deg(pred_RTs, gt_RTs, symmetric), translation_error_cm(pred_RTs, gt_RTs)
 
 
 def nocs_evaluate(
-    gt_image: np.ndarray,
-    gt_class_ids: np.ndarray,
-    gt_RTs: np.ndarray,
-    gt_scales: np.ndarray,
-    gt_handle_visibility: np.ndarray,
-    pred_image: np.ndarray,
-    pred_class_ids: np.ndarray,
-    pred_RTs: np.ndarray,
-    pred_scales: np.ndarray,
-    pred_scores: np.ndarray,
+    gt_image: ArrayLike,
+    gt_class_ids: ArrayLike,
+    gt_RTs: ArrayLike,
+    gt_scales: ArrayLike,
+    gt_handle_visibility: ArrayLike,
+    pred_image: ArrayLike,
+    pred_class_ids: ArrayLike,
+    pred_RTs: ArrayLike,
+    pred_scales: ArrayLike,
+    pred_scores: ArrayLike,
     *,
     iou: IouMethod = "nocs",
     iou_thresholds: Sequence[float] = IOU_THRESHOLDS,
@@ -242,130 +476,36 @@ def nocs_evaluate(
 ) -> NOCSEvaluation:
     """The NOCS evaluation (``compute_independent_mAP`` / ``compute_CATRE_IoU``) on flattened rows.
 
-    Each row carries the index of its image (``gt_image``, ``pred_image``: int, images are taken in increasing
-    index order, rows of an image in their given order). Class ids are the 1-based NOCS ids. Inputs are
-    assumed valid (see :func:`agpose.metrics.nocs.flatten_results` for the checks). ``iou="catre"`` and
-    ``"exact"`` compute no pose metrics (``pose_aps`` is None), as the CATRE reference.
+    Each row carries the index of its image (``gt_image`` (G,), ``pred_image`` (P,): int, images are taken in
+    increasing index order, rows of an image in their given order). Class ids are the 1-based NOCS ids; RTs
+    ``(N, 4, 4)``, scales ``(N, 3)``. Inputs are assumed valid (see :func:`agpose.metrics.nocs.flatten_results`
+    for the checks). ``iou="catre"`` and ``"exact"`` compute no pose metrics (``pose_aps`` is None), as the
+    CATRE reference.
     """
     iou = check_iou_method(iou)
-    iou_thresholds = [float(t) for t in iou_thresholds]
-    want_pose = iou == "nocs"
-    if iou_pose_threshold not in iou_thresholds:
-        raise ValueError(f"iou_pose_threshold {iou_pose_threshold} must be one of iou_thresholds {iou_thresholds}")
-    pose_t = iou_thresholds.index(iou_pose_threshold)
-    deg_list = [float(d) for d in degree_thresholds] + [float(NO_DEGREE_LIMIT)]
-    cm_list = [float(s) for s in shift_thresholds] + [float(NO_SHIFT_LIMIT)]
-    T, D, S = len(iou_thresholds), len(deg_list), len(cm_list)
-
-    gt_image = np.asarray(gt_image, dtype=np.int64)
-    pred_image = np.asarray(pred_image, dtype=np.int64)
+    grids = _threshold_grids(iou_thresholds, degree_thresholds, shift_thresholds, iou_pose_threshold)
+    gt_img, pred_img = np.asarray(gt_image, dtype=np.int64), np.asarray(pred_image, dtype=np.int64)
     gt_cls = np.asarray(gt_class_ids).astype(np.int64)
     pred_cls = np.asarray(pred_class_ids).astype(np.int64)
-    gt_RTs, pred_RTs = np.asarray(gt_RTs), np.asarray(pred_RTs)
-    gt_scales, pred_scales = np.asarray(gt_scales), np.asarray(pred_scales)
-    pred_scores = np.asarray(pred_scores)
-    # Handle visibility only matters for mugs; forced to 1 elsewhere (and for every class in CATRE).
-    hv = np.where(gt_cls == NOCS_MUG_ID, np.asarray(gt_handle_visibility).astype(np.int64), 1)
-    if iou == "catre":
-        hv = np.ones_like(hv)
-    G, P = len(gt_cls), len(pred_cls)
-    ncls = NUM_CLASSES + 1
-
-    # Group keys (image, class) and the per-group score order of the predictions.
-    gt_order, gt_u, gt_start, gt_count = _groups(gt_image * ncls + gt_cls)
-    p_order, p_u, p_start, p_count = _groups(pred_image * ncls + pred_cls)
-    pred_sorted = np.empty(P, dtype=np.int64)  # group-major, descending score inside a group
-    rank = np.empty(P, dtype=np.int64)
-    for n in np.unique(p_count):
-        st = p_start[p_count == n]
-        rows = p_order[st[:, None] + np.arange(n)]
-        o = np.argsort(pred_scores[rows], axis=-1)[:, ::-1]
-        sorted_rows = np.take_along_axis(rows, o, axis=-1)
-        pred_sorted[st[:, None] + np.arange(n)] = sorted_rows
-        rank[sorted_rows] = np.arange(n)
-
-    common, gi, pi = np.intersect1d(gt_u, p_u, assume_unique=True, return_indices=True)
-    nP, nG = p_count[pi], gt_count[gi]
-    pb, gb = p_start[pi], gt_start[gi]
-    bucket_key = nP * (G + 1) + nG
-    buckets = []
-    pair_pred, pair_gt = [], []
-    off = 0
-    for key in np.unique(bucket_key):
-        sel = np.flatnonzero(bucket_key == key)
-        a, b = int(nP[sel[0]]), int(nG[sel[0]])
-        Pm = pred_sorted[pb[sel][:, None] + np.arange(a)]  # (B, a) rows by descending score
-        Gm = gt_order[gb[sel][:, None] + np.arange(b)]  # (B, b) rows in input order
-        pair_pred.append(np.broadcast_to(Pm[:, :, None], (len(sel), a, b)).ravel())
-        pair_gt.append(np.broadcast_to(Gm[:, None, :], (len(sel), a, b)).ravel())
-        buckets.append((Pm, Gm, off))
-        off += len(sel) * a * b
-    pair_pred = np.concatenate(pair_pred) if pair_pred else np.zeros(0, np.int64)
-    pair_gt = np.concatenate(pair_gt) if pair_gt else np.zeros(0, np.int64)
-
-    pair_cls = gt_cls[pair_gt]
-    sym = is_symmetric_pair(pair_cls, hv[pair_gt], iou)
-    pair_ious = pair_iou_by_index(pred_RTs, pred_scales, gt_RTs, gt_scales, pair_pred, pair_gt, sym, iou)
-    overlaps = pair_ious.astype(np.float32)
-    if want_pose:
-        pose_sym = is_symmetric_pair(pair_cls, hv[pair_gt], "nocs")
-        pair_deg = rotation_error_deg(pred_RTs[pair_pred], gt_RTs[pair_gt], pose_sym)
-        pair_cm = translation_error_cm(pred_RTs[pair_pred], gt_RTs[pair_gt])
-
-    pred_iou_match = np.full((P, T), -1, dtype=np.int64)
-    gt_iou_match = np.full((G, T), -1, dtype=np.int64)
-    pred_pose_match = np.full((P, D, S), -2, dtype=np.int64)
-    gt_pose_match = np.full((G, D, S), -2, dtype=np.int64)
-    tidx = np.arange(T)[:, None, None]
-    for Pm, Gm, o in buckets:
-        B, a = Pm.shape
-        b = Gm.shape[1]
-        ov = overlaps[o : o + B * a * b].reshape(B, a, b)
-        pm, gm = greedy_match_by_iou(ov, iou_thresholds)
-        bi = np.arange(B)[None, :, None]
-        pred_iou_match[Pm[None].repeat(T, 0), np.broadcast_to(tidx, pm.shape)] = np.where(
-            pm >= 0, Gm[bi, np.maximum(pm, 0)], -1
-        )
-        gt_iou_match[Gm[None].repeat(T, 0), np.broadcast_to(tidx, gm.shape)] = np.where(
-            gm >= 0, Pm[bi, np.maximum(gm, 0)], -1
-        )
-        if not want_pose:
-            continue
-        kp, kg = pm[pose_t] >= 0, gm[pose_t] >= 0  # (B, a), (B, b): the IoU-0.1 matches
-        nk = kp.sum(axis=1)
-        for k in np.unique(nk[nk > 0]):
-            rows = np.flatnonzero(nk == k)
-            ip = np.argsort(~kp[rows], axis=1, kind="stable")[:, :k]  # kept preds, score order
-            ig = np.argsort(~kg[rows], axis=1, kind="stable")[:, :k]  # kept GTs, input order
-            pidx = o + rows[:, None, None] * a * b + ip[:, :, None] * b + ig[:, None, :]
-            dpm, dgm = greedy_match_by_pose(pair_deg[pidx], pair_cm[pidx], deg_list, cm_list)
-            prow = Pm[rows[:, None], ip]  # (Bk, k)
-            grow = Gm[rows[:, None], ig]
-            r = np.arange(len(rows))[None, None, :, None]
-            pred_pose_match[prow] = np.moveaxis(np.where(dpm >= 0, grow[r, np.maximum(dpm, 0)], -1), (0, 1), (-2, -1))
-            gt_pose_match[grow] = np.moveaxis(np.where(dgm >= 0, prow[r, np.maximum(dgm, 0)], -1), (0, 1), (-2, -1))
-
-    # Per-class accumulation in the reference's order: images in order, predictions by descending score.
-    img_rank = np.unique(np.concatenate([gt_image, pred_image]), return_inverse=True)[1][G:]
-    eval_order = np.lexsort((rank, img_rank, pred_cls))
-    iou_aps = np.zeros((ncls + 1, T))
-    pose_aps = np.zeros((ncls + 1, D, S)) if want_pose else None
-    for c in range(1, ncls):
-        rows = eval_order[pred_cls[eval_order] == c]
-        scores = pred_scores[rows].astype(np.float64)
-        iou_aps[c] = average_precision((pred_iou_match[rows] > -1).T, scores, int(np.sum(gt_cls == c)))
-        if want_pose:
-            kept = rows[pred_pose_match[rows, 0, 0] > -2]
-            n_kept = int(np.sum((gt_cls == c) & (gt_pose_match[:, 0, 0] > -2)))
-            tp = (pred_pose_match[kept] > -1).reshape(len(kept), D * S).T
-            pose_aps[c] = average_precision(tp, pred_scores[kept].astype(np.float64), n_kept).reshape(D, S)
-    iou_aps[-1, :] = np.mean(iou_aps[1:-1, :], axis=0)
-    if want_pose:
-        for i in range(D):
-            for j in range(S):
-                pose_aps[-1, i, j] = np.mean(pose_aps[1:-1, i, j])
-
-    out = NOCSEvaluation(iou_aps, pose_aps, np.asarray(iou_thresholds), np.asarray(deg_list), np.asarray(cm_list))
+    gt_rt, pred_rt = np.asarray(gt_RTs), np.asarray(pred_RTs)
+    gt_sc, pred_sc = np.asarray(gt_scales), np.asarray(pred_scales)
+    scores = np.asarray(pred_scores)
+    visible = _handle_visibility(gt_cls, gt_handle_visibility, iou)
+    n_keys = NUM_CLASSES + 1
+    blocks, pair_pred, pair_gt, rank = _pair_blocks(gt_img * n_keys + gt_cls, pred_img * n_keys + pred_cls, scores)
+    symmetric = is_symmetric_pair(gt_cls[pair_gt], visible[pair_gt], iou)
+    pair_ious = pair_iou_by_index(pred_rt, pred_sc, gt_rt, gt_sc, pair_pred, pair_gt, symmetric, iou)
+    pred_iou_match, gt_iou_match, iou_local = _match_by_iou(
+        blocks, pair_ious.astype(np.float32), grids.iou, len(pred_cls), len(gt_cls)
+    )
+    order = _evaluation_order(gt_img, pred_img, pred_cls, rank)
+    out = NOCSEvaluation(
+        _iou_aps(order, pred_cls, gt_cls, scores, pred_iou_match),
+        None,
+        np.asarray(grids.iou),
+        np.asarray(grids.degrees),
+        np.asarray(grids.shifts),
+    )
     if details:
         out.details = dict(
             pred_iou_match=pred_iou_match,
@@ -373,12 +513,20 @@ def nocs_evaluate(
             pair_pred=pair_pred,
             pair_gt=pair_gt,
             pair_iou=pair_ious,
-            pair_symmetric=sym,
+            pair_symmetric=symmetric,
         )
-        if want_pose:
-            out.details.update(
-                pred_pose_match=pred_pose_match, gt_pose_match=gt_pose_match, pair_deg=pair_deg, pair_cm=pair_cm
-            )
+    if iou != "nocs":
+        return out
+
+    pair_deg, pair_cm = _pair_pose_errors(pred_rt[pair_pred], gt_rt[pair_gt], gt_cls[pair_gt], visible[pair_gt])
+    pred_pose_match, gt_pose_match = _match_by_pose(
+        blocks, iou_local, pair_deg, pair_cm, grids, len(pred_cls), len(gt_cls)
+    )
+    out.pose_aps = _pose_aps(order, pred_cls, gt_cls, scores, pred_pose_match, gt_pose_match)
+    if details:
+        out.details.update(
+            pred_pose_match=pred_pose_match, gt_pose_match=gt_pose_match, pair_deg=pair_deg, pair_cm=pair_cm
+        )
     return out
 
 
