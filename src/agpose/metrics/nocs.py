@@ -20,11 +20,13 @@ values are fractions, NaN where the reference gives NaN (a class predicted but a
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
-from typing import Any
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, TypedDict
 
 import numpy as np
 import torch
+from numpy.typing import NDArray
 from torchmetrics import Metric
 
 from agpose.geometry import CATEGORIES
@@ -44,6 +46,9 @@ __all__ = [
     "evaluate_results",
     "evaluate_results_full",
     "flatten_results",
+    "FlatResults",
+    "GT_KEYS",
+    "PRED_KEYS",
     "FINE_IOU_THRESHOLDS",
     "FINE_DEGREE_THRESHOLDS",
     "FINE_SHIFT_THRESHOLDS",
@@ -65,13 +70,45 @@ RIGID_ATOL = 1e-3
 # --------------------------------------------------------------------------------------------------
 
 
-def _as_array(value: Any) -> np.ndarray:
+class FlatResults(TypedDict):
+    """Per-image results flattened into rows (:func:`flatten_results`): G GT rows, P prediction rows."""
+
+    gt_class_ids: NDArray[np.int64]  # (G,) 1-based
+    gt_RTs: NDArray[np.number]  # (G, 4, 4)
+    gt_scales: NDArray[np.number]  # (G, 3)
+    gt_handle_visibility: NDArray[np.int64]  # (G,)
+    pred_class_ids: NDArray[np.int64]  # (P,) 1-based
+    pred_RTs: NDArray[np.number]  # (P, 4, 4)
+    pred_scales: NDArray[np.number]  # (P, 3)
+    pred_scores: NDArray[np.number]  # (P,)
+    gt_image: NDArray[np.int64]  # (G,) index of the image of each row
+    pred_image: NDArray[np.int64]  # (P,)
+
+
+@dataclass(frozen=True)
+class _Labels:
+    """How error messages name the fields (``names``: key -> name) and the images (``image_label``)."""
+
+    names: Mapping[str, str]
+    image_label: str
+    first_index: int
+
+    def field(self, key: str) -> str:
+        return self.names.get(key, key)
+
+    def image(self, i: int) -> str:
+        return self.image_label.format(i=i + self.first_index, local=i)
+
+
+def _as_array(value: Any) -> NDArray[Any]:
     if isinstance(value, torch.Tensor):
-        return value.detach().cpu().numpy()
+        array: NDArray[Any] = value.detach().cpu().numpy()
+        return array
     return np.asarray(value)
 
 
-def _shaped(arr: np.ndarray, n: int, tail: tuple[int, ...], field: str, image: str, count_field: str) -> np.ndarray:
+def _shaped(arr: NDArray[Any], n: int, tail: tuple[int, ...], field: str, image: str, count_field: str) -> NDArray[Any]:
+    """``arr`` as ``(n, *tail)``, or a ValueError naming ``field``, the image and ``count_field`` (the count's source)."""
     if arr.size == 0 and n == 0:
         return arr.reshape((0,) + tail)
     if arr.ndim != 1 + len(tail) or arr.shape[1:] != tail:
@@ -82,38 +119,147 @@ def _shaped(arr: np.ndarray, n: int, tail: tuple[int, ...], field: str, image: s
     return arr
 
 
-def _column(
-    results,
-    key: str,
-    tail: tuple[int, ...],
-    counts: list[int] | None,
-    field: str,
-    count_field: str,
-    label,
-    default=None,
-) -> list[np.ndarray]:
-    """One field of every image as arrays, with shape checks (fast path: one pass of cheap Python)."""
+def _id_column(results: Sequence[Mapping[str, Any]], key: str, labels: _Labels) -> list[NDArray[Any]]:
+    """The class ids of every image, each flattened to ``(n_i,)``."""
     out = []
     for i, r in enumerate(results):
-        v = r.get(key) if default is not None else r[key]
+        v = r[key]
         if v is None:
-            v = default(counts[i])
+            raise ValueError(f"{labels.image(i)}: {labels.field(key)} is None")
         a = v if type(v) is np.ndarray else _as_array(v)
-        if counts is None:
-            a = a.reshape(-1)
-        elif a.shape[1:] != tail or a.ndim != 1 + len(tail) or len(a) != counts[i]:
+        out.append(a.reshape(-1))
+    return out
+
+
+def _column(
+    values: Sequence[Any],
+    tail: tuple[int, ...],
+    counts: Sequence[int],
+    field: str,
+    count_field: str,
+    label: Callable[[int], str],
+) -> list[NDArray[Any]]:
+    """One field of every image as arrays ``(counts[i], *tail)``, shape-checked (fast path: cheap Python)."""
+    out = []
+    for i, v in enumerate(values):
+        a = v if type(v) is np.ndarray else _as_array(v)
+        if a.shape[1:] != tail or a.ndim != 1 + len(tail) or len(a) != counts[i]:
             a = _shaped(a, counts[i], tail, field, label(i), count_field)
         out.append(a)
     return out
 
 
-def _first_bad(bad: np.ndarray, image_of_row: np.ndarray, row_in_image: np.ndarray, describe) -> None:
+def _check_structure(results: Sequence[Mapping[str, Any]], labels: _Labels) -> None:
+    """Each result is a mapping with every required key."""
+    for i, res in enumerate(results):
+        if not isinstance(res, Mapping):
+            raise ValueError(f"{labels.image(i)}: expected a dict of arrays, got {type(res).__name__}")
+        missing = [k for k in GT_KEYS + PRED_KEYS if k not in res]
+        if missing:
+            raise ValueError(f"{labels.image(i)}: missing {labels.field(missing[0])}")
+
+
+def _gather_columns(
+    results: Sequence[Mapping[str, Any]], labels: _Labels
+) -> tuple[dict[str, list[NDArray[Any]]], list[int], list[int]]:
+    """The per-image arrays of every field, shape-checked, and the GT and prediction counts of each image."""
+    cols = {key: _id_column(results, key, labels) for key in ("gt_class_ids", "pred_class_ids")}
+    n_gt = [len(a) for a in cols["gt_class_ids"]]
+    n_pred = [len(a) for a in cols["pred_class_ids"]]
+    for side, counts in (("gt", n_gt), ("pred", n_pred)):
+        count_field = labels.field(f"{side}_class_ids")
+        for key, tail in ((f"{side}_RTs", (4, 4)), (f"{side}_scales", (3,))):
+            cols[key] = _column([r[key] for r in results], tail, counts, labels.field(key), count_field, labels.image)
+    visibility = [r.get("gt_handle_visibility") for r in results]
+    cols["gt_handle_visibility"] = _column(
+        [np.ones(n, dtype=np.int64) if v is None else v for v, n in zip(visibility, n_gt)],
+        (),
+        n_gt,
+        labels.field("gt_handle_visibility"),
+        labels.field("gt_class_ids"),
+        labels.image,
+    )
+    cols["pred_scores"] = _column(
+        [r["pred_scores"] for r in results],
+        (),
+        n_pred,
+        labels.field("pred_scores"),
+        labels.field("pred_class_ids"),
+        labels.image,
+    )
+    return cols, n_gt, n_pred
+
+
+def _check_pred_boxes(results: Sequence[Mapping[str, Any]], n_pred: list[int], labels: _Labels) -> None:
+    """The optional ``pred_bboxes`` ``(P_i, 4)``: right shape, and no all-zero row (the reference asserts)."""
+    with_boxes = [i for i, res in enumerate(results) if res.get("pred_bboxes") is not None]
+    if not with_boxes:
+        return
+
+    def image(k: int) -> str:
+        return labels.image(with_boxes[k])
+
+    boxes = _column(
+        [results[i]["pred_bboxes"] for i in with_boxes],
+        (4,),
+        [n_pred[i] for i in with_boxes],
+        labels.field("pred_bboxes"),
+        labels.field("pred_class_ids"),
+        image,
+    )
+    allb = np.concatenate([b.reshape(-1, 4) for b in boxes])
+    zero = np.flatnonzero(np.all(allb == 0, axis=1))
+    if len(zero):
+        counts = np.array([len(b) for b in boxes])
+        k = int(np.searchsorted(np.cumsum(counts), zero[0], side="right"))
+        j = int(zero[0] - (np.cumsum(counts)[k] - counts[k]))
+        raise ValueError(f"{image(k)}: {labels.field('pred_bboxes')}[{j}] is all zeros (the reference asserts on it)")
+
+
+def _cat(parts: list[NDArray[Any]], tail: tuple[int, ...], dtype: type[np.generic] | None = None) -> NDArray[Any]:
+    """The per-image arrays of one field as rows ``(N, *tail)`` (float64 zeros, or ``dtype``, without images)."""
+    if not parts:
+        return np.zeros((0,) + tail, dtype=dtype or np.float64)
+    out = np.concatenate(parts)
+    return out if dtype is None else out.astype(dtype)
+
+
+def _concatenate(cols: dict[str, list[NDArray[Any]]], n_gt: list[int], n_pred: list[int]) -> FlatResults:
+    """Rows of all images, with the index of each row's image."""
+    return FlatResults(
+        gt_class_ids=_cat(cols["gt_class_ids"], (), np.int64),
+        gt_RTs=_cat(cols["gt_RTs"], (4, 4)),
+        gt_scales=_cat(cols["gt_scales"], (3,)),
+        gt_handle_visibility=_cat(cols["gt_handle_visibility"], (), np.int64),
+        pred_class_ids=_cat(cols["pred_class_ids"], (), np.int64),
+        pred_RTs=_cat(cols["pred_RTs"], (4, 4)),
+        pred_scales=_cat(cols["pred_scales"], (3,)),
+        pred_scores=_cat(cols["pred_scores"], ()),
+        gt_image=np.repeat(np.arange(len(n_gt)), np.asarray(n_gt, dtype=np.int64)),
+        pred_image=np.repeat(np.arange(len(n_pred)), np.asarray(n_pred, dtype=np.int64)),
+    )
+
+
+def _first_bad(
+    bad: NDArray[np.bool_],
+    image_of_row: NDArray[np.int64],
+    row_in_image: NDArray[np.int64],
+    describe: Callable[[int, int, int], str],
+) -> None:
+    """A ValueError ``describe(image, row in image, row)`` for the first ``bad`` row ``(N,)``, if any."""
     if bad.any():
         r = int(np.flatnonzero(bad)[0])
         raise ValueError(describe(int(image_of_row[r]), int(row_in_image[r]), r))
 
 
-def _check_transforms(RTs: np.ndarray, field: str, img: np.ndarray, row: np.ndarray, label) -> None:
+def _check_transforms(
+    RTs: NDArray[np.number],
+    field: str,
+    img: NDArray[np.int64],
+    row: NDArray[np.int64],
+    label: Callable[[int], str],
+) -> None:
+    """RTs ``(N, 4, 4)``: finite, last row exactly ``0, 0, 0, 1``, 3x3 block ``s*R`` with ``s > 0``."""
     flat = RTs.reshape(len(RTs), 16)
     _first_bad(
         ~np.isfinite(flat).all(axis=1),
@@ -145,6 +291,47 @@ def _check_transforms(RTs: np.ndarray, field: str, img: np.ndarray, row: np.ndar
     )
 
 
+def _check_rows(
+    side: str,
+    cls: NDArray[np.int64],
+    RTs: NDArray[np.number],
+    scales: NDArray[np.number],
+    img: NDArray[np.int64],
+    counts: list[int],
+    class_base: int,
+    labels: _Labels,
+    scores: NDArray[np.number] | None = None,
+) -> None:
+    """Values of the rows of one side (``gt`` or ``pred``): class ids ``(N,)`` in range, RTs ``(N, 4, 4)``,
+    scales ``(N, 3)`` finite and positive, scores ``(N,)`` finite; ``img`` ``(N,)`` the image of each row."""
+    n = np.asarray(counts, dtype=np.int64)
+    row = np.arange(len(img)) - np.repeat(np.cumsum(n) - n, n)
+    label = labels.image
+    lo, hi = class_base, class_base + NUM_CLASSES - 1
+    _first_bad(
+        (cls < lo) | (cls > hi),
+        img,
+        row,
+        lambda i, j, r: f"{label(i)}: {labels.field(side + '_class_ids')}[{j}] = {cls[r]} is out of range {lo}..{hi}",
+    )
+    _check_transforms(RTs, labels.field(f"{side}_RTs"), img, row, label)
+    _first_bad(
+        ~(np.isfinite(scales).all(axis=1) & (scales > 0).all(axis=1)),
+        img,
+        row,
+        lambda i, j, r: (
+            f"{label(i)}: {labels.field(side + '_scales')}[{j}] = {scales[r].tolist()} must be finite and > 0"
+        ),
+    )
+    if scores is not None:
+        _first_bad(
+            ~np.isfinite(scores),
+            img,
+            row,
+            lambda i, j, r: f"{label(i)}: {labels.field('pred_scores')}[{j}] is not finite",
+        )
+
+
 def flatten_results(
     results: Sequence[Mapping[str, Any]],
     *,
@@ -152,7 +339,7 @@ def flatten_results(
     class_base: int = 1,
     names: Mapping[str, str] | None = None,
     image_label: str = "image {i}",
-) -> dict[str, np.ndarray]:
+) -> FlatResults:
     """Check per-image NOCS result dicts and flatten them into rows for :func:`nocs_evaluate`.
 
     Each dict has ``gt_class_ids`` (G,), ``gt_RTs`` (G,4,4), ``gt_scales`` (G,3), optional
@@ -166,100 +353,16 @@ def flatten_results(
             reference calls ``exit()``), a 3x3 block that is not s*R with one positive scale, non-positive
             scales, or an all-zero ``pred_bboxes`` row (where the reference asserts).
     """
-    names = dict(names or {})
-    nm = lambda k: names.get(k, k)
-    label = lambda i: image_label.format(i=i + first_index, local=i)
-    for i, res in enumerate(results):
-        if not isinstance(res, Mapping):
-            raise ValueError(f"{label(i)}: expected a dict of arrays, got {type(res).__name__}")
-        missing = [k for k in GT_KEYS + PRED_KEYS if k not in res]
-        if missing:
-            raise ValueError(f"{label(i)}: missing {nm(missing[0])}")
-    cols: dict[str, list[np.ndarray]] = {}
-    cols["gt_class_ids"] = _column(results, "gt_class_ids", (), None, "", "", label)
-    cols["pred_class_ids"] = _column(results, "pred_class_ids", (), None, "", "", label)
-    n_gt = [len(a) for a in cols["gt_class_ids"]]
-    n_pred = [len(a) for a in cols["pred_class_ids"]]
-    for side, counts in (("gt", n_gt), ("pred", n_pred)):
-        cf = nm(f"{side}_class_ids")
-        cols[f"{side}_RTs"] = _column(results, f"{side}_RTs", (4, 4), counts, nm(f"{side}_RTs"), cf, label)
-        cols[f"{side}_scales"] = _column(results, f"{side}_scales", (3,), counts, nm(f"{side}_scales"), cf, label)
-    cols["gt_handle_visibility"] = _column(
-        results,
-        "gt_handle_visibility",
-        (),
-        n_gt,
-        nm("gt_handle_visibility"),
-        nm("gt_class_ids"),
-        label,
-        default=lambda n: np.ones(n, dtype=np.int64),
-    )
-    cols["pred_scores"] = _column(results, "pred_scores", (), n_pred, nm("pred_scores"), nm("pred_class_ids"), label)
-    with_boxes = [i for i, res in enumerate(results) if res.get("pred_bboxes") is not None]
-    if with_boxes:
-        sub = [results[i] for i in with_boxes]
-        boxes = _column(
-            sub,
-            "pred_bboxes",
-            (4,),
-            [n_pred[i] for i in with_boxes],
-            nm("pred_bboxes"),
-            nm("pred_class_ids"),
-            lambda k: label(with_boxes[k]),
-        )
-        allb = np.concatenate([b.reshape(-1, 4) for b in boxes])
-        zero = np.flatnonzero(np.all(allb == 0, axis=1))
-        if len(zero):
-            counts = np.array([len(b) for b in boxes])
-            k = int(np.searchsorted(np.cumsum(counts), zero[0], side="right"))
-            j = int(zero[0] - (np.cumsum(counts)[k] - counts[k]))
-            raise ValueError(
-                f"{label(with_boxes[k])}: {nm('pred_bboxes')}[{j}] is all zeros (the reference asserts on it)"
-            )
-
-    def cat(k, tail, dtype=None):
-        parts = cols[k]
-        if not parts:
-            return np.zeros((0,) + tail, dtype=dtype or np.float64)
-        out = np.concatenate(parts)
-        return out if dtype is None else out.astype(dtype)
-
-    out = dict(
-        gt_class_ids=cat("gt_class_ids", (), np.int64),
-        gt_RTs=cat("gt_RTs", (4, 4)),
-        gt_scales=cat("gt_scales", (3,)),
-        gt_handle_visibility=cat("gt_handle_visibility", (), np.int64),
-        pred_class_ids=cat("pred_class_ids", (), np.int64),
-        pred_RTs=cat("pred_RTs", (4, 4)),
-        pred_scales=cat("pred_scales", (3,)),
-        pred_scores=cat("pred_scores", ()),
-    )
-    n_gt, n_pred = np.asarray(n_gt, dtype=np.int64), np.asarray(n_pred, dtype=np.int64)
-    out["gt_image"] = np.repeat(np.arange(len(n_gt)), n_gt)
-    out["pred_image"] = np.repeat(np.arange(len(n_pred)), n_pred)
-    for side, n in (("gt", n_gt), ("pred", n_pred)):
-        img = out[f"{side}_image"]
-        row = np.arange(len(img)) - np.repeat(np.cumsum(n) - n, n)
-        cls = out[f"{side}_class_ids"]
-        lo, hi = class_base, class_base + NUM_CLASSES - 1
-        _first_bad(
-            (cls < lo) | (cls > hi),
-            img,
-            row,
-            lambda i, j, r: f"{label(i)}: {nm(side + '_class_ids')}[{j}] = {cls[r]} is out of range {lo}..{hi}",
-        )
-        _check_transforms(out[f"{side}_RTs"], nm(f"{side}_RTs"), img, row, label)
-        sc = out[f"{side}_scales"]
-        _first_bad(
-            ~(np.isfinite(sc).all(axis=1) & (sc > 0).all(axis=1)),
-            img,
-            row,
-            lambda i, j, r: f"{label(i)}: {nm(side + '_scales')}[{j}] = {sc[r].tolist()} must be finite and > 0",
-        )
-        if side == "pred":
-            s = out["pred_scores"]
-            _first_bad(~np.isfinite(s), img, row, lambda i, j, r: f"{label(i)}: {nm('pred_scores')}[{j}] is not finite")
-        out[f"{side}_class_ids"] = cls - class_base + 1
+    labels = _Labels(dict(names or {}), image_label, first_index)
+    _check_structure(results, labels)
+    cols, n_gt, n_pred = _gather_columns(results, labels)
+    _check_pred_boxes(results, n_pred, labels)
+    out = _concatenate(cols, n_gt, n_pred)
+    _check_rows("gt", out["gt_class_ids"], out["gt_RTs"], out["gt_scales"], out["gt_image"], n_gt, class_base, labels)
+    out["gt_class_ids"] = out["gt_class_ids"] - class_base + 1
+    pred_rows = out["pred_class_ids"], out["pred_RTs"], out["pred_scales"], out["pred_image"]
+    _check_rows("pred", *pred_rows, n_pred, class_base, labels, scores=out["pred_scores"])
+    out["pred_class_ids"] = out["pred_class_ids"] - class_base + 1
     return out
 
 
