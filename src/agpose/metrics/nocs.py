@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 from torchmetrics import Metric
 
 from agpose.geometry import CATEGORIES
-from agpose.metrics.boxes import IOU_METHODS
+from agpose.metrics.boxes import IouMethod, check_iou_method
 from agpose.metrics.functional import (
     DEGREE_THRESHOLDS,
     IOU_THRESHOLDS,
@@ -47,6 +47,7 @@ __all__ = [
     "evaluate_results_full",
     "flatten_results",
     "FlatResults",
+    "CURVE_ROWS",
     "GT_KEYS",
     "PRED_KEYS",
     "FINE_IOU_THRESHOLDS",
@@ -371,11 +372,6 @@ def flatten_results(
 # --------------------------------------------------------------------------------------------------
 
 
-def _check_iou(iou: str) -> None:
-    if iou not in IOU_METHODS:
-        raise ValueError(f"iou must be one of {IOU_METHODS}, got {iou!r}")
-
-
 def evaluate_results_full(
     results: Sequence[Mapping[str, Any]],
     iou: str = "nocs",
@@ -386,11 +382,11 @@ def evaluate_results_full(
     details: bool = False,
 ) -> NOCSEvaluation:
     """:func:`evaluate_results` with the raw AP arrays (any threshold grids, e.g. the fine ``FINE_*`` ones)."""
-    _check_iou(iou)
+    method = check_iou_method(iou)
     flat = flatten_results(results)
     return nocs_evaluate(
         **flat,
-        iou=iou,
+        iou=method,
         iou_thresholds=iou_thresholds,
         degree_thresholds=degree_thresholds,
         shift_thresholds=shift_thresholds,
@@ -440,8 +436,25 @@ def _rank() -> int:
     return 0
 
 
-def _pose_from(d: Mapping[str, Any], side: str, n: int, image: str) -> tuple[np.ndarray, np.ndarray]:
-    """RTs and unit scales from ``RTs`` + ``scales``, or ``R`` + ``t`` + (``s`` + ``scales`` | ``sizes``)."""
+def _stack_rows(state: list[torch.Tensor] | torch.Tensor) -> NDArray[np.float64]:
+    """A row state (a list of ``(n, 23)`` blocks, or one Tensor after a DDP sync) as float64 ``(N, 23)``."""
+    parts = [state] if isinstance(state, torch.Tensor) else [s for s in state if s.numel()]
+    if not parts:
+        return np.zeros((0, _ROW))
+    rows: NDArray[np.float64] = torch.cat([s.reshape(-1, _ROW) for s in parts]).double().cpu().numpy()
+    return rows
+
+
+def _restore_dtype(rows: NDArray[np.float64], flag_col: int, cols: int | slice) -> NDArray[np.floating]:
+    """Columns ``cols`` of packed rows ``(N, 23)``, as float32 when every row's ``flag_col`` says so."""
+    f32 = len(rows) > 0 and bool(np.all(rows[:, flag_col] == 1))
+    values = rows[:, cols]
+    return values.astype(np.float32) if f32 else values
+
+
+def _pose_from(d: Mapping[str, Any], side: str, n: int, image: str) -> tuple[NDArray[Any], NDArray[Any]]:
+    """RTs ``(n, 4, 4)`` and unit scales ``(n, 3)`` from ``RTs`` + ``scales``, or ``R`` + ``t`` + (``s`` +
+    ``scales`` | ``sizes``)."""
     if "RTs" in d:
         RT = _as_array(d["RTs"])
         if "scales" not in d:
@@ -509,10 +522,13 @@ class NOCSPoseMAP(Metric):
     higher_is_better = True
     full_state_update = False
 
+    # Per-update float64 row blocks (see _append); a DDP sync may leave one concatenated Tensor (_stack_rows).
+    gt_rows: list[torch.Tensor]
+    pred_rows: list[torch.Tensor]
+
     def __init__(self, iou: str = "nocs", **kwargs: Any) -> None:
         super().__init__(**kwargs)
-        _check_iou(iou)
-        self.iou = iou
+        self.iou: IouMethod = check_iou_method(iou)
         self.add_state("gt_rows", default=[], dist_reduce_fx="cat")
         self.add_state("pred_rows", default=[], dist_reduce_fx="cat")
         self._images_seen = 0
@@ -575,7 +591,8 @@ class NOCSPoseMAP(Metric):
         """Add images given as NOCS result dicts (``gt_class_ids``, ``gt_RTs``, ..., 1-based class ids)."""
         self.update(results)
 
-    def _append(self, results, class_base, names) -> None:
+    def _append(self, results: Sequence[Mapping[str, Any]], class_base: int, names: Mapping[str, str] | None) -> None:
+        """Check and flatten ``results`` and add their rows, tagged with (rank, image), to the states."""
         flat = flatten_results(results, first_index=self._images_seen, class_base=class_base, names=names)
         image_id = (_rank() << 32) + self._images_seen
         self._images_seen += len(results)
@@ -601,39 +618,29 @@ class NOCSPoseMAP(Metric):
         self.gt_rows.append(torch.as_tensor(g, device=self.device))
         self.pred_rows.append(torch.as_tensor(p, device=self.device))
 
-    def _rows(self) -> tuple[np.ndarray, np.ndarray]:
-        def cat(state) -> np.ndarray:
-            if isinstance(state, torch.Tensor):
-                parts = [state]
-            else:
-                parts = [s for s in state if s.numel()]
-            if not parts:
-                return np.zeros((0, _ROW))
-            return torch.cat([s.reshape(-1, _ROW) for s in parts]).double().cpu().numpy()
-
-        return cat(self.gt_rows), cat(self.pred_rows)
-
-    def _evaluate(self, **grids: Any) -> NOCSEvaluation:
-        g, p = self._rows()
-
-        def restore(rows, flag_col, cols, score=False):
-            f32 = len(rows) > 0 and bool(np.all(rows[:, flag_col] == 1))
-            a = rows[:, cols]
-            return a.astype(np.float32) if f32 else a
-
+    def _evaluate(
+        self,
+        iou_thresholds: Sequence[float] = IOU_THRESHOLDS,
+        degree_thresholds: Sequence[float] = DEGREE_THRESHOLDS,
+        shift_thresholds: Sequence[float] = SHIFT_THRESHOLDS,
+    ) -> NOCSEvaluation:
+        """:func:`nocs_evaluate` of every row added so far (synced first where torchmetrics syncs)."""
+        g, p = _stack_rows(self.gt_rows), _stack_rows(self.pred_rows)
         return nocs_evaluate(
             gt_image=g[:, _G_IMG].astype(np.int64),
             gt_class_ids=g[:, _G_CLS].astype(np.int64),
-            gt_RTs=restore(g, _G_F32, _RT).reshape(-1, 4, 4),
-            gt_scales=restore(g, _G_F32, _SC),
+            gt_RTs=_restore_dtype(g, _G_F32, _RT).reshape(-1, 4, 4),
+            gt_scales=_restore_dtype(g, _G_F32, _SC),
             gt_handle_visibility=g[:, _G_HV].astype(np.int64),
             pred_image=p[:, _P_IMG].astype(np.int64),
             pred_class_ids=p[:, _P_CLS].astype(np.int64),
-            pred_RTs=restore(p, _P_F32, _RT).reshape(-1, 4, 4),
-            pred_scales=restore(p, _P_F32, _SC),
-            pred_scores=restore(p, _P_F32, _P_SCORE),
+            pred_RTs=_restore_dtype(p, _P_F32, _RT).reshape(-1, 4, 4),
+            pred_scales=_restore_dtype(p, _P_F32, _SC),
+            pred_scores=_restore_dtype(p, _P_F32, _P_SCORE),
             iou=self.iou,
-            **grids,
+            iou_thresholds=iou_thresholds,
+            degree_thresholds=degree_thresholds,
+            shift_thresholds=shift_thresholds,
         )
 
     def compute(self) -> dict[str, float]:
