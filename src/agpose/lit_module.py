@@ -337,7 +337,7 @@ def log_metric_table(values: dict[str, float], title: str) -> None:
     on the console and in the job log alike."""
     from rich.console import Console
 
-    from agpose.metrics.__main__ import render
+    from agpose.metrics.table import render
 
     shown = {k: v for k, v in values.items() if k.rsplit("/", 1)[-1] in TABLE_METRICS}
     console = Console(file=io.StringIO(), width=100, color_system=None)

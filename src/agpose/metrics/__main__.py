@@ -20,14 +20,12 @@ import sys
 from pathlib import Path
 
 from rich.console import Console
-from rich.table import Table
 
 from agpose.errors import InputError
-from agpose.geometry import CATEGORIES
 from agpose.metrics.boxes import IOU_METHODS
-from agpose.metrics.functional import METRIC_NAMES
 from agpose.metrics.nocs import evaluate_results
 from agpose.metrics.results import load_results
+from agpose.metrics.table import render
 
 #: The footnote under each table: what its IoU columns measure.
 CAPTIONS = {
@@ -69,21 +67,6 @@ def find_results(path: Path) -> tuple[Path, str | None]:
         f"no results*.pkl in {path}, nor in {path}/{{test,val}} or {path}/results/{{test,val}} ({present}); "
         "training writes them to RUN/results/test/ and RUN/results/val/ (model.results_dir): give one of those"
     )
-
-
-def render(metrics: dict[str, float], title: str) -> Table:
-    table = Table(title=title)
-    cols = [m for m in METRIC_NAMES if f"mean/{m}" in metrics]
-    table.add_column("category", no_wrap=True)
-    for m in cols:
-        table.add_column(m, justify="right", no_wrap=True, min_width=len(m))
-    for name in list(CATEGORIES) + ["mean"]:
-        cells = []
-        for m in cols:
-            v = metrics[f"{name}/{m}"]
-            cells.append("nan" if math.isnan(v) else f"{100 * v:.1f}")
-        table.add_row(name, *cells, style="bold" if name == "mean" else None)
-    return table
 
 
 def main(argv: list[str] | None = None) -> int:
