@@ -54,7 +54,7 @@ def test_metric_equals_functional(medium, iou) -> None:
         m.update([p for p, _ in batch], [g for _, g in batch])
     _same(m.compute(), want)
     m.reset()
-    m.update_nocs(medium)
+    m.update(medium)
     _same(m.compute(), want)
 
 
@@ -89,7 +89,7 @@ def test_metric_bad_input_names_field() -> None:
 
 def test_compute_curves(medium) -> None:
     m = NOCSPoseMAP()
-    m.update_nocs(medium)
+    m.update(medium)
     cur = m.compute_curves()
     ev = evaluate_results_full(
         medium,
@@ -107,7 +107,7 @@ def _ddp_worker(rank: int, world: int, store: str, chunks: list, out: str) -> No
     try:
         m = NOCSPoseMAP()
         for batch in chunks[rank]:
-            m.update_nocs(batch)
+            m.update(batch)
         res = m.compute()
         if rank == 0:
             with open(out, "wb") as f:

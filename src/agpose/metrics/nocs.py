@@ -494,8 +494,8 @@ class NOCSPoseMAP(Metric):
     * ``target``: the same pose fields, ``labels`` (G,), and optional ``handle_visibility`` (G,) (default 1;
       only mugs use it).
 
-    :meth:`update_nocs` (or ``update(results)`` without a target) takes NOCS result dicts instead (1-based ids,
-    see :func:`evaluate_results`).
+    ``update(results)`` (without a target) takes NOCS result dicts instead (1-based ids, see
+    :func:`evaluate_results`).
     ``compute()`` returns the dict of :func:`evaluate_results` (same keys, Python floats); :meth:`compute_curves`
     the AP arrays over the fine threshold grids. Every state is a list of per-object rows with
     ``dist_reduce_fx="cat"``; each row carries (rank, image) so that the matching stays per image under DDP,
@@ -587,6 +587,7 @@ class NOCSPoseMAP(Metric):
         }
         self._append(results, class_base=0, names=names)
 
+    # Issue 13: a forwarder to update(results), to be removed once lit_module._eval_step calls update itself.
     def update_nocs(self, results: Mapping[str, Any] | Sequence[Mapping[str, Any]]) -> None:
         """Add images given as NOCS result dicts (``gt_class_ids``, ``gt_RTs``, ..., 1-based class ids)."""
         self.update(results)
