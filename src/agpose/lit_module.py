@@ -226,7 +226,7 @@ class AGPoseModule(L.LightningModule):
         for frame in frames:
             outputs = self._predict_frame(frame)
             result = prediction_to_result(frame, outputs)
-            metric.update_nocs(result)
+            metric.update(result)
             if self.results_dir is not None and not self.trainer.sanity_checking:
                 name = Path(str(frame["path"])).as_posix().replace("/", "_")
                 write_result(self.results_dir / stage / f"results_{name}.pkl", result)

@@ -587,11 +587,6 @@ class NOCSPoseMAP(Metric):
         }
         self._append(results, class_base=0, names=names)
 
-    # Issue 13: a forwarder to update(results), to be removed once lit_module._eval_step calls update itself.
-    def update_nocs(self, results: Mapping[str, Any] | Sequence[Mapping[str, Any]]) -> None:
-        """Add images given as NOCS result dicts (``gt_class_ids``, ``gt_RTs``, ..., 1-based class ids)."""
-        self.update(results)
-
     def _append(self, results: Sequence[Mapping[str, Any]], class_base: int, names: Mapping[str, str] | None) -> None:
         """Check and flatten ``results`` and add their rows, tagged with (rank, image), to the states."""
         flat = flatten_results(results, first_index=self._images_seen, class_base=class_base, names=names)
