@@ -54,6 +54,17 @@ def ref_fps(xyz: np.ndarray, m: int) -> list[int]:
     return out
 
 
+def ref_plain_fps(xyz: np.ndarray, m: int) -> list[int]:
+    """Plain float64 FPS from index 0, no skip rule, first maximum (the synthetic generator's sampling)."""
+    pts = xyz.astype(np.float64)
+    dist, out = np.full(len(pts), np.inf), [0]
+    for _ in range(1, m):
+        d = pts - pts[out[-1]]
+        np.minimum(dist, (d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]) + d[:, 2] * d[:, 2], out=dist)
+        out.append(int(dist.argmax()))
+    return out
+
+
 def ref_ball_query(xyz: np.ndarray, new_xyz: np.ndarray, radius: float, nsample: int) -> np.ndarray:
     idx = np.zeros((len(new_xyz), nsample), dtype=np.int64)  # the wrapper zero-initialises
     r2 = F32(F32(radius) * F32(radius))
@@ -145,6 +156,17 @@ def test_fps_all_points_skipped_and_repeats():
     assert farthest_point_sample(xyz, 5)[0].tolist() == ref_fps(xyz[0].numpy(), 5)
 
 
+def test_fps_float64_without_skip_rule():
+    # the synthetic generator's mode: float64 distances, points near the origin are candidates too
+    xyz = _cloud(2, 300, 5, ties=False).double()
+    xyz[:, 7] = 1e-3  # |p|^2 <= 1e-3: skipped by the kernel, a candidate here
+    xyz[:, 8] = xyz[:, 9] + 1e-12  # distinct in float64, equal in float32
+    got = farthest_point_sample(xyz, 150, dtype=torch.float64, min_sq_norm=None)
+    for bi in range(2):
+        assert got[bi].tolist() == ref_plain_fps(xyz[bi].numpy(), 150)
+    assert farthest_point_sample(xyz, 150).tolist() == farthest_point_sample(xyz.float(), 150).tolist()
+
+
 def test_fps_errors():
     xyz = torch.rand(2, 10, 3)
     with pytest.raises(ValueError, match="npoint"):
@@ -155,6 +177,8 @@ def test_fps_errors():
         farthest_point_sample(torch.rand(10, 3), 2)
     with pytest.raises(ValueError, match="xyz"):
         farthest_point_sample(torch.rand(2, 10, 4), 2)
+    with pytest.raises(ValueError, match="dtype"):
+        farthest_point_sample(xyz, 2, dtype=torch.float16)
 
 
 # ----------------------------------------------------------------------------------------- ball query

@@ -346,26 +346,6 @@ class Shape:
         return self.to_nocs(pts)
 
 
-def farthest_point_sample(pts: np.ndarray, m: int) -> np.ndarray:
-    """Indices of ``m`` farthest-point samples of ``pts`` (N,3), starting from index 0."""
-    x, y, z = (np.ascontiguousarray(pts[:, i], dtype=np.float64) for i in range(3))
-    idx = np.zeros(m, np.int64)
-    dist = np.full(len(pts), np.inf)
-    tmp = np.empty_like(dist)
-    cur = 0
-    for i in range(m):
-        idx[i] = cur
-        np.subtract(x, x[cur], out=tmp)
-        d = tmp * tmp
-        np.subtract(y, y[cur], out=tmp)
-        d += tmp * tmp
-        np.subtract(z, z[cur], out=tmp)
-        d += tmp * tmp
-        np.minimum(dist, d, out=dist)
-        cur = int(dist.argmax())
-    return idx
-
-
 # ------------------------------------------------------------------------------------------------
 # Category builders. Units are roughly metres but irrelevant: each shape is normalised to NOCS.
 # ------------------------------------------------------------------------------------------------

@@ -69,6 +69,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import torch
 from PIL import Image
 
 from agpose import __version__
@@ -81,8 +82,9 @@ from agpose.data.constants import (
     REAL_INTRINSICS,
     SYNSETS,
 )
-from agpose.data.shapes import Shape, build_shape, farthest_point_sample, make_distractor, rot_y
+from agpose.data.shapes import Shape, build_shape, make_distractor, rot_y
 from agpose.geometry import CATEGORIES, box_corners
+from agpose.ops.points import farthest_point_sample
 
 __all__ = [
     "generate",
@@ -168,7 +170,9 @@ def _build_model(seed: int, job: tuple[str, int, int, int, int]) -> ModelInstanc
     rng = _rng(seed, 9, dom_id, split_id, cat, i)
     shape = build_shape(cat, rng)
     dense = shape.sample_surface(3 * N_MODEL_POINTS, rng)
-    pts = dense[farthest_point_sample(dense, N_MODEL_POINTS)].astype(np.float64)
+    # plain FPS in float64 from index 0 (no kernel skip rule): the generator's model points since version 1
+    idx = farthest_point_sample(torch.from_numpy(dense)[None], N_MODEL_POINTS, dtype=torch.float64, min_sq_norm=None)
+    pts = dense[idx[0].numpy()].astype(np.float64)
     scale = float(rng.uniform(*SCALE_RANGE[cname]))
     if dom_id == 0:  # CAMERA: ShapeNet-like hash
         name = rng.bytes(16).hex()

@@ -119,12 +119,17 @@ def _fps_priority(n: int) -> Tensor:
     return torch.argsort(key, stable=True)
 
 
-def farthest_point_sample(xyz: Tensor, npoint: int) -> Tensor:
+def farthest_point_sample(
+    xyz: Tensor, npoint: int, *, dtype: torch.dtype = torch.float32, min_sq_norm: float | None = _FPS_MIN_SQ_NORM
+) -> Tensor:
     """Iterative farthest point sampling with the semantics of the PointNet++ CUDA kernel.
 
     Args:
         xyz: ``(B, N, 3)`` points.
         npoint: number of points to pick, ``1 <= npoint <= N``.
+        dtype: precision of the distances: ``torch.float32`` (the kernel's) or ``torch.float64``.
+        min_sq_norm: points with a squared norm ``<=`` this are skipped (the kernel's 1e-3); ``None``
+            skips none. The synthetic data generator uses ``dtype=torch.float64, min_sq_norm=None``.
 
     Returns:
         ``(B, npoint)`` int64 indices into ``N``.
@@ -134,8 +139,8 @@ def farthest_point_sample(xyz: Tensor, npoint: int) -> Tensor:
     * The first index is always 0, whatever point 0 is.
     * A running minimum distance ``temp`` starts at 1e10. Each step updates it with the squared
       distance to the last picked point and picks the point of largest ``temp``.
-    * Points whose squared norm is ``<= 1e-3`` are never updated or picked (except index 0 at the
-      start). The norm ``(x*x + y*y) + z*z`` is computed in float32 and compared with 1e-3 in double
+    * Points whose squared norm is ``<= min_sq_norm`` are never updated or picked (except index 0 at
+      the start). The norm ``(x*x + y*y) + z*z`` is computed in ``dtype`` and compared in double
       precision, as the kernel's ``mag <= 1e-3`` does. If every point is skipped, the kernel returns
       index 0 at every step; so does this function.
     * Exact ties of ``temp`` are broken as the kernel's block reduction breaks them (see
@@ -149,6 +154,8 @@ def farthest_point_sample(xyz: Tensor, npoint: int) -> Tensor:
     _check_points("xyz", xyz)
     b, n, _ = xyz.shape
     _check_int("npoint", npoint, 1, n, "the number of points N")
+    if dtype not in (torch.float32, torch.float64):
+        raise ValueError(f"dtype must be torch.float32 or torch.float64, got {dtype}")
     # The loop is ~10 small ops per step. On CPU their intra-op threads cost more than they save and
     # stall badly on a busy machine (seconds instead of ~0.1 s), so it runs single-threaded there.
     threads = torch.get_num_threads()
@@ -156,21 +163,22 @@ def farthest_point_sample(xyz: Tensor, npoint: int) -> Tensor:
     if single:
         torch.set_num_threads(1)
     try:
-        return _fps_loop(xyz, npoint)
+        return _fps_loop(xyz, npoint, dtype, min_sq_norm)
     finally:
         if single:
             torch.set_num_threads(threads)
 
 
-def _fps_loop(xyz: Tensor, npoint: int) -> Tensor:
+def _fps_loop(xyz: Tensor, npoint: int, dtype: torch.dtype, min_sq_norm: float | None) -> Tensor:
+    """The FPS steps on ``xyz`` (B, N, 3) -> (B, npoint) indices; see :func:`farthest_point_sample`."""
     b, n, _ = xyz.shape
     with torch.no_grad():
         perm = _fps_priority(n).to(xyz.device)
         # (B, 3, N) in preference order: one broadcast op per step computes all three differences.
-        pts = xyz.detach().to(torch.float32).index_select(1, perm).transpose(1, 2).contiguous()
+        pts = xyz.detach().to(dtype).index_select(1, perm).transpose(1, 2).contiguous()
         x, y, z = pts.unbind(1)
         mag = (x * x + y * y) + z * z
-        valid = ~(mag.double() <= _FPS_MIN_SQ_NORM)
+        valid = torch.ones_like(mag, dtype=torch.bool) if min_sq_norm is None else ~(mag.double() <= min_sq_norm)
         # Skipped points sit at -1 forever: min(d, -1) = -1 and every valid d >= 0 beats them. If every
         # point is skipped, temp is -1 everywhere and the first maximum is position 0, i.e. point 0
         # (``perm[0] == 0``), which is what the kernel returns then.
