@@ -2,7 +2,7 @@ import pytest
 import torch
 
 from agpose.models.detectors import IAKD, FPSDetector
-from agpose.models.gafa import count_parameters
+from agpose.models.layers import count_parameters
 
 B, N = 2, 256
 

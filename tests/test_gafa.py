@@ -2,16 +2,8 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from agpose.models.gafa import (
-    GAFA,
-    VARIANTS,
-    ResidualMLP,
-    count_parameters,
-    global_stage_params,
-    hidden_for_budget,
-    knn_indices,
-    local_stage_params,
-)
+from agpose.models.gafa import GAFA, VARIANTS, global_stage_params, knn_indices, local_stage_params
+from agpose.models.layers import ResidualMLP, count_parameters, hidden_for_budget
 
 B, k, N = 2, 24, 256
 

@@ -19,7 +19,7 @@ The official module stacks two blocks with K = [16, 32]; the paper reports one a
 ``K`` here is an int (one block) or a list (one block per entry).
 
 Variants (Table 6; every one keeps the parameter count of ``full`` within a few hundred parameters,
-because each removed stage is replaced by parts sized by :func:`hidden_for_budget`):
+because each removed stage is replaced by parts sized by :func:`~agpose.models.layers.hidden_for_budget`):
 
 * ``full``: local then global stage (the official block).
 * ``local`` (w/o Global): the local stage, then a residual MLP with the global stage's parameter count.
@@ -51,62 +51,10 @@ import torch.nn.functional as F
 from torch import nn
 
 from agpose.models.attention import AttentionBlock
+from agpose.models.layers import ResidualMLP, count_parameters, hidden_for_budget
 from agpose.ops.points import gather_points, knn
 
 VARIANTS = ("full", "local", "global", "vanilla", "none")
-
-
-# --------------------------------------------------------------------------------------------------
-# parameter matching
-# --------------------------------------------------------------------------------------------------
-def hidden_for_budget(dim: int, budget: int, layers: int = 1, fixed: int = 0) -> int:
-    """Hidden width ``h`` so that ``layers`` residual MLPs ``Linear(dim,h), ReLU, Linear(h,dim)`` plus
-    ``fixed`` other parameters come closest to ``budget`` parameters.
-
-    One such MLP has ``h * (2 * dim + 1) + dim`` parameters, so the rounding error is at most
-    ``layers * (dim + 0.5)`` parameters. Raises ``ValueError`` when the budget cannot hold ``h >= 1``.
-    """
-    per_unit = layers * (2 * dim + 1)
-    free = budget - fixed - layers * dim
-    hidden = round(free / per_unit)
-    if hidden < 1:
-        raise ValueError(
-            f"parameter budget {budget} (fixed part {fixed}) is too small for {layers} residual MLP(s) of dim {dim}"
-        )
-    return int(hidden)
-
-
-class ResidualMLP(nn.Module):
-    """``layers`` residual MLPs ``x <- x + Linear(h, dim)(ReLU(Linear(dim, h)(x)))`` on (..., dim).
-
-    With ``out_relu`` each residual sum is followed by a ReLU, the form of the official ``out_mlp``
-    step ``f <- ReLU(f + out_mlp(f))``.
-    """
-
-    def __init__(self, dim: int, hidden: int, layers: int = 1, out_relu: bool = False) -> None:
-        super().__init__()
-        if layers < 1 or hidden < 1:
-            raise ValueError(f"ResidualMLP needs layers >= 1 and hidden >= 1, got {layers}, {hidden}")
-        self.out_relu = out_relu
-        self.layers = nn.ModuleList(
-            nn.Sequential(nn.Linear(dim, hidden), nn.ReLU(), nn.Linear(hidden, dim)) for _ in range(layers)
-        )
-
-    @classmethod
-    def for_budget(cls, dim: int, budget: int, layers: int = 1, out_relu: bool = False) -> ResidualMLP:
-        """The ResidualMLP whose parameter count is closest to ``budget``."""
-        return cls(dim, hidden_for_budget(dim, budget, layers), layers, out_relu)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        for layer in self.layers:
-            x = x + layer(x)
-            if self.out_relu:
-                x = F.relu(x)
-        return x
-
-
-def count_parameters(module: nn.Module) -> int:
-    return sum(p.numel() for p in module.parameters())
 
 
 # --------------------------------------------------------------------------------------------------

@@ -1,0 +1,69 @@
+"""Building blocks shared by several model files.
+
+* :func:`count_parameters`, :func:`hidden_for_budget`: parameter counting and the width that fills a
+  parameter budget (the parameter-matched FPS detector and GAFA ablations).
+* :class:`ResidualMLP`: stacked residual MLPs (FPS detector, GAFA ablations).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+# --------------------------------------------------------------------------------------------------
+# parameter counting
+# --------------------------------------------------------------------------------------------------
+def count_parameters(module: nn.Module) -> int:
+    """Number of parameter elements of ``module`` (shared parameters counted once)."""
+    return sum(p.numel() for p in module.parameters())
+
+
+def hidden_for_budget(dim: int, budget: int, layers: int = 1, fixed: int = 0) -> int:
+    """Hidden width ``h`` so that ``layers`` residual MLPs ``Linear(dim,h), ReLU, Linear(h,dim)`` plus
+    ``fixed`` other parameters come closest to ``budget`` parameters.
+
+    One such MLP has ``h * (2 * dim + 1) + dim`` parameters, so the rounding error is at most
+    ``layers * (dim + 0.5)`` parameters. Raises ``ValueError`` when the budget cannot hold ``h >= 1``.
+    """
+    per_unit = layers * (2 * dim + 1)
+    free = budget - fixed - layers * dim
+    hidden = round(free / per_unit)
+    if hidden < 1:
+        raise ValueError(
+            f"parameter budget {budget} (fixed part {fixed}) is too small for {layers} residual MLP(s) of dim {dim}"
+        )
+    return int(hidden)
+
+
+# --------------------------------------------------------------------------------------------------
+# MLPs
+# --------------------------------------------------------------------------------------------------
+class ResidualMLP(nn.Module):
+    """``layers`` residual MLPs ``x <- x + Linear(h, dim)(ReLU(Linear(dim, h)(x)))`` on (..., dim).
+
+    With ``out_relu`` each residual sum is followed by a ReLU, the form of the official ``out_mlp``
+    step ``f <- ReLU(f + out_mlp(f))``.
+    """
+
+    def __init__(self, dim: int, hidden: int, layers: int = 1, out_relu: bool = False) -> None:
+        super().__init__()
+        if layers < 1 or hidden < 1:
+            raise ValueError(f"ResidualMLP needs layers >= 1 and hidden >= 1, got {layers}, {hidden}")
+        self.out_relu = out_relu
+        self.layers = nn.ModuleList(
+            nn.Sequential(nn.Linear(dim, hidden), nn.ReLU(), nn.Linear(hidden, dim)) for _ in range(layers)
+        )
+
+    @classmethod
+    def for_budget(cls, dim: int, budget: int, layers: int = 1, out_relu: bool = False) -> ResidualMLP:
+        """The ResidualMLP whose parameter count is closest to ``budget``."""
+        return cls(dim, hidden_for_budget(dim, budget, layers), layers, out_relu)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        for layer in self.layers:
+            x = x + layer(x)
+            if self.out_relu:
+                x = F.relu(x)
+        return x
