@@ -11,6 +11,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from agpose.models.layers import linear_mlp
+
 
 class AttentionBlock(nn.Module):
     """One attention block on a set of queries.
@@ -43,7 +45,7 @@ class AttentionBlock(nn.Module):
         self.norm_cross = nn.LayerNorm(dim) if cross_attention else None
         self.self_attn = nn.MultiheadAttention(dim, heads, batch_first=True) if self_attention else None
         self.norm_self = nn.LayerNorm(dim) if self_attention else None
-        self.ffn = nn.Sequential(nn.Linear(dim, ffn_dim), nn.ReLU(), nn.Linear(ffn_dim, dim)) if ffn else None
+        self.ffn = linear_mlp([dim, ffn_dim, dim]) if ffn else None
         self.norm_ffn = nn.LayerNorm(dim) if ffn else None
 
     def _residual(self, x: torch.Tensor, norm: nn.LayerNorm, fn) -> torch.Tensor:

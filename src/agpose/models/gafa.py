@@ -51,7 +51,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from agpose.models.attention import AttentionBlock
-from agpose.models.layers import ResidualMLP, count_parameters, hidden_for_budget
+from agpose.models.layers import ResidualMLP, conv_mlp, count_parameters, hidden_for_budget, linear_mlp
 from agpose.ops.points import gather_points, knn
 
 VARIANTS = ("full", "local", "global", "vanilla", "none")
@@ -61,7 +61,7 @@ VARIANTS = ("full", "local", "global", "vanilla", "none")
 # building blocks (official names and Sequential indices)
 # --------------------------------------------------------------------------------------------------
 def _position_encoder(dim: int) -> nn.Sequential:
-    return nn.Sequential(nn.Linear(3, 64), nn.ReLU(), nn.Linear(64, dim), nn.ReLU(), nn.Linear(dim, dim))
+    return linear_mlp([3, 64, dim, dim])
 
 
 def _local_modules(dim: int) -> dict[str, nn.Module]:
@@ -69,7 +69,7 @@ def _local_modules(dim: int) -> dict[str, nn.Module]:
     return {
         "fc_in": nn.Sequential(nn.Conv1d(dim, dim, 1), nn.BatchNorm1d(dim), nn.ReLU(), nn.Conv1d(dim, dim, 1)),
         "fc_delta": _position_encoder(dim),
-        "fc_delta_1": nn.Sequential(nn.Linear(2 * dim, dim), nn.ReLU(), nn.Linear(dim, dim)),
+        "fc_delta_1": linear_mlp([2 * dim, dim, dim]),
     }
 
 
@@ -78,15 +78,8 @@ def _global_modules(dim: int) -> dict[str, nn.Module]:
     return {
         "fc_delta_l": _position_encoder(dim),
         "fc_delta_abs": _position_encoder(dim),
-        "fuse_mlp": nn.Sequential(
-            nn.Conv1d(3 * dim, dim, 1),
-            nn.BatchNorm1d(dim),
-            nn.ReLU(),
-            nn.Conv1d(dim, dim, 1),
-            nn.BatchNorm1d(dim),
-            nn.ReLU(),
-        ),
-        "out_mlp": nn.Sequential(nn.Linear(dim, dim), nn.ReLU(), nn.Linear(dim, dim)),
+        "fuse_mlp": conv_mlp([3 * dim, dim, dim], bn=True, last_act=True),
+        "out_mlp": linear_mlp([dim, dim, dim]),
     }
 
 

@@ -24,6 +24,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from agpose.models.attention import AttentionBlock
+from agpose.models.layers import conv_mlp, linear_mlp
 from agpose.models.rotation import ortho6d_to_matrix
 
 __all__ = ["BinnedNOCSHead", "MLPNOCSHead", "PoseSizeEstimator", "Reconstructor"]
@@ -49,27 +50,6 @@ def _check_category(category: torch.Tensor, batch: int, num_categories: int) -> 
             bad = lo if lo < 0 else hi
             raise ValueError(f"category id {bad} out of range [0, {num_categories - 1}] (ids are 0-based)")
     return category.long()
-
-
-def _conv_mlp(widths: Sequence[int], bn: bool = False, last_act: bool = False) -> nn.Sequential:
-    layers: list[nn.Module] = []
-    for i, (a, b) in enumerate(zip(widths[:-1], widths[1:])):
-        layers.append(nn.Conv1d(a, b, 1))
-        is_last = i == len(widths) - 2
-        if bn:
-            layers.append(nn.BatchNorm1d(b))
-        if not is_last or last_act:
-            layers.append(nn.ReLU())
-    return nn.Sequential(*layers)
-
-
-def _linear_mlp(widths: Sequence[int]) -> nn.Sequential:
-    layers: list[nn.Module] = []
-    for i, (a, b) in enumerate(zip(widths[:-1], widths[1:])):
-        layers.append(nn.Linear(a, b))
-        if i < len(widths) - 2:
-            layers.append(nn.ReLU())
-    return nn.Sequential(*layers)
 
 
 class _SelfAttnLayer(nn.Module):
@@ -112,9 +92,9 @@ class BinnedNOCSHead(nn.Module):
     ):
         super().__init__()
         self.dim, self.num_categories, self.bins = dim, num_categories, bins
-        self.nocs_mlp = _conv_mlp([dim, 512, 512, dim], bn=True)
+        self.nocs_mlp = conv_mlp([dim, 512, 512, dim], bn=True)
         self.self_attn_layer = _SelfAttnLayer(dim, heads, ffn_dim, attn_blocks)
-        self.atten_mlp = _conv_mlp([dim, 512, 512, num_categories * 3 * bins])
+        self.atten_mlp = conv_mlp([dim, 512, 512, num_categories * 3 * bins])
         centres = -0.5 + (torch.arange(bins, dtype=torch.float64) + 0.5) / bins
         self.register_buffer("bin_centres", centres.to(torch.get_default_dtype()), persistent=False)
 
@@ -149,7 +129,7 @@ class MLPNOCSHead(nn.Module):
         super().__init__()
         self.dim, self.num_categories, self.per_category = dim, num_categories, per_category
         out = 3 * num_categories if per_category else 3
-        self.mlp = _conv_mlp([dim, *hidden, out])
+        self.mlp = conv_mlp([dim, *hidden, out])
 
     def forward(self, f: torch.Tensor, category: torch.Tensor) -> torch.Tensor:
         _check_points("f", f, self.dim)
@@ -180,13 +160,13 @@ class PoseSizeEstimator(nn.Module):
     def __init__(self, dim: int = 256):
         super().__init__()
         self.dim = dim
-        self.pts_mlp1 = _conv_mlp([3, 32, 64], last_act=True)
-        self.pts_mlp2 = _conv_mlp([3, 32, 64], last_act=True)
-        self.pose_mlp1 = _conv_mlp([64 + dim + 64, 512, 256], last_act=True)
-        self.pose_mlp2 = nn.Sequential(*_conv_mlp([512, 512, 512], last_act=True), nn.AdaptiveAvgPool1d(1))
-        self.rotation_estimator = _linear_mlp([512, 512, 256, 6])
-        self.translation_estimator = _linear_mlp([512, 512, 256, 3])
-        self.size_estimator = _linear_mlp([512, 512, 256, 3])
+        self.pts_mlp1 = conv_mlp([3, 32, 64], last_act=True)
+        self.pts_mlp2 = conv_mlp([3, 32, 64], last_act=True)
+        self.pose_mlp1 = conv_mlp([64 + dim + 64, 512, 256], last_act=True)
+        self.pose_mlp2 = nn.Sequential(*conv_mlp([512, 512, 512], last_act=True), nn.AdaptiveAvgPool1d(1))
+        self.rotation_estimator = linear_mlp([512, 512, 256, 6])
+        self.translation_estimator = linear_mlp([512, 512, 256, 3])
+        self.size_estimator = linear_mlp([512, 512, 256, 3])
 
     def forward(self, kpts: torch.Tensor, nocs: torch.Tensor, f: torch.Tensor):
         _check_points("kpts", kpts, 3)
@@ -218,9 +198,9 @@ class Reconstructor(nn.Module):
     def __init__(self, dim: int = 256, points_per_keypoint: int = 10):
         super().__init__()
         self.dim, self.points_per_keypoint = dim, points_per_keypoint
-        self.pos_enc = _conv_mlp([3, 64, 128, dim])
-        self.mlp = _conv_mlp([dim, dim, dim])
-        self.shape_decoder = _conv_mlp([2 * dim, 512, 512, 3 * points_per_keypoint])
+        self.pos_enc = conv_mlp([3, 64, 128, dim])
+        self.mlp = conv_mlp([dim, dim, dim])
+        self.shape_decoder = conv_mlp([2 * dim, 512, 512, 3 * points_per_keypoint])
 
     def forward(self, kpts: torch.Tensor, f: torch.Tensor):
         _check_points("kpts", kpts, 3)

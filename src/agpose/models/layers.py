@@ -2,10 +2,14 @@
 
 * :func:`count_parameters`, :func:`hidden_for_budget`: parameter counting and the width that fills a
   parameter budget (the parameter-matched FPS detector and GAFA ablations).
+* :func:`linear_mlp`, :func:`conv_mlp`: plain MLPs on (..., C) and (B, C, k), laid out as the official
+  ``nn.Sequential`` s (layer, [BatchNorm1d], ReLU, layer, ...), so that official state-dict indices map.
 * :class:`ResidualMLP`: stacked residual MLPs (FPS detector, GAFA ablations).
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
 
 import torch
 import torch.nn.functional as F
@@ -40,6 +44,33 @@ def hidden_for_budget(dim: int, budget: int, layers: int = 1, fixed: int = 0) ->
 # --------------------------------------------------------------------------------------------------
 # MLPs
 # --------------------------------------------------------------------------------------------------
+def linear_mlp(widths: Sequence[int]) -> nn.Sequential:
+    """``Linear(w0, w1), ReLU, Linear(w1, w2), ...`` on (..., w0) -> (..., w[-1]); no final ReLU."""
+    layers: list[nn.Module] = []
+    for i, (a, b) in enumerate(zip(widths[:-1], widths[1:])):
+        layers.append(nn.Linear(a, b))
+        if i < len(widths) - 2:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+def conv_mlp(widths: Sequence[int], bn: bool = False, last_act: bool = False) -> nn.Sequential:
+    """Point-wise ``Conv1d(w0, w1, 1), [BatchNorm1d], ReLU, ...`` on (B, w0, k) -> (B, w[-1], k).
+
+    With ``bn`` every conv (the last included) is followed by a BatchNorm1d; the last ReLU only with
+    ``last_act``.
+    """
+    layers: list[nn.Module] = []
+    for i, (a, b) in enumerate(zip(widths[:-1], widths[1:])):
+        layers.append(nn.Conv1d(a, b, 1))
+        is_last = i == len(widths) - 2
+        if bn:
+            layers.append(nn.BatchNorm1d(b))
+        if not is_last or last_act:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
 class ResidualMLP(nn.Module):
     """``layers`` residual MLPs ``x <- x + Linear(h, dim)(ReLU(Linear(dim, h)(x)))`` on (..., dim).
 
@@ -52,9 +83,7 @@ class ResidualMLP(nn.Module):
         if layers < 1 or hidden < 1:
             raise ValueError(f"ResidualMLP needs layers >= 1 and hidden >= 1, got {layers}, {hidden}")
         self.out_relu = out_relu
-        self.layers = nn.ModuleList(
-            nn.Sequential(nn.Linear(dim, hidden), nn.ReLU(), nn.Linear(hidden, dim)) for _ in range(layers)
-        )
+        self.layers = nn.ModuleList(linear_mlp([dim, hidden, dim]) for _ in range(layers))
 
     @classmethod
     def for_budget(cls, dim: int, budget: int, layers: int = 1, out_relu: bool = False) -> ResidualMLP:
