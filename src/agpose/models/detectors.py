@@ -11,8 +11,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from agpose.models.attention import AttentionBlock
-from agpose.models.layers import ResidualMLP, count_parameters
+from agpose.models.layers import AttentionBlock, ResidualMLP, count_parameters
 from agpose.ops.points import farthest_point_sample, gather_points
 
 

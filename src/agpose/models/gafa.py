@@ -50,8 +50,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from agpose.models.attention import AttentionBlock
-from agpose.models.layers import ResidualMLP, conv_mlp, count_parameters, hidden_for_budget, linear_mlp
+from agpose.models.layers import AttentionBlock, ResidualMLP, conv_mlp, count_parameters, hidden_for_budget, linear_mlp
 from agpose.ops.points import gather_points, knn
 
 VARIANTS = ("full", "local", "global", "vanilla", "none")

@@ -23,8 +23,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from agpose.models.attention import AttentionBlock
-from agpose.models.layers import conv_mlp, linear_mlp
+from agpose.models.layers import AttentionBlock, conv_mlp, linear_mlp
 from agpose.models.rotation import ortho6d_to_matrix
 
 __all__ = ["BinnedNOCSHead", "MLPNOCSHead", "PoseSizeEstimator", "Reconstructor"]

@@ -5,6 +5,7 @@
 * :func:`linear_mlp`, :func:`conv_mlp`: plain MLPs on (..., C) and (B, C, k), laid out as the official
   ``nn.Sequential`` s (layer, [BatchNorm1d], ReLU, layer, ...), so that official state-dict indices map.
 * :class:`ResidualMLP`: stacked residual MLPs (FPS detector, GAFA ablations).
+* :class:`AttentionBlock`: the transformer block of IAKD, the binned NOCS head and the vanilla GAFA.
 """
 
 from __future__ import annotations
@@ -95,4 +96,67 @@ class ResidualMLP(nn.Module):
             x = x + layer(x)
             if self.out_relu:
                 x = F.relu(x)
+        return x
+
+
+# --------------------------------------------------------------------------------------------------
+# attention
+# --------------------------------------------------------------------------------------------------
+class AttentionBlock(nn.Module):
+    """One transformer block on a set of queries: IAKD (cross + self + FFN), the binned NOCS head
+    (self + FFN) and the ``vanilla`` GAFA ablation.
+
+    Order: cross-attention to ``context`` (if ``cross_attention``), self-attention (if
+    ``self_attention``), feed-forward ``Linear(dim, ffn_dim), ReLU, Linear(ffn_dim, dim)`` (if ``ffn``).
+    Each sub-layer is residual. With ``norm_first`` the LayerNorm is applied to the sub-layer input
+    (keys and values of the cross-attention are the raw ``context``); otherwise after the residual sum.
+
+    Official code: ``AttnBlock`` / ``SelfAttnBlock`` in ``model/Net_modules.py`` are *pre-norm* blocks
+    (``q <- q + Attn(LN(q), ...)``) with dropout 0 and no final LayerNorm. The CVPR text writes one
+    *post-norm* cross-attention step, ``Q_ins = Norm(Q_cat + softmax(QK^T) V)``; ``norm_first=False`` with
+    ``self_attention=False, ffn=False`` gives exactly that form.
+
+    Shapes: ``query`` (B, M, dim), ``context`` (B, N, dim) -> (B, M, dim).
+    """
+
+    def __init__(
+        self,
+        dim: int = 256,
+        heads: int = 4,
+        ffn_dim: int = 256,
+        cross_attention: bool = True,
+        self_attention: bool = True,
+        ffn: bool = True,
+        norm_first: bool = True,
+    ) -> None:
+        super().__init__()
+        if not (cross_attention or self_attention or ffn):
+            raise ValueError("AttentionBlock needs at least one of cross_attention, self_attention, ffn")
+        if dim % heads != 0:
+            raise ValueError(f"dim={dim} must be divisible by heads={heads}")
+        self.norm_first = norm_first
+        self.cross_attn = nn.MultiheadAttention(dim, heads, batch_first=True) if cross_attention else None
+        self.norm_cross = nn.LayerNorm(dim) if cross_attention else None
+        self.self_attn = nn.MultiheadAttention(dim, heads, batch_first=True) if self_attention else None
+        self.norm_self = nn.LayerNorm(dim) if self_attention else None
+        self.ffn = linear_mlp([dim, ffn_dim, dim]) if ffn else None
+        self.norm_ffn = nn.LayerNorm(dim) if ffn else None
+
+    def _residual(self, x: torch.Tensor, norm: nn.LayerNorm, fn) -> torch.Tensor:
+        if self.norm_first:
+            return x + fn(norm(x))
+        return norm(x + fn(x))
+
+    def forward(self, query: torch.Tensor, context: torch.Tensor | None = None) -> torch.Tensor:
+        x = query
+        if self.cross_attn is not None:
+            if context is None:
+                raise ValueError("this AttentionBlock has cross-attention: pass context (B, N, dim)")
+            x = self._residual(
+                x, self.norm_cross, lambda q: self.cross_attn(q, context, context, need_weights=False)[0]
+            )
+        if self.self_attn is not None:
+            x = self._residual(x, self.norm_self, lambda q: self.self_attn(q, q, q, need_weights=False)[0])
+        if self.ffn is not None:
+            x = self._residual(x, self.norm_ffn, self.ffn)
         return x
