@@ -2,8 +2,9 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from agpose.models.gafa import GAFA, VARIANTS, global_stage_params, knn_indices, local_stage_params
+from agpose.models.gafa import GAFA, VARIANTS, global_stage_params, local_stage_params
 from agpose.models.layers import ResidualMLP, count_parameters, hidden_for_budget
+from agpose.ops.points import knn
 
 B, k, N = 2, 24, 256
 
@@ -135,7 +136,7 @@ def test_knn_ordering():
     g = torch.Generator().manual_seed(3)
     pts = torch.randn(2, 50, 3, generator=g)
     q = torch.randn(2, 7, 3, generator=g)
-    idx = knn_indices(q, pts, 10)
+    idx = knn(q, pts, 10)[1]
     assert idx.shape == (2, 7, 10)
     for b in range(2):
         for i in range(7):

@@ -109,15 +109,6 @@ def _sized_attention(dim: int, heads: int, budget: int, cross: bool) -> Attentio
 
 
 # --------------------------------------------------------------------------------------------------
-# kNN (official: full Euclidean distance matrix, argsort, first K)
-# --------------------------------------------------------------------------------------------------
-def knn_indices(query: torch.Tensor, points: torch.Tensor, K: int) -> torch.Tensor:
-    """Indices (B, M, K) of the K nearest ``points`` (B, N, 3) of each ``query`` (B, M, 3), nearest
-    first, selected as the official block does (:func:`agpose.ops.points.knn`)."""
-    return knn(query, points, K)[1]
-
-
-# --------------------------------------------------------------------------------------------------
 # one block and the module
 # --------------------------------------------------------------------------------------------------
 class GAFABlock(nn.Module):
@@ -173,7 +164,7 @@ class GAFABlock(nn.Module):
 
     def forward(self, f, p, F_obj, pts):
         if self.uses_neighbours:
-            idx = knn_indices(p, pts, self.K)  # (B,k,K)
+            idx = knn(p, pts, self.K)[1]  # (B,k,K), nearest first, as the official block selects them
             knn_feat = gather_points(F_obj, idx)
         if self.variant in ("full", "local"):
             f = self._local(f, p, gather_points(pts, idx), knn_feat)
