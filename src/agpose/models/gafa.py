@@ -44,7 +44,7 @@ the sub-module names and Sequential indices are the official ones.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 
 import torch
 import torch.nn.functional as F
@@ -182,18 +182,24 @@ class GAFABlock(nn.Module):
         return f
 
 
-def _check_K(K) -> list[int]:
+def _check_K(K: object, num_points: int | None = None) -> list[int]:
+    """``K`` (an int or a non-empty sequence of ints >= 1) as a list of neighbour counts; with
+    ``num_points`` (N) also checks that none exceeds it. The models' only check of ``K``: the GAFA
+    constructor calls it on the config, its forward with N."""
     if isinstance(K, int) and not isinstance(K, bool):
-        values = [K]
-    elif hasattr(K, "__iter__") and not isinstance(K, (str, bytes, dict)):
+        values: list[object] = [K]
+    elif isinstance(K, Iterable) and not isinstance(K, (str, bytes, dict)):
         values = list(K)  # list, tuple, omegaconf ListConfig
     else:
-        values = None
-    if not values or any(not isinstance(v, int) or isinstance(v, bool) for v in values):
+        values = []
+    counts = [int(v) for v in values if isinstance(v, int) and not isinstance(v, bool)]
+    if not values or len(counts) != len(values):
         raise ValueError(f"K={K!r}: expected a positive int or a non-empty list of positive ints")
-    if any(v < 1 for v in values):
+    if min(counts) < 1:
         raise ValueError(f"K={K!r}: every neighbour count must be >= 1")
-    return [int(v) for v in values]
+    if num_points is not None and max(counts) > num_points:
+        raise ValueError(f"K={K!r} is larger than the number of points N={num_points}")
+    return counts
 
 
 class GAFA(nn.Module):
@@ -208,8 +214,8 @@ class GAFA(nn.Module):
         tau: temperature dividing the cosine similarity of the local stage (official 5.0).
 
     Forward: ``f`` (B, k, C), ``p`` (B, k, 3) (detached by the caller), ``F_obj`` (B, N, C),
-    ``pts`` (B, N, 3) -> (B, k, C). Every block checks ``K <= N``, whatever its variant, so an ablation
-    fails on exactly the configs the full model fails on.
+    ``pts`` (B, N, 3) -> (B, k, C). ``K`` is checked against ``N`` on every forward, whatever the variant,
+    so an ablation fails on exactly the configs the full model fails on.
 
     Example:
         >>> gafa = GAFA("full", dim=256, K=[16, 32])
@@ -235,9 +241,7 @@ class GAFA(nn.Module):
 
     def forward(self, f: torch.Tensor, p: torch.Tensor, F_obj: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
         _check_inputs(f, p, F_obj, pts, self.dim)
-        N = pts.shape[1]
-        if max(self.K) > N:
-            raise ValueError(f"K={self.K} is larger than the number of points N={N}")
+        _check_K(self.K, num_points=pts.shape[1])
         for block in self.blocks:
             f = block(f, p, F_obj, pts)
         return f
