@@ -120,6 +120,15 @@ class GAFABlock(nn.Module):
     ``global_attn`` (vanilla attention), each sized to the removed stage's parameter count.
     """
 
+    # the official layers, registered under their names by __init__ (those of the variant's stages)
+    fc_in: nn.Sequential
+    fc_delta: nn.Sequential
+    fc_delta_1: nn.Sequential
+    fc_delta_l: nn.Sequential
+    fc_delta_abs: nn.Sequential
+    fuse_mlp: nn.Sequential
+    out_mlp: nn.Sequential
+
     def __init__(self, variant: str, dim: int, K: int, heads: int = 4, tau: float = 5.0) -> None:
         super().__init__()
         if variant not in VARIANTS:
@@ -144,15 +153,16 @@ class GAFABlock(nn.Module):
     def uses_neighbours(self) -> bool:
         return self.variant in ("full", "local", "vanilla")
 
-    def _local(self, f, p, knn_xyz, knn_feat):
-        # f (B,k,C), p (B,k,3), knn_xyz (B,k,K,3), knn_feat (B,k,K,C)
+    def _local(self, f: torch.Tensor, p: torch.Tensor, knn_xyz: torch.Tensor, knn_feat: torch.Tensor) -> torch.Tensor:
+        """Local stage: f (B,k,C), p (B,k,3), knn_xyz (B,k,K,3), knn_feat (B,k,K,C) -> (B,k,C)."""
         q = self.fc_in(f.transpose(1, 2)).transpose(1, 2)  # BN over (B, k) per channel
         alpha = self.fc_delta(p.unsqueeze(2) - knn_xyz)  # (B,k,K,C)
         g = self.fc_delta_1(torch.cat([knn_feat, alpha], dim=-1))  # (B,k,K,C)
         w = F.softmax(F.cosine_similarity(q.unsqueeze(2), g, dim=-1) / self.tau, dim=2)  # (B,k,K)
         return F.relu(torch.matmul(w.unsqueeze(2), g).squeeze(2) + f)
 
-    def _global(self, f, p):
+    def _global(self, f: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+        """Global stage: f (B,k,C), p (B,k,3) -> (B,k,C)."""
         k = p.shape[1]
         # mean_j fc_delta_l(p_i - p_j): the last Linear commutes with the mean over j.
         hidden = self.fc_delta_l[:-1](p.unsqueeze(2) - p.unsqueeze(1))  # (B,k,k,C)
@@ -162,7 +172,8 @@ class GAFABlock(nn.Module):
         f = F.relu(fused + f)
         return F.relu(f + self.out_mlp(f))
 
-    def forward(self, f, p, F_obj, pts):
+    def forward(self, f: torch.Tensor, p: torch.Tensor, F_obj: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
+        """f (B,k,C), p (B,k,3), F_obj (B,N,C), pts (B,N,3) -> (B,k,C)."""
         if self.uses_neighbours:
             idx = knn(p, pts, self.K)[1]  # (B,k,K), nearest first, as the official block selects them
             knn_feat = gather_points(F_obj, idx)
@@ -247,7 +258,7 @@ class GAFA(nn.Module):
         return f
 
 
-def _check_inputs(f, p, F_obj, pts, dim: int) -> None:
+def _check_inputs(f: torch.Tensor, p: torch.Tensor, F_obj: torch.Tensor, pts: torch.Tensor, dim: int) -> None:
     if f.dim() != 3 or f.shape[-1] != dim:
         raise ValueError(f"f: expected (B, k, {dim}), got {tuple(f.shape)}")
     B, k, _ = f.shape

@@ -29,7 +29,7 @@ from agpose.models.rotation import ortho6d_to_matrix
 __all__ = ["BinnedNOCSHead", "MLPNOCSHead", "PoseSizeEstimator", "Reconstructor"]
 
 
-def _check_points(name: str, x: torch.Tensor, last: int, batch: int | None = None, k: int | None = None):
+def _check_points(name: str, x: torch.Tensor, last: int, batch: int | None = None, k: int | None = None) -> None:
     ok = x.dim() == 3 and x.shape[-1] == last
     ok = ok and (batch is None or x.shape[0] == batch) and (k is None or x.shape[1] == k)
     if not ok:
@@ -134,7 +134,7 @@ class MLPNOCSHead(nn.Module):
         _check_points("f", f, self.dim)
         b, k, _ = f.shape
         category = _check_category(category, b, self.num_categories)
-        y = self.mlp(f.transpose(1, 2))  # (B, out, k)
+        y: torch.Tensor = self.mlp(f.transpose(1, 2))  # (B, out, k)
         if self.per_category:
             y = y.view(b, self.num_categories, 3, k)[torch.arange(b, device=f.device), category]
         return y.transpose(1, 2)
@@ -167,7 +167,9 @@ class PoseSizeEstimator(nn.Module):
         self.translation_estimator = linear_mlp([512, 512, 256, 3])
         self.size_estimator = linear_mlp([512, 512, 256, 3])
 
-    def forward(self, kpts: torch.Tensor, nocs: torch.Tensor, f: torch.Tensor):
+    def forward(
+        self, kpts: torch.Tensor, nocs: torch.Tensor, f: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         _check_points("kpts", kpts, 3)
         b, k, _ = kpts.shape
         _check_points("nocs", nocs, 3, b, k)
@@ -201,7 +203,7 @@ class Reconstructor(nn.Module):
         self.mlp = conv_mlp([dim, dim, dim])
         self.shape_decoder = conv_mlp([2 * dim, 512, 512, 3 * points_per_keypoint])
 
-    def forward(self, kpts: torch.Tensor, f: torch.Tensor):
+    def forward(self, kpts: torch.Tensor, f: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         _check_points("kpts", kpts, 3)
         b, k, _ = kpts.shape
         _check_points("f", f, self.dim, b, k)

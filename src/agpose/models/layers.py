@@ -10,7 +10,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import torch
 import torch.nn.functional as F
@@ -142,21 +142,23 @@ class AttentionBlock(nn.Module):
         self.ffn = linear_mlp([dim, ffn_dim, dim]) if ffn else None
         self.norm_ffn = nn.LayerNorm(dim) if ffn else None
 
-    def _residual(self, x: torch.Tensor, norm: nn.LayerNorm, fn) -> torch.Tensor:
+    def _residual(
+        self, x: torch.Tensor, norm: nn.LayerNorm, fn: Callable[[torch.Tensor], torch.Tensor]
+    ) -> torch.Tensor:
         if self.norm_first:
             return x + fn(norm(x))
-        return norm(x + fn(x))
+        out: torch.Tensor = norm(x + fn(x))
+        return out
 
     def forward(self, query: torch.Tensor, context: torch.Tensor | None = None) -> torch.Tensor:
         x = query
-        if self.cross_attn is not None:
+        cross_attn, self_attn = self.cross_attn, self.self_attn
+        if cross_attn is not None and self.norm_cross is not None:
             if context is None:
                 raise ValueError("this AttentionBlock has cross-attention: pass context (B, N, dim)")
-            x = self._residual(
-                x, self.norm_cross, lambda q: self.cross_attn(q, context, context, need_weights=False)[0]
-            )
-        if self.self_attn is not None:
-            x = self._residual(x, self.norm_self, lambda q: self.self_attn(q, q, q, need_weights=False)[0])
-        if self.ffn is not None:
+            x = self._residual(x, self.norm_cross, lambda q: cross_attn(q, context, context, need_weights=False)[0])
+        if self_attn is not None and self.norm_self is not None:
+            x = self._residual(x, self.norm_self, lambda q: self_attn(q, q, q, need_weights=False)[0])
+        if self.ffn is not None and self.norm_ffn is not None:
             x = self._residual(x, self.norm_ffn, self.ffn)
         return x
