@@ -49,6 +49,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Sequence
+from typing import cast
 
 import torch
 from torch import Tensor, nn
@@ -105,12 +106,18 @@ def _shared_mlp(channels: Sequence[int]) -> nn.Sequential:
 def _bn_relu(layer: ConvBNReLU, h: Tensor) -> Tensor:
     """BatchNorm2d + ReLU of ``layer`` on ``h`` (C, P)."""
     c, p = h.shape
-    return layer.relu(layer.bn(h.view(1, c, p, 1))).view(c, p)
+    out: Tensor = layer.relu(layer.bn(h.view(1, c, p, 1)))
+    return out.view(c, p)
 
 
-def _mlp_cols(mlp: nn.Sequential, h: Tensor, start: int = 0) -> Tensor:
-    """Apply ``mlp[start:]`` (ConvBNReLU layers) to ``h`` (C, P)."""
-    for layer in list(mlp)[start:]:
+def _layers(mlp: nn.Module) -> list[ConvBNReLU]:
+    """The layers of a ``_shared_mlp`` Sequential (ConvBNReLU only, by construction)."""
+    return cast(list[ConvBNReLU], list(mlp.children()))
+
+
+def _mlp_cols(layers: Sequence[ConvBNReLU], h: Tensor) -> Tensor:
+    """Apply ``layers`` (each conv as a matrix product, then BN + ReLU) to ``h`` (C, P)."""
+    for layer in layers:
         h = _bn_relu(layer, torch.mm(layer.conv.weight.flatten(1), h))
     return h
 
@@ -173,14 +180,14 @@ class SetAbstractionMSG(nn.Module):
             k = idx.shape[-1]
             flat = _batch_offsets(idx, n)  # (B*M*K,)
             rel = (xyz_cols.index_select(1, flat).view(3, b * m, k) - centres).view(3, -1)  # (3, P)
-            first = mlp[0]
+            first, *rest = _layers(mlp)
             w = first.conv.weight.flatten(1)  # (C1, 3 + C): xyz columns first, as in the official grouping
             if features is None:
                 h = torch.mm(w, rel)
             else:
                 projected = torch.mm(w[:, 3:], features)  # (C1, B*N): per point, before grouping
                 h = torch.addmm(projected.index_select(1, flat), w[:, :3], rel)
-            h = _mlp_cols(mlp, _bn_relu(first, h), start=1)  # (C', P)
+            h = _mlp_cols(rest, _bn_relu(first, h))  # (C', P)
             # max over the neighbourhood; like the official F.max_pool2d, the gradient goes to one
             # maximum (the first), which matters for padded balls (repeated points).
             outs.append(h.view(h.shape[0], b * m, k).max(dim=-1).values)
@@ -210,18 +217,16 @@ class FeaturePropagation(nn.Module):
         dist, idx = three_nn(unknown, known)  # (B, n, 3)
         recip = 1.0 / (dist + 1e-8)
         weight = (recip / torch.sum(recip, dim=2, keepdim=True)).reshape(-1, 3).t()  # (3, B*n)
-        first = self.mlp[0]
+        first, *rest = _layers(self.mlp)
         w = first.conv.weight.flatten(1)  # (C', C2 + C1): interpolated columns first
         c2 = known_feats.shape[0]
         projected = torch.mm(w[:, :c2], known_feats)  # (C', B*m)
         flat = _batch_offsets(idx, m).view(-1, 3).t()  # (3, B*n)
-        h = None
-        for j in range(3):  # f[i0] * w0 + f[i1] * w1 + f[i2] * w2, the kernel's order
-            term = projected.index_select(1, flat[j]) * weight[j]
-            h = term if h is None else h + term
+        terms = [projected.index_select(1, flat[j]) * weight[j] for j in range(3)]
+        h = (terms[0] + terms[1]) + terms[2]  # f[i0] * w0 + f[i1] * w1 + f[i2] * w2, the kernel's order
         if unknown_feats is not None:
             h = torch.addmm(h, w[:, c2:], unknown_feats)
-        return _mlp_cols(self.mlp, _bn_relu(first, h), start=1)
+        return _mlp_cols(rest, _bn_relu(first, h))
 
 
 class PointNet2MSG(nn.Module):
@@ -266,13 +271,13 @@ class PointNet2MSG(nn.Module):
             sa = SetAbstractionMSG(self.npoints[i], radii[i], nsamples[i], sa_mlps[i], in_channels=channels[-1])
             self.sa.append(sa)
             channels.append(sa.out_channels)
-        fps: list[FeaturePropagation | None] = [None] * levels
+        fps: dict[int, FeaturePropagation] = {}  # built coarsest first, stored finest first
         below = channels[-1]  # channels arriving from the coarser level
         for i in reversed(range(levels)):
             fps[i] = FeaturePropagation(below + channels[i], fp_mlps[i])
             below = fps[i].out_channels
-        self.fp = nn.ModuleList(fps)
-        self.out_channels = self.fp[0].out_channels
+        self.fp = nn.ModuleList(fps[i] for i in range(levels))
+        self.out_channels = fps[0].out_channels
 
     def forward(self, pts: Tensor) -> Tensor:
         if not isinstance(pts, Tensor) or pts.dim() != 3 or pts.shape[-1] != 3:
@@ -286,9 +291,10 @@ class PointNet2MSG(nn.Module):
             new_xyz, new_feats = sa(xyz[-1], feats[-1])
             xyz.append(new_xyz)
             feats.append(new_feats)
+        up: Tensor = new_feats  # the features propagated down, level by level
         for i in reversed(range(len(self.fp))):
-            feats[i] = self.fp[i](xyz[i], xyz[i + 1], feats[i], feats[i + 1])
-        return feats[0].t().view(b, n, -1)  # (B, N, C), a transposed view
+            up = self.fp[i](xyz[i], xyz[i + 1], feats[i], up)
+        return up.t().view(b, n, -1)  # (B, N, C), a transposed view
 
     def official_key_map(self, official_prefix: str = "pts_extractor.", prefix: str = "") -> dict[str, str]:
         """Map every official state-dict key of this configuration to ours (``prefix`` + our key)."""
@@ -315,7 +321,7 @@ _OURS_RULES = (
 )
 
 
-def _apply(rules, key: str) -> str | None:
+def _apply(rules: Sequence[tuple[re.Pattern[str], str]], key: str) -> str | None:
     for pattern, repl in rules:
         if pattern.match(key):
             return pattern.sub(repl, key)
