@@ -53,7 +53,8 @@ class BasicBlock(nn.Module):
         out = self.relu(self.bn1(self.conv1(x)))
         out = self.bn2(self.conv2(out))
         shortcut = x if self.downsample is None else self.downsample(x)
-        return self.relu(out + shortcut)
+        y: torch.Tensor = self.relu(out + shortcut)
+        return y
 
 
 class ResNet18Trunk(nn.Module):
@@ -97,7 +98,8 @@ class ResNet18Trunk(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """``(B, 3, H, W) -> (B, 512, H/8, W/8)`` (layer3's output is not needed downstream)."""
         x = self.maxpool(self.relu(self.bn1(self.conv1(x))))
-        return self.layer4(self.layer3(self.layer2(self.layer1(x))))
+        y: torch.Tensor = self.layer4(self.layer3(self.layer2(self.layer1(x))))
+        return y
 
 
 class PSPModule(nn.Module):
@@ -116,7 +118,8 @@ class PSPModule(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         h, w = x.shape[-2:]
         priors = [F.interpolate(stage(x), size=(h, w), mode="bilinear", align_corners=False) for stage in self.stages]
-        return self.relu(self.bottleneck(torch.cat(priors + [x], dim=1)))
+        y: torch.Tensor = self.relu(self.bottleneck(torch.cat(priors + [x], dim=1)))
+        return y
 
 
 class PSPUpsample(nn.Module):
@@ -132,7 +135,8 @@ class PSPUpsample(nn.Module):
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.conv(x)
+        y: torch.Tensor = self.conv(x)
+        return y
 
 
 class PSPResNet18(nn.Module):
@@ -150,7 +154,7 @@ class PSPResNet18(nn.Module):
     """
 
     def __init__(
-        self, out_dim: int = 128, pretrained_path: str | os.PathLike | None = None, channels_last: bool = True
+        self, out_dim: int = 128, pretrained_path: str | os.PathLike[str] | None = None, channels_last: bool = True
     ):
         super().__init__()
         self.out_dim = out_dim
@@ -166,7 +170,7 @@ class PSPResNet18(nn.Module):
             load_resnet18_weights(self, pretrained_path)
         self.channels_last = channels_last
         if channels_last:
-            self.to(memory_format=torch.channels_last)
+            self.to(memory_format=torch.channels_last)  # type: ignore[call-overload]  # Module.to takes it; the stubs omit it
 
     def forward(self, rgb: torch.Tensor) -> torch.Tensor:
         if rgb.dim() != 4 or rgb.shape[1] != 3:
@@ -179,10 +183,11 @@ class PSPResNet18(nn.Module):
         p = self.drop_1(self.psp(self.feats(rgb)))
         p = self.drop_2(self.up_1(p))
         p = self.drop_2(self.up_2(p))
-        return self.final(self.up_3(p))
+        y: torch.Tensor = self.final(self.up_3(p))
+        return y
 
 
-def load_resnet18_weights(module: nn.Module, path: str | os.PathLike) -> None:
+def load_resnet18_weights(module: nn.Module, path: str | os.PathLike[str]) -> None:
     """Load a torchvision-format ResNet-18 state dict file into ``module``'s trunk.
 
     ``module`` is a :class:`PSPResNet18` (loaded into ``module.feats``) or a :class:`ResNet18Trunk`.
