@@ -69,7 +69,8 @@ def box_corners(scales: np.ndarray) -> np.ndarray:
     scales = np.asarray(scales)
     dtype = scales.dtype if np.issubdtype(scales.dtype, np.floating) else np.dtype(np.float64)
     scales = scales.astype(dtype, copy=False)
-    return (scales / 2)[..., None, :] * CORNER_SIGNS.astype(dtype)
+    corners: np.ndarray = (scales / 2)[..., None, :] * CORNER_SIGNS.astype(dtype)
+    return corners
 
 
 def canonicalize_symmetric(

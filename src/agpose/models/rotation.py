@@ -31,7 +31,8 @@ _NORM_EPS = 1e-8
 
 
 def _normalise(v: torch.Tensor) -> torch.Tensor:
-    return v / v.norm(dim=-1, keepdim=True).clamp_min(_NORM_EPS)
+    norm: torch.Tensor = v.norm(dim=-1, keepdim=True)  # Tensor.norm is not annotated in torch
+    return v / norm.clamp_min(_NORM_EPS)
 
 
 def ortho6d_to_matrix(r: torch.Tensor) -> torch.Tensor:
@@ -60,7 +61,7 @@ def ortho6d_to_matrix(r: torch.Tensor) -> torch.Tensor:
     return torch.stack([x, y, z], dim=-1)
 
 
-def _elementary(angle: torch.Tensor, axis: int) -> torch.Tensor:
+def _elementary(angle: torch.Tensor | float, axis: int) -> torch.Tensor:
     angle = torch.as_tensor(angle)
     if not angle.is_floating_point():
         angle = angle.to(torch.get_default_dtype())

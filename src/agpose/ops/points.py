@@ -392,9 +392,7 @@ def three_interpolate(features: Tensor, idx: Tensor, weight: Tensor) -> Tensor:
         raise ValueError(f"idx must be an integer tensor, got dtype {idx.dtype}")
     c = features.shape[2]
     idx = idx.to(torch.int64)
-    out = None
-    for j in range(3):
-        g = torch.gather(features, 1, idx[:, :, j : j + 1].expand(-1, -1, c))
-        term = g * weight[:, :, j : j + 1]
-        out = term if out is None else out + term
-    return out
+    terms = [
+        torch.gather(features, 1, idx[:, :, j : j + 1].expand(-1, -1, c)) * weight[:, :, j : j + 1] for j in range(3)
+    ]
+    return (terms[0] + terms[1]) + terms[2]
