@@ -19,7 +19,7 @@ The official module stacks two blocks with K = [16, 32]; the paper reports one a
 ``K`` here is an int (one block) or a list (one block per entry).
 
 Variants (Table 6; every one keeps the parameter count of ``full`` within a few hundred parameters,
-because each removed stage is replaced by parts sized by :func:`hidden_for_budget`):
+because each removed stage is replaced by parts sized by :func:`~agpose.models.layers.hidden_for_budget`):
 
 * ``full``: local then global stage (the official block).
 * ``local`` (w/o Global): the local stage, then a residual MLP with the global stage's parameter count.
@@ -44,76 +44,23 @@ the sub-module names and Sequential indices are the official ones.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from agpose.models.attention import AttentionBlock
+from agpose.models.layers import AttentionBlock, ResidualMLP, conv_mlp, count_parameters, hidden_for_budget, linear_mlp
 from agpose.ops.points import gather_points, knn
 
 VARIANTS = ("full", "local", "global", "vanilla", "none")
 
 
 # --------------------------------------------------------------------------------------------------
-# parameter matching
-# --------------------------------------------------------------------------------------------------
-def hidden_for_budget(dim: int, budget: int, layers: int = 1, fixed: int = 0) -> int:
-    """Hidden width ``h`` so that ``layers`` residual MLPs ``Linear(dim,h), ReLU, Linear(h,dim)`` plus
-    ``fixed`` other parameters come closest to ``budget`` parameters.
-
-    One such MLP has ``h * (2 * dim + 1) + dim`` parameters, so the rounding error is at most
-    ``layers * (dim + 0.5)`` parameters. Raises ``ValueError`` when the budget cannot hold ``h >= 1``.
-    """
-    per_unit = layers * (2 * dim + 1)
-    free = budget - fixed - layers * dim
-    hidden = round(free / per_unit)
-    if hidden < 1:
-        raise ValueError(
-            f"parameter budget {budget} (fixed part {fixed}) is too small for {layers} residual MLP(s) of dim {dim}"
-        )
-    return int(hidden)
-
-
-class ResidualMLP(nn.Module):
-    """``layers`` residual MLPs ``x <- x + Linear(h, dim)(ReLU(Linear(dim, h)(x)))`` on (..., dim).
-
-    With ``out_relu`` each residual sum is followed by a ReLU, the form of the official ``out_mlp``
-    step ``f <- ReLU(f + out_mlp(f))``.
-    """
-
-    def __init__(self, dim: int, hidden: int, layers: int = 1, out_relu: bool = False) -> None:
-        super().__init__()
-        if layers < 1 or hidden < 1:
-            raise ValueError(f"ResidualMLP needs layers >= 1 and hidden >= 1, got {layers}, {hidden}")
-        self.out_relu = out_relu
-        self.layers = nn.ModuleList(
-            nn.Sequential(nn.Linear(dim, hidden), nn.ReLU(), nn.Linear(hidden, dim)) for _ in range(layers)
-        )
-
-    @classmethod
-    def for_budget(cls, dim: int, budget: int, layers: int = 1, out_relu: bool = False) -> ResidualMLP:
-        """The ResidualMLP whose parameter count is closest to ``budget``."""
-        return cls(dim, hidden_for_budget(dim, budget, layers), layers, out_relu)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        for layer in self.layers:
-            x = x + layer(x)
-            if self.out_relu:
-                x = F.relu(x)
-        return x
-
-
-def count_parameters(module: nn.Module) -> int:
-    return sum(p.numel() for p in module.parameters())
-
-
-# --------------------------------------------------------------------------------------------------
 # building blocks (official names and Sequential indices)
 # --------------------------------------------------------------------------------------------------
 def _position_encoder(dim: int) -> nn.Sequential:
-    return nn.Sequential(nn.Linear(3, 64), nn.ReLU(), nn.Linear(64, dim), nn.ReLU(), nn.Linear(dim, dim))
+    return linear_mlp([3, 64, dim, dim])
 
 
 def _local_modules(dim: int) -> dict[str, nn.Module]:
@@ -121,7 +68,7 @@ def _local_modules(dim: int) -> dict[str, nn.Module]:
     return {
         "fc_in": nn.Sequential(nn.Conv1d(dim, dim, 1), nn.BatchNorm1d(dim), nn.ReLU(), nn.Conv1d(dim, dim, 1)),
         "fc_delta": _position_encoder(dim),
-        "fc_delta_1": nn.Sequential(nn.Linear(2 * dim, dim), nn.ReLU(), nn.Linear(dim, dim)),
+        "fc_delta_1": linear_mlp([2 * dim, dim, dim]),
     }
 
 
@@ -130,15 +77,8 @@ def _global_modules(dim: int) -> dict[str, nn.Module]:
     return {
         "fc_delta_l": _position_encoder(dim),
         "fc_delta_abs": _position_encoder(dim),
-        "fuse_mlp": nn.Sequential(
-            nn.Conv1d(3 * dim, dim, 1),
-            nn.BatchNorm1d(dim),
-            nn.ReLU(),
-            nn.Conv1d(dim, dim, 1),
-            nn.BatchNorm1d(dim),
-            nn.ReLU(),
-        ),
-        "out_mlp": nn.Sequential(nn.Linear(dim, dim), nn.ReLU(), nn.Linear(dim, dim)),
+        "fuse_mlp": conv_mlp([3 * dim, dim, dim], bn=True, last_act=True),
+        "out_mlp": linear_mlp([dim, dim, dim]),
     }
 
 
@@ -169,15 +109,6 @@ def _sized_attention(dim: int, heads: int, budget: int, cross: bool) -> Attentio
 
 
 # --------------------------------------------------------------------------------------------------
-# kNN (official: full Euclidean distance matrix, argsort, first K)
-# --------------------------------------------------------------------------------------------------
-def knn_indices(query: torch.Tensor, points: torch.Tensor, K: int) -> torch.Tensor:
-    """Indices (B, M, K) of the K nearest ``points`` (B, N, 3) of each ``query`` (B, M, 3), nearest
-    first, selected as the official block does (:func:`agpose.ops.points.knn`)."""
-    return knn(query, points, K)[1]
-
-
-# --------------------------------------------------------------------------------------------------
 # one block and the module
 # --------------------------------------------------------------------------------------------------
 class GAFABlock(nn.Module):
@@ -188,6 +119,15 @@ class GAFABlock(nn.Module):
     removes is replaced by ``local_mlp`` / ``global_mlp`` (residual MLPs) or ``local_attn`` /
     ``global_attn`` (vanilla attention), each sized to the removed stage's parameter count.
     """
+
+    # the official layers, registered under their names by __init__ (those of the variant's stages)
+    fc_in: nn.Sequential
+    fc_delta: nn.Sequential
+    fc_delta_1: nn.Sequential
+    fc_delta_l: nn.Sequential
+    fc_delta_abs: nn.Sequential
+    fuse_mlp: nn.Sequential
+    out_mlp: nn.Sequential
 
     def __init__(self, variant: str, dim: int, K: int, heads: int = 4, tau: float = 5.0) -> None:
         super().__init__()
@@ -213,15 +153,16 @@ class GAFABlock(nn.Module):
     def uses_neighbours(self) -> bool:
         return self.variant in ("full", "local", "vanilla")
 
-    def _local(self, f, p, knn_xyz, knn_feat):
-        # f (B,k,C), p (B,k,3), knn_xyz (B,k,K,3), knn_feat (B,k,K,C)
+    def _local(self, f: torch.Tensor, p: torch.Tensor, knn_xyz: torch.Tensor, knn_feat: torch.Tensor) -> torch.Tensor:
+        """Local stage: f (B,k,C), p (B,k,3), knn_xyz (B,k,K,3), knn_feat (B,k,K,C) -> (B,k,C)."""
         q = self.fc_in(f.transpose(1, 2)).transpose(1, 2)  # BN over (B, k) per channel
         alpha = self.fc_delta(p.unsqueeze(2) - knn_xyz)  # (B,k,K,C)
         g = self.fc_delta_1(torch.cat([knn_feat, alpha], dim=-1))  # (B,k,K,C)
         w = F.softmax(F.cosine_similarity(q.unsqueeze(2), g, dim=-1) / self.tau, dim=2)  # (B,k,K)
         return F.relu(torch.matmul(w.unsqueeze(2), g).squeeze(2) + f)
 
-    def _global(self, f, p):
+    def _global(self, f: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+        """Global stage: f (B,k,C), p (B,k,3) -> (B,k,C)."""
         k = p.shape[1]
         # mean_j fc_delta_l(p_i - p_j): the last Linear commutes with the mean over j.
         hidden = self.fc_delta_l[:-1](p.unsqueeze(2) - p.unsqueeze(1))  # (B,k,k,C)
@@ -231,9 +172,10 @@ class GAFABlock(nn.Module):
         f = F.relu(fused + f)
         return F.relu(f + self.out_mlp(f))
 
-    def forward(self, f, p, F_obj, pts):
+    def forward(self, f: torch.Tensor, p: torch.Tensor, F_obj: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
+        """f (B,k,C), p (B,k,3), F_obj (B,N,C), pts (B,N,3) -> (B,k,C)."""
         if self.uses_neighbours:
-            idx = knn_indices(p, pts, self.K)  # (B,k,K)
+            idx = knn(p, pts, self.K)[1]  # (B,k,K), nearest first, as the official block selects them
             knn_feat = gather_points(F_obj, idx)
         if self.variant in ("full", "local"):
             f = self._local(f, p, gather_points(pts, idx), knn_feat)
@@ -251,18 +193,24 @@ class GAFABlock(nn.Module):
         return f
 
 
-def _check_K(K) -> list[int]:
+def _check_K(K: object, num_points: int | None = None) -> list[int]:
+    """``K`` (an int or a non-empty sequence of ints >= 1) as a list of neighbour counts; with
+    ``num_points`` (N) also checks that none exceeds it. The models' only check of ``K``: the GAFA
+    constructor calls it on the config, its forward with N."""
     if isinstance(K, int) and not isinstance(K, bool):
-        values = [K]
-    elif hasattr(K, "__iter__") and not isinstance(K, (str, bytes, dict)):
+        values: list[object] = [K]
+    elif isinstance(K, Iterable) and not isinstance(K, (str, bytes, dict)):
         values = list(K)  # list, tuple, omegaconf ListConfig
     else:
-        values = None
-    if not values or any(not isinstance(v, int) or isinstance(v, bool) for v in values):
+        values = []
+    counts = [int(v) for v in values if isinstance(v, int) and not isinstance(v, bool)]
+    if not values or len(counts) != len(values):
         raise ValueError(f"K={K!r}: expected a positive int or a non-empty list of positive ints")
-    if any(v < 1 for v in values):
+    if min(counts) < 1:
         raise ValueError(f"K={K!r}: every neighbour count must be >= 1")
-    return [int(v) for v in values]
+    if num_points is not None and max(counts) > num_points:
+        raise ValueError(f"K={K!r} is larger than the number of points N={num_points}")
+    return counts
 
 
 class GAFA(nn.Module):
@@ -277,8 +225,8 @@ class GAFA(nn.Module):
         tau: temperature dividing the cosine similarity of the local stage (official 5.0).
 
     Forward: ``f`` (B, k, C), ``p`` (B, k, 3) (detached by the caller), ``F_obj`` (B, N, C),
-    ``pts`` (B, N, 3) -> (B, k, C). Every block checks ``K <= N``, whatever its variant, so an ablation
-    fails on exactly the configs the full model fails on.
+    ``pts`` (B, N, 3) -> (B, k, C). ``K`` is checked against ``N`` on every forward, whatever the variant,
+    so an ablation fails on exactly the configs the full model fails on.
 
     Example:
         >>> gafa = GAFA("full", dim=256, K=[16, 32])
@@ -304,15 +252,13 @@ class GAFA(nn.Module):
 
     def forward(self, f: torch.Tensor, p: torch.Tensor, F_obj: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
         _check_inputs(f, p, F_obj, pts, self.dim)
-        N = pts.shape[1]
-        if max(self.K) > N:
-            raise ValueError(f"K={self.K} is larger than the number of points N={N}")
+        _check_K(self.K, num_points=pts.shape[1])
         for block in self.blocks:
             f = block(f, p, F_obj, pts)
         return f
 
 
-def _check_inputs(f, p, F_obj, pts, dim: int) -> None:
+def _check_inputs(f: torch.Tensor, p: torch.Tensor, F_obj: torch.Tensor, pts: torch.Tensor, dim: int) -> None:
     if f.dim() != 3 or f.shape[-1] != dim:
         raise ValueError(f"f: expected (B, k, {dim}), got {tuple(f.shape)}")
     B, k, _ = f.shape
