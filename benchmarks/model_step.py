@@ -16,9 +16,9 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 from train_step import make_batch  # the same synthetic batch as benchmarks/train_step.py
 
+from agpose.config import compose, options
 from agpose.losses import LossSet
 from agpose.models import AGPose
-from agpose.config import compose, options
 
 
 def timed(fn, repeats: int, device: torch.device) -> float:

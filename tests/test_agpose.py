@@ -7,8 +7,8 @@ import itertools
 import pytest
 import torch
 
-from agpose.losses import LossSet
 from agpose.config import compose
+from agpose.losses import LossSet
 from agpose.models import AGPose
 from agpose.models.augmentation import sample_point_augmentation
 from agpose.models.gafa import VARIANTS

@@ -118,7 +118,7 @@ def convert_official_state_dict(official: dict[str, torch.Tensor], model: AGPose
 
 
 def load_official(
-    state_dict_or_path: dict[str, torch.Tensor] | str | PathLike, overrides: Sequence[str] = ()
+    state_dict_or_path: dict[str, torch.Tensor] | str | PathLike[str], overrides: Sequence[str] = ()
 ) -> AGPose:
     """Build ``AGPose.from_preset("agpose_official", overrides)`` (``conf/model/agpose_official.yaml``) and load an
     official checkpoint into it.
