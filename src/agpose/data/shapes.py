@@ -24,6 +24,7 @@ import colorsys
 from dataclasses import dataclass, field
 
 import numpy as np
+import numpy.typing as npt
 
 _EPS = 1e-9
 
@@ -151,9 +152,34 @@ class Revolution:
         if len(idx) == 0:
             return t_best, normal, part
         dl = dl[idx]
+        cand_t, cand_seg = self._surface_hits(ol, dl)
+        ct = np.concatenate(cand_t, 1)
+        cs = np.concatenate(cand_seg, 1)
+        if self.clip_radius is not None:
+            # clip in the build frame: hit points o + t d
+            dsel = d[idx]
+            hx = o[0] + np.where(np.isfinite(ct), ct, 0) * dsel[:, 0:1]
+            hz = o[2] + np.where(np.isfinite(ct), ct, 0) * dsel[:, 2:3]
+            ct = np.where(np.hypot(hx, hz) >= self.clip_radius, ct, np.inf)
+        j = np.argmin(ct, 1)
+        rows = np.arange(len(idx))
+        tb = ct[rows, j]
+        seg = cs[rows, j]
+        hit = np.isfinite(tb)
+        tb, seg, sub = tb[hit], seg[hit], idx[hit]
+        nl = self._normals(ol + tb[:, None] * dl[hit], seg)
+        t_best[sub] = tb
+        normal[sub] = nl @ self.rot.T
+        part[sub] = self.parts[seg]
+        return t_best, normal, part
+
+    def _surface_hits(self, ol: np.ndarray, dl: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """Ray parameters (M, S) of the cone and disk segments hit by rays ``ol + t dl`` (local frame, dl (M, 3)),
+        inf where missed, and the segment index of each column: cones first, then disks."""
         dx, dy, dz = dl[:, 0:1], dl[:, 1:2], dl[:, 2:3]
         ox, oy, oz = ol
-        cand_t, cand_seg = [], []
+        cand_t: list[np.ndarray] = []
+        cand_seg: list[np.ndarray] = []
         if len(self._cone):
             k, a = self._k[None], self._a[None]
             m = a + k * oy
@@ -185,21 +211,10 @@ class Revolution:
             ok = np.isfinite(tt) & (tt > 1e-9) & (rr >= self._rlo) & (rr <= self._rhi)
             cand_t.append(np.where(ok, tt, np.inf))
             cand_seg.append(np.broadcast_to(self._disk[None], tt.shape))
-        ct = np.concatenate(cand_t, 1)
-        cs = np.concatenate(cand_seg, 1)
-        if self.clip_radius is not None:
-            # clip in the build frame: hit points o + t d
-            dsel = d[idx]
-            hx = o[0] + np.where(np.isfinite(ct), ct, 0) * dsel[:, 0:1]
-            hz = o[2] + np.where(np.isfinite(ct), ct, 0) * dsel[:, 2:3]
-            ct = np.where(np.hypot(hx, hz) >= self.clip_radius, ct, np.inf)
-        j = np.argmin(ct, 1)
-        rows = np.arange(len(idx))
-        tb = ct[rows, j]
-        seg = cs[rows, j]
-        hit = np.isfinite(tb)
-        tb, seg, sub = tb[hit], seg[hit], idx[hit]
-        p = ol + tb[:, None] * dl[hit]
+        return cand_t, cand_seg
+
+    def _normals(self, p: np.ndarray, seg: np.ndarray) -> np.ndarray:
+        """Unit local-frame normals (M, 3) at hit points ``p`` (M, 3) of segments ``seg`` (M,)."""
         # normals: cone gradient (x, -k r(y), z); disk (0, 1, 0)
         nl = np.zeros_like(p)
         pr = self.profile
@@ -213,24 +228,20 @@ class Revolution:
         nl[:, 2] = p[:, 2]
         nl[flat] = (0.0, 1.0, 0.0)
         nl /= np.maximum(np.linalg.norm(nl, axis=1, keepdims=True), 1e-12)
-        t_best[sub] = tb
-        normal[sub] = nl @ self.rot.T
-        part[sub] = self.parts[seg]
-        return t_best, normal, part
+        return nl
 
 
-@dataclass
 class Box:
-    """Oriented box with half extents ``half`` in its local frame, one colour part."""
+    """Oriented box with half extents ``half`` (3,) in its local frame, one colour part; ``rot`` (3, 3) and
+    ``trans`` (3,) place it in the build frame."""
 
-    half: np.ndarray
-    part: int
-    rot: np.ndarray = field(default_factory=lambda: np.eye(3))
-    trans: np.ndarray = field(default_factory=lambda: np.zeros(3))
-
-    def __post_init__(self) -> None:
-        self.half = np.asarray(self.half, dtype=np.float64)
-        self.trans = np.asarray(self.trans, dtype=np.float64)
+    def __init__(
+        self, half: npt.ArrayLike, part: int, rot: npt.ArrayLike | None = None, trans: npt.ArrayLike | None = None
+    ) -> None:
+        self.half = np.asarray(half, dtype=np.float64)
+        self.part = part
+        self.rot = np.eye(3) if rot is None else np.asarray(rot)
+        self.trans = np.zeros(3) if trans is None else np.asarray(trans, dtype=np.float64)
 
     def bbox_points(self) -> np.ndarray:
         s = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1], indexing="ij")).reshape(3, -1).T
