@@ -25,8 +25,8 @@ from pathlib import Path
 
 import torch
 
-from agpose.data import preprocess as pp
 from agpose.data.datamodule import NOCSDataModule
+from agpose.data.depth import fill_missing
 from agpose.data.nocs import NOCSTestDataset, load_depth
 from agpose.losses import LossSet
 from agpose.models import AGPose
@@ -114,10 +114,10 @@ def main(argv: list[str] | None = None) -> None:
 
     depth = load_depth(next(Path(root, "real").glob("train/*/*_depth.png")))
     for label, kw in (("full frame", {}), ("one 200x200 window", {"window": (140, 340, 220, 420)})):
-        pp.fill_missing(depth, **kw)
+        fill_missing(depth, **kw)
         t = time.perf_counter()
         for _ in range(5):
-            pp.fill_missing(depth, **kw)
+            fill_missing(depth, **kw)
         print(f"fill_missing, {label}: {(time.perf_counter() - t) / 5 * 1e3:.1f} ms")
 
     for workers in (0, 1, cpus):

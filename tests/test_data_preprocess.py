@@ -1,4 +1,4 @@
-"""agpose.data.preprocess: hand cases against the official formulas and brute-force references."""
+"""agpose.data.preprocess, .depth and .augment: hand cases against the official formulas and brute-force references."""
 
 from __future__ import annotations
 
@@ -7,6 +7,8 @@ import pytest
 import torch
 from scipy import ndimage
 
+from agpose.data import augment
+from agpose.data import depth as dp
 from agpose.data import preprocess as pp
 
 
@@ -118,21 +120,21 @@ def test_select_pixels_and_sample_choose():
 # ----------------------------------------------------------------------------------------- depth
 def test_decode_depth_both_encodings():
     d16 = np.array([[0, 1234], [65535, 32001]], np.uint16)
-    assert np.array_equal(pp.decode_depth(d16), d16)
+    assert np.array_equal(dp.decode_depth(d16), d16)
     enc = np.zeros((2, 2, 3), np.uint8)
     enc[0, 1] = (1234 % 256, 1234 // 256, 0)  # RGB order: R low byte, G high byte
     enc[1, 0] = (32001 % 256, 32001 // 256, 0)  # "no depth"
-    out = pp.decode_depth(enc)
+    out = dp.decode_depth(enc)
     assert out.dtype == np.uint16 and out.tolist() == [[0, 1234], [0, 0]]
     with pytest.raises(ValueError):
-        pp.decode_depth(np.zeros((2, 2), np.uint8))
+        dp.decode_depth(np.zeros((2, 2), np.uint8))
 
 
 def test_median5_is_exact():
     rng = np.random.default_rng(3)
     for x in (rng.random((48, 64)), rng.integers(0, 3, (30, 41)), rng.random((5, 7))):
         x = x.astype(np.float32)
-        assert np.array_equal(pp._median5(x), ndimage.median_filter(x, size=5, mode="nearest"))
+        assert np.array_equal(dp._median5(x), ndimage.median_filter(x, size=5, mode="nearest"))
 
 
 def _scene_depth(rng):
@@ -147,7 +149,7 @@ def _scene_depth(rng):
 def test_fill_missing_fills_holes_and_keeps_surface():
     rng = np.random.default_rng(4)
     raw = _scene_depth(rng)
-    out = pp.fill_missing(raw)
+    out = dp.fill_missing(raw)
     assert out.dtype == np.float32 and out.shape == raw.shape
     assert (out[200:206, 300:310] > 0).all()  # small hole filled
     assert (out[:30] == 0).all()  # well above the first valid row: left empty (no extrapolation)
@@ -156,15 +158,15 @@ def test_fill_missing_fills_holes_and_keeps_surface():
         out[smooth], (700 + 0.4 * np.arange(640) + 0.3 * np.arange(480)[:, None])[smooth], atol=3.0
     )
     far = np.full((64, 64), 3500, np.uint16)  # beyond the 3 m inversion depth: lost, as officially
-    assert (pp.fill_missing(far) <= 0).all()
+    assert (dp.fill_missing(far) <= 0).all()
 
 
 def test_fill_missing_window_is_exact():
     raw = _scene_depth(np.random.default_rng(5))
-    full = pp.fill_missing(raw)
+    full = dp.fill_missing(raw)
     for window in [(0, 440, 0, 440), (40, 480, 200, 640), (120, 240, 300, 420), (200, 240, 0, 40)]:
         rmin, rmax, cmin, cmax = window
-        part = pp.fill_missing(raw, window=window)
+        part = dp.fill_missing(raw, window=window)
         assert np.array_equal(part[rmin:rmax, cmin:cmax], full[rmin:rmax, cmin:cmax])
 
 
@@ -188,14 +190,14 @@ def test_resize_bilinear_matches_inter_linear_mapping():
 
 def test_colour_augmentations_are_seeded():
     img = np.random.default_rng(7).integers(0, 256, (64, 64, 3), dtype=np.uint8)
-    a = pp.official_image_noise(pp.color_jitter(img, np.random.default_rng(1)), np.random.default_rng(2))
-    b = pp.official_image_noise(pp.color_jitter(img, np.random.default_rng(1)), np.random.default_rng(2))
-    c = pp.official_image_noise(pp.color_jitter(img, np.random.default_rng(3)), np.random.default_rng(4))
+    a = augment.official_image_noise(augment.color_jitter(img, np.random.default_rng(1)), np.random.default_rng(2))
+    b = augment.official_image_noise(augment.color_jitter(img, np.random.default_rng(1)), np.random.default_rng(2))
+    c = augment.official_image_noise(augment.color_jitter(img, np.random.default_rng(3)), np.random.default_rng(4))
     assert a.dtype == np.uint8 and a.shape == img.shape
     assert np.array_equal(a, b) and not np.array_equal(a, c)
     # all optional branches (sharpen, motion blur, Gaussian blur, extra noise) run without error
     for seed in range(30):
-        pp.official_image_noise(img, np.random.default_rng(seed))
+        augment.official_image_noise(img, np.random.default_rng(seed))
     x = pp.normalize_rgb(img)
     assert x.shape == (3, 64, 64) and x.dtype == np.float32
     np.testing.assert_allclose(x[:, 0, 0], (img[0, 0] / 255.0 - pp.IMAGENET_MEAN) / pp.IMAGENET_STD, rtol=1e-5)
@@ -206,7 +208,7 @@ def test_hsv_scaling_matches_colorsys():
 
     rng = np.random.default_rng(9)
     img = rng.integers(0, 256, (20, 20, 3), dtype=np.uint8)
-    out = pp.scale_saturation_value(img, 1.35, 1.25)
+    out = augment.scale_saturation_value(img, 1.35, 1.25)
     for (r, g, b), o in zip(img.reshape(-1, 3) / 255.0, out.reshape(-1, 3) / 255.0):
         h, s, v = colorsys.rgb_to_hsv(r, g, b)
         ref = colorsys.hsv_to_rgb(h, min(s * 1.35, 1.0), min(v * 1.25, 1.0))
@@ -215,7 +217,7 @@ def test_hsv_scaling_matches_colorsys():
 
 def test_point_noise_is_clipped():
     pts = np.zeros((10000, 3), np.float32)
-    out = pp.point_noise(pts, np.random.default_rng(0))
+    out = augment.point_noise(pts, np.random.default_rng(0))
     assert out.dtype == np.float32 and np.abs(out).max() <= 0.005 and 0.0005 < out.std() < 0.0015
 
 

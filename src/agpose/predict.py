@@ -39,6 +39,7 @@ from torch import nn
 
 from agpose.data import preprocess as pp
 from agpose.data.constants import CAMERA_INTRINSICS, REAL_INTRINSICS
+from agpose.data.depth import fill_missing
 from agpose.errors import CheckpointError, InputError
 from agpose.geometry import CATEGORIES
 from agpose.lit_module import read_checkpoint
@@ -130,9 +131,7 @@ class Predictor:
         depth = depth_mm.astype(np.uint16) if depth_mm.dtype != np.uint16 else depth_mm
         if self.fill_holes and windows:
             wins = np.asarray(windows)
-            depth = pp.fill_missing(
-                depth, window=(wins[:, 0].min(), wins[:, 1].max(), wins[:, 2].min(), wins[:, 3].max())
-            )
+            depth = fill_missing(depth, window=(wins[:, 0].min(), wins[:, 1].max(), wins[:, 2].min(), wins[:, 3].max()))
         kept, pts, rgbs, chooses = pp.prepare_detections(
             color,
             depth,

@@ -31,6 +31,8 @@ import torch
 from PIL import Image
 from torch.utils.data import Dataset
 
+from agpose.data import augment
+from agpose.data import depth as dp
 from agpose.data import preprocess as pp
 from agpose.data.constants import CAMERA_INTRINSICS, IMAGE_HEIGHT, IMAGE_WIDTH, REAL_INTRINSICS
 from agpose.errors import InputError
@@ -130,7 +132,7 @@ def load_depth(path: str | os.PathLike) -> np.ndarray:
     if img.mode in ("RGBA", "P"):
         img = img.convert("RGB")
     try:
-        return pp.decode_depth(np.asarray(img))
+        return dp.decode_depth(np.asarray(img))
     except ValueError as e:
         raise BadFrameError(path, f"bad depth image ({e})", _FRAME_FIX) from e
 
@@ -354,7 +356,7 @@ class NOCSTrainDataset(Dataset):
         window = _window_of(label["bboxes"][k], label_path)
         depth = load_depth(depth_file(self.root, frame))
         if self.fill_holes:
-            depth = pp.fill_missing(depth, window=window)  # exact inside the window, a fraction of the cost
+            depth = dp.fill_missing(depth, window=window)  # exact inside the window, a fraction of the cost
         mask_path = Path(f"{base}_mask.png")
         mask = load_mask(mask_path) == int(label["instance_ids"][k])
         candidates = pp.select_pixels(mask, depth, window)
@@ -365,15 +367,15 @@ class NOCSTrainDataset(Dataset):
         choose = pp.sample_choose(candidates, self.num_points, rng)
         pts = pp.backproject(depth, choose, window, self.intrinsics)
         if self.point_noise:
-            pts = pp.point_noise(pts, rng)
+            pts = augment.point_noise(pts, rng)
 
         rmin, rmax, cmin, cmax = window
         rgb = load_color(f"{base}_color.png")[rmin:rmax, cmin:cmax]
         rgb = pp.resize_bilinear(rgb, self.image_size)
         if self.color_jitter:
-            rgb = pp.color_jitter(rgb, rng)
+            rgb = augment.color_jitter(rgb, rng)
         if self.image_noise:
-            rgb = pp.official_image_noise(rgb, rng)
+            rgb = augment.official_image_noise(rgb, rng)
         choose = pp.remap_choose(choose, rmax - rmin, self.image_size)
 
         rotation = torch.as_tensor(np.asarray(label["rotations"][k], dtype=np.float32))
@@ -551,7 +553,7 @@ class NOCSTestDataset(Dataset):
         depth = load_depth(depth_file(self.root, frame))
         if self.fill_holes and windows:
             w = np.asarray(windows)  # one fill, exact inside the union box of all crop windows
-            depth = pp.fill_missing(depth, window=(w[:, 0].min(), w[:, 1].max(), w[:, 2].min(), w[:, 3].max()))
+            depth = dp.fill_missing(depth, window=(w[:, 0].min(), w[:, 1].max(), w[:, 2].min(), w[:, 3].max()))
         color = load_color(f"{base}_color.png")
         kept, pts, rgbs, chooses = pp.prepare_detections(
             color, depth, masks, windows, self.intrinsics, self.image_size, self.num_points, self.min_pixels, rng
