@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 import torch
 
+from agpose.checkpoint import read_checkpoint
 from agpose.errors import CheckpointError
 from agpose.eval import evaluate
-from agpose.lit_module import read_checkpoint
 from agpose.train import run, train
 from test_train import cli, make_cfg
 

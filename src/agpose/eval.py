@@ -17,9 +17,10 @@ import lightning as L
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from agpose import joblog
+from agpose.checkpoint import read_ckpt_path
 from agpose.cli import CONFIG_DIR, prepare_argv
 from agpose.errors import ConfigError
-from agpose.train import build, check_config, finish_loggers, log_config, read_ckpt_path, run
+from agpose.train import build, check_config, finish_loggers, log_config, run
 
 log = logging.getLogger("agpose.eval")
 

@@ -37,12 +37,12 @@ import numpy as np
 import torch
 from torch import nn
 
+from agpose.checkpoint import read_checkpoint
 from agpose.data import preprocess as pp
 from agpose.data.constants import CAMERA_INTRINSICS, REAL_INTRINSICS
 from agpose.data.depth import fill_missing
 from agpose.errors import CheckpointError, InputError
 from agpose.geometry import CATEGORIES
-from agpose.lit_module import read_checkpoint
 
 
 class Predictor:

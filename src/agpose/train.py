@@ -28,9 +28,9 @@ from lightning.pytorch.utilities import rank_zero_only
 from omegaconf import DictConfig, OmegaConf
 
 from agpose import joblog
+from agpose.checkpoint import read_ckpt_path
 from agpose.cli import CONFIG_DIR, prepare_argv
 from agpose.errors import CheckpointError, ConfigError, InputError
-from agpose.lit_module import read_checkpoint
 
 log = logging.getLogger("agpose.train")
 
@@ -155,14 +155,6 @@ def check_synthetic_root(cfg: DictConfig) -> None:
         f"with `python -m agpose.data.synthetic {root}`, or leave data.root out to use {default} (generated "
         "there on first use)"
     )
-
-
-def read_ckpt_path(cfg: DictConfig) -> dict[str, Any]:
-    """:func:`read_checkpoint` of ``cfg.ckpt_path``; its error names the key (``ckpt_path=...: ...``)."""
-    try:
-        return read_checkpoint(str(cfg.ckpt_path))
-    except CheckpointError as err:
-        raise CheckpointError(f"ckpt_path={err}") from None
 
 
 def check_resume(cfg: DictConfig) -> None:

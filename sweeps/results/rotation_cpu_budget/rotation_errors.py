@@ -20,10 +20,10 @@ from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
 import agpose  # noqa: F401  (registers the config resolvers)
+from agpose.checkpoint import read_checkpoint
 from agpose.data import nocs
 from agpose.data.constants import REAL_INTRINSICS
 from agpose.geometry import CATEGORIES, SYMMETRIC_IDS
-from agpose.lit_module import read_checkpoint
 
 BINS = [0, 10, 20, 45, 90, 135, 180]
 
