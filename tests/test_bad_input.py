@@ -2,7 +2,7 @@
 status 2 and no traceback: agpose.train, agpose.eval, agpose.predict, agpose.metrics, agpose.data.prepare,
 agpose.data.synthetic (agpose.tables and load_official: tests/test_tables.py, tests/test_official_keys.py).
 
-Config cases run in-process through ``agpose.train.run`` (the function the CLI's Hydra main calls); a few
+Config cases run in-process through ``agpose.runner.run`` (the function the CLIs' Hydra mains call); a few
 run through the real command line, to show what a user sees."""
 
 from __future__ import annotations
@@ -20,7 +20,8 @@ import torch
 from agpose.checkpoint import read_checkpoint
 from agpose.errors import CheckpointError
 from agpose.eval import evaluate
-from agpose.train import run, train
+from agpose.runner import run
+from agpose.train import train
 from test_train import cli, make_cfg
 
 FRAME = "real/test/scene_1/0000"

@@ -19,7 +19,8 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from agpose.train import CONFIG_DIR, check_config
+from agpose.cli import CONFIG_DIR
+from agpose.runner import check_config
 
 REPO = Path(__file__).resolve().parents[1]
 SWEEPS = REPO / "sweeps"

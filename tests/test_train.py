@@ -51,7 +51,7 @@ def make_cfg(tmp_path: Path, data_root: Path, overrides: list[str], config_name:
 
 
 def run_train(tmp_path: Path, data_root: Path, overrides: list[str]) -> tuple[dict, DictConfig]:
-    from agpose.train import run
+    from agpose.runner import run
 
     cfg = make_cfg(tmp_path, data_root, overrides)
     metrics = run(cfg, train)
@@ -285,7 +285,7 @@ def test_device_trainer_options_compose(tmp_path: Path, synthetic_root: Path, tr
 @pytest.mark.parametrize("mode", ["raise", "skip"])
 def test_nonfinite_loss(tmp_path: Path, synthetic_root: Path, monkeypatch, mode: str) -> None:
     from agpose.losses import LossSet
-    from agpose.train import run
+    from agpose.runner import run
 
     original = LossSet.__call__
     calls = {"n": 0}

@@ -20,7 +20,7 @@ from agpose import joblog
 from agpose.checkpoint import read_ckpt_path
 from agpose.cli import CONFIG_DIR, prepare_argv
 from agpose.errors import ConfigError
-from agpose.train import build, check_config, finish_loggers, log_config, run
+from agpose.runner import build, check_config, finish_loggers, log_config, run
 
 log = logging.getLogger("agpose.eval")
 
