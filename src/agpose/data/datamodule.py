@@ -31,21 +31,29 @@ import logging
 import os
 from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 import lightning as L
 import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
-from agpose.data.nocs import DataError, NOCSTestDataset, NOCSTrainDataset, OnBadFrame, collate_frames
+from agpose.data.nocs import (
+    DataError,
+    NOCSTestDataset,
+    NOCSTrainDataset,
+    OnBadFrame,
+    Source,
+    TestSplit,
+    collate_frames,
+)
 
 __all__ = ["NOCSDataModule", "EpochBatchSampler", "MixedDataset", "DATASETS"]
 
 log = logging.getLogger(__name__)
 
 #: dataset name -> (training sources, test split)
-DATASETS: dict[str, tuple[tuple[str, ...], str]] = {
+DATASETS: dict[str, tuple[tuple[Source, ...], TestSplit]] = {
     "synthetic": (("camera", "real"), "REAL275"),
     "camera25": (("camera",), "CAMERA25"),
     "real275": (("real",), "REAL275"),
@@ -67,7 +75,7 @@ def _synthetic_complete(root: Path) -> bool:
 class MixedDataset(Dataset):
     """Several datasets behind one index space: key ``(source, index, sample_seed)``."""
 
-    def __init__(self, datasets: Sequence[Dataset]):
+    def __init__(self, datasets: Sequence[NOCSTrainDataset]):
         self.datasets = list(datasets)
 
     def __len__(self) -> int:
@@ -178,25 +186,28 @@ class ResumableDataLoader(DataLoader):
     #: ``AGPoseModule.on_train_epoch_start``
     epoch_length: int | None = None
 
-    def __iter__(self) -> Iterator[Any]:
-        sampler: EpochBatchSampler = self.batch_sampler
+    # torch annotates DataLoader.__iter__ with its private iterator class; any iterator serves
+    def __iter__(self) -> Iterator[Any]:  # type: ignore[override]
+        sampler = cast(EpochBatchSampler, self.batch_sampler)  # DataLoader types it as any batch sampler
         self._epoch, self._done = sampler.epoch, sampler.skip
         for batch in super().__iter__():
             self._done += 1
             yield batch
 
     def state_dict(self) -> dict[str, int]:
+        sampler = cast(EpochBatchSampler, self.batch_sampler)
         return {
-            "epoch": getattr(self, "_epoch", self.batch_sampler.epoch),
+            "epoch": getattr(self, "_epoch", sampler.epoch),
             "batches_done": getattr(self, "_done", 0),
-            "epoch_length": self.epoch_length or len(self.batch_sampler),
+            "epoch_length": self.epoch_length or len(sampler),
         }
 
     def load_state_dict(self, state: dict[str, int]) -> None:
+        sampler = cast(EpochBatchSampler, self.batch_sampler)
         epoch, done = int(state["epoch"]), int(state["batches_done"])
-        if done >= int(state.get("epoch_length", len(self.batch_sampler))):
+        if done >= int(state.get("epoch_length", len(sampler))):
             epoch, done = epoch + 1, 0  # saved after the epoch's last step: Lightning starts the next one
-        self.batch_sampler.resume(epoch, done)
+        sampler.resume(epoch, done)
 
 
 class NOCSDataModule(L.LightningDataModule):
@@ -248,7 +259,7 @@ class NOCSDataModule(L.LightningDataModule):
         image_noise: bool = True,
         min_pixels: int = 16,
         on_bad_frame: OnBadFrame = "raise",
-        test_split: str | None = None,
+        test_split: TestSplit | None = None,
         synthetic: dict[str, Any] | None = None,
     ):
         super().__init__()
@@ -268,7 +279,7 @@ class NOCSDataModule(L.LightningDataModule):
         self.num_workers, self.pin_memory = int(num_workers), bool(pin_memory)
         self.persistent_workers = bool(persistent_workers) and self.num_workers > 0
         self.seed = int(seed)
-        self.train_kwargs = dict(
+        self.train_kwargs: dict[str, Any] = dict(
             image_size=image_size,
             num_points=num_points,
             outlier_threshold=outlier_threshold,
@@ -279,7 +290,7 @@ class NOCSDataModule(L.LightningDataModule):
             on_bad_frame=on_bad_frame,
             seed=seed,
         )
-        self.test_kwargs = dict(
+        self.test_kwargs: dict[str, Any] = dict(
             image_size=image_size,
             num_points=num_points,
             fill_holes=fill_holes,
@@ -355,6 +366,7 @@ class NOCSDataModule(L.LightningDataModule):
     def train_dataloader(self) -> DataLoader:
         if self.train_set is None:
             self.setup("fit")
+        assert self.train_set is not None
         sampler = self.train_batch_sampler()
         trainer = getattr(self, "trainer", None)
         if trainer is not None:  # a resumed run: the loader's iterator may be made before on_train_epoch_start
@@ -373,11 +385,13 @@ class NOCSDataModule(L.LightningDataModule):
     def val_dataloader(self) -> DataLoader:
         if self.val_set is None:
             self.setup("validate")
+        assert self.val_set is not None
         return self._frames_loader(self.val_set)
 
     def test_dataloader(self) -> DataLoader:
         if self.test_set is None:
             self.setup("test")
+        assert self.test_set is not None
         return self._frames_loader(self.test_set)
 
     def predict_dataloader(self) -> DataLoader:

@@ -64,6 +64,8 @@ RESULT_GT_KEYS = ("image_path", "gt_class_ids", "gt_bboxes", "gt_RTs", "gt_scale
 RESULT_PRED_KEYS = ("pred_class_ids", "pred_bboxes", "pred_scores", "pred_masks")
 
 OnBadFrame = Literal["raise", "skip"]
+Source = Literal["camera", "real"]
+TestSplit = Literal["CAMERA25", "REAL275"]
 
 #: Training sources: list file, model pickle, intrinsics, domain id.
 TRAIN_SOURCES: dict[str, tuple[str, str, tuple[float, float, float, float], int]] = {
@@ -271,7 +273,7 @@ class NOCSTrainDataset(Dataset):
     def __init__(
         self,
         root: str | os.PathLike,
-        source: Literal["camera", "real"] = "real",
+        source: Source = "real",
         image_size: int = 224,
         num_points: int = 1024,
         outlier_threshold: float = 0.1,
@@ -433,7 +435,7 @@ class NOCSTestDataset(Dataset):
     def __init__(
         self,
         root: str | os.PathLike,
-        split: Literal["CAMERA25", "REAL275"] = "REAL275",
+        split: TestSplit = "REAL275",
         image_size: int = 224,
         num_points: int = 1024,
         fill_holes: bool = True,
@@ -473,7 +475,7 @@ class NOCSTestDataset(Dataset):
         g = gt or {}
         frame = _frame_of(g["image_path"]) if "image_path" in g else ""
         m = len(g.get("pred_class_ids", ()))
-        item = {
+        item: dict[str, Any] = {
             "pts": torch.zeros(0, n, 3),
             "rgb": torch.zeros(0, 3, s, s),
             "choose": torch.zeros(0, n, dtype=torch.long),

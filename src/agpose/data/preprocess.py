@@ -47,7 +47,7 @@ IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
 
 # ---------------------------------------------------------------------------------- crop and choose
 def crop_window(
-    bbox: Sequence[int], height: int = IMAGE_HEIGHT, width: int = IMAGE_WIDTH, max_size: int = 440
+    bbox: Sequence[int] | np.ndarray, height: int = IMAGE_HEIGHT, width: int = IMAGE_WIDTH, max_size: int = 440
 ) -> tuple[int, int, int, int]:
     """Square crop window around a box, the official ``get_bbox`` rule.
 

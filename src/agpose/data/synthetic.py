@@ -67,6 +67,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from PIL import Image
@@ -496,7 +497,7 @@ def _in_view(layout: list[Placed], rot_wc: np.ndarray, centre: np.ndarray, intr)
     return True
 
 
-def render_frame(task: FrameTask, models: dict[str, list[ModelInstance]], seed: int) -> dict:
+def render_frame(task: FrameTask, models: dict[str, list[ModelInstance]], seed: int) -> dict[str, Any]:
     """Render one frame; returns arrays and annotations (nothing written)."""
     dom_id, split_id, model_key, intr = _SPLITS[(task.domain, task.split)]
     pool = models[model_key]
@@ -529,7 +530,7 @@ def render_frame(task: FrameTask, models: dict[str, list[ModelInstance]], seed: 
     cat_obj = obj & (r.inst < n)  # distractors have no NOCS frame: coord 0
     q = r.nocs[cat_obj]
     coord[cat_obj] = np.clip(np.rint(255 * np.stack([q[:, 0] + 0.5, q[:, 1] + 0.5, 0.5 - q[:, 2]], 1)), 0, 255)
-    out = {"color": color, "mask": mask, "coord": coord}
+    out: dict[str, Any] = {"color": color, "mask": mask, "coord": coord}
     if task.domain == "real":
         out["depth"] = depth_png
     else:
