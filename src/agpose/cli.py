@@ -113,18 +113,21 @@ def _check_group_choices(override: Override, config_dir: Path) -> None:
 
 def first_value(override: Override) -> str:
     """The override with a sweep replaced by its first value (``kpt=16,32`` -> ``kpt=16``)."""
+    line = override.input_line
+    assert line is not None, "an override parsed from the command line keeps its input line"
     if not override.is_sweep_override():
-        return override.input_line
-    prefix = override.input_line.split("=", 1)[0]
+        return line
+    prefix = line.split("=", 1)[0]
     return f"{prefix}={next(iter(override.sweep_string_iterator()))}"
 
 
 def _one_line(err: BaseException) -> str:
     """Hydra's message and its cause's, as one line, less the lines about its internals."""
     lines: list[str] = []
-    while err is not None and len(lines) < 6:
-        lines += [line.strip().rstrip(".") for line in str(err).splitlines() if line.strip()]
-        err = err.__cause__
+    cause: BaseException | None = err
+    while cause is not None and len(lines) < 6:
+        lines += [line.strip().rstrip(".") for line in str(cause).splitlines() if line.strip()]
+        cause = cause.__cause__
     skip = ("full_key:", "object_type=", "reference_type=", "Config search path", "Set the environment")
     return "; ".join(dict.fromkeys(line for line in lines if not line.startswith(skip)))
 

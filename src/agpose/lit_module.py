@@ -34,7 +34,7 @@ def prediction_to_result(frame: dict[str, Any], outputs: dict[str, torch.Tensor]
     k = 0 if outputs is None else outputs["rotation"].shape[0]
     pred_rts = np.tile(np.eye(4, dtype=np.float32), (k, 1, 1))
     pred_scales = np.zeros((k, 3), dtype=np.float32)
-    if k:
+    if outputs is not None and k:
         # extents are positive; an untrained network may output negative ones, taken by absolute value
         # (the official code would write them unchanged, which the metric rejects as a non-box)
         size = outputs["size"].detach().float().cpu().abs().clamp_min(1e-6)
@@ -142,8 +142,9 @@ class AGPoseModule(L.LightningModule):
     def on_train_start(self) -> None:
         # a run shorter than the logging interval would log no train/loss at all: log every step then
         batches = self.trainer.num_training_batches
-        if isinstance(batches, int) and 0 < batches < self.trainer.log_every_n_steps:
-            self.trainer.log_every_n_steps = batches
+        # log_every_n_steps: set on the Trainer by Lightning's logger connector, not declared by the class
+        if isinstance(batches, int) and 0 < batches < self.trainer.log_every_n_steps:  # type: ignore[attr-defined]
+            self.trainer.log_every_n_steps = batches  # type: ignore[attr-defined]
 
     def on_train_epoch_start(self) -> None:
         self._epoch_loss, self._epoch_start = (0.0, 0), time.monotonic()
@@ -151,10 +152,11 @@ class AGPoseModule(L.LightningModule):
         # batch sampler draws each epoch's frames from (seed, epoch), so tell it the epoch explicitly (a
         # resumed run then draws what the uninterrupted run drew).
         loader = self.trainer.train_dataloader
-        sampler = getattr(loader, "batch_sampler", None)
-        if callable(getattr(sampler, "set_epoch", None)):
-            sampler.set_epoch(self.current_epoch)
-        if hasattr(loader, "epoch_length"):  # ResumableDataLoader: the epoch may be cut by limit_train_batches
+        set_epoch = getattr(getattr(loader, "batch_sampler", None), "set_epoch", None)
+        if callable(set_epoch):
+            set_epoch(self.current_epoch)
+        # ResumableDataLoader: the epoch may be cut by limit_train_batches
+        if loader is not None and hasattr(loader, "epoch_length"):
             loader.epoch_length = int(min(self.trainer.num_training_batches, len(loader)))
 
     def training_step(self, batch: dict[str, Any], batch_idx: int) -> torch.Tensor | None:
@@ -267,7 +269,8 @@ class AGPoseModule(L.LightningModule):
         from agpose import viz
         from agpose.data.constants import CAMERA_INTRINSICS, REAL_INTRINSICS
 
-        root = Path(str(getattr(self.trainer.datamodule, "root", ".")))
+        # datamodule: set on the Trainer by Lightning's data connector, not declared by the class
+        root = Path(str(getattr(self.trainer.datamodule, "root", ".")))  # type: ignore[attr-defined]
         color = root / f"{frame['path']}_color.png"
         if not color.is_file():
             log.warning("no colour image %s: validation drawing skipped", color)
@@ -304,6 +307,7 @@ def log_metric_table(values: dict[str, float], title: str) -> None:
     from agpose.metrics.__main__ import render
 
     shown = {k: v for k, v in values.items() if k.rsplit("/", 1)[-1] in TABLE_METRICS}
-    console = Console(file=io.StringIO(), width=100, color_system=None)
+    text = io.StringIO()
+    console = Console(file=text, width=100, color_system=None)
     console.print(render(shown, ""))
-    log.info("%s\n%s", title, console.file.getvalue().rstrip())
+    log.info("%s\n%s", title, text.getvalue().rstrip())

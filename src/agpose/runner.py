@@ -15,7 +15,7 @@ import re
 import sys
 import traceback
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import lightning as L
 import torch
@@ -28,6 +28,7 @@ from lightning.pytorch.utilities import rank_zero_only
 from omegaconf import DictConfig, OmegaConf
 
 from agpose.errors import ConfigError, InputError
+from agpose.lit_module import AGPoseModule
 
 log = logging.getLogger(__name__)
 
@@ -170,7 +171,7 @@ def write_metrics(
     extra: dict[str, Any] | None = None,
 ) -> None:
     """Write the run's ``metrics.json`` (read by ``agpose.tables``); NaN becomes null. Rank 0 only."""
-    if rank_zero_only.rank != 0:
+    if rank_zero_only.rank != 0:  # type: ignore[attr-defined]  # Lightning sets .rank on the decorator
         return
     clean = None if metrics is None else {k: (None if math.isnan(v) else v) for k, v in metrics.items()}
     record = {
@@ -184,7 +185,7 @@ def write_metrics(
     path.write_text(json.dumps(record, indent=2))
 
 
-def build(cfg: DictConfig, with_callbacks: bool = True) -> tuple[L.LightningDataModule, L.LightningModule, L.Trainer]:
+def build(cfg: DictConfig, with_callbacks: bool = True) -> tuple[L.LightningDataModule, AGPoseModule, L.Trainer]:
     """Instantiate data, model and trainer; a bad value that a constructor refuses becomes a ConfigError."""
     try:
         return _build(cfg, with_callbacks)
@@ -203,7 +204,7 @@ def instantiation_message(err: InstantiationException) -> str:
     return f"{where}: {reason}" + (f" (in {target.group(1)}); fix the value under {where}" if target else "")
 
 
-def _build(cfg: DictConfig, with_callbacks: bool) -> tuple[L.LightningDataModule, L.LightningModule, L.Trainer]:
+def _build(cfg: DictConfig, with_callbacks: bool) -> tuple[L.LightningDataModule, AGPoseModule, L.Trainer]:
     datamodule = instantiate(cfg.data)
     module = instantiate(cfg.model)
     module.model_config = OmegaConf.to_container(cfg.model.net, resolve=True)
@@ -213,10 +214,10 @@ def _build(cfg: DictConfig, with_callbacks: bool) -> tuple[L.LightningDataModule
         # Lightning suppresses them, except save_last at the end of training (a 290 MB last.ckpt)
         callbacks = [c for c in callbacks if not isinstance(c, ModelCheckpoint)]
         log.info("fast_dev_run: no checkpoints are written")
-    trainer_cfg = cfg.trainer
+    trainer_cfg: DictConfig = cfg.trainer
     if trainer_cfg.get("sync_batchnorm") and not _uses_cuda(trainer_cfg):
         # SyncBatchNorm runs on CUDA only: each CPU process normalises over its own share of the batch
-        trainer_cfg = OmegaConf.merge(trainer_cfg, {"sync_batchnorm": False})
+        trainer_cfg = cast(DictConfig, OmegaConf.merge(trainer_cfg, {"sync_batchnorm": False}))
         log.info(
             "trainer.sync_batchnorm=false: SyncBatchNorm needs CUDA devices; BatchNorm per process on %s",
             trainer_cfg.get("accelerator"),
@@ -234,7 +235,7 @@ def _uses_cuda(trainer_cfg: DictConfig) -> bool:
 def log_config(trainer: L.Trainer, cfg: DictConfig) -> None:
     """Give every logger the resolved config as hyperparameters (wandb's run config, the CSV logger's
     hparams.yaml), so the runs of a sweep can be grouped by their settings."""
-    hparams = OmegaConf.to_container(cfg, resolve=True)
+    hparams = cast(dict[str, Any], OmegaConf.to_container(cfg, resolve=True))  # a DictConfig gives a dict
     for logger in trainer.loggers:
         logger.log_hyperparams(hparams)
 
