@@ -31,6 +31,8 @@ import torch
 from PIL import Image
 from torch.utils.data import Dataset
 
+from agpose.data import augment
+from agpose.data import depth as dp
 from agpose.data import preprocess as pp
 from agpose.data.constants import CAMERA_INTRINSICS, IMAGE_HEIGHT, IMAGE_WIDTH, REAL_INTRINSICS
 from agpose.errors import InputError
@@ -62,6 +64,8 @@ RESULT_GT_KEYS = ("image_path", "gt_class_ids", "gt_bboxes", "gt_RTs", "gt_scale
 RESULT_PRED_KEYS = ("pred_class_ids", "pred_bboxes", "pred_scores", "pred_masks")
 
 OnBadFrame = Literal["raise", "skip"]
+Source = Literal["camera", "real"]
+TestSplit = Literal["CAMERA25", "REAL275"]
 
 #: Training sources: list file, model pickle, intrinsics, domain id.
 TRAIN_SOURCES: dict[str, tuple[str, str, tuple[float, float, float, float], int]] = {
@@ -130,7 +134,7 @@ def load_depth(path: str | os.PathLike) -> np.ndarray:
     if img.mode in ("RGBA", "P"):
         img = img.convert("RGB")
     try:
-        return pp.decode_depth(np.asarray(img))
+        return dp.decode_depth(np.asarray(img))
     except ValueError as e:
         raise BadFrameError(path, f"bad depth image ({e})", _FRAME_FIX) from e
 
@@ -269,7 +273,7 @@ class NOCSTrainDataset(Dataset):
     def __init__(
         self,
         root: str | os.PathLike,
-        source: Literal["camera", "real"] = "real",
+        source: Source = "real",
         image_size: int = 224,
         num_points: int = 1024,
         outlier_threshold: float = 0.1,
@@ -354,7 +358,7 @@ class NOCSTrainDataset(Dataset):
         window = _window_of(label["bboxes"][k], label_path)
         depth = load_depth(depth_file(self.root, frame))
         if self.fill_holes:
-            depth = pp.fill_missing(depth, window=window)  # exact inside the window, a fraction of the cost
+            depth = dp.fill_missing(depth, window=window)  # exact inside the window, a fraction of the cost
         mask_path = Path(f"{base}_mask.png")
         mask = load_mask(mask_path) == int(label["instance_ids"][k])
         candidates = pp.select_pixels(mask, depth, window)
@@ -365,15 +369,15 @@ class NOCSTrainDataset(Dataset):
         choose = pp.sample_choose(candidates, self.num_points, rng)
         pts = pp.backproject(depth, choose, window, self.intrinsics)
         if self.point_noise:
-            pts = pp.point_noise(pts, rng)
+            pts = augment.point_noise(pts, rng)
 
         rmin, rmax, cmin, cmax = window
         rgb = load_color(f"{base}_color.png")[rmin:rmax, cmin:cmax]
         rgb = pp.resize_bilinear(rgb, self.image_size)
         if self.color_jitter:
-            rgb = pp.color_jitter(rgb, rng)
+            rgb = augment.color_jitter(rgb, rng)
         if self.image_noise:
-            rgb = pp.official_image_noise(rgb, rng)
+            rgb = augment.official_image_noise(rgb, rng)
         choose = pp.remap_choose(choose, rmax - rmin, self.image_size)
 
         rotation = torch.as_tensor(np.asarray(label["rotations"][k], dtype=np.float32))
@@ -431,7 +435,7 @@ class NOCSTestDataset(Dataset):
     def __init__(
         self,
         root: str | os.PathLike,
-        split: Literal["CAMERA25", "REAL275"] = "REAL275",
+        split: TestSplit = "REAL275",
         image_size: int = 224,
         num_points: int = 1024,
         fill_holes: bool = True,
@@ -471,7 +475,7 @@ class NOCSTestDataset(Dataset):
         g = gt or {}
         frame = _frame_of(g["image_path"]) if "image_path" in g else ""
         m = len(g.get("pred_class_ids", ()))
-        item = {
+        item: dict[str, Any] = {
             "pts": torch.zeros(0, n, 3),
             "rgb": torch.zeros(0, 3, s, s),
             "choose": torch.zeros(0, n, dtype=torch.long),
@@ -551,7 +555,7 @@ class NOCSTestDataset(Dataset):
         depth = load_depth(depth_file(self.root, frame))
         if self.fill_holes and windows:
             w = np.asarray(windows)  # one fill, exact inside the union box of all crop windows
-            depth = pp.fill_missing(depth, window=(w[:, 0].min(), w[:, 1].max(), w[:, 2].min(), w[:, 3].max()))
+            depth = dp.fill_missing(depth, window=(w[:, 0].min(), w[:, 1].max(), w[:, 2].min(), w[:, 3].max()))
         color = load_color(f"{base}_color.png")
         kept, pts, rgbs, chooses = pp.prepare_detections(
             color, depth, masks, windows, self.intrinsics, self.image_size, self.num_points, self.min_pixels, rng
