@@ -238,7 +238,7 @@ def test_cli_train_and_eval(tmp_path: Path, synthetic_root: Path, damaged: dict[
     assert proc.returncode == 2 and one_error_line(proc.stderr).startswith("Could not override 'kpts'")
     proc = cli(["agpose.train", "kpt=1", f"data.root={synthetic_root}"], tmp_path)  # passes kpt >= 1, not L_div
     assert proc.returncode == 2 and one_error_line(proc.stderr).startswith(
-        "kpt=1: the diversity loss of loss=div_ocd needs at least 2 keypoints"
+        "kpt=1: the diversity loss (loss.diversity=true) needs at least 2 keypoints"
     )
     typo = synthetic_root.parent / "synthetc"
     proc = cli(["agpose.train", f"data.root={typo}"], tmp_path)  # a mistyped root is not filled with new data

@@ -108,9 +108,9 @@ def check_config(cfg: DictConfig) -> None:
             raise ConfigError(f"K={k}: GAFA neighbours must be an integer in 1..data.num_points={n} (e.g. K=16)")
     if kpt > n:
         raise ConfigError(f"kpt={kpt}: more keypoints than points (data.num_points={n})")
-    if kpt < 2 and _uses_diversity(cfg):
+    if kpt < 2 and bool(OmegaConf.select(cfg, "loss.diversity", default=False)):
         raise ConfigError(
-            f"kpt={kpt}: the diversity loss of loss={cfg.loss.get('name')} needs at least 2 keypoints; use kpt>=2 "
+            f"kpt={kpt}: the diversity loss (loss.diversity=true) needs at least 2 keypoints; use kpt>=2 "
             "(the paper: 96) or a loss set without it (loss=ocd or loss=none)"
         )
     accelerator = str(OmegaConf.select(cfg, "trainer.accelerator", default="auto"))
@@ -128,15 +128,6 @@ def check_config(cfg: DictConfig) -> None:
                 f"data.root={root}: the folder does not exist; point data.root at your NOCS data root "
                 "(README, 'Preparing CAMERA25 / REAL275'; check it with `python -m agpose.data.prepare ROOT`)"
             )
-
-
-def _uses_diversity(cfg: DictConfig) -> bool:
-    """Whether the configured loss set has the keypoint diversity term (a preset's value, or its override)."""
-    from agpose.losses import PRESETS
-
-    loss = cfg.get("loss") or {}
-    preset = PRESETS.get(str(loss.get("name")), {})
-    return bool(loss.get("diversity", preset.get("diversity", False)))
 
 
 def check_synthetic_root(cfg: DictConfig) -> None:
