@@ -168,8 +168,12 @@ class DinoV2ViT(nn.Module):
                 nn.init.trunc_normal_(m.weight, std=0.02)
                 nn.init.zeros_(m.bias)
 
-    def interpolate_pos_encoding(self, grid_h: int, grid_w: int) -> torch.Tensor:
-        """The position embedding for a ``grid_h x grid_w`` patch grid, ``(1, 1 + grid_h*grid_w, dim)``."""
+    def interpolate_pos_encoding(self, grid_h: int, grid_w: int, dtype: torch.dtype | None = None) -> torch.Tensor:
+        """The position embedding for a ``grid_h x grid_w`` patch grid, ``(1, 1 + grid_h*grid_w, dim)``.
+
+        As in DINOv2 the stored embedding is returned as it is for the 37x37 grid; a resized one is computed
+        in float32 and cast to ``dtype`` (the tokens' dtype, e.g. under autocast; default: the parameter's).
+        """
         m = self.pos_grid
         if grid_h == m and grid_w == m:
             return self.pos_embed
@@ -183,7 +187,7 @@ class DinoV2ViT(nn.Module):
         if tuple(patch.shape[-2:]) != (grid_h, grid_w):
             raise RuntimeError(f"position embedding resized to {tuple(patch.shape[-2:])}, not {(grid_h, grid_w)}")
         patch = patch.permute(0, 2, 3, 1).reshape(1, grid_h * grid_w, self.embed_dim)
-        return torch.cat([pos[:, :1], patch], dim=1).to(self.pos_embed.dtype)
+        return torch.cat([pos[:, :1], patch], dim=1).to(dtype or self.pos_embed.dtype)
 
     def prepare_tokens(self, x: torch.Tensor, masks: torch.Tensor | None = None) -> torch.Tensor:
         """Patch tokens (``masks`` (B, n) True -> ``mask_token``), cls token prepended, position added."""
@@ -197,7 +201,7 @@ class DinoV2ViT(nn.Module):
         if masks is not None:
             tokens = torch.where(masks[..., None], self.mask_token.to(tokens.dtype)[None], tokens)
         tokens = torch.cat([self.cls_token.expand(tokens.shape[0], -1, -1), tokens], dim=1)
-        return tokens + self.interpolate_pos_encoding(h // p, w // p)
+        return tokens + self.interpolate_pos_encoding(h // p, w // p, tokens.dtype)
 
     def forward_features(self, x: torch.Tensor, masks: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """DINOv2's ``forward_features``: ``x_prenorm`` (B, 1+n, dim), ``x_norm_clstoken`` (B, dim),
