@@ -7,4 +7,4 @@ defaults:
   - _self_
 
 task_name: eval
-ckpt_path: ???
+# ckpt_path (null in train.yaml) is required: agpose.eval stops with an error line without it

@@ -26,7 +26,7 @@ log = logging.getLogger("agpose.eval")
 
 
 def evaluate(cfg: DictConfig) -> dict[str, float]:
-    if OmegaConf.is_missing(cfg, "ckpt_path"):
+    if OmegaConf.is_missing(cfg, "ckpt_path") or cfg.get("ckpt_path") is None:
         raise ConfigError(
             "ckpt_path is required, e.g. python -m agpose.eval ckpt_path=logs/train/runs/<time>/checkpoints/last.ckpt"
         )
