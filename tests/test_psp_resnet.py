@@ -85,7 +85,7 @@ def test_load_torchvision_format(tmp_path):
     # the constructor argument does the same; an old file without num_batches_tracked is accepted
     old = tmp_path / "old.pth"
     torch.save(_torchvision_state(src, with_tracked=False), old)
-    dst2 = PSPResNet18(pretrained_path=str(old))
+    dst2 = PSPResNet18(pretrained=str(old))
     assert torch.equal(dst2.feats.layer4[1].bn2.running_var, src.layer4[1].bn2.running_var)
     trunk = ResNet18Trunk()
     load_resnet18_weights(trunk, path)
@@ -151,3 +151,26 @@ def test_channels_last_equals_contiguous_layout():
     for name in ("feats.conv1.weight", "up_1.conv.1.weight", "final.0.weight"):  # float32 rounding of BN sums
         ga, gb = (dict(m.named_parameters())[name].grad for m in (nhwc, nchw))
         assert (ga - gb).norm() / gb.norm() < 1e-3, name
+
+
+def test_imagenet_start_from_the_cache_or_random(tmp_path, monkeypatch, caplog):
+    """``pretrained="imagenet"``: the cached torchvision file, else an error naming it, or (``if_missing=random``,
+    the CPU demo) random weights with a warning in the log."""
+    import logging
+
+    from agpose.errors import InputError
+
+    monkeypatch.setenv("TORCH_HOME", str(tmp_path / "torch"))
+    monkeypatch.setenv("AGPOSE_OFFLINE", "1")
+    with pytest.raises(InputError, match=r"resnet18-5c106cde\.pth.*download"):
+        PSPResNet18(pretrained="imagenet")
+    with caplog.at_level(logging.WARNING, logger="agpose.models.psp_resnet"):
+        PSPResNet18(pretrained="imagenet", if_missing="random")
+    assert "random weights: resnet18-5c106cde.pth is not in" in caplog.text
+    src = ResNet18Trunk()
+    cached = tmp_path / "torch" / "hub" / "checkpoints" / "resnet18-5c106cde.pth"
+    cached.parent.mkdir(parents=True)
+    torch.save(_torchvision_state(src), cached)
+    for if_missing in ("error", "random"):
+        net = PSPResNet18(pretrained="imagenet", if_missing=if_missing)
+        assert torch.equal(net.feats.layer3[0].conv1.weight, src.layer3[0].conv1.weight)

@@ -13,7 +13,7 @@ from agpose.errors import InputError
 from agpose.weights import REGISTRY, cache_dir, resolve_weights
 
 DINO_URL = "https://dl.fbaipublicfiles.com/dinov2/dinov2_vits14/dinov2_vits14_pretrain.pth"
-RESNET_URL = "https://download.pytorch.org/models/resnet18-f37072fd.pth"
+RESNET_URL = "https://download.pytorch.org/models/resnet18-5c106cde.pth"
 
 
 @pytest.fixture(autouse=True)
@@ -30,8 +30,8 @@ def no_network(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
 
 
 def test_registry() -> None:
-    assert REGISTRY["imagenet"].filename == "resnet18-f37072fd.pth"
-    assert REGISTRY["imagenet"].url == RESNET_URL and REGISTRY["imagenet"].hash_prefix == "f37072fd"
+    assert REGISTRY["imagenet"].filename == "resnet18-5c106cde.pth"
+    assert REGISTRY["imagenet"].url == RESNET_URL and REGISTRY["imagenet"].hash_prefix == "5c106cde"
     assert REGISTRY["dinov2"].filename == "dinov2_vits14_pretrain.pth"
     assert REGISTRY["dinov2"].url == DINO_URL
 
@@ -59,7 +59,7 @@ def test_explicit_path_missing(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(
     ("name", "filename", "url"),
-    [("dinov2", "dinov2_vits14_pretrain.pth", DINO_URL), ("imagenet", "resnet18-f37072fd.pth", RESNET_URL)],
+    [("dinov2", "dinov2_vits14_pretrain.pth", DINO_URL), ("imagenet", "resnet18-5c106cde.pth", RESNET_URL)],
 )
 def test_missing_offline_one_line_error(no_network: Path, name: str, filename: str, url: str) -> None:
     with pytest.raises(InputError) as info:
@@ -85,8 +85,8 @@ def test_online_download_into_cache(no_network: Path, monkeypatch: pytest.Monkey
 
     monkeypatch.setattr(torch.hub, "download_url_to_file", fake_download)
     dst = resolve_weights("imagenet", offline=False)
-    assert dst == no_network / "resnet18-f37072fd.pth" and dst.is_file()
-    assert calls == [(RESNET_URL, str(dst), "f37072fd", True)]
+    assert dst == no_network / "resnet18-5c106cde.pth" and dst.is_file()
+    assert calls == [(RESNET_URL, str(dst), "5c106cde", True)]
 
 
 def test_failed_download_one_line_error(no_network: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -105,3 +105,20 @@ def test_failed_download_one_line_error(no_network: Path, monkeypatch: pytest.Mo
 def test_unknown_name() -> None:
     with pytest.raises(InputError, match="unknown pretrained weights 'dinov3': expected one of dinov2, imagenet"):
         resolve_weights("dinov3")
+
+
+def test_find_weights_falls_back_to_none_without_downloading(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, no_network: Path
+) -> None:
+    """The demo's lenient lookup: the cached file or None, never a download (even online: the fixture's download
+    function fails the test); an explicit path must still exist."""
+    from agpose.weights import find_weights
+
+    monkeypatch.delenv("AGPOSE_OFFLINE", raising=False)
+    assert find_weights("imagenet", if_missing="random") is None
+    cached = no_network / "resnet18-5c106cde.pth"
+    cached.parent.mkdir(parents=True)
+    cached.write_bytes(b"x")
+    assert find_weights("imagenet", if_missing="random") == cached
+    with pytest.raises(InputError, match="not found"):
+        find_weights(str(tmp_path / "mine.pth"), if_missing="random")

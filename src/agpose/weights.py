@@ -4,7 +4,7 @@ Two files are known by name (:data:`REGISTRY`):
 
 | name | file | from |
 |---|---|---|
-| ``imagenet`` | ``resnet18-f37072fd.pth`` (torchvision's ImageNet ResNet-18) | ``download.pytorch.org`` |
+| ``imagenet`` | ``resnet18-5c106cde.pth`` (torchvision's ImageNet ResNet-18, the file the released code loads) | ``download.pytorch.org`` |
 | ``dinov2`` | ``dinov2_vits14_pretrain.pth`` (DINOv2 ViT-S/14, LVD-142M) | ``dl.fbaipublicfiles.com`` |
 
 :func:`resolve_weights` turns a name or an explicit file path into the path of a file on disk. A name is
@@ -15,8 +15,9 @@ is on (``offline=True`` or the environment variable ``AGPOSE_OFFLINE=1``), which
 A file that is missing and cannot be downloaded raises :class:`~agpose.errors.InputError` with one line that
 names the file, the folder to put it in, its URL and the alternative of passing an explicit path.
 
-The official AG-Pose repository ships the older torchvision file ``resnet18-5c106cde.pth`` (the same
-ImageNet ResNet-18 weights in the legacy serialization): pass its path explicitly to use it.
+:func:`find_weights` is the lenient form for CPU demos: with ``if_missing="random"`` it looks in the cache only
+(never downloads) and returns None when the file is not there, so the caller starts from random weights and
+says so in the log.
 """
 
 from __future__ import annotations
@@ -25,12 +26,22 @@ import logging
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import torch
 
 from agpose.errors import InputError
 
-__all__ = ["OFFLINE_ENV", "REGISTRY", "WeightsFile", "cache_dir", "cached_path", "is_offline", "resolve_weights"]
+__all__ = [
+    "OFFLINE_ENV",
+    "REGISTRY",
+    "WeightsFile",
+    "cache_dir",
+    "cached_path",
+    "find_weights",
+    "is_offline",
+    "resolve_weights",
+]
 
 log = logging.getLogger(__name__)
 
@@ -49,9 +60,9 @@ class WeightsFile:
 
 REGISTRY: dict[str, WeightsFile] = {
     "imagenet": WeightsFile(
-        filename="resnet18-f37072fd.pth",
-        url="https://download.pytorch.org/models/resnet18-f37072fd.pth",
-        hash_prefix="f37072fd",
+        filename="resnet18-5c106cde.pth",
+        url="https://download.pytorch.org/models/resnet18-5c106cde.pth",
+        hash_prefix="5c106cde",
         description="torchvision ImageNet ResNet-18",
     ),
     "dinov2": WeightsFile(
@@ -146,3 +157,14 @@ def _resolve_registered(name: str, offline: bool) -> Path:
     except RuntimeError as exc:  # torch.hub's hash check (the partial file is removed)
         raise InputError(_missing_message(name, entry, dst, f"the download was rejected ({exc})")) from exc
     return dst
+
+
+def find_weights(spec: str | os.PathLike[str], if_missing: Literal["error", "random"] = "error") -> Path | None:
+    """:func:`resolve_weights`, or with ``if_missing="random"`` the cached file of a registry name or None
+    (nothing is downloaded; an explicit path must still exist)."""
+    if if_missing not in ("error", "random"):
+        raise InputError(f"if_missing={if_missing!r}: expected 'error' or 'random'")
+    if if_missing == "error" or not (isinstance(spec, str) and spec in REGISTRY):
+        return resolve_weights(spec)
+    path = cached_path(spec)
+    return path if path.is_file() else None

@@ -15,10 +15,13 @@ from __future__ import annotations
 import logging
 import os
 from collections.abc import Mapping
+from typing import Literal
 
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from agpose.weights import REGISTRY, cache_dir, find_weights
 
 __all__ = [
     "BasicBlock",
@@ -142,10 +145,13 @@ class PSPUpsample(nn.Module):
 class PSPResNet18(nn.Module):
     """Per-pixel RGB features: ``rgb (B, 3, S, S) -> (B, out_dim, S, S)``; ``S`` a multiple of 8.
 
-    Input is expected normalised as for ImageNet-trained ResNets. ``pretrained_path`` optionally names a
-    torchvision-format ResNet-18 state dict file loaded into the trunk (:func:`load_resnet18_weights`);
-    nothing is downloaded. With ``out_dim=128`` the module has 17,400,900 parameters (the official
-    extractor's 17,913,900 less the unused fc layer).
+    Input is expected normalised as for ImageNet-trained ResNets. ``pretrained`` names the trunk's start:
+    ``"imagenet"`` (torchvision's ``resnet18-5c106cde.pth``, which the released code loads, resolved through
+    torch.hub's cache by :func:`agpose.weights.find_weights`), the path of a torchvision-format ResNet-18 file,
+    or None (random weights). ``if_missing="random"`` starts from random weights when the ImageNet file is
+    not in the cache (the CPU demo; nothing is downloaded then); ``"error"`` downloads it or stops with one
+    line naming the file. The log says which start was used. With ``out_dim=128`` the module has 17,400,900
+    parameters (the official extractor's 17,913,900 less the unused fc layer).
 
     ``channels_last`` (default) keeps weights and activations in NHWC memory order, which the CPU (oneDNN)
     and GPU (cuDNN) convolutions run without reordering: the same numbers (to float rounding), about 16%
@@ -154,7 +160,11 @@ class PSPResNet18(nn.Module):
     """
 
     def __init__(
-        self, out_dim: int = 128, pretrained_path: str | os.PathLike[str] | None = None, channels_last: bool = True
+        self,
+        out_dim: int = 128,
+        pretrained: str | os.PathLike[str] | None = None,
+        if_missing: Literal["error", "random"] = "error",
+        channels_last: bool = True,
     ):
         super().__init__()
         self.out_dim = out_dim
@@ -166,11 +176,28 @@ class PSPResNet18(nn.Module):
         self.up_3 = PSPUpsample(64, 64)
         self.drop_2 = nn.Dropout2d(p=0.15)
         self.final = nn.Sequential(nn.Conv2d(64, out_dim, kernel_size=1), nn.BatchNorm2d(out_dim), nn.PReLU())
-        if pretrained_path is not None:
-            load_resnet18_weights(self, pretrained_path)
+        self._load_pretrained(pretrained, if_missing)
         self.channels_last = channels_last
         if channels_last:
             self.to(memory_format=torch.channels_last)  # type: ignore[call-overload]  # Module.to takes it; the stubs omit it
+
+    def _load_pretrained(
+        self, pretrained: str | os.PathLike[str] | None, if_missing: Literal["error", "random"]
+    ) -> None:
+        if pretrained is None:
+            log.info("rgb_backbone: ResNet-18 trunk from random weights (pretrained=null)")
+            return
+        path = find_weights(pretrained, if_missing)
+        if path is None:
+            log.warning(
+                "rgb_backbone: ResNet-18 trunk from random weights: %s is not in %s (put it there, or set "
+                "model.net.rgb_backbone.if_missing=error to download it)",
+                REGISTRY[str(pretrained)].filename,
+                cache_dir(),
+            )
+            return
+        load_resnet18_weights(self, path)
+        log.info("rgb_backbone: ResNet-18 trunk from %s", path)
 
     def forward(self, rgb: torch.Tensor) -> torch.Tensor:
         if rgb.dim() != 4 or rgb.shape[1] != 3:
