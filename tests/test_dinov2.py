@@ -201,10 +201,42 @@ def test_backbone_frozen(backbone: DinoV2Backbone) -> None:
         backbone.zero_grad(set_to_none=True)
 
 
-@pytest.mark.parametrize("shape", [(1, 3, 32, 32), (1, 3, 28, 30)])
-def test_backbone_refuses_size_not_multiple_of_14(backbone: DinoV2Backbone, shape: tuple[int, ...]) -> None:
-    with pytest.raises(ValueError, match="multiple of the DINOv2 patch size 14"):
-        backbone(torch.zeros(shape))
+@pytest.mark.parametrize("shape", [(1, 3, 32, 32), (1, 3, 28, 36)])
+def test_backbone_other_sizes_resized_for_the_vit(backbone: DinoV2Backbone, shape: tuple[int, ...]) -> None:
+    """A crop that is no multiple of 14 goes to the ViT at the nearest multiple; its features come back at S."""
+    rgb = torch.randn(shape, generator=torch.Generator().manual_seed(2))
+    b, _, h, w = shape
+    gh, gw = round(h / 14), round(w / 14)
+    with torch.no_grad():
+        out = backbone(rgb)
+        resized = F.interpolate(rgb, size=(gh * 14, gw * 14), mode="bilinear", align_corners=False)
+        tokens = backbone.vit.forward_features(resized)["x_prenorm"][:, 1:]
+        grid = tokens.reshape(b, gh, gw, D).permute(0, 3, 1, 2)
+        full = F.interpolate(grid, size=(h, w), mode="bilinear", align_corners=False).reshape(b, D, -1)
+        conv = backbone.feature_mlp[0]
+        ref = F.conv1d(full, conv.weight, conv.bias).reshape(b, 128, h, w)
+    assert out.shape == (b, 128, h, w)
+    torch.testing.assert_close(out, ref, atol=ATOL, rtol=RTOL)
+
+
+def test_backbone_weights_by_name_and_from_a_checkpoint(
+    weights_file, tmp_path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    """``weights="dinov2"`` takes the cached release file; ``weights="checkpoint"`` builds without one."""
+    import shutil
+
+    monkeypatch.setenv("TORCH_HOME", str(tmp_path))
+    monkeypatch.setenv("AGPOSE_OFFLINE", "1")
+    with pytest.raises(InputError, match="dinov2_vits14_pretrain.pth"):
+        DinoV2Backbone(weights="dinov2")
+    cached = tmp_path / "hub" / "checkpoints" / "dinov2_vits14_pretrain.pth"
+    cached.parent.mkdir(parents=True)
+    shutil.copy(weights_file, cached)
+    by_name = DinoV2Backbone(weights="dinov2")
+    assert torch.equal(by_name.vit.pos_embed, DinoV2Backbone(weights=weights_file).vit.pos_embed)
+    with caplog.at_level(logging.INFO, logger="agpose.models.dinov2"):
+        DinoV2Backbone(weights="checkpoint")
+    assert "from the checkpoint" in caplog.text and "smoke test" not in caplog.text
 
 
 def test_backbone_without_weights(tmp_path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -21,7 +21,9 @@ the patch grid, resizes that bilinearly (``align_corners=False``) to ``(14 * S/1
 ``feature_mlp = Sequential(Conv1d(384, 128, 1))`` to the flattened map, before the pixel gather at
 ``choose`` (which :func:`agpose.models.psp_resnet.gather_pixel_features` does, as for the ResNet branch).
 Only the projection trains (49,280 parameters). The released code resizes to ``14 * floor(S/14)``, which
-lines up with ``choose`` only when S is a multiple of 14, so any other S is refused here. The images are
+lines up with ``choose`` only when S is a multiple of 14 (224). Here another S (a CPU demo's 32) is resized
+to the nearest multiple of 14 for the ViT and its features back to S x S, so they line up with ``choose``;
+at a multiple of 14 nothing is resized and the numbers are the released code's. The images are
 normalised with the ImageNet mean and std, as the released data loader does for both backbones (the same
 normalisation DINOv2 was trained with).
 
@@ -44,11 +46,14 @@ import torch.nn.functional as F
 from torch import nn
 
 from agpose.errors import InputError
-from agpose.weights import REGISTRY, cached_path
+from agpose.weights import REGISTRY, cached_path, resolve_weights
 
 __all__ = ["DinoV2ViT", "DinoV2Backbone", "dinov2_vit_from_file", "load_dinov2_weights", "read_dinov2_state"]
 
 log = logging.getLogger(__name__)
+
+#: ``weights=CHECKPOINT``: the ViT is filled by a checkpoint loaded after construction (no file needed).
+CHECKPOINT = "checkpoint"
 
 
 class LayerScale(nn.Module):
@@ -277,13 +282,15 @@ def dinov2_vit_from_file(path: str | os.PathLike[str]) -> DinoV2ViT:
 
 
 class DinoV2Backbone(nn.Module):
-    """AG-Pose's DINO image branch: ``rgb (B, 3, S, S) -> (B, out_dim, S, S)``, S a multiple of 14.
+    """AG-Pose's DINO image branch: ``rgb (B, 3, S, S) -> (B, out_dim, S, S)`` (S a multiple of 14 as released).
 
     The ViT (``self.vit``) is frozen: its parameters do not require grad, it runs under ``torch.no_grad()``
     and stays in eval mode whatever ``train()`` is called with. Only ``feature_mlp`` trains.
 
     Args:
-        weights: path of ``dinov2_vits14_pretrain.pth`` (see :func:`agpose.weights.resolve_weights`).
+        weights: ``"dinov2"`` (the release file through torch.hub's cache, :func:`agpose.weights.resolve_weights`),
+            the path of ``dinov2_vits14_pretrain.pth``, or ``"checkpoint"`` when a checkpoint that holds the ViT
+            is loaded next (``load_official``, a trained agpose checkpoint).
         allow_random: without ``weights``, build a random frozen ViT (smoke tests only; a warning is logged)
             instead of raising.
         out_dim: channels of the projection (128).
@@ -301,17 +308,20 @@ class DinoV2Backbone(nn.Module):
         project_before_upsample: bool = False,
     ) -> None:
         super().__init__()
-        if weights is not None:
-            self.vit = dinov2_vit_from_file(weights)
+        if weights == CHECKPOINT:
+            log.info("DinoV2Backbone: ViT weights from the checkpoint being loaded")
+            self.vit = DinoV2ViT()
+        elif weights is not None:
+            self.vit = dinov2_vit_from_file(resolve_weights(weights))
         elif allow_random:
             log.warning("DinoV2Backbone: random ViT weights (smoke test only; the frozen features are meaningless)")
             self.vit = DinoV2ViT()
         else:
             entry = REGISTRY["dinov2"]
             raise InputError(
-                f"DinoV2Backbone needs the DINOv2 ViT-S/14 weights: pass weights=<path of {entry.filename}>; "
-                f"agpose.weights.resolve_weights('dinov2') finds it at {cached_path('dinov2')} or downloads it "
-                f"from {entry.url} (allow_random=True builds a random frozen ViT for smoke tests)"
+                f"DinoV2Backbone needs the DINOv2 ViT-S/14 weights: weights=dinov2 takes {entry.filename} from "
+                f"{cached_path('dinov2')} (downloaded from {entry.url} when online), or give the file's path "
+                f"(allow_random=True builds a random frozen ViT for smoke tests)"
             )
         self.vit.requires_grad_(False)
         self.vit.eval()
@@ -330,16 +340,16 @@ class DinoV2Backbone(nn.Module):
             raise ValueError(f"rgb must have shape (B, 3, S, S), got {tuple(rgb.shape)}")
         b, _, h, w = rgb.shape
         p = self.vit.patch_size
-        if h % p or w % p:
-            raise ValueError(
-                f"rgb crop size {h}x{w} is not a multiple of the DINOv2 patch size {p}: the features would not "
-                f"line up with `choose` (use e.g. 224)"
-            )
+        gh, gw = max(1, round(h / p)), max(1, round(w / p))
+        if (gh * p, gw * p) != (h, w):
+            # The released code needs S a multiple of 14 (224). Other crops are resized to the nearest multiple
+            # for the ViT; its features are resized to S x S below, so they still line up with `choose`.
+            rgb = F.interpolate(rgb, size=(gh * p, gw * p), mode="bilinear", align_corners=False)
         with torch.no_grad():
             tokens = self.vit.prenorm_patch_tokens(rgb)  # (B, n, 384)
-        grid = tokens.transpose(1, 2).reshape(b, -1, h // p, w // p)
+        grid = tokens.transpose(1, 2).reshape(b, -1, gh, gw)
         if self.project_before_upsample:
-            grid = self.feature_mlp(grid.flatten(2)).reshape(b, self.out_dim, h // p, w // p)
+            grid = self.feature_mlp(grid.flatten(2)).reshape(b, self.out_dim, gh, gw)
             return F.interpolate(grid, size=(h, w), mode="bilinear", align_corners=False)
         full = F.interpolate(grid, size=(h, w), mode="bilinear", align_corners=False)
         projected: torch.Tensor = self.feature_mlp(full.flatten(2))
