@@ -3,6 +3,11 @@
     python benchmarks/train_step.py                      # paper preset: B=24 S=192 (paper) and B=8 S=64 (demo)
     python benchmarks/train_step.py --batch 8 --crop 64  # one configuration
     python benchmarks/train_step.py --batch 4 --crop 192 --repeats 5 --profile
+    python benchmarks/train_step.py --backbone dino --batch 8 --crop 224   # the released default's backbone
+
+Each configuration runs with both image backbones side by side (``--backbone both``, the default): the
+PSP-ResNet-18 and the frozen DINOv2 ViT-S/14 (random weights here: speed does not depend on them; the ViT
+runs without autograd, so it holds no activations for backward).
 
 One training step = forward in train mode (online augmentation included), ``LossSet.from_preset('div_ocd')``,
 backward, ``torch.optim.Adam(fused=True)`` step as configured in ``conf/model/agpose.yaml``
@@ -99,12 +104,25 @@ def forward_flops(model: AGPose, batch: dict[str, torch.Tensor]) -> float:
     return counter.get_total_flops() / batch["pts"].shape[0]
 
 
-def run(preset: str, b: int, s: int, n: int, warmup: int, repeats: int, peak: float, profile: bool) -> None:
+BACKBONES = {
+    "resnet": ["model/rgb_backbone=resnet", "model.net.rgb_backbone.pretrained=null"],
+    "dino": [
+        "model/rgb_backbone=dino",
+        "model.net.rgb_backbone.weights=null",
+        "model.net.rgb_backbone.allow_random=true",
+    ],
+}
+
+
+def run(
+    preset: str, backbone: str, b: int, s: int, n: int, warmup: int, repeats: int, peak: float, profile: bool
+) -> None:
     torch.manual_seed(0)
-    model = AGPose.from_preset(preset)
+    model = AGPose.from_preset(preset, BACKBONES[backbone])
     batch = make_batch(b, n, s)
     losses = LossSet.from_preset("div_ocd")
-    opt = torch.optim.Adam(model.parameters(), lr=1e-4, fused=True)  # as conf/model/agpose.yaml
+    trainable = [p for p in model.parameters() if p.requires_grad]
+    opt = torch.optim.Adam(trainable, lr=1e-4, fused=True)  # as conf/model/agpose.yaml
     flops = forward_flops(model, batch)
     model.train()
 
@@ -126,7 +144,7 @@ def run(preset: str, b: int, s: int, n: int, warmup: int, repeats: int, peak: fl
     train_flops = 3.0 * flops * b
     rate = train_flops / med
     print(
-        f"{preset} B={b:<3d} S={s:<3d} N={n}  step {med:7.3f} s (min {best:.3f})  {b / med:6.2f} samples/s  "
+        f"{preset} {backbone:6s} B={b:<3d} S={s:<3d} N={n}  step {med:7.3f} s (min {best:.3f})  {b / med:6.2f} samples/s  "
         f"forward {flops / 1e9:6.3f} GFLOP/sample  step ~{train_flops / 1e9:7.1f} GFLOP (3x fwd)  "
         f"{rate / 1e9:6.1f} GFLOP/s = {100 * rate / peak:5.1f}% of matmul  (other processes: {busy:.1f} cores)"
     )
@@ -142,6 +160,7 @@ def run(preset: str, b: int, s: int, n: int, warmup: int, repeats: int, peak: fl
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--preset", default="agpose", choices=("agpose", "agpose_official"), help="a file of conf/model/")
+    p.add_argument("--backbone", default="both", choices=("resnet", "dino", "both"), help="the image backbone(s)")
     p.add_argument("--batch", type=int, help="batch size (with --crop: one configuration)")
     p.add_argument("--crop", type=int, help="crop side S (multiple of 8)")
     p.add_argument("--points", type=int, default=1024)
@@ -163,8 +182,10 @@ def main() -> None:
         f"(OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', 'unset')}, {os.cpu_count()} CPUs); float32 {args.peak_size}^2 matmul "
         f"{peak / 1e9:.1f} GFLOP/s"
     )
+    backbones = ["resnet", "dino"] if args.backbone == "both" else [args.backbone]
     for b, s in configs:
-        run(args.preset, b, s, args.points, args.warmup, args.repeats, peak, args.profile)
+        for backbone in backbones:
+            run(args.preset, backbone, b, s, args.points, args.warmup, args.repeats, peak, args.profile)
     peak_end = matmul_rate(args.peak_size)
     print(f"matmul again at the end: {peak_end / 1e9:.1f} GFLOP/s (a large change means the machine was busy)")
 

@@ -25,6 +25,9 @@ augment:
   point_noise: true   # data: clipped Gaussian noise on the sampled points
   color_jitter: true  # data: colour jitter of the RGB crop
   image_noise: true   # data: the official image noise
+# the ImageNet ResNet start when its file is not in torch.hub's cache: error (download it, or stop at start with
+# one line naming the file) or random (start from random weights and say so in the log: the CPU recipes)
+pretrained_if_missing: error
 # the feature width C of the network (F_obj, keypoint features, GAFA, heads), interpolated into conf/model/
 dim: 256
 seed: 1

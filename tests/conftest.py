@@ -2,7 +2,40 @@
 
 from __future__ import annotations
 
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
 import pytest
+
+
+@pytest.fixture(scope="session", autouse=True)
+def pretrained_cache(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+    """torch.hub's checkpoint cache for the whole session, as on a machine that has fetched both pretrained
+    files once: ``resnet18-5c106cde.pth`` (torchvision format) and ``dinov2_vits14_pretrain.pth`` (the DINOv2
+    release's keys), with random values made here. ``AGPOSE_OFFLINE=1``: no test touches the network.
+    Subprocesses inherit both variables; tests of a missing file point ``TORCH_HOME`` elsewhere."""
+    import torch
+
+    from agpose.models.dinov2 import DinoV2ViT
+    from agpose.models.psp_resnet import ResNet18Trunk
+
+    home = tmp_path_factory.mktemp("torch_home")
+    cache = home / "hub" / "checkpoints"
+    cache.mkdir(parents=True)
+    with torch.random.fork_rng():
+        torch.manual_seed(20240101)
+        resnet = {**ResNet18Trunk().state_dict(), "fc.weight": torch.randn(1000, 512), "fc.bias": torch.zeros(1000)}
+        torch.save(resnet, cache / "resnet18-5c106cde.pth")
+        torch.save(DinoV2ViT().state_dict(), cache / "dinov2_vits14_pretrain.pth")
+    saved = {k: os.environ.get(k) for k in ("TORCH_HOME", "AGPOSE_OFFLINE")}
+    os.environ["TORCH_HOME"], os.environ["AGPOSE_OFFLINE"] = str(home), "1"
+    yield cache
+    for key, value in saved.items():
+        if value is None:
+            os.environ.pop(key, None)
+        else:
+            os.environ[key] = value
 
 
 @pytest.fixture(scope="session")

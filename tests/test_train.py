@@ -68,6 +68,8 @@ GROUP_OPTIONS = [
     ["data=camera_real"],
     ["model=agpose"],
     ["model=agpose_official", "loss=official"],
+    ["model/rgb_backbone=resnet"],
+    ["model/rgb_backbone=dino"],
     ["model/detector=iakd"],
     ["model/detector=fps"],
     *[[f"model/gafa={v}"] for v in ("full", "local", "global", "vanilla", "none")],

@@ -1,7 +1,9 @@
 # AG-Pose, paper preset (CVPR text): one GAFA block with K=${K}, an MLP NOCS head, no Reconstructor,
 # rotation augmentation U(0,20) deg, triangular2 cyclic LR 2e-5..5e-4. IAKD and the GAFA block use the
-# released code's modules (the text is schematic there). Switch parts with model/detector=..., model/gafa=...
+# released code's modules (the text is schematic there). Switch parts with model/rgb_backbone=...,
+# model/detector=..., model/gafa=...
 defaults:
+  - rgb_backbone: resnet
   - detector: iakd
   - gafa: full
   - _self_
@@ -10,10 +12,6 @@ _target_: agpose.lit_module.AGPoseModule
 _convert_: all
 net:
   _target_: agpose.models.AGPose
-  rgb_backbone:
-    _target_: agpose.models.psp_resnet.PSPResNet18
-    out_dim: 128
-    pretrained_path: null   # a torchvision-format resnet18 .pth (ImageNet weights), if you have one
   point_backbone:
     _target_: agpose.models.pointnet2.PointNet2MSG
   nocs_head:

@@ -13,6 +13,7 @@ trainer:
   max_epochs: 11
 augment:
   points: false
+pretrained_if_missing: random  # the ImageNet ResNet when its file is cached, else random weights (logged)
 model:
   scheduler:
     step_size_up: 825

@@ -181,6 +181,9 @@ def build(cfg: DictConfig, with_callbacks: bool = True) -> tuple[L.LightningData
     try:
         return _build(cfg, with_callbacks)
     except InstantiationException as err:
+        cause = err.__cause__
+        if isinstance(cause, InputError):  # a constructor's own one-line error (e.g. a missing weights file)
+            raise cause from None
         raise ConfigError(instantiation_message(err)) from None
 
 
