@@ -55,7 +55,8 @@ def fails(
 
 @pytest.fixture(scope="module")
 def damaged(checkpoint: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """A truncated checkpoint (a job killed while writing it), an official-style bare state dict, a text file,
+    """A truncated checkpoint (a job killed while writing it), a bare state dict that is neither ours nor the
+    released code's, a text file,
     and the weights-only fixture with an (empty) training state added, as last.ckpt has one."""
     folder = tmp_path_factory.mktemp("damaged")
     data = checkpoint.read_bytes()
@@ -193,8 +194,7 @@ def test_eval_bad_checkpoints(capsys, tmp_path: Path, synthetic_root: Path, dama
     cases = {
         "truncated": "not a readable checkpoint",
         "text": "not a readable checkpoint",
-        "official": "not a checkpoint of agpose.train (no 'state_dict' entry); an official AG-Pose checkpoint is "
-        "read with agpose.models.load_official(path)",
+        "official": "not a checkpoint of agpose.train (no 'state_dict' entry) nor of the released AG-Pose code",
     }
     for name, words in cases.items():
         path = damaged[name]

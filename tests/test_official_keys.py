@@ -76,10 +76,66 @@ def test_load_official_reports_bad_keys(tmp_path: Path) -> None:
     wrong = {**state, "estimator.size_estimator.4.weight": torch.zeros(4, 256)}
     with pytest.raises(ValueError, match="shape mismatch.*size_estimator"):
         load_official(wrong)
-    with pytest.raises(ValueError, match="DINOv2"):
+    # a ResNet checkpoint with a stray DINO projection: read as DINO, whose model has no ResNet keys
+    with pytest.raises(ValueError, match=r"unmatched checkpoint key.*rgb_extractor\.model\."):
         load_official({**state, "feature_mlp.0.weight": torch.zeros(128, 384, 1)})
     with pytest.raises(FileNotFoundError, match="nowhere.pth"):
         load_official(tmp_path / "nowhere.pth")
     (tmp_path / "broken.pth").write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match="broken.pth"):
         load_official(tmp_path / "broken.pth")
+
+
+def _official_dino_state() -> dict[str, torch.Tensor]:
+    """The released ``Net`` with ``rgb_backbone: dino``: the ResNet keys replaced by the DINOv2 ViT's
+    (``rgb_extractor.<DINOv2 name>``) and the 384 -> 128 projection ``feature_mlp.0``; random values."""
+    from agpose.models.dinov2 import DinoV2ViT
+
+    g = torch.Generator().manual_seed(1)
+    state = {k: v for k, v in _official_state().items() if not k.startswith("rgb_extractor.")}
+    for k, v in DinoV2ViT().state_dict().items():
+        state["rgb_extractor." + k] = torch.randn(v.shape, generator=g)
+    state["feature_mlp.0.weight"] = torch.randn(128, 384, 1, generator=g)
+    state["feature_mlp.0.bias"] = torch.randn(128, generator=g)
+    return state
+
+
+def test_load_official_dino_checkpoint(tmp_path: Path) -> None:
+    """A DINOv2-backbone checkpoint of the released code loads (the backbone read off its keys, the ViT's
+    weights from the checkpoint, no DINOv2 file needed), with the released model's parameter counts."""
+    from agpose.models.dinov2 import DinoV2Backbone
+
+    state = _official_dino_state()
+    torch.save(state, tmp_path / "dino.pth")
+    model = load_official(tmp_path / "dino.pth")
+    assert isinstance(model.rgb_backbone, DinoV2Backbone)
+    ours = model.state_dict()
+    for key, value in state.items():
+        assert torch.equal(ours[official_to_ours(key)], value), key
+    trainable = sum(p.numel() for p in model.parameters() if p.requires_grad)
+    total = sum(p.numel() for p in model.parameters())
+    assert (trainable, total) == (11_026_634, 33_083_210)  # agpose-reference.md sec. 5: the ViT is 22,056,576
+    assert not model.rgb_backbone.vit.training and not any(p.requires_grad for p in model.rgb_backbone.vit.parameters())
+
+
+@pytest.mark.parametrize("backbone", ["resnet", "dino"])
+def test_eval_and_predict_read_released_checkpoints(tmp_path: Path, backbone: str) -> None:
+    """``read_checkpoint`` (behind agpose.eval and agpose.predict) takes a .pth of the released code: the
+    released network's config and crop, the weights under ``net.``, the same network as ``load_official``."""
+    from agpose.checkpoint import read_checkpoint
+    from agpose.predict import Predictor
+
+    state = _official_state() if backbone == "resnet" else _official_dino_state()
+    path = tmp_path / f"released_{backbone}.pth"
+    torch.save({"model": state} if backbone == "resnet" else state, path)  # bare or wrapped, as released
+    ckpt = read_checkpoint(path)
+    assert ckpt["agpose_official"] and ckpt["agpose_data_shape"] == {"image_size": 224, "num_points": 1024}
+    assert ckpt["agpose_model_config"]["rgb_backbone"]["_target_"].endswith(
+        "DinoV2Backbone" if backbone == "dino" else "PSPResNet18"
+    )
+    reference = load_official(path)
+    predictor = Predictor.from_checkpoint(path)
+    assert predictor.image_size == 224
+    ours = predictor.net.state_dict()
+    assert set(ours) == set(reference.state_dict())
+    assert all(torch.equal(ours[k], v) for k, v in reference.state_dict().items())

@@ -192,6 +192,10 @@ def test_table_inference(tmp_path: Path) -> None:
     assert "| AG-Pose (ours) | 2 | 93.5 ± 0.7 | 93.8 | -0.3 | 90.5 ± 0.7 | 91.3 | -0.8 |" in md
     assert "| GPV-Pose | no | 93.4 | 88.3 | 72.1 | 79.1 | — | 89.0 |" in md
     assert "| RBP-Pose | yes | 93.1 | 89.0 | 73.5 | 79.6 | 82.1 | 89.5 |" in md
+    # and the released code's README rows for both image backbones
+    assert "The released code's README on CAMERA25" in md
+    assert "| resnet | 94.1 | 91.7 | 77.1 | 82.0 | 85.5 | 91.6 |" in md
+    assert "| dino | 94.2 | 92.5 | 79.5 | 83.7 | 87.1 | 92.6 |" in md
     # camera_real is evaluated on REAL275 -> table 1; --table wins over the inference
     d = tmp_path / "d"
     write_job(d, 0, [], dataset="camera_real", metrics=full)

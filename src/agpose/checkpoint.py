@@ -2,6 +2,8 @@
 
 * :func:`read_checkpoint`: a checkpoint file -> its dict (``state_dict``, ``agpose_model_config``, ...).
 * :func:`read_ckpt_path`: the same for the ``ckpt_path`` of a run config, the error naming the key.
+* :func:`net_config_for_restore`: the stored network config, built without reading pretrained files (the
+  checkpoint holds every weight, the frozen ViT's included).
 """
 
 from __future__ import annotations
@@ -10,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from agpose.errors import CheckpointError
 
@@ -18,10 +20,12 @@ from agpose.errors import CheckpointError
 def read_checkpoint(path: str | Path) -> dict[str, Any]:
     """Load a checkpoint of ``agpose.train`` on the CPU, or raise :class:`CheckpointError` naming the file.
 
-    Refused, each with its fix: a missing file, an unreadable or truncated one (a job killed while writing
-    it), a file that is not a Lightning checkpoint, and an official AG-Pose checkpoint (bare weights, read
-    by ``agpose.models.load_official``). Returns the checkpoint dict (``state_dict``, and ``agpose_model_config``
-    / ``agpose_data_shape`` when ``agpose.train`` wrote it).
+    A checkpoint of the released AG-Pose code (its ``Net`` state dict, ResNet or DINOv2 backbone) is read
+    with :func:`agpose.models.load_official` and returned in the same form, with the released network's
+    config (``conf/model/agpose_official.yaml``) and crop (224), so ``agpose.eval`` and ``agpose.predict``
+    take both kinds. Refused, each with its fix: a missing file, an unreadable or truncated one (a job killed
+    while writing it), and a file that is neither. Returns the checkpoint dict (``state_dict``, and
+    ``agpose_model_config`` / ``agpose_data_shape`` when ``agpose.train`` wrote it).
     """
     path = Path(path)
     if not path.is_file():
@@ -37,17 +41,50 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
             f"{path}: not a readable checkpoint ({type(err).__name__}: {first_line}); it may be truncated (a "
             "copy cut short, a full disk): use another one (e.g. the previous epoch_XXX.ckpt in the same folder)"
         ) from None
+    official = _official_state(ckpt)
+    if official is not None:
+        return _official_as_agpose(path, official)
     if not isinstance(ckpt, dict) or not isinstance(ckpt.get("state_dict"), dict):
         raise CheckpointError(
-            f"{path}: not a checkpoint of agpose.train (no 'state_dict' entry); an official AG-Pose "
-            "checkpoint is read with agpose.models.load_official(path)"
+            f"{path}: not a checkpoint of agpose.train (no 'state_dict' entry) nor of the released AG-Pose "
+            "code (no 'IAKD.kpt_query' weight); give a last.ckpt / epoch_XXX.ckpt of agpose.train or a .pth of "
+            "the released code"
         )
     if "agpose_model_config" not in ckpt and not any(k.startswith("net.") for k in ckpt["state_dict"]):
         raise CheckpointError(
-            f"{path}: holds no agpose.train weights (no 'net.*' keys); an official AG-Pose checkpoint is "
-            "read with agpose.models.load_official(path)"
+            f"{path}: holds no agpose.train weights (no 'net.*' keys) and is no checkpoint of the released "
+            "AG-Pose code; give a last.ckpt / epoch_XXX.ckpt of agpose.train or a .pth of the released code"
         )
     return ckpt
+
+
+def _official_state(ckpt: Any) -> dict[str, torch.Tensor] | None:
+    """The released code's ``Net`` state dict inside ``ckpt`` (bare, or under ``state_dict`` / ``model``)."""
+    if isinstance(ckpt, dict):
+        for wrapper in ("state_dict", "model"):
+            if isinstance(ckpt.get(wrapper), dict):
+                ckpt = ckpt[wrapper]
+    if not isinstance(ckpt, dict) or not ({"IAKD.kpt_query", "module.IAKD.kpt_query"} & set(ckpt)):
+        return None
+    return ckpt
+
+
+def _official_as_agpose(path: Path, state: dict[str, torch.Tensor]) -> dict[str, Any]:
+    """A released-code checkpoint in the form agpose.train writes: ``net.*`` weights, network config, crop."""
+    from agpose.config import compose
+    from agpose.models.official import backbone_overrides, load_official
+
+    try:
+        net = load_official(state)
+    except ValueError as err:
+        raise CheckpointError(f"{path}: a checkpoint of the released AG-Pose code that does not load: {err}") from None
+    cfg = compose("train", ["model=agpose_official", "recipe=official", *backbone_overrides(state)])
+    return {
+        "state_dict": {f"net.{k}": v for k, v in net.state_dict().items()},
+        "agpose_model_config": OmegaConf.to_container(cfg.model.net, resolve=True),
+        "agpose_data_shape": {"image_size": int(cfg.data.image_size), "num_points": int(cfg.data.num_points)},
+        "agpose_official": True,
+    }
 
 
 def read_ckpt_path(cfg: DictConfig) -> dict[str, Any]:
@@ -56,3 +93,20 @@ def read_ckpt_path(cfg: DictConfig) -> dict[str, Any]:
         return read_checkpoint(str(cfg.ckpt_path))
     except CheckpointError as err:
         raise CheckpointError(f"ckpt_path={err}") from None
+
+
+def net_config_for_restore(net_config: dict[str, Any]) -> dict[str, Any]:
+    """A copy of a stored network config whose image backbone reads no pretrained file at construction: the
+    ResNet starts from random weights (``pretrained: null``), the DINOv2 ViT is filled by the checkpoint
+    (``weights: checkpoint``). Evaluating or predicting from a checkpoint then needs no ImageNet or DINOv2
+    file in the cache."""
+    config = {**net_config}
+    backbone = dict(config.get("rgb_backbone") or {})
+    target = str(backbone.get("_target_", ""))
+    if target.endswith("PSPResNet18"):
+        backbone["pretrained"] = None
+    elif target.endswith("DinoV2Backbone"):
+        backbone["weights"] = "checkpoint"
+    if backbone:
+        config["rgb_backbone"] = backbone
+    return config

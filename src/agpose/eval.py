@@ -17,7 +17,7 @@ import lightning as L
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from agpose import joblog
-from agpose.checkpoint import read_ckpt_path
+from agpose.checkpoint import net_config_for_restore, read_ckpt_path
 from agpose.cli import CONFIG_DIR, prepare_argv
 from agpose.errors import ConfigError
 from agpose.runner import build, check_config, finish_loggers, log_config, run
@@ -34,7 +34,7 @@ def evaluate(cfg: DictConfig) -> dict[str, float]:
     ckpt = read_ckpt_path(cfg)
     with open_dict(cfg):
         if "agpose_model_config" in ckpt:
-            cfg.model.net = OmegaConf.create(ckpt["agpose_model_config"])
+            cfg.model.net = OmegaConf.create(net_config_for_restore(ckpt["agpose_model_config"]))
         else:
             log.warning("%s has no stored model config: using the configured model", path)
         for key, value in ckpt.get("agpose_data_shape", {}).items():

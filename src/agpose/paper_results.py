@@ -9,6 +9,12 @@ such as ``kpt`` or ``model/gafa``) and each row the value of that key (``key``) 
     47.9
     >>> [r["label"] for r in paper_table("table6")["rows"]][:2]
     ['Full', 'w/o GAFA']
+
+Beside them, ``released`` holds the numbers of the released code's README (the extended version, with the
+ResNet and the DINOv2 image backbone, on REAL275, CAMERA25 and HouseCat6D):
+
+    >>> released_results("REAL275")["dino"]["10deg5cm"]
+    84.7
 """
 
 from __future__ import annotations
@@ -19,7 +25,14 @@ from functools import lru_cache
 from importlib import resources
 from typing import Any
 
-__all__ = ["TABLE_IDS", "load_paper_results", "paper_table", "paper_value", "normalize_table_id"]
+__all__ = [
+    "TABLE_IDS",
+    "load_paper_results",
+    "normalize_table_id",
+    "paper_table",
+    "paper_value",
+    "released_results",
+]
 
 TABLE_IDS = ("table1", "table2", "table3", "table4", "table5", "table6", "table7")
 
@@ -56,3 +69,12 @@ def paper_value(table: str | int, row_key: str, metric: str) -> float | None:
         if row["key"] == str(row_key):
             return row["values"].get(metric)
     raise KeyError(f"{normalize_table_id(table)} has no row {row_key!r}")
+
+
+def released_results(benchmark: str) -> dict[str, dict[str, float]]:
+    """The released code's README numbers on ``benchmark`` (``REAL275``, ``CAMERA25``, ``HouseCat6D``):
+    backbone (``resnet``, ``dino``) -> metric -> value in %. KeyError names the benchmarks there are."""
+    results: dict[str, dict[str, dict[str, float]]] = _load()["released"]["results"]
+    if benchmark not in results:
+        raise KeyError(f"no released-code numbers for {benchmark!r}; there are {sorted(results)}")
+    return copy.deepcopy(results[benchmark])

@@ -37,7 +37,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from agpose.checkpoint import read_checkpoint
+from agpose.checkpoint import net_config_for_restore, read_checkpoint
 from agpose.data import preprocess as pp
 from agpose.data.constants import CAMERA_INTRINSICS, REAL_INTRINSICS
 from agpose.data.depth import fill_missing
@@ -81,7 +81,7 @@ class Predictor:
         ckpt = read_checkpoint(path)
         if "agpose_model_config" not in ckpt:
             raise CheckpointError(f"{path}: has no stored model config (written by an older agpose.train?)")
-        net = instantiate(ckpt["agpose_model_config"])
+        net = instantiate(net_config_for_restore(ckpt["agpose_model_config"]))
         state = {k[len("net.") :]: v for k, v in ckpt["state_dict"].items() if k.startswith("net.")}
         net.load_state_dict(state)
         shape = ckpt.get("agpose_data_shape", {})

@@ -49,7 +49,7 @@ from typing import Any
 
 import yaml
 
-from agpose.paper_results import TABLE_IDS, normalize_table_id, paper_table
+from agpose.paper_results import TABLE_IDS, normalize_table_id, paper_table, released_results
 
 __all__ = ["Run", "Cell", "Row", "Table", "collect_runs", "build_table", "plot_table", "infer_table", "main"]
 
@@ -358,6 +358,7 @@ class Table:
                         + [_num(prow["values"].get(m)) for m in self.metrics]
                     )
                 )
+            lines += _released_lines(self.paper_dataset, self.metrics)
         return "\n".join(lines) + "\n"
 
     # ---------------------------------------------------------------- csv
@@ -533,6 +534,20 @@ def build_table(runs: Sequence[Run], table: str | int | None = None, source: str
         context=spec["rows"] if row_key is None else [],
         source=str(source),
     )
+
+
+def _released_lines(benchmark: str, metrics: list[str]) -> list[str]:
+    """The released code's README rows (ResNet and DINOv2 backbones) for the benchmark of Tables 1/2."""
+    try:
+        released = released_results(benchmark)
+    except KeyError:
+        return []
+    lines = ["", f"The released code's README on {benchmark} (the extended AG-Pose, %):", ""]
+    lines.append(_md_row(["backbone"] + [METRIC_LABELS.get(m, m) for m in metrics]))
+    lines.append(_md_row(["---"] * (len(metrics) + 1)))
+    for backbone, values in released.items():
+        lines.append(_md_row([backbone] + [_num(values.get(m)) for m in metrics]))
+    return lines
 
 
 def _is_number(text: str) -> bool:

@@ -1,11 +1,16 @@
 """Load a checkpoint of the official AG-Pose code into the ``official`` preset.
 
-The official checkpoints are plain ``torch.save(Net.state_dict())`` files (ResNet RGB backbone). Their keys
-map onto ``AGPose.from_preset("agpose_official")`` by a fixed renaming:
+The official checkpoints are plain ``torch.save(Net.state_dict())`` files, with either RGB backbone: the
+PSP-ResNet-18 (``rgb_backbone: resnet``) or the frozen DINOv2 ViT-S/14 (``rgb_backbone: dino``, the released
+config's default; its checkpoints hold the ViT's weights too). The backbone is read off the keys, and the
+keys map onto ``AGPose.from_preset("agpose_official")`` (with ``model/rgb_backbone=dino`` for DINO) by a
+fixed renaming:
 
 | official prefix | ours |
 |---|---|
-| ``rgb_extractor.model.`` | ``rgb_backbone.`` (the unused ``feats.fc.*`` is dropped) |
+| ``rgb_extractor.model.`` (ResNet) | ``rgb_backbone.`` (the unused ``feats.fc.*`` is dropped) |
+| ``rgb_extractor.`` (DINOv2: ``cls_token``, ``blocks.i.*``, ...) | ``rgb_backbone.vit.`` (the DINOv2 names) |
+| ``feature_mlp.0.`` (DINOv2's 384 -> 128 projection) | ``rgb_backbone.feature_mlp.0.`` |
 | ``pts_extractor.SA_modules.i.mlps.j.layerL.conv`` / ``.normlayer.bn`` | ``point_backbone.sa.i.mlps.j.L.conv`` / ``.bn`` |
 | ``pts_extractor.FP_modules.i.mlp.layerL.*`` | ``point_backbone.fp.i.mlp.L.*`` |
 | ``IAKD.kpt_query`` | ``detector.queries`` |
@@ -49,6 +54,10 @@ def official_to_ours(key: str) -> str | None:
         return None
     if key.startswith("rgb_extractor.model."):
         return "rgb_backbone." + key[len("rgb_extractor.model.") :]
+    if key.startswith("rgb_extractor."):  # the DINOv2 ViT, under its release's key names
+        return "rgb_backbone.vit." + key[len("rgb_extractor.") :]
+    if key.startswith("feature_mlp."):
+        return "rgb_backbone." + key
     m = re.fullmatch(r"pts_extractor\.SA_modules\.(\d+)\.mlps\.(\d+)\.layer(\d+)\.(conv|normlayer\.bn)\.(\w+)", key)
     if m:
         i, j, layer, kind, p = m.groups()
@@ -87,11 +96,6 @@ def convert_official_state_dict(official: dict[str, torch.Tensor], model: AGPose
     for key, value in official.items():
         if key.startswith("module."):  # saved from a DataParallel / DDP wrapper
             key = key[len("module.") :]
-        if key.startswith(("feature_mlp.", "rgb_extractor.patch_embed", "rgb_extractor.blocks")):
-            raise ValueError(
-                "this checkpoint was trained with the frozen DINOv2 RGB backbone (key "
-                f"{key!r}); agpose loads only ResNet-backbone official checkpoints (rgb_backbone: resnet)"
-            )
         try:
             target = official_to_ours(key)
         except KeyError:
@@ -117,11 +121,20 @@ def convert_official_state_dict(official: dict[str, torch.Tensor], model: AGPose
     return converted
 
 
+def backbone_overrides(state: dict[str, torch.Tensor]) -> list[str]:
+    """The config overrides of the image backbone that an official state dict was trained with, read off its
+    keys (``feature_mlp.*``: DINOv2), set to take every weight from the checkpoint (no pretrained file)."""
+    if any(k.removeprefix("module.").startswith("feature_mlp.") for k in state):
+        return ["model/rgb_backbone=dino", "model.net.rgb_backbone.weights=checkpoint"]
+    return ["model/rgb_backbone=resnet", "model.net.rgb_backbone.pretrained=null"]
+
+
 def load_official(
     state_dict_or_path: dict[str, torch.Tensor] | str | PathLike[str], overrides: Sequence[str] = ()
 ) -> AGPose:
-    """Build ``AGPose.from_preset("agpose_official", overrides)`` (``conf/model/agpose_official.yaml``) and load an
-    official checkpoint into it.
+    """Build ``AGPose.from_preset("agpose_official", overrides)`` (``conf/model/agpose_official.yaml``, with
+    ``model/rgb_backbone=dino`` when the checkpoint holds the DINOv2 backbone) and load an official checkpoint
+    into it. No pretrained file is read: the checkpoint holds every weight.
 
     ``state_dict_or_path``: a state dict or the path of a file saved by the official code (a bare state
     dict, or a dict holding it under ``state_dict`` / ``model``). Returns the model in eval mode.
@@ -141,6 +154,6 @@ def load_official(
                 state = state[wrapper]
     if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
         raise ValueError("expected an official AG-Pose state dict (a mapping of key -> tensor)")
-    model = AGPose.from_preset("agpose_official", overrides)
+    model = AGPose.from_preset("agpose_official", [*backbone_overrides(state), *overrides])
     model.load_state_dict(convert_official_state_dict(state, model), strict=True)
     return model.eval()
