@@ -9,12 +9,17 @@ package of ``agpose`` may import it.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 
 __all__ = [
     "CATEGORIES",
+    "CATEGORY_SETS",
+    "HOUSECAT6D_CATEGORIES",
+    "HOUSECAT6D_SYMMETRIC_IDS",
+    "CategorySet",
     "CORNER_SIGNS",
     "MUG_ID",
     "NOCS_MUG_ID",
@@ -32,6 +37,39 @@ CATEGORIES: tuple[str, ...] = ("bottle", "bowl", "camera", "can", "laptop", "mug
 SYMMETRIC_IDS: tuple[int, ...] = (0, 1, 3)
 #: 0-based id of the mug: symmetric too when its handle is not visible.
 MUG_ID: int = 5
+
+
+@dataclass(frozen=True)
+class CategorySet:
+    """The categories of a benchmark: names in 0-based id order, the ids whose labels are y-symmetric in
+    training, and the id (if any) that is symmetric only when its handle is hidden (the NOCS mug)."""
+
+    name: str
+    categories: tuple[str, ...]
+    symmetric_ids: tuple[int, ...]
+    handle_id: int | None
+
+
+#: HouseCat6D's categories in its files' order (1-based there): box, bottle, can, cup, remote, teapot,
+#: cutlery, glass, shoe, tube. The released code treats bottle, can and glass as y-symmetric in training.
+HOUSECAT6D_CATEGORIES: tuple[str, ...] = (
+    "box",
+    "bottle",
+    "can",
+    "cup",
+    "remote",
+    "teapot",
+    "cutlery",
+    "glass",
+    "shoe",
+    "tube",
+)
+HOUSECAT6D_SYMMETRIC_IDS: tuple[int, ...] = (1, 2, 7)
+
+CATEGORY_SETS: dict[str, CategorySet] = {
+    "nocs": CategorySet("nocs", CATEGORIES, SYMMETRIC_IDS, MUG_ID),
+    "housecat6d": CategorySet("housecat6d", HOUSECAT6D_CATEGORIES, HOUSECAT6D_SYMMETRIC_IDS, None),
+}
 
 
 def nocs_id(category: int) -> int:
