@@ -185,6 +185,29 @@ def test_train_resume_with_another_crop_warns(
     ]
 
 
+def test_train_resume_with_another_batch_or_mix_warns(
+    caplog, tmp_path: Path, synthetic_root: Path, damaged: dict[str, Path]
+) -> None:
+    """The batch size and the CAMERA:REAL mix are stored too; another one than the checkpoint's run is allowed,
+    with the warning that the run is no longer the uninterrupted one."""
+    from agpose.train import check_resume
+
+    ckpt = torch.load(damaged["resumable"], weights_only=False)
+    path = tmp_path / "last.ckpt"
+    torch.save({**ckpt, "agpose_batch_shape": {"batch_size": 2, "mix_ratio": [3, 1]}}, path)
+    cfg = make_cfg(tmp_path, synthetic_root, [f"ckpt_path={path}", "kpt=16"])  # batch 2, mix 3:1, as stored
+    with caplog.at_level("WARNING", logger="agpose.train"):
+        check_resume(cfg)
+        assert not caplog.records
+        cfg.data.batch_size = 4
+        cfg.data.mix_ratio = [1, 1]
+        check_resume(cfg)
+    assert [r.getMessage() for r in caplog.records] == [
+        f"resuming {path} with data.batch_size=4 (the checkpoint's run: 2), data.mix_ratio=[1, 1] (the "
+        "checkpoint's run: [3, 1]): training goes on, but not as the uninterrupted run would"
+    ]
+
+
 # ------------------------------------------------------------------------------------------- agpose.eval
 def test_eval_bad_checkpoints(capsys, tmp_path: Path, synthetic_root: Path, damaged: dict[str, Path]) -> None:
     cfg = make_cfg(tmp_path / "none", synthetic_root, ["logger=csv"], "eval")

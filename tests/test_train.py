@@ -170,6 +170,7 @@ def test_last_ckpt_holds_every_epoch_end(tmp_path: Path, synthetic_root: Path, m
         synthetic_root,
         [
             *CKPT,
+            "callbacks.model_checkpoint.save_top_k=-1",  # every epoch file (the CPU recipes keep the newest)
             "trainer.max_epochs=3",
             "data.num_mini_batch_per_epoch=2",
             "kpt=16",
@@ -182,6 +183,18 @@ def test_last_ckpt_holds_every_epoch_end(tmp_path: Path, synthetic_root: Path, m
     epochs = sorted((tmp_path / "run" / "checkpoints").glob("epoch_*.ckpt"))
     assert [p.name for p in epochs] == ["epoch_000.ckpt", "epoch_001.ckpt", "epoch_002.ckpt"]
     assert torch.load(last, weights_only=False, mmap=True)["global_step"] == 6
+
+
+def test_cpu_recipe_keeps_the_newest_epoch_file(tmp_path: Path, synthetic_root: Path) -> None:
+    """recipe=demo (the main job) keeps one epoch file and last.ckpt: a run folder under 400 MB."""
+    run_train(
+        tmp_path,
+        synthetic_root,
+        [*CKPT, "trainer.max_epochs=3", "data.num_mini_batch_per_epoch=1", "kpt=16", "logger=csv", "test=false"],
+    )
+    files = sorted(p.name for p in (tmp_path / "run" / "checkpoints").glob("*.ckpt"))
+    assert files == ["epoch_002.ckpt", "last.ckpt"]
+    assert torch.load(tmp_path / "run" / "checkpoints" / "epoch_002.ckpt", weights_only=False, mmap=True)["epoch"] == 2
 
 
 @pytest.mark.slow

@@ -290,7 +290,12 @@ class AGPoseModule(L.LightningModule):
     # ----------------------------------------------------------------------------- checkpoints
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         """Store the network config and the crop/point sizes, so ``agpose.eval`` rebuilds the same model."""
-        for attr, key in (("model_config", "agpose_model_config"), ("data_shape", "agpose_data_shape")):
+        stored = (
+            ("model_config", "agpose_model_config"),
+            ("data_shape", "agpose_data_shape"),  # what eval and predict rebuild the inputs with
+            ("batch_shape", "agpose_batch_shape"),  # what a resume compares (training batches only)
+        )
+        for attr, key in stored:
             value = getattr(self, attr, None)
             if value is not None:
                 checkpoint[key] = value

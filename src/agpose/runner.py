@@ -203,6 +203,8 @@ def _build(cfg: DictConfig, with_callbacks: bool) -> tuple[L.LightningDataModule
     module = instantiate(cfg.model)
     module.model_config = OmegaConf.to_container(cfg.model.net, resolve=True)
     module.data_shape = {"image_size": int(cfg.data.image_size), "num_points": int(cfg.data.num_points)}
+    mix = cfg.data.get("mix_ratio")
+    module.batch_shape = {"batch_size": int(cfg.data.batch_size), "mix_ratio": None if mix is None else list(mix)}
     callbacks = instantiate_dict(cfg.get("callbacks")) if with_callbacks else []
     if cfg.trainer.get("fast_dev_run") and any(isinstance(c, ModelCheckpoint) for c in callbacks):
         # Lightning suppresses them, except save_last at the end of training (a 290 MB last.ckpt)

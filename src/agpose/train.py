@@ -27,7 +27,8 @@ log = logging.getLogger("agpose.train")
 
 def check_resume(cfg: DictConfig) -> None:
     """Refuse a ``ckpt_path`` that is missing, damaged, weights only, or of another model than the configured
-    one; warn when the crop or point count differs from the run that wrote it (allowed, but not exact)."""
+    one; warn when the crop, the point count, the batch size or the CAMERA:REAL mix differs from the run that
+    wrote it (allowed, but not exact)."""
     ckpt = read_ckpt_path(cfg)
     if "optimizer_states" not in ckpt:
         raise CheckpointError(
@@ -44,11 +45,11 @@ def check_resume(cfg: DictConfig) -> None:
             f"{', '.join(diff[:4])}{' ...' if len(diff) > 4 else ''}; resume with the overrides of the run that "
             "wrote it (its .hydra/overrides.yaml)"
         )
-    shape = ckpt.get("agpose_data_shape") or {}
+    shape = {**(ckpt.get("agpose_data_shape") or {}), **(ckpt.get("agpose_batch_shape") or {})}
     changed = [
-        f"data.{k}={cfg.data[k]} (the checkpoint's run: {v})"
+        f"data.{k}={_plain(cfg.data.get(k))} (the checkpoint's run: {v})"
         for k, v in shape.items()
-        if k in cfg.data and cfg.data[k] != v
+        if _plain(cfg.data.get(k)) != v
     ]
     if changed:
         log.warning(
@@ -56,6 +57,11 @@ def check_resume(cfg: DictConfig) -> None:
             cfg.ckpt_path,
             ", ".join(changed),
         )
+
+
+def _plain(value: Any) -> Any:
+    """A config value as the checkpoint stores it (lists for ListConfig)."""
+    return OmegaConf.to_container(value) if OmegaConf.is_config(value) else value
 
 
 def _config_diff(a: Any, b: Any, prefix: str = "model.net") -> list[str]:
