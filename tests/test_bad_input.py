@@ -139,6 +139,7 @@ def test_train_unreadable_frame_names_the_file(capsys, tmp_path: Path, synthetic
         root,
         [
             "logger=csv",
+            "data.on_bad_frame=raise",  # the default skips bad training frames (test below)
             "data.num_workers=1",
             "data.batch_size=8",
             "trainer.max_epochs=1",
@@ -147,6 +148,69 @@ def test_train_unreadable_frame_names_the_file(capsys, tmp_path: Path, synthetic
         ],
     )
     assert message.startswith("unreadable colour image") and str(bad) in message and "on_bad_frame='skip'" in message
+
+
+def _break_frames(root: Path, n: int) -> list[Path]:
+    """Delete the colour image of the first ``n`` REAL training frames and truncate the depth of the next
+    ``n`` CAMERA ones; returns the broken files."""
+    broken = []
+    for i, f in enumerate(sorted((root / "real" / "train").rglob("*_color.png"))[:n]):
+        f.unlink() if i % 2 == 0 else f.write_bytes(f.read_bytes()[:64])
+        broken.append(f)
+    for f in sorted((root / "camera_full_depths" / "train").rglob("*_composed.png"))[:n]:
+        f.write_bytes(f.read_bytes()[:64])
+        broken.append(f)
+    return broken
+
+
+@pytest.mark.slow
+def test_training_skips_a_few_bad_frames_and_stops_on_many(
+    capsys, caplog, tmp_path: Path, synthetic_root: Path
+) -> None:
+    """The fault test of a long run on real data: deleted and truncated files are skipped (another draw of the
+    same source), counted as train/bad_frames and logged once per file; too many bad files stop the run."""
+    root = tmp_path / "data"
+    shutil.copytree(synthetic_root, root)
+    broken = _break_frames(root, 1)  # 1 of the 8 REAL and 1 of the 8 CAMERA training frames
+    # the tree is tiny (one bad file is 1/8 of its source): allow a larger share than the default 1%
+    cfg = make_cfg(
+        tmp_path / "few",
+        root,
+        [
+            "logger=csv",
+            "data.max_bad_fraction=0.5",
+            "data.batch_size=8",  # 4 batches of 6 CAMERA + 2 REAL draws: every training frame is drawn
+            "trainer.max_epochs=1",
+            "data.num_mini_batch_per_epoch=4",
+            "test=false",
+            "trainer.log_every_n_steps=1",
+        ],
+    )
+    with caplog.at_level("WARNING", logger="agpose.data.nocs"):
+        run(cfg, train)
+    record = json.loads((tmp_path / "few" / "run" / "metrics.json").read_text())
+    assert record["status"] == "completed"
+    logged = [r.getMessage() for r in caplog.records if "skipped bad frame" in r.getMessage()]
+    for f in broken:  # each bad file named once, with its fault
+        assert sum(str(f) in m for m in logged) == 1, (f, logged)
+    log_csv = next((tmp_path / "few" / "run" / "csv").rglob("metrics.csv")).read_text().splitlines()
+    column = log_csv[0].split(",").index("train/bad_frames")
+    counts = [float(row.split(",")[column]) for row in log_csv[1:] if row.split(",")[column]]
+    assert counts and counts[-1] >= 1
+    # many bad files: half of each source, the default limit of 1%
+    many = tmp_path / "many_data"
+    shutil.copytree(synthetic_root, many)
+    _break_frames(many, 4)
+    message = fails(
+        capsys,
+        tmp_path / "many",
+        many,
+        ["logger=csv", "trainer.max_epochs=1", "data.num_mini_batch_per_epoch=4", "test=false"],
+    )
+    assert re.match(
+        r"\d+ of the \d+ training frames drawn in epoch 0 were bad files \(\d+\.\d%, more than data.max_bad_fraction=0.01\)",
+        message,
+    ), message
 
 
 def test_train_resume_from_a_bad_checkpoint(

@@ -11,7 +11,9 @@ val_max_frames: 500
 num_workers: 8
 pin_memory: true
 seed: ${seed}
-on_bad_frame: raise
+on_bad_frame: skip         # a bad training frame: another draw, counted (train/bad_frames) and logged once
+on_bad_test_frame: raise   # a bad test frame stops the run (skip: its objects count as misses)
+max_bad_fraction: 0.01     # stop when more than 1% of an epoch's training draws are bad frames
 point_noise: ${augment.point_noise}
 color_jitter: ${augment.color_jitter}
 image_noise: ${augment.image_noise}

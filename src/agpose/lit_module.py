@@ -21,6 +21,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from agpose.data.nocs import DataError
 from agpose.losses import LossSet
 from agpose.metrics import NOCSPoseMAP, write_result
 
@@ -127,6 +128,8 @@ class AGPoseModule(L.LightningModule):
         self.last_metrics: dict[str, dict[str, float]] = {}
         self._frames_seen = 0
         self._epoch_loss: tuple[torch.Tensor | float, int] = (0.0, 0)  # sum (on the device) and count
+        self.bad_frames = 0  # training frames skipped as bad (data.on_bad_frame=skip), this process, whole run
+        self._epoch_draws = (0, 0)  # bad frames and all frames drawn in this epoch
         self._epoch_start = 0.0
 
     def setup(self, stage: str) -> None:
@@ -148,6 +151,7 @@ class AGPoseModule(L.LightningModule):
 
     def on_train_epoch_start(self) -> None:
         self._epoch_loss, self._epoch_start = (0.0, 0), time.monotonic()
+        self._epoch_draws = (0, 0)
         # Lightning sets the epoch only on samplers it knows (DistributedSampler-like); the data module's
         # batch sampler draws each epoch's frames from (seed, epoch), so tell it the epoch explicitly (a
         # resumed run then draws what the uninterrupted run drew).
@@ -164,6 +168,8 @@ class AGPoseModule(L.LightningModule):
         outputs = self.net(batch)
         losses = self.loss(outputs, batch)
         b = batch["pts"].shape[0]
+        if "bad_draws" in batch:
+            self._count_bad_frames(int(batch["bad_draws"].sum()), b)
         if not torch.isfinite(losses["loss"]):
             terms = {k: float(v) for k, v in losses.items()}
             if self.on_nonfinite_loss == "skip":
@@ -188,8 +194,33 @@ class AGPoseModule(L.LightningModule):
         self._epoch_loss = (total + losses["loss"].detach(), count + 1)  # read once per epoch: no sync per step
         return losses["loss"]
 
+    def _count_bad_frames(self, bad: int, kept: int) -> None:
+        """Count the bad frames skipped to draw this batch (``train/bad_frames``, cumulative), and stop when
+        more than ``data.max_bad_fraction`` of the epoch's draws were bad (checked from 100 draws on)."""
+        self.bad_frames += bad
+        epoch_bad, epoch_all = self._epoch_draws
+        self._epoch_draws = (epoch_bad + bad, epoch_all + bad + kept)
+        self.log("train/bad_frames", float(self.bad_frames), batch_size=kept)
+        if self._epoch_draws[1] >= BAD_FRACTION_MIN_DRAWS:
+            self._check_bad_fraction()
+
+    def _check_bad_fraction(self) -> None:
+        bad, drawn = self._epoch_draws
+        limit = float(getattr(self._datamodule(), "max_bad_fraction", 0.01))
+        if bad and bad > limit * drawn:
+            raise DataError(
+                f"{bad} of the {drawn} training frames drawn in epoch {self.current_epoch} were bad files "
+                f"({100 * bad / drawn:.1f}%, more than data.max_bad_fraction={limit:g}): the job log names each "
+                "file and its fault; check the data root with `python -m agpose.data.prepare ROOT`, or raise "
+                "data.max_bad_fraction"
+            )
+
+    def _datamodule(self) -> Any:
+        return getattr(self._trainer, "datamodule", None) if self._trainer is not None else None
+
     def on_train_epoch_end(self) -> None:
         """Log the epoch's mean loss (``train/loss_epoch``) and one summary line for the job log."""
+        self._check_bad_fraction()
         total, count = self._epoch_loss
         if not count:
             return
@@ -300,6 +331,9 @@ class AGPoseModule(L.LightningModule):
             if value is not None:
                 checkpoint[key] = value
 
+
+#: Draws of an epoch before the share of bad frames is checked at every step (it is checked at its end too).
+BAD_FRACTION_MIN_DRAWS = 100
 
 #: The columns of the paper's tables, printed at the end of validation and test.
 TABLE_METRICS = ("IoU25", "IoU50", "IoU75", "5deg2cm", "5deg5cm", "10deg2cm", "10deg5cm")

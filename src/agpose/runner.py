@@ -47,6 +47,7 @@ VALUE_CHECKS: tuple[tuple[str, type, float | None, bool, str], ...] = (
     ("trainer.max_epochs", int, -1, True, "trainer.max_epochs=30"),
     ("trainer.max_steps", int, -1, False, "trainer.max_steps=-1"),
     ("trainer.check_val_every_n_epoch", int, 1, True, "trainer.check_val_every_n_epoch=1"),
+    ("data.max_bad_fraction", float, -1e-12, False, "data.max_bad_fraction=0.01"),
     ("model.optimizer.lr", float, 0.0, False, "model.optimizer.lr=5e-4"),
     ("model.scheduler.base_lr", float, 0.0, False, "model.scheduler.base_lr=2e-5"),
     ("model.scheduler.max_lr", float, 0.0, False, "model.scheduler.max_lr=5e-4"),
@@ -64,6 +65,7 @@ VALUE_CHECKS: tuple[tuple[str, type, float | None, bool, str], ...] = (
 CHOICE_CHECKS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("data.dataset", ("synthetic", "camera25", "real275", "camera_real")),
     ("data.on_bad_frame", ("raise", "skip")),
+    ("data.on_bad_test_frame", ("raise", "skip")),
     ("model.on_nonfinite_loss", ("raise", "skip")),
     ("model.iou", ("nocs", "catre", "exact")),
 )

@@ -231,7 +231,12 @@ class NOCSDataModule(L.LightningDataModule):
         outlier_threshold: ``pc_mask`` threshold (official 0.1).
         fill_holes, point_noise, color_jitter, image_noise: preprocessing options (all on officially).
         min_pixels: a test detection is kept with more than this many valid pixels (official 16).
-        on_bad_frame: ``raise`` or ``skip`` (see :mod:`agpose.data.nocs`).
+        on_bad_frame: training frames: ``skip`` (a bad frame is replaced by another draw of the same source,
+            counted as ``train/bad_frames`` and logged once per file) or ``raise`` (see :mod:`agpose.data.nocs`).
+        on_bad_test_frame: test/val frames: ``raise`` (default: a bad test frame stops the run) or ``skip`` (its
+            objects count as misses, logged).
+        max_bad_fraction: the training loop stops with an error when more than this share of an epoch's
+            draws were bad frames (0.01).
         test_split: override the test split (``CAMERA25`` or ``REAL275``).
         synthetic: keyword arguments of :func:`agpose.data.synthetic.generate` (``n_train``, ``n_test``,
             ``seed``) used when the synthetic tree is generated.
@@ -258,7 +263,9 @@ class NOCSDataModule(L.LightningDataModule):
         color_jitter: bool = True,
         image_noise: bool = True,
         min_pixels: int = 16,
-        on_bad_frame: OnBadFrame = "raise",
+        on_bad_frame: OnBadFrame = "skip",
+        on_bad_test_frame: OnBadFrame = "raise",
+        max_bad_fraction: float = 0.01,
         test_split: TestSplit | None = None,
         synthetic: dict[str, Any] | None = None,
     ):
@@ -279,6 +286,9 @@ class NOCSDataModule(L.LightningDataModule):
         self.num_workers, self.pin_memory = int(num_workers), bool(pin_memory)
         self.persistent_workers = bool(persistent_workers) and self.num_workers > 0
         self.seed = int(seed)
+        if not 0.0 <= max_bad_fraction <= 1.0:
+            raise ValueError(f"max_bad_fraction must be in [0, 1], got {max_bad_fraction}")
+        self.max_bad_fraction = float(max_bad_fraction)
         self.train_kwargs: dict[str, Any] = dict(
             image_size=image_size,
             num_points=num_points,
@@ -295,7 +305,7 @@ class NOCSDataModule(L.LightningDataModule):
             num_points=num_points,
             fill_holes=fill_holes,
             min_pixels=min_pixels,
-            on_bad_frame=on_bad_frame,
+            on_bad_frame=on_bad_test_frame,
             seed=seed,
         )
         self.synthetic_kwargs = dict(synthetic or {})

@@ -12,8 +12,10 @@ gives the same samples whatever the number of workers or their scheduling.
 
 Bad inputs are never silently replaced: with ``on_bad_frame="raise"`` a frame that cannot be used raises
 :class:`BadFrameError` naming the file and the fix; with ``"skip"`` the training reader draws another frame
-(from the item's own generator) and the test reader yields the frame's ground truth with no kept instance
-(so its objects count as misses); either way the skip is logged with a running count (``dataset.skipped``).
+(from the item's own generator; each sample carries ``bad_draws``, the frames skipped to draw it, which the
+training loop counts as ``train/bad_frames`` and stops on when too many of an epoch's draws are bad) and the
+test reader yields the frame's ground truth with no kept instance (so its objects count as misses). Either
+way each bad file is logged once with its reason, and ``dataset.skipped`` counts them.
 """
 
 from __future__ import annotations
@@ -204,17 +206,20 @@ def _load_models(path: Path) -> dict[str, np.ndarray]:
 
 
 class _SkipCounter:
-    """Per-process count of skipped frames, logged individually at first and then every 100th."""
+    """Per-process count of skipped frames; each bad file is logged once, with its reason."""
 
     def __init__(self, name: str):
         self.name = name
         self.count = 0
         self.reasons: Counter[str] = Counter()
+        self._logged: set[str] = set()
 
     def note(self, err: BadFrameError) -> None:
         self.count += 1
         self.reasons[err.reason.split(" (")[0]] += 1
-        if self.count <= 10 or self.count % 100 == 0:
+        key = err.path or str(err)
+        if key not in self._logged:
+            self._logged.add(key)
             log.warning("%s: skipped bad frame (%d so far in this process): %s", self.name, self.count, err)
 
 
@@ -320,9 +325,11 @@ class NOCSTrainDataset(Dataset):
 
     def __getitem__(self, key: int | tuple[int, int]) -> dict[str, Any]:
         index, rng = _rng_for(self.seed, key)
-        for _ in range(self.max_skips + 1):
+        for bad in range(self.max_skips + 1):
             try:
-                return self.load(index, rng)
+                sample = self.load(index, rng)
+                sample["bad_draws"] = torch.tensor(bad)  # frames skipped to draw this one (train/bad_frames)
+                return sample
             except BadFrameError as e:
                 if self.on_bad_frame == "raise":
                     raise
