@@ -164,3 +164,43 @@ def test_predict_cli_reads_a_colour_mask_by_its_red_channel(
         == 0
     )
     assert json.loads((tmp_path / "a.json").read_text()) == json.loads((tmp_path / "b.json").read_text())
+
+
+class CentroidNet(torch.nn.Module):
+    """A network whose outputs are fixed by construction: R = I, t = the centroid of its input points, size =
+    their extents. What Predictor returns is then a function of how it back-projects the frame alone."""
+
+    def forward(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        pts = batch["pts"]
+        b = pts.shape[0]
+        return {
+            "rotation": torch.eye(3).expand(b, 3, 3),
+            "translation": pts.mean(dim=1),
+            "size": pts.amax(dim=1) - pts.amin(dim=1),
+        }
+
+
+def test_predictor_frame_conventions_on_a_known_frame(synthetic_root: Path) -> None:
+    """Back-projection, units and pixel axes: the centroid of the sampled points equals the centroid of every
+    valid pixel of the mask back-projected here by hand (x = (u - cx) z / fx, y = (v - cy) z / fy, z in m)
+    to the sampling error (a few mm), and lies near the labelled object centre. A swapped axis, millimetres
+    or another principal point would be off by centimetres to metres."""
+    import pickle
+
+    predictor = Predictor(CentroidNet(), image_size=32, num_points=1024, fill_holes=False)
+    color, depth, mask, inst, cls = frame_inputs(synthetic_root)
+    masks = np.stack([mask == i for i in inst])
+    poses = predictor(color, depth, REAL_INTRINSICS, masks, cls)
+    fx, fy, cx, cy = REAL_INTRINSICS
+    with open(synthetic_root / "segmentation_results" / "REAL275" / "results_test_scene_1_0000.pkl", "rb") as f:
+        gt = pickle.load(f)
+    for pose, m, cat in zip(poses, masks, cls):
+        assert pose is not None
+        v, u = np.nonzero(m & (depth > 0))
+        z = depth[v, u] / 1000.0
+        centroid = np.stack([(u - cx) * z / fx, (v - cy) * z / fy, z], axis=1).mean(0)
+        np.testing.assert_allclose(pose["translation"], centroid, atol=0.006)
+        k = int(np.argmin(np.linalg.norm(gt["gt_RTs"][:, :3, 3] - centroid, axis=1)))
+        assert gt["gt_class_ids"][k] == cat + 1
+        assert np.linalg.norm(pose["translation"] - gt["gt_RTs"][k, :3, 3]) < 0.08  # surface vs box centre
+        np.testing.assert_array_equal(pose["rotation"], np.eye(3, dtype=np.float32))

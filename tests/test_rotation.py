@@ -1,5 +1,6 @@
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -126,3 +127,38 @@ def test_canonicalize_degenerate_flipped_y():
     assert torch.allclose(C, R)
     with pytest.raises(ValueError, match="category"):
         canonicalize_symmetric(R, torch.tensor([0, 1]))
+
+
+def test_conventions_against_scipy():
+    """Independent references: scipy's ``Rotation`` for the elementary rotations and the Euler product
+    ``Rx @ Ry @ Rz`` (intrinsic ``XYZ`` in scipy's naming), a hand-written matrix for Rz(90°), scipy's
+    ``magnitude`` for the geodesic angle."""
+    from scipy.spatial.transform import Rotation
+
+    angles = np.array([[0.1, 0.2, 0.3], [-0.4, 0.5, -0.6], [2.5, -1.0, 3.0]])
+    for axis, fn in (("x", rotation_about_x), ("y", rotation_about_y), ("z", rotation_about_z)):
+        for a in angles[:, 0]:
+            ref = Rotation.from_euler(axis, a).as_matrix()
+            np.testing.assert_allclose(fn(torch.tensor(a, dtype=torch.float64)).numpy(), ref, atol=1e-12)
+    ours = euler_xyz_matrix(torch.from_numpy(angles)).numpy()
+    np.testing.assert_allclose(ours, Rotation.from_euler("XYZ", angles).as_matrix(), atol=1e-12)
+    np.testing.assert_allclose(
+        rotation_about_z(math.pi / 2).double().numpy(), [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-7
+    )
+    gen = torch.Generator().manual_seed(5)
+    R1, R2 = _random_rotations(16, gen), _random_rotations(16, gen)
+    ref = np.degrees((Rotation.from_matrix(R1.numpy()).inv() * Rotation.from_matrix(R2.numpy())).magnitude())
+    np.testing.assert_allclose(geodesic_angle_deg(R1, R2).numpy(), ref, atol=1e-5)
+
+
+def test_ortho6d_is_gram_schmidt_on_the_y_column():
+    """The 6D head's rotation, against Gram-Schmidt written out here: y = b/|b|, x = a - (a.y) y normalised,
+    z = x cross y (columns of R)."""
+    gen = torch.Generator().manual_seed(6)
+    r = torch.randn(32, 6, generator=gen, dtype=torch.float64)
+    a, b = r[:, :3].numpy(), r[:, 3:].numpy()
+    y = b / np.linalg.norm(b, axis=1, keepdims=True)
+    x = a - (a * y).sum(1, keepdims=True) * y
+    x /= np.linalg.norm(x, axis=1, keepdims=True)
+    z = np.cross(x, y)
+    np.testing.assert_allclose(ortho6d_to_matrix(r).numpy(), np.stack([x, y, z], axis=2), atol=1e-10)

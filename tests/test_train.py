@@ -9,6 +9,7 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 import torch
@@ -61,6 +62,37 @@ def run_train(tmp_path: Path, data_root: Path, overrides: list[str]) -> tuple[di
     return metrics, cfg
 
 
+def watch_training_step(monkeypatch: pytest.MonkeyPatch) -> dict[str, Any]:
+    """Record the network's trainable parameters before and after training, their gradients after the last
+    backward pass, and the last training loss, through the LightningModule's hooks."""
+    from agpose.lit_module import AGPoseModule
+
+    step: dict[str, Any] = {}
+    original_start, original_end = AGPoseModule.on_train_start, AGPoseModule.on_train_end
+    original_backward = AGPoseModule.on_after_backward
+
+    def trainable(module: AGPoseModule) -> dict[str, torch.nn.Parameter]:
+        return {n: p for n, p in module.net.named_parameters() if p.requires_grad}
+
+    def on_train_start(self: AGPoseModule) -> None:
+        original_start(self)
+        step["before"] = {n: p.detach().clone() for n, p in trainable(self).items()}
+
+    def on_after_backward(self: AGPoseModule) -> None:
+        original_backward(self)
+        step["grads"] = {n: None if p.grad is None else p.grad.detach().clone() for n, p in trainable(self).items()}
+
+    def on_train_end(self: AGPoseModule) -> None:
+        step["after"] = {n: p.detach().clone() for n, p in trainable(self).items()}
+        step["loss"] = self.trainer.callback_metrics["train/loss"]
+        original_end(self)
+
+    monkeypatch.setattr(AGPoseModule, "on_train_start", on_train_start)
+    monkeypatch.setattr(AGPoseModule, "on_after_backward", on_after_backward)
+    monkeypatch.setattr(AGPoseModule, "on_train_end", on_train_end)
+    return step
+
+
 GROUP_OPTIONS = [
     ["data=synthetic"],
     ["data=camera25"],
@@ -84,9 +116,20 @@ GROUP_OPTIONS = [
 
 @pytest.mark.slow
 @pytest.mark.parametrize("overrides", GROUP_OPTIONS, ids=lambda o: ",".join(o))
-def test_fast_dev_run_every_group_option(tmp_path: Path, synthetic_root: Path, overrides: list[str]) -> None:
+def test_fast_dev_run_every_group_option(
+    tmp_path: Path, synthetic_root: Path, overrides: list[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    step = watch_training_step(monkeypatch)
     metrics, cfg = run_train(tmp_path, synthetic_root, ["trainer.fast_dev_run=true", "kpt=16", *overrides])
     assert "mean/IoU25" in metrics and all(isinstance(v, float) for v in metrics.values())
+    # the step trained the configured network: a finite loss, and every trainable tensor got a finite
+    # gradient and moved (a stub, a detached head or a module the option leaves out of the graph fails)
+    assert torch.isfinite(step["loss"])
+    assert step["after"] and set(step["grads"]) == set(step["after"])
+    no_grad = [n for n, g in step["grads"].items() if g is None or not torch.isfinite(g).all() or not g.any()]
+    assert not no_grad, no_grad[:5]
+    still = [n for n, value in step["after"].items() if torch.equal(value, step["before"][n])]
+    assert not still, still[:5]
     # the per-frame results of the test run are NOCS pickles in the run folder
     assert list((tmp_path / "run" / "results" / "test").glob("results_*.pkl"))
 
