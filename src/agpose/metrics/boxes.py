@@ -5,9 +5,9 @@ Three IoU variants (:data:`IOU_METHODS`): ``nocs``, the legacy NOCS / AG-Pose Io
 two oriented boxes. Symmetric pairs (:func:`is_symmetric_pair`) take the max over 20 rotations of the
 *prediction* about its own y axis.
 
-Conventions: class ids are the 1-based NOCS ids; ``RTs`` are 4x4 similarity transforms ``[s*R | t]`` whose
-last row is exactly ``0, 0, 0, 1``; ``scales`` are the unit-norm box extents (the metric box is
-``s * scales``). Pairs are aligned arrays (row k of the prediction arrays goes with row k of the GT arrays).
+Conventions: class ids are 1-based, as in the result files (NOCS or HouseCat6D); ``RTs`` are 4x4 similarity
+transforms ``[s*R | t]`` whose last row is exactly ``0, 0, 0, 1``; ``scales`` are the unit-norm box extents (the
+metric box is ``s * scales``). Pairs are aligned arrays (row k of the prediction arrays goes with row k of the GT arrays).
 """
 
 from __future__ import annotations
@@ -18,7 +18,13 @@ from typing import Literal, TypeGuard, TypeVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from agpose.geometry import CORNER_SIGNS, NOCS_MUG_ID, NOCS_SYMMETRIC_IDS, box_corners
+from agpose.geometry import CORNER_SIGNS, box_corners
+from agpose.metrics.categories import (
+    CategorySetLike,
+    handle_class_id,
+    resolve_category_set,
+    symmetric_class_ids,
+)
 
 __all__ = [
     "IOU_METHODS",
@@ -176,16 +182,24 @@ def _max_over_yaw(
     return best
 
 
-def is_symmetric_pair(class_ids: ArrayLike, gt_handle_visibility: ArrayLike, method: str = "nocs") -> NDArray[np.bool_]:
+def is_symmetric_pair(
+    class_ids: ArrayLike,
+    gt_handle_visibility: ArrayLike,
+    method: str = "nocs",
+    category_set: CategorySetLike = "nocs",
+) -> NDArray[np.bool_]:
     """Whether the IoU of a (pred, GT) pair uses the 20-step y search (1-based class ids of the pair).
 
-    bottle, bowl and can always; a mug when its GT handle is hidden, except for ``catre``, which treats every
-    mug as visible-handled.
+    The category set's symmetric classes always (NOCS: bottle, bowl, can; HouseCat6D: bottle, can, glass); its
+    handle class (the NOCS mug) when its GT handle is hidden, except for ``catre``, which treats every handle as
+    visible. See :mod:`agpose.metrics.categories`.
     """
+    cs = resolve_category_set(category_set)
     class_ids = np.asarray(class_ids)
-    sym = np.isin(class_ids, NOCS_SYMMETRIC_IDS)
-    if method != "catre":
-        sym |= (class_ids == NOCS_MUG_ID) & (np.asarray(gt_handle_visibility) == 0)
+    sym = np.isin(class_ids, symmetric_class_ids(cs))
+    handle = handle_class_id(cs)
+    if method != "catre" and handle is not None:
+        sym |= (class_ids == handle) & (np.asarray(gt_handle_visibility) == 0)
     return sym
 
 

@@ -4,17 +4,19 @@ Everything here is a plain function on arrays. The protocol, with every quirk it
 in ``docs/nocs-metric.md`` of the shared docs; the short version:
 
 * 3D IoU (three variants, see :data:`agpose.metrics.boxes.IOU_METHODS`), stored as float32, with a 20-step
-  search over rotations of the *prediction* about its own y axis for symmetric pairs (bottle, bowl, can, and a
-  mug whose GT handle is hidden);
+  search over rotations of the *prediction* about its own y axis for symmetric pairs (NOCS: bottle, bowl, can,
+  and a mug whose GT handle is hidden; HouseCat6D: bottle, can, glass);
 * greedy matching per image and class, predictions by descending score, a match needs IoU strictly above
   the threshold (compared in float32);
 * the pose metrics use only the predictions and GTs matched at IoU 0.10, matched again greedily by
   degrees + centimetres with inclusive thresholds (a NaN angle passes every degree threshold);
-* VOC all-point AP with float32 recall, and a mean over the six classes that is not NaN-aware.
+* VOC all-point AP with float32 recall, and a mean over the classes (six for NOCS, ten for HouseCat6D) that is
+  not NaN-aware.
 
 The box geometry is in :mod:`agpose.metrics.boxes` and the pose errors in :mod:`agpose.metrics.pose_errors`;
-this module holds the matching and the AP protocol. Conventions: class ids are the 1-based NOCS ids (1 bottle
-... 6 mug) in this module; ``RTs`` are 4x4 similarity transforms ``[s*R | t]`` (t in metres) whose last row
+this module holds the matching and the AP protocol; the benchmark (``category_set``, default NOCS) is described
+in :mod:`agpose.metrics.categories`. Conventions: class ids are 1-based in this module (NOCS: 1 bottle ... 6 mug;
+HouseCat6D: 1 box ... 10 tube); ``RTs`` are 4x4 similarity transforms ``[s*R | t]`` (t in metres) whose last row
 is exactly ``0, 0, 0, 1``; ``scales`` are the unit-norm box extents (the metric box is ``s * scales``).
 """
 
@@ -27,8 +29,14 @@ from typing import TypeVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from agpose.geometry import CATEGORIES, NOCS_MUG_ID
+from agpose.geometry import CATEGORIES, CATEGORY_SETS, CategorySet
 from agpose.metrics.boxes import IouMethod, check_iou_method, is_symmetric_pair, pair_iou_by_index
+from agpose.metrics.categories import (
+    CategorySetLike,
+    default_shift_thresholds,
+    handle_class_id,
+    resolve_category_set,
+)
 from agpose.metrics.pose_errors import rotation_error_deg, translation_error_cm
 
 __all__ = [
@@ -36,6 +44,8 @@ __all__ = [
     "DEGREE_THRESHOLDS",
     "SHIFT_THRESHOLDS",
     "METRIC_NAMES",
+    "ALL_METRIC_NAMES",
+    "TEN_CM_METRIC_NAMES",
     "IOU_METRIC_NAMES",
     "POSE_METRIC_NAMES",
     "NUM_CLASSES",
@@ -47,7 +57,8 @@ __all__ = [
     "to_flat_dict",
 ]
 
-#: The thresholds AG-Pose's ``evaluate()`` passes; the evaluator appends 360 degrees and 100 cm.
+#: The thresholds AG-Pose's ``evaluate()`` passes; the evaluator appends 360 degrees and 100 cm. HouseCat6D's
+#: ``evaluate_housecat`` passes the same but shifts ``(2, 5, 10)`` (:func:`default_shift_thresholds`).
 IOU_THRESHOLDS: tuple[float, ...] = (0.10, 0.25, 0.50, 0.75)
 DEGREE_THRESHOLDS: tuple[float, ...] = (5, 10)
 SHIFT_THRESHOLDS: tuple[float, ...] = (2, 5)
@@ -68,6 +79,22 @@ POSE_METRIC_NAMES: tuple[str, ...] = (
     "5cm",
 )
 METRIC_NAMES: tuple[str, ...] = IOU_METRIC_NAMES + POSE_METRIC_NAMES
+#: The pose metrics at 10 cm, present where the shift grid has 10 (HouseCat6D's default).
+TEN_CM_METRIC_NAMES: tuple[str, ...] = ("5deg10cm", "10deg10cm", "10cm")
+#: Every flat metric name, in report order (:func:`to_flat_dict` writes those whose thresholds are in the grids).
+ALL_METRIC_NAMES: tuple[str, ...] = IOU_METRIC_NAMES + (
+    "5deg2cm",
+    "5deg5cm",
+    "5deg10cm",
+    "10deg2cm",
+    "10deg5cm",
+    "10deg10cm",
+    "5deg",
+    "10deg",
+    "2cm",
+    "5cm",
+    "10cm",
+)
 #: (degree, cm) of each pose metric; 360 / 100 mean "no limit".
 _POSE_METRIC_THRESHOLDS = {
     "5deg2cm": (5, 2),
@@ -78,9 +105,12 @@ _POSE_METRIC_THRESHOLDS = {
     "10deg": (10, NO_SHIFT_LIMIT),
     "2cm": (NO_DEGREE_LIMIT, 2),
     "5cm": (NO_DEGREE_LIMIT, 5),
+    "5deg10cm": (5, 10),
+    "10deg10cm": (10, 10),
+    "10cm": (NO_DEGREE_LIMIT, 10),
 }
 
-#: Number of object classes; AP rows are 0 background, 1..NUM_CLASSES the classes, NUM_CLASSES + 1 the mean.
+#: Number of NOCS classes; AP rows are 0 background, 1..n the classes, n + 1 the mean (n = 10 for HouseCat6D).
 NUM_CLASSES = len(CATEGORIES)
 
 _Index = NDArray[np.intp]
@@ -201,8 +231,9 @@ def average_precision(tp: ArrayLike, scores: ArrayLike, n_gt: int) -> NDArray[np
 class NOCSEvaluation:
     """Output of :func:`nocs_evaluate`, in the reference's layout.
 
-    ``iou_aps`` is ``(8, T)`` and ``pose_aps`` ``(8, D, S)``: row 0 background (0), rows 1..6 the classes,
-    row 7 the mean. ``degree_thresholds`` / ``shift_thresholds`` include the appended 360 / 100.
+    ``iou_aps`` is ``(n + 2, T)`` and ``pose_aps`` ``(n + 2, D, S)`` for the n classes of ``category_set``: row 0
+    background (0), rows 1..n the classes, row n + 1 the mean (NOCS: 8 rows, HouseCat6D: 12).
+    ``degree_thresholds`` / ``shift_thresholds`` include the appended 360 / 100.
     With ``details``: global match indices per prediction / GT row (-1 unmatched, -2 not in the pose set)
     and every same-class (pred, GT) pair inside an image with its IoU (before float32 rounding) and errors.
     """
@@ -213,6 +244,7 @@ class NOCSEvaluation:
     degree_thresholds: NDArray[np.float64]
     shift_thresholds: NDArray[np.float64]
     details: dict[str, NDArray[np.generic]] = field(default_factory=dict)
+    category_set: CategorySet = CATEGORY_SETS["nocs"]
 
 
 @dataclass(frozen=True)
@@ -229,10 +261,14 @@ class _Grids:
 def _threshold_grids(
     iou_thresholds: Sequence[float],
     degree_thresholds: Sequence[float],
-    shift_thresholds: Sequence[float],
+    shift_thresholds: Sequence[float] | None,
     iou_pose_threshold: float,
+    category_set: CategorySet,
 ) -> _Grids:
-    """The grids as float lists, with the no-limit degree / shift appended; checks the pose IoU is in the grid."""
+    """The grids as float lists, with the no-limit degree / shift appended; checks the pose IoU is in the grid.
+    ``shift_thresholds`` None is the benchmark's grid (:func:`default_shift_thresholds`)."""
+    if shift_thresholds is None:
+        shift_thresholds = default_shift_thresholds(category_set)
     iou = [float(t) for t in iou_thresholds]
     if iou_pose_threshold not in iou:
         raise ValueError(f"iou_pose_threshold {iou_pose_threshold} must be one of iou_thresholds {iou}")
@@ -283,7 +319,7 @@ def _pair_blocks(
 ) -> tuple[list[_Block], _Index, _Index, _Index]:
     """Every (pred, GT) pair of the same image and class, in blocks of same-sized groups.
 
-    Keys ``(G,)`` / ``(P,)`` are ``image * (NUM_CLASSES + 1) + class``. Returns the blocks, the pair rows
+    Keys ``(G,)`` / ``(P,)`` are ``image * (n_classes + 1) + class``. Returns the blocks, the pair rows
     ``pair_pred``, ``pair_gt`` ``(K,)`` (block by block, each block pred-major) and each prediction's rank by
     descending score inside its group ``(P,)``.
     """
@@ -407,10 +443,11 @@ def _iou_aps(
     gt_cls: NDArray[np.int64],
     pred_scores: NDArray[np.floating],
     pred_match: NDArray[np.int64],
+    n_classes: int,
 ) -> NDArray[np.float64]:
-    """IoU APs ``(8, T)`` (background, classes, mean) from the IoU matches ``(P, T)``; ``order`` ``(P,)``."""
-    aps = np.zeros((NUM_CLASSES + 2, pred_match.shape[1]))
-    for c in range(1, NUM_CLASSES + 1):
+    """IoU APs ``(n_classes + 2, T)`` (background, classes, mean) from the IoU matches ``(P, T)``; ``order`` ``(P,)``."""
+    aps = np.zeros((n_classes + 2, pred_match.shape[1]))
+    for c in range(1, n_classes + 1):
         rows = order[pred_cls[order] == c]
         scores = pred_scores[rows].astype(np.float64)
         aps[c] = average_precision((pred_match[rows] > -1).T, scores, int(np.sum(gt_cls == c)))
@@ -425,11 +462,12 @@ def _pose_aps(
     pred_scores: NDArray[np.floating],
     pred_match: NDArray[np.int64],
     gt_match: NDArray[np.int64],
+    n_classes: int,
 ) -> NDArray[np.float64]:
-    """Pose APs ``(8, D, S)`` from the pose matches ``(P, D, S)`` / ``(G, D, S)``; ``order`` ``(P,)``."""
+    """Pose APs ``(n_classes + 2, D, S)`` from the pose matches ``(P, D, S)`` / ``(G, D, S)``; ``order`` ``(P,)``."""
     n_deg, n_shift = pred_match.shape[1:]
-    aps = np.zeros((NUM_CLASSES + 2, n_deg, n_shift))
-    for c in range(1, NUM_CLASSES + 1):
+    aps = np.zeros((n_classes + 2, n_deg, n_shift))
+    for c in range(1, n_classes + 1):
         rows = order[pred_cls[order] == c]
         kept = rows[pred_match[rows, 0, 0] > -2]
         n_kept = int(np.sum((gt_cls == c) & (gt_match[:, 0, 0] > -2)))
@@ -441,17 +479,27 @@ def _pose_aps(
     return aps
 
 
-def _handle_visibility(gt_cls: NDArray[np.int64], visibility: ArrayLike, iou: IouMethod) -> NDArray[np.int64]:
-    """GT handle visibility ``(G,)``: only mugs use it; 1 for the other classes, and for every class in CATRE."""
-    visible = np.where(gt_cls == NOCS_MUG_ID, np.asarray(visibility).astype(np.int64), 1)
-    return np.ones_like(visible) if iou == "catre" else visible
+def _handle_visibility(
+    gt_cls: NDArray[np.int64], visibility: ArrayLike, iou: IouMethod, category_set: CategorySet
+) -> NDArray[np.int64]:
+    """GT handle visibility ``(G,)``: only the handle class (the NOCS mug) uses it; 1 for the other classes, for
+    every class in CATRE, and for every class of a set without a handle class (HouseCat6D sets all to 1)."""
+    handle = handle_class_id(category_set)
+    if handle is None or iou == "catre":
+        return np.ones(len(gt_cls), dtype=np.int64)
+    visible: NDArray[np.int64] = np.where(gt_cls == handle, np.asarray(visibility).astype(np.int64), 1)
+    return visible
 
 
 def _pair_pose_errors(
-    pred_RTs: NDArray[np.floating], gt_RTs: NDArray[np.floating], gt_cls: NDArray[np.int64], visible: NDArray[np.int64]
+    pred_RTs: NDArray[np.floating],
+    gt_RTs: NDArray[np.floating],
+    gt_cls: NDArray[np.int64],
+    visible: NDArray[np.int64],
+    category_set: CategorySet,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Degree and cm errors ``(K,)`` of aligned pairs ``(K, 4, 4)``; symmetric by the GT's class and visibility."""
-    symmetric = is_symmetric_pair(gt_cls, visible, "nocs")
+    symmetric = is_symmetric_pair(gt_cls, visible, "nocs", category_set)
     return rotation_error_deg(pred_RTs, gt_RTs, symmetric), translation_error_cm(pred_RTs, gt_RTs)
 
 
@@ -468,43 +516,49 @@ def nocs_evaluate(
     pred_scores: ArrayLike,
     *,
     iou: IouMethod = "nocs",
+    category_set: CategorySetLike = "nocs",
     iou_thresholds: Sequence[float] = IOU_THRESHOLDS,
     degree_thresholds: Sequence[float] = DEGREE_THRESHOLDS,
-    shift_thresholds: Sequence[float] = SHIFT_THRESHOLDS,
+    shift_thresholds: Sequence[float] | None = None,
     iou_pose_threshold: float = POSE_IOU_THRESHOLD,
     details: bool = False,
 ) -> NOCSEvaluation:
     """The NOCS evaluation (``compute_independent_mAP`` / ``compute_CATRE_IoU``) on flattened rows.
 
     Each row carries the index of its image (``gt_image`` (G,), ``pred_image`` (P,): int, images are taken in
-    increasing index order, rows of an image in their given order). Class ids are the 1-based NOCS ids; RTs
-    ``(N, 4, 4)``, scales ``(N, 3)``. Inputs are assumed valid (see :func:`agpose.metrics.nocs.flatten_results`
-    for the checks). ``iou="catre"`` and ``"exact"`` compute no pose metrics (``pose_aps`` is None), as the
-    CATRE reference.
+    increasing index order, rows of an image in their given order). Class ids are the 1-based ids of
+    ``category_set`` (``"nocs"``, default, ``"housecat6d"`` or a :class:`agpose.geometry.CategorySet`: classes,
+    symmetric ones, handle rule, see :mod:`agpose.metrics.categories`); RTs ``(N, 4, 4)``, scales ``(N, 3)``.
+    ``shift_thresholds`` None is the benchmark's grid (NOCS 2, 5 cm; HouseCat6D 2, 5, 10 cm). Inputs are
+    assumed valid (see :func:`agpose.metrics.nocs.flatten_results`). ``iou="catre"`` and ``"exact"`` compute no
+    pose metrics (``pose_aps`` is None), as the CATRE reference.
     """
     iou = check_iou_method(iou)
-    grids = _threshold_grids(iou_thresholds, degree_thresholds, shift_thresholds, iou_pose_threshold)
+    cs = resolve_category_set(category_set)
+    grids = _threshold_grids(iou_thresholds, degree_thresholds, shift_thresholds, iou_pose_threshold, cs)
     gt_img, pred_img = np.asarray(gt_image, dtype=np.int64), np.asarray(pred_image, dtype=np.int64)
     gt_cls = np.asarray(gt_class_ids).astype(np.int64)
     pred_cls = np.asarray(pred_class_ids).astype(np.int64)
     gt_rt, pred_rt = np.asarray(gt_RTs), np.asarray(pred_RTs)
     gt_sc, pred_sc = np.asarray(gt_scales), np.asarray(pred_scales)
     scores = np.asarray(pred_scores)
-    visible = _handle_visibility(gt_cls, gt_handle_visibility, iou)
-    n_keys = NUM_CLASSES + 1
+    visible = _handle_visibility(gt_cls, gt_handle_visibility, iou, cs)
+    n_classes = len(cs.categories)
+    n_keys = n_classes + 1
     blocks, pair_pred, pair_gt, rank = _pair_blocks(gt_img * n_keys + gt_cls, pred_img * n_keys + pred_cls, scores)
-    symmetric = is_symmetric_pair(gt_cls[pair_gt], visible[pair_gt], iou)
+    symmetric = is_symmetric_pair(gt_cls[pair_gt], visible[pair_gt], iou, cs)
     pair_ious = pair_iou_by_index(pred_rt, pred_sc, gt_rt, gt_sc, pair_pred, pair_gt, symmetric, iou)
     pred_iou_match, gt_iou_match, iou_local = _match_by_iou(
         blocks, pair_ious.astype(np.float32), grids.iou, len(pred_cls), len(gt_cls)
     )
     order = _evaluation_order(gt_img, pred_img, pred_cls, rank)
     out = NOCSEvaluation(
-        _iou_aps(order, pred_cls, gt_cls, scores, pred_iou_match),
+        _iou_aps(order, pred_cls, gt_cls, scores, pred_iou_match, n_classes),
         None,
         np.asarray(grids.iou),
         np.asarray(grids.degrees),
         np.asarray(grids.shifts),
+        category_set=cs,
     )
     if details:
         out.details = dict(
@@ -518,11 +572,11 @@ def nocs_evaluate(
     if iou != "nocs":
         return out
 
-    pair_deg, pair_cm = _pair_pose_errors(pred_rt[pair_pred], gt_rt[pair_gt], gt_cls[pair_gt], visible[pair_gt])
+    pair_deg, pair_cm = _pair_pose_errors(pred_rt[pair_pred], gt_rt[pair_gt], gt_cls[pair_gt], visible[pair_gt], cs)
     pred_pose_match, gt_pose_match = _match_by_pose(
         blocks, iou_local, pair_deg, pair_cm, grids, len(pred_cls), len(gt_cls)
     )
-    out.pose_aps = _pose_aps(order, pred_cls, gt_cls, scores, pred_pose_match, gt_pose_match)
+    out.pose_aps = _pose_aps(order, pred_cls, gt_cls, scores, pred_pose_match, gt_pose_match, n_classes)
     if details:
         out.details.update(
             pred_pose_match=pred_pose_match, gt_pose_match=gt_pose_match, pair_deg=pair_deg, pair_cm=pair_cm
@@ -533,12 +587,16 @@ def nocs_evaluate(
 def to_flat_dict(ev: NOCSEvaluation) -> dict[str, float]:
     """The flat ``"{name}/{metric}"`` dict (fractions) of an evaluation with the standard thresholds.
 
-    name is a category or ``mean``; metric is in :data:`METRIC_NAMES` (IoU metrics only without pose APs).
+    name is a category of ``ev.category_set`` or ``mean``; metric is in :data:`ALL_METRIC_NAMES`, where its
+    thresholds are in the evaluation's grids (IoU metrics only without pose APs). The NOCS default grids give
+    :data:`METRIC_NAMES`; HouseCat6D's add :data:`TEN_CM_METRIC_NAMES`.
     """
-    names = list(CATEGORIES) + ["mean"]
-    rows = list(range(1, NUM_CLASSES + 1)) + [NUM_CLASSES + 1]
+    n_classes = len(ev.category_set.categories)
+    names = list(ev.category_set.categories) + ["mean"]
+    rows = list(range(1, n_classes + 2))
     iou_t = [float(t) for t in ev.iou_thresholds]
     deg, cm = [float(d) for d in ev.degree_thresholds], [float(s) for s in ev.shift_thresholds]
+    pose_metrics = [m for m in ALL_METRIC_NAMES if m in _POSE_METRIC_THRESHOLDS]
     out: dict[str, float] = {}
     for name, r in zip(names, rows):
         for metric, thr in zip(IOU_METRIC_NAMES, IOU_THRESHOLDS):
@@ -546,7 +604,7 @@ def to_flat_dict(ev: NOCSEvaluation) -> dict[str, float]:
                 out[f"{name}/{metric}"] = float(ev.iou_aps[r, iou_t.index(thr)])
         if ev.pose_aps is None:
             continue
-        for metric in POSE_METRIC_NAMES:
+        for metric in pose_metrics:
             d, s = _POSE_METRIC_THRESHOLDS[metric]
             if d in deg and s in cm:
                 out[f"{name}/{metric}"] = float(ev.pose_aps[r, deg.index(d), cm.index(s)])

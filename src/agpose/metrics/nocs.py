@@ -13,9 +13,16 @@ Which IoU to choose (``iou=``):
   the NOCS symmetry rule (a hidden-handle mug is symmetric). Not comparable with any published table; it is
   the geometric quantity the other two approximate. IoU keys only.
 
-Keys of the returned dict are ``"{name}/{metric}"`` with name in bottle, bowl, camera, can, laptop, mug, mean
-and metric in IoU10, IoU25, IoU50, IoU75, 5deg2cm, 5deg5cm, 10deg2cm, 10deg5cm, 5deg, 10deg, 2cm, 5cm;
-values are fractions, NaN where the reference gives NaN (a class predicted but absent from the GT).
+Which benchmark (``category_set=``): ``"nocs"`` (default; REAL275 / CAMERA25, ``utils/evaluation_utils.py``)
+or ``"housecat6d"`` (HouseCat6D's ten classes as ``utils/housecat6d_eval_utils.py`` scores them: bottle, can,
+glass symmetric, no handle rule, shifts 2, 5, 10 cm), or a :class:`agpose.geometry.CategorySet`; see
+:mod:`agpose.metrics.categories`.
+
+Keys of the returned dict are ``"{name}/{metric}"`` with name a category of the set (NOCS: bottle, bowl, camera,
+can, laptop, mug; HouseCat6D: box, bottle, can, cup, remote, teapot, cutlery, glass, shoe, tube) or mean, and
+metric in IoU10, IoU25, IoU50, IoU75, 5deg2cm, 5deg5cm, 10deg2cm, 10deg5cm, 5deg, 10deg, 2cm, 5cm (HouseCat6D
+adds 5deg10cm, 10deg10cm, 10cm); values are fractions, NaN where the reference gives NaN (a class predicted but
+absent from the GT).
 """
 
 from __future__ import annotations
@@ -29,13 +36,12 @@ import torch
 from numpy.typing import NDArray
 from torchmetrics import Metric
 
-from agpose.geometry import CATEGORIES
+from agpose.geometry import CATEGORIES, CategorySet
 from agpose.metrics.boxes import IouMethod, check_iou_method
+from agpose.metrics.categories import CategorySetLike, resolve_category_set
 from agpose.metrics.functional import (
     DEGREE_THRESHOLDS,
     IOU_THRESHOLDS,
-    NUM_CLASSES,
-    SHIFT_THRESHOLDS,
     NOCSEvaluation,
     nocs_evaluate,
     to_flat_dict,
@@ -48,6 +54,7 @@ __all__ = [
     "flatten_results",
     "FlatResults",
     "CURVE_ROWS",
+    "curve_rows",
     "GT_KEYS",
     "PRED_KEYS",
     "FINE_IOU_THRESHOLDS",
@@ -299,16 +306,17 @@ def _check_rows(
     scales: NDArray[np.number],
     img: NDArray[np.int64],
     counts: list[int],
-    class_base: int,
+    classes: tuple[int, int],
     labels: _Labels,
     scores: NDArray[np.number] | None = None,
 ) -> None:
-    """Values of the rows of one side (``gt`` or ``pred``): class ids ``(N,)`` in range, RTs ``(N, 4, 4)``,
-    scales ``(N, 3)`` finite and positive, scores ``(N,)`` finite; ``img`` ``(N,)`` the image of each row."""
+    """Values of the rows of one side (``gt`` or ``pred``): class ids ``(N,)`` in ``classes`` (lowest, highest),
+    RTs ``(N, 4, 4)``, scales ``(N, 3)`` finite and positive, scores ``(N,)`` finite; ``img`` ``(N,)`` the image
+    of each row."""
     n = np.asarray(counts, dtype=np.int64)
     row = np.arange(len(img)) - np.repeat(np.cumsum(n) - n, n)
     label = labels.image
-    lo, hi = class_base, class_base + NUM_CLASSES - 1
+    lo, hi = classes
     _first_bad(
         (cls < lo) | (cls > hi),
         img,
@@ -340,13 +348,15 @@ def flatten_results(
     class_base: int = 1,
     names: Mapping[str, str] | None = None,
     image_label: str = "image {i}",
+    category_set: CategorySetLike = "nocs",
 ) -> FlatResults:
     """Check per-image NOCS result dicts and flatten them into rows for :func:`nocs_evaluate`.
 
     Each dict has ``gt_class_ids`` (G,), ``gt_RTs`` (G,4,4), ``gt_scales`` (G,3), optional
     ``gt_handle_visibility`` (G,) (ones when missing, as ``evaluate()``), ``pred_class_ids`` (P,),
     ``pred_RTs`` (P,4,4), ``pred_scales`` (P,3), ``pred_scores`` (P,), optional ``pred_bboxes`` (P,4).
-    Class ids are 1-based (1 bottle ... 6 mug) unless ``class_base`` says otherwise.
+    Class ids are 1-based (NOCS: 1 bottle ... 6 mug; HouseCat6D, ``category_set="housecat6d"``: 1 box ... 10
+    tube) unless ``class_base`` says otherwise.
 
     Raises:
         ValueError: naming the field and the image index, for mismatched lengths or shapes, class ids out of
@@ -355,14 +365,15 @@ def flatten_results(
             scales, or an all-zero ``pred_bboxes`` row (where the reference asserts).
     """
     labels = _Labels(dict(names or {}), image_label, first_index)
+    classes = (class_base, class_base + len(resolve_category_set(category_set).categories) - 1)
     _check_structure(results, labels)
     cols, n_gt, n_pred = _gather_columns(results, labels)
     _check_pred_boxes(results, n_pred, labels)
     out = _concatenate(cols, n_gt, n_pred)
-    _check_rows("gt", out["gt_class_ids"], out["gt_RTs"], out["gt_scales"], out["gt_image"], n_gt, class_base, labels)
+    _check_rows("gt", out["gt_class_ids"], out["gt_RTs"], out["gt_scales"], out["gt_image"], n_gt, classes, labels)
     out["gt_class_ids"] = out["gt_class_ids"] - class_base + 1
     pred_rows = out["pred_class_ids"], out["pred_RTs"], out["pred_scales"], out["pred_image"]
-    _check_rows("pred", *pred_rows, n_pred, class_base, labels, scores=out["pred_scores"])
+    _check_rows("pred", *pred_rows, n_pred, classes, labels, scores=out["pred_scores"])
     out["pred_class_ids"] = out["pred_class_ids"] - class_base + 1
     return out
 
@@ -376,17 +387,21 @@ def evaluate_results_full(
     results: Sequence[Mapping[str, Any]],
     iou: str = "nocs",
     *,
+    category_set: CategorySetLike = "nocs",
     iou_thresholds: Sequence[float] = IOU_THRESHOLDS,
     degree_thresholds: Sequence[float] = DEGREE_THRESHOLDS,
-    shift_thresholds: Sequence[float] = SHIFT_THRESHOLDS,
+    shift_thresholds: Sequence[float] | None = None,
     details: bool = False,
 ) -> NOCSEvaluation:
-    """:func:`evaluate_results` with the raw AP arrays (any threshold grids, e.g. the fine ``FINE_*`` ones)."""
+    """:func:`evaluate_results` with the raw AP arrays (any threshold grids, e.g. the fine ``FINE_*`` ones;
+    ``shift_thresholds`` None is the benchmark's grid)."""
     method = check_iou_method(iou)
-    flat = flatten_results(results)
+    cs = resolve_category_set(category_set)
+    flat = flatten_results(results, category_set=cs)
     return nocs_evaluate(
         **flat,
         iou=method,
+        category_set=cs,
         iou_thresholds=iou_thresholds,
         degree_thresholds=degree_thresholds,
         shift_thresholds=shift_thresholds,
@@ -394,7 +409,9 @@ def evaluate_results_full(
     )
 
 
-def evaluate_results(results: Sequence[Mapping[str, Any]], iou: str = "nocs") -> dict[str, float]:
+def evaluate_results(
+    results: Sequence[Mapping[str, Any]], iou: str = "nocs", *, category_set: CategorySetLike = "nocs"
+) -> dict[str, float]:
     """Score per-image NOCS result dicts (the keys the official ``test_func`` writes) with the official protocol.
 
     Args:
@@ -403,6 +420,8 @@ def evaluate_results(results: Sequence[Mapping[str, Any]], iou: str = "nocs") ->
             ``pred_scores`` (class ids 1-based). See :func:`flatten_results` for the checks.
         iou: ``"nocs"`` (legacy, the paper tables), ``"catre"`` or ``"exact"`` (IoU keys only); see the module
             docstring.
+        category_set: ``"nocs"`` (default) or ``"housecat6d"`` (its ten classes, as ``evaluate_housecat``
+            scores them; ``gt_handle_visibility`` is then ignored), or a :class:`agpose.geometry.CategorySet`.
     Returns:
         ``{"{name}/{metric}": fraction}``; e.g. ``out["mean/10deg5cm"]``.
 
@@ -416,7 +435,7 @@ def evaluate_results(results: Sequence[Mapping[str, Any]], iou: str = "nocs") ->
         >>> evaluate_results([img])["camera/IoU75"]
         1.0
     """
-    return to_flat_dict(evaluate_results_full(results, iou))
+    return to_flat_dict(evaluate_results_full(results, iou, category_set=category_set))
 
 
 # --------------------------------------------------------------------------------------------------
@@ -487,12 +506,13 @@ class NOCSPoseMAP(Metric):
 
     ``update(preds, target)`` takes one image (two dicts) or several (two lists of dicts). Tensors or arrays:
 
-    * ``preds``: ``labels`` (P,) 0-based category ids (bottle, bowl, camera, can, laptop, mug), ``scores`` (P,),
+    * ``preds``: ``labels`` (P,) 0-based category ids of the category set (NOCS: bottle, bowl, camera, can,
+      laptop, mug; HouseCat6D: box ... tube), ``scores`` (P,),
       the pose as ``RTs`` (P,4,4) ``[s*R | t]`` with ``scales`` (P,3) unit-norm extents, or as ``R`` (P,3,3),
       ``t`` (P,3) metres and either ``s`` (P,) + ``scales`` or ``sizes`` (P,3) metric extents (then
       s = ||sizes||, as AG-Pose builds its results).
     * ``target``: the same pose fields, ``labels`` (G,), and optional ``handle_visibility`` (G,) (default 1;
-      only mugs use it).
+      only NOCS mugs use it).
 
     ``update(results)`` (without a target) takes NOCS result dicts instead (1-based ids, see
     :func:`evaluate_results`).
@@ -507,6 +527,9 @@ class NOCSPoseMAP(Metric):
         iou: ``"nocs"`` (default; the legacy IoU of the paper tables, with pose metrics), ``"catre"`` (CATRE's
             corrected axis-aligned IoU) or ``"exact"`` (oriented-box intersection); the last two give IoU keys
             only. See :mod:`agpose.metrics.nocs` for which published numbers each is comparable with.
+        category_set: ``"nocs"`` (default) or ``"housecat6d"`` (or a :class:`agpose.geometry.CategorySet`): the
+            classes, symmetric classes, handle rule and default shift grid of the benchmark; the keys of
+            ``compute()`` name its categories (:func:`curve_rows` names the rows of :meth:`compute_curves`).
 
     Example:
         >>> import torch
@@ -526,9 +549,10 @@ class NOCSPoseMAP(Metric):
     gt_rows: list[torch.Tensor]
     pred_rows: list[torch.Tensor]
 
-    def __init__(self, iou: str = "nocs", **kwargs: Any) -> None:
+    def __init__(self, iou: str = "nocs", category_set: CategorySetLike = "nocs", **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self.iou: IouMethod = check_iou_method(iou)
+        self.category_set: CategorySet = resolve_category_set(category_set)
         self.add_state("gt_rows", default=[], dist_reduce_fx="cat")
         self.add_state("pred_rows", default=[], dist_reduce_fx="cat")
         self._images_seen = 0
@@ -589,7 +613,9 @@ class NOCSPoseMAP(Metric):
 
     def _append(self, results: Sequence[Mapping[str, Any]], class_base: int, names: Mapping[str, str] | None) -> None:
         """Check and flatten ``results`` and add their rows, tagged with (rank, image), to the states."""
-        flat = flatten_results(results, first_index=self._images_seen, class_base=class_base, names=names)
+        flat = flatten_results(
+            results, first_index=self._images_seen, class_base=class_base, names=names, category_set=self.category_set
+        )
         image_id = (_rank() << 32) + self._images_seen
         self._images_seen += len(results)
         G, P = len(flat["gt_class_ids"]), len(flat["pred_class_ids"])
@@ -618,7 +644,7 @@ class NOCSPoseMAP(Metric):
         self,
         iou_thresholds: Sequence[float] = IOU_THRESHOLDS,
         degree_thresholds: Sequence[float] = DEGREE_THRESHOLDS,
-        shift_thresholds: Sequence[float] = SHIFT_THRESHOLDS,
+        shift_thresholds: Sequence[float] | None = None,
     ) -> NOCSEvaluation:
         """:func:`nocs_evaluate` of every row added so far (synced first where torchmetrics syncs)."""
         g, p = _stack_rows(self.gt_rows), _stack_rows(self.pred_rows)
@@ -634,6 +660,7 @@ class NOCSPoseMAP(Metric):
             pred_scales=_restore_dtype(p, _P_F32, _SC),
             pred_scores=_restore_dtype(p, _P_F32, _P_SCORE),
             iou=self.iou,
+            category_set=self.category_set,
             iou_thresholds=iou_thresholds,
             degree_thresholds=degree_thresholds,
             shift_thresholds=shift_thresholds,
@@ -650,9 +677,9 @@ class NOCSPoseMAP(Metric):
     ) -> dict[str, torch.Tensor]:
         """AP curves over threshold grids (default: the NOCS fine grids), synced across processes.
 
-        Returns ``iou_thresholds`` (T,), ``iou_ap`` (7, T), and for ``iou="nocs"`` ``degree_thresholds`` (D+1,),
-        ``shift_thresholds`` (S+1,) (with the appended 360 / 100) and ``pose_ap`` (7, D+1, S+1); rows are the six
-        categories then the mean.
+        Returns ``iou_thresholds`` (T,), ``iou_ap`` (n+1, T), and for ``iou="nocs"`` ``degree_thresholds`` (D+1,),
+        ``shift_thresholds`` (S+1,) (with the appended 360 / 100) and ``pose_ap`` (n+1, D+1, S+1); rows are the n
+        categories of the category set then the mean (:func:`curve_rows`).
         """
         with self.sync_context(
             dist_sync_fn=self.dist_sync_fn, should_sync=self._to_sync, should_unsync=self._should_unsync
@@ -674,5 +701,10 @@ class NOCSPoseMAP(Metric):
         self._images_seen = 0
 
 
-#: Row names of :meth:`NOCSPoseMAP.compute_curves` outputs.
+def curve_rows(category_set: CategorySetLike = "nocs") -> tuple[str, ...]:
+    """Row names of :meth:`NOCSPoseMAP.compute_curves` outputs: the set's categories, then ``mean``."""
+    return tuple(resolve_category_set(category_set).categories) + ("mean",)
+
+
+#: Row names of :meth:`NOCSPoseMAP.compute_curves` outputs for NOCS (:func:`curve_rows` for another set).
 CURVE_ROWS: tuple[str, ...] = tuple(CATEGORIES) + ("mean",)
