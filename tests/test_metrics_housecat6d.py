@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import pickle
 from pathlib import Path
 
 import numpy as np
@@ -17,8 +18,10 @@ import torch
 
 from agpose.geometry import CATEGORY_SETS, HOUSECAT6D_CATEGORIES
 from agpose.metrics import NOCSPoseMAP, evaluate_results, evaluate_results_full, flatten_results
+from agpose.metrics.__main__ import main
 from agpose.metrics.categories import resolve_category_set
 from agpose.metrics.nocs import curve_rows
+from agpose.metrics.results import housecat6d_result_files
 from agpose.metrics.table import render, row_names
 
 DATA = Path(__file__).resolve().parent / "data" / "housecat6d_eval"
@@ -177,3 +180,21 @@ def test_nocs_default_unchanged() -> None:
     assert row_names(out) == ["bottle", "bowl", "camera", "can", "laptop", "mug", "mean"]
     assert not any(k.endswith("10cm") for k in out) and len(out) == 7 * 12
     assert evaluate_results_full([r]).shift_thresholds.tolist() == [2, 5, 100]
+
+
+def test_cli_scores_the_released_layout(tmp_path: Path) -> None:
+    """``--categories housecat6d`` on the released test's folder (test_scene*/<frame>.pkl, handle visibility
+    None as its test_func writes it), read in evaluate_housecat's order."""
+    exp, _ = expected("misses_fps")
+    results = load_inputs("misses_fps")
+    for i, r in enumerate(results):
+        scene = tmp_path / ("test_scene1" if i < 3 else "test_scene2")
+        scene.mkdir(exist_ok=True)
+        with open(scene / f"{i:06d}.pkl", "wb") as f:
+            pickle.dump(dict(r, gt_handle_visibility=None), f)
+    assert [p.name for p in housecat6d_result_files(tmp_path)] == [f"{i:06d}.pkl" for i in range(len(results))]
+    out = tmp_path / "m.json"
+    assert main([str(tmp_path), "--categories", "housecat6d", "--json", str(out)]) == 0
+    got = {k: (np.nan if v is None else v) for k, v in json.loads(out.read_text()).items()}
+    check_aps(got, exp["ap"], IOU_KEYS + POSE_KEYS)
+    assert main([str(tmp_path)]) == 2  # NOCS looks for results*.pkl only

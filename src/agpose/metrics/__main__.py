@@ -1,7 +1,10 @@
-"""Score a folder of NOCS results pickles: ``python -m agpose.metrics DIR [--iou nocs|catre|exact|all] [--json F]``.
+"""Score a folder of NOCS results pickles: ``python -m agpose.metrics DIR [--iou nocs|catre|exact|all] [--json F]
+[--categories nocs|housecat6d]``.
 
 DIR holds ``results*.pkl`` (or is one pickle). Training writes them to ``RUN/results/test/`` and
 ``RUN/results/val/``: given ``RUN/results`` (or ``RUN``), the ``test/`` folder is scored, else ``val/``.
+``--categories housecat6d`` scores HouseCat6D's ten classes (``evaluate_results(..., category_set=...)``); then DIR
+may also be the released test's output folder (``test_scene1..5/*.pkl``).
 ``--iou`` takes the values of ``evaluate_results(results, iou=...)``: ``nocs`` (default; the legacy NOCS IoU of
 the paper tables, lenient), ``catre`` (CATRE's corrected IoU), ``exact``, or ``all``.
 
@@ -22,9 +25,10 @@ from pathlib import Path
 from rich.console import Console
 
 from agpose.errors import InputError
+from agpose.geometry import CATEGORY_SETS
 from agpose.metrics.boxes import IOU_METHODS
 from agpose.metrics.nocs import evaluate_results
-from agpose.metrics.results import load_results
+from agpose.metrics.results import housecat6d_result_files, load_results
 from agpose.metrics.table import render
 
 #: The footnote under each table: what its IoU columns measure.
@@ -83,25 +87,35 @@ def main(argv: list[str] | None = None) -> int:
         help="as evaluate_results(iou=...): nocs (default): legacy IoU (paper tables, lenient) + pose "
         "APs; catre / exact: corrected IoUs, IoU APs only; all: the three",
     )
+    ap.add_argument(
+        "--categories",
+        default="nocs",
+        choices=tuple(CATEGORY_SETS),
+        help="the benchmark: nocs (default; REAL275 / CAMERA25) or housecat6d (its ten classes, as the released "
+        "evaluate_housecat scores them)",
+    )
     ap.add_argument("--json", type=Path, help="write the metrics (fractions) to this JSON file")
     ap.add_argument("--trusted", action="store_true", help="load pickles with the unrestricted unpickler")
     args = ap.parse_args(argv)
 
     console = Console()
-    if console.width < 130:  # 13 columns: never let Rich squeeze the numbers into ellipses
-        console = Console(width=130)
+    width = 130 if args.categories == "nocs" else 165  # 13 / 16 columns
+    if console.width < width:  # never let Rich squeeze the numbers into ellipses
+        console = Console(width=width)
+    benchmark = "" if args.categories == "nocs" else f"{args.categories}, "
     try:
-        source, note = find_results(args.path)
-        results = load_results(source, trusted=args.trusted)
+        released = housecat6d_result_files(args.path) if args.categories == "housecat6d" else []
+        source, note = (args.path, None) if released else find_results(args.path)
+        results = load_results(released or source, trusted=args.trusted)
         methods = IOU_METHODS if args.iou == "all" else (args.iou,)
-        out = {m: evaluate_results(results, iou=m) for m in methods}
+        out = {m: evaluate_results(results, iou=m, category_set=args.categories) for m in methods}
     except (ValueError, OSError, pickle.UnpicklingError) as e:  # InputError is a ValueError
         print(f"error: {e}", file=sys.stderr)
         return 2
     if note:
         console.print(note, soft_wrap=True, markup=False, highlight=False)
     for m, metrics in out.items():
-        console.print(render(metrics, f"{source}: {len(results)} images, IoU = {m}"))
+        console.print(render(metrics, f"{source}: {len(results)} images, {benchmark}IoU = {m}"))
         console.print(CAPTIONS[m], soft_wrap=True, markup=False, highlight=False)
     if args.json:
         clean = {m: {k: (None if math.isnan(v) else v) for k, v in d.items()} for m, d in out.items()}

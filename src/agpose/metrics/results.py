@@ -7,7 +7,8 @@ The keys are those AG-Pose's ``test_func`` writes (``utils/solver.py``): ``gt_cl
 and writes placeholder 2D boxes when none are given (the official evaluator asserts that no ``pred_bboxes`` row
 is all zeros; the boxes are otherwise unused).
 
-:func:`load_results` reads such a folder (ours or a peer's). Pickles can run code when loaded; by default a
+:func:`load_results` reads such a folder (ours or a peer's); :func:`housecat6d_result_files` lists the pickles of
+the released HouseCat6D test (``DIR/test_scene1..5/*.pkl``) in the order its ``evaluate_housecat`` reads them. Pickles can run code when loaded; by default a
 restricted unpickler accepts only numpy arrays, numpy scalars and plain containers.
 """
 
@@ -25,7 +26,18 @@ from agpose.metrics.nocs import GT_KEYS, PRED_KEYS
 #: The keys the evaluation needs in every per-image result (``gt_handle_visibility`` defaults to ones).
 REQUIRED_KEYS = GT_KEYS + PRED_KEYS
 
-__all__ = ["RESULT_KEYS", "save_results", "write_result", "load_results", "read_result"]
+__all__ = [
+    "HOUSECAT6D_TEST_SCENES",
+    "RESULT_KEYS",
+    "housecat6d_result_files",
+    "save_results",
+    "write_result",
+    "load_results",
+    "read_result",
+]
+
+#: The scene folders that the released ``evaluate_housecat`` reads.
+HOUSECAT6D_TEST_SCENES: tuple[str, ...] = tuple(f"test_scene{i}" for i in range(1, 6))
 
 #: Keys of one image's results, as the official code writes them.
 RESULT_KEYS: tuple[str, ...] = (
@@ -154,3 +166,11 @@ def load_results(source: str | Path | Sequence[str | Path], trusted: bool = Fals
                 item["gt_handle_visibility"] = np.ones_like(np.asarray(item["gt_class_ids"]))
             out.append(item)
     return out
+
+
+def housecat6d_result_files(directory: str | Path) -> list[Path]:
+    """The pickles of the released HouseCat6D test in ``directory``, as ``evaluate_housecat`` lists them:
+    ``test_scene1..5/*.pkl`` (its ``test_func`` names them after the frame, ``000000.pkl``), sorted by full path.
+    Empty when there are none. Give the list to :func:`load_results`."""
+    files = [p for scene in HOUSECAT6D_TEST_SCENES for p in Path(directory, scene).glob("*.pkl")]
+    return [Path(f) for f in sorted(str(p) for p in files)]
