@@ -7,7 +7,8 @@ two oriented boxes. Symmetric pairs (:func:`is_symmetric_pair`) take the max ove
 
 Conventions: class ids are 1-based, as in the result files (NOCS or HouseCat6D); ``RTs`` are 4x4 similarity
 transforms ``[s*R | t]`` whose last row is exactly ``0, 0, 0, 1``; ``scales`` are the unit-norm box extents (the
-metric box is ``s * scales``). Pairs are aligned arrays (row k of the prediction arrays goes with row k of the GT arrays).
+metric box is ``s * scales``). Pairs are aligned arrays (row k of the prediction arrays goes with row k of the
+GT arrays).
 """
 
 from __future__ import annotations

@@ -445,7 +445,8 @@ def _iou_aps(
     pred_match: NDArray[np.int64],
     n_classes: int,
 ) -> NDArray[np.float64]:
-    """IoU APs ``(n_classes + 2, T)`` (background, classes, mean) from the IoU matches ``(P, T)``; ``order`` ``(P,)``."""
+    """IoU APs ``(n_classes + 2, T)`` (background, classes, mean) from the IoU matches ``(P, T)``; ``order``
+    ``(P,)``."""
     aps = np.zeros((n_classes + 2, pred_match.shape[1]))
     for c in range(1, n_classes + 1):
         rows = order[pred_cls[order] == c]

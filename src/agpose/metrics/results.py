@@ -8,8 +8,9 @@ and writes placeholder 2D boxes when none are given (the official evaluator asse
 is all zeros; the boxes are otherwise unused).
 
 :func:`load_results` reads such a folder (ours or a peer's); :func:`housecat6d_result_files` lists the pickles of
-the released HouseCat6D test (``DIR/test_scene1..5/*.pkl``) in the order its ``evaluate_housecat`` reads them. Pickles can run code when loaded; by default a
-restricted unpickler accepts only numpy arrays, numpy scalars and plain containers.
+the released HouseCat6D test (``DIR/test_scene1..5/*.pkl``) in the order its ``evaluate_housecat`` reads them.
+Pickles can run code when loaded; by default a restricted unpickler accepts only numpy arrays, numpy scalars and
+plain containers.
 """
 
 from __future__ import annotations
