@@ -1,4 +1,4 @@
-"""Constants of the NOCS data (CAMERA25 / REAL275), in one place for the generator and the readers."""
+"""Constants of the NOCS data (CAMERA25 / REAL275) and of HouseCat6D, in one place for the generators and the readers."""
 
 from __future__ import annotations
 
@@ -25,3 +25,9 @@ SYNSETS: dict[int, str] = {
 
 #: Mask value of background pixels.
 MASK_BACKGROUND: int = 255
+
+#: HouseCat6D frames (rows, columns), fixed in the released readers (``provider/housecat6d_dataset.py``).
+HOUSECAT6D_IMAGE_HEIGHT: int = 852
+HOUSECAT6D_IMAGE_WIDTH: int = 1096
+#: Folder of the HouseCat6D object meshes (``<class>/<class>-<name>.obj``, metric, object frame).
+HOUSECAT6D_MODEL_DIR: str = "obj_models_small_size_final"

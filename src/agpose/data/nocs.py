@@ -22,9 +22,9 @@ import logging
 import os
 import pickle
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, Protocol
 
 import numpy as np
 import torch
@@ -48,6 +48,7 @@ __all__ = [
     "load_depth",
     "load_mask",
     "load_pickle",
+    "training_inputs",
     "PREPARE_HINT",
 ]
 
@@ -104,72 +105,78 @@ _FRAME_FIX = (
 )
 
 
-def _open_image(path: Path, what: str) -> Image.Image:
+#: ``(width, height)`` of every NOCS frame, the default of the loaders below.
+NOCS_SIZE = (IMAGE_WIDTH, IMAGE_HEIGHT)
+_KEYS_FIX = (
+    "write it with the keys that the DPDN/AG-Pose preprocessing writes (an SPD-style label lacks 'sizes': use the "
+    "DPDN preprocessing); or pass on_bad_frame='skip'"
+)
+
+
+def _open_image(path: Path, what: str, size: tuple[int, int] = NOCS_SIZE, fix: str = _FRAME_FIX) -> Image.Image:
     if not path.is_file():
-        raise BadFrameError(path, f"missing {what}", _FRAME_FIX)
+        raise BadFrameError(path, f"missing {what}", fix)
     try:
         img = Image.open(path)
         img.load()
     except (OSError, SyntaxError, ValueError) as e:  # truncated or corrupt PNG
-        raise BadFrameError(path, f"unreadable {what} ({e})", _FRAME_FIX) from e
-    if img.size != (IMAGE_WIDTH, IMAGE_HEIGHT):
-        raise BadFrameError(
-            path, f"{what} is {img.size[0]}x{img.size[1]}, expected {IMAGE_WIDTH}x{IMAGE_HEIGHT}", _FRAME_FIX
-        )
+        raise BadFrameError(path, f"unreadable {what} ({e})", fix) from e
+    if img.size != tuple(size):
+        raise BadFrameError(path, f"{what} is {img.size[0]}x{img.size[1]}, expected {size[0]}x{size[1]}", fix)
     return img
 
 
-def load_color(path: str | os.PathLike) -> np.ndarray:
-    """``_color.png`` -> ``(480, 640, 3)`` uint8 RGB (a 4th channel is dropped, grey is replicated)."""
-    img = _open_image(Path(path), "colour image")
+def load_color(path: str | os.PathLike, *, size: tuple[int, int] = NOCS_SIZE, fix: str = _FRAME_FIX) -> np.ndarray:
+    """``_color.png`` -> ``(480, 640, 3)`` uint8 RGB (a 4th channel is dropped, grey is replicated).
+
+    ``size`` is the expected ``(width, height)`` (HouseCat6D: 1096 x 852); ``fix`` the advice of the errors."""
+    img = _open_image(Path(path), "colour image", size, fix)
     if img.mode != "RGB":
         img = img.convert("RGB")
     return np.asarray(img)
 
 
-def load_depth(path: str | os.PathLike) -> np.ndarray:
+def load_depth(path: str | os.PathLike, *, size: tuple[int, int] = NOCS_SIZE, fix: str = _FRAME_FIX) -> np.ndarray:
     """``_depth.png`` / ``_composed.png`` -> ``(480, 640)`` uint16 millimetres (both encodings)."""
     path = Path(path)
-    img = _open_image(path, "depth image")
+    img = _open_image(path, "depth image", size, fix)
     if img.mode in ("RGBA", "P"):
         img = img.convert("RGB")
     try:
         return dp.decode_depth(np.asarray(img))
     except ValueError as e:
-        raise BadFrameError(path, f"bad depth image ({e})", _FRAME_FIX) from e
+        raise BadFrameError(path, f"bad depth image ({e})", fix) from e
 
 
-def load_mask(path: str | os.PathLike) -> np.ndarray:
+def load_mask(path: str | os.PathLike, *, size: tuple[int, int] = NOCS_SIZE, fix: str = _FRAME_FIX) -> np.ndarray:
     """``_mask.png`` -> ``(480, 640)`` uint8 instance ids (the red channel of a colour PNG, as OpenCV's
     channel 2); background is 255."""
     path = Path(path)
-    img = _open_image(path, "instance mask")
+    img = _open_image(path, "instance mask", size, fix)
     if img.mode == "L":
         return np.asarray(img)
     if img.mode in ("RGB", "RGBA", "P", "LA"):
         return np.asarray(img.convert("RGB"))[:, :, 0]
-    raise BadFrameError(path, f"instance mask has mode {img.mode}, expected an 8-bit PNG", _FRAME_FIX)
+    raise BadFrameError(path, f"instance mask has mode {img.mode}, expected an 8-bit PNG", fix)
 
 
-def load_pickle(path: str | os.PathLike, what: str, keys: Sequence[str] = ()) -> dict:
+def load_pickle(
+    path: str | os.PathLike, what: str, keys: Sequence[str] = (), *, fix: str = _FRAME_FIX, keys_fix: str = _KEYS_FIX
+) -> dict:
+    """A pickled dict; ``keys`` it must hold (else the error advises ``keys_fix``)."""
     path = Path(path)
     if not path.is_file():
-        raise BadFrameError(path, f"missing {what}", _FRAME_FIX)
+        raise BadFrameError(path, f"missing {what}", fix)
     try:
         with open(path, "rb") as f:
             data = pickle.load(f)
     except Exception as e:
-        raise BadFrameError(path, f"unreadable {what} ({type(e).__name__}: {e})", _FRAME_FIX) from e
+        raise BadFrameError(path, f"unreadable {what} ({type(e).__name__}: {e})", fix) from e
     if not isinstance(data, dict):
-        raise BadFrameError(path, f"{what} is a {type(data).__name__}, expected a dict", _FRAME_FIX)
+        raise BadFrameError(path, f"{what} is a {type(data).__name__}, expected a dict", fix)
     missing = [k for k in keys if k not in data]
     if missing:
-        raise BadFrameError(
-            path,
-            f"{what} lacks key(s) {missing}",
-            "write it with the keys that the DPDN/AG-Pose preprocessing writes (an SPD-style label lacks 'sizes': use the "
-            "DPDN preprocessing); or pass on_bad_frame='skip'",
-        )
+        raise BadFrameError(path, f"{what} lacks key(s) {missing}", keys_fix)
     return data
 
 
@@ -239,6 +246,49 @@ def _window_of(bbox: Any, path: Path) -> tuple[int, int, int, int]:
     if b.shape != (4,):
         raise BadFrameError(path, f"bbox {b.tolist()} is not [y1, x1, y2, x2]", _FRAME_FIX)
     return pp.crop_window(b.astype(np.int64))
+
+
+class TrainingOptions(Protocol):
+    """The preprocessing settings of a training reader that :func:`training_inputs` reads."""
+
+    image_size: int
+    num_points: int
+    point_noise: bool
+    color_jitter: bool
+    image_noise: bool
+
+
+def training_inputs(
+    depth: np.ndarray,
+    mask: np.ndarray,
+    window: tuple[int, int, int, int],
+    color: Callable[[], np.ndarray],
+    intrinsics: Sequence[float],
+    opts: TrainingOptions,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Network inputs of one training instance, the official training preprocessing (every training reader's).
+
+    ``num_points`` pixels of ``mask`` with ``depth > 0`` in the crop ``window`` (with replacement when there are
+    no more), back-projected with ``intrinsics`` (fx, fy, cx, cy), optional point noise; the colour crop
+    (``color()`` is called only when there are pixels) resized to ``image_size``, optional colour jitter and
+    image noise, ImageNet-normalised; ``choose`` remapped to the resized crop. Randomness in that order from
+    ``rng``. Returns ``(pts (N,3), rgb (3,S,S), choose (N,))``, or None when the crop holds no such pixel.
+    """
+    candidates = pp.select_pixels(mask, depth, window)
+    if len(candidates) == 0:
+        return None
+    choose = pp.sample_choose(candidates, opts.num_points, rng)
+    pts = pp.backproject(depth, choose, window, intrinsics)
+    if opts.point_noise:
+        pts = augment.point_noise(pts, rng)
+    rmin, rmax, cmin, cmax = window
+    rgb = pp.resize_bilinear(color()[rmin:rmax, cmin:cmax], opts.image_size)
+    if opts.color_jitter:
+        rgb = augment.color_jitter(rgb, rng)
+    if opts.image_noise:
+        rgb = augment.official_image_noise(rgb, rng)
+    return pts, pp.normalize_rgb(rgb), pp.remap_choose(choose, rmax - rmin, opts.image_size)
 
 
 # -------------------------------------------------------------------------------------------- train
@@ -361,24 +411,14 @@ class NOCSTrainDataset(Dataset):
             depth = dp.fill_missing(depth, window=window)  # exact inside the window, a fraction of the cost
         mask_path = Path(f"{base}_mask.png")
         mask = load_mask(mask_path) == int(label["instance_ids"][k])
-        candidates = pp.select_pixels(mask, depth, window)
-        if len(candidates) == 0:
+        inputs = training_inputs(
+            depth, mask, window, lambda: load_color(f"{base}_color.png"), self.intrinsics, self, rng
+        )
+        if inputs is None:
             raise BadFrameError(
                 mask_path, f"instance {int(label['instance_ids'][k])} has no pixel with valid depth", _FRAME_FIX
             )
-        choose = pp.sample_choose(candidates, self.num_points, rng)
-        pts = pp.backproject(depth, choose, window, self.intrinsics)
-        if self.point_noise:
-            pts = augment.point_noise(pts, rng)
-
-        rmin, rmax, cmin, cmax = window
-        rgb = load_color(f"{base}_color.png")[rmin:rmax, cmin:cmax]
-        rgb = pp.resize_bilinear(rgb, self.image_size)
-        if self.color_jitter:
-            rgb = augment.color_jitter(rgb, rng)
-        if self.image_noise:
-            rgb = augment.official_image_noise(rgb, rng)
-        choose = pp.remap_choose(choose, rmax - rmin, self.image_size)
+        pts, rgb, choose = inputs
 
         rotation = torch.as_tensor(np.asarray(label["rotations"][k], dtype=np.float32))
         if cat in SYMMETRIC_IDS:
@@ -396,7 +436,7 @@ class NOCSTrainDataset(Dataset):
         )
         return {
             "pts": torch.from_numpy(pts),
-            "rgb": torch.from_numpy(pp.normalize_rgb(rgb)),
+            "rgb": torch.from_numpy(rgb),
             "choose": torch.from_numpy(choose),
             "category": torch.tensor(cat, dtype=torch.long),
             "rotation": rotation,
