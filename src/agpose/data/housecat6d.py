@@ -1,0 +1,576 @@
+"""Readers of HouseCat6D in its distributed layout, as the released AG-Pose code reads it.
+
+Layout under the data root (``docs/nocs-data-format.md`` section 7)::
+
+    scene01/ scene02/ ...             training scenes (glob ``scene*``)
+    val_scene1/ ...                   validation scenes (not read by AG-Pose, nor here)
+    test_scene1/ ... test_scene5/     test scenes (glob ``test_scene*``)
+        rgb/NNNNNN.png                8-bit colour, 852 rows x 1096 columns
+        depth/NNNNNN.png              uint16 millimetres (the 3-channel encoding of NOCS is accepted too)
+        instance/NNNNNN.png           8-bit instance ids (red channel of a colour PNG)
+        labels/NNNNNN_label.pkl       instance_ids, class_ids (1..10), bboxes [y1, x1, y2, x2], gt_scales (n, 3)
+                                      metric box extents, rotations (n, 3, 3) object -> camera, translations (n, 3) m
+        intrinsics.txt                the scene's 3x3 camera matrix
+        meta.txt                      ``inst_id class_id <class>-<name>`` per object of the scene
+    obj_models_small_size_final/<class>/<class>-<name>.obj      metric meshes in the object frame
+
+What follows the released reader (AG-Pose ``provider/housecat6d_dataset.py``, ``HouseCat6DTrainingDataset`` and
+``HouseCat6DTestDataset``; helpers in ``utils/housecat6d_utils.py``):
+
+* :class:`HouseCat6DTrainDataset`: the frames are every ``scene*/rgb/*.png`` (scenes and frames sorted; the
+  released ``seq_length`` / ``img_length`` are ``max_scenes`` / ``max_frames_per_scene``). One item = one
+  instance drawn uniformly from the frame's label; the square crop window of its label box by the ``get_bbox``
+  rule on the 852 x 1096 image (at most 440 pixels); ``num_points`` pixels of instance map == id with hole-filled
+  depth > 0 in the crop (with replacement when there are no more); back-projected with the scene's intrinsics;
+  the training point noise, colour jitter and image noise of the NOCS reader (the released helpers are the same
+  functions); the rotation canonicalised about y for bottle, can and glass (``sym_ids = [1, 2, 7]``); the size
+  label is ``gt_scales`` as it is (metric extents). Shared with the NOCS reader:
+  :func:`agpose.data.nocs.training_inputs`.
+* :class:`HouseCat6DTestDataset`: one item per ``test_scene*/rgb/*.png``. The labels are the detections
+  (score 1, class and box of the label): an instance is kept when its instance-map pixels with hole-filled
+  depth > 0 are more than ``min_pixels`` (16) **in the whole frame** (the NOCS test reader counts inside the
+  crop), and its points are drawn inside the crop of its label box. Ground truth for the metric:
+  ``gt_RTs = [||gt_scales|| R | t]``, ``gt_scales / ||gt_scales||``, handle visibility 1.
+
+Differences from the released reader, all on inputs it would crash on or never read: a kept test instance
+whose crop holds no valid pixel (possible only for boxes over 440 pixels) is dropped (the released code fails);
+a test frame with no kept instance yields its ground truth only (its objects count as misses; the released test
+loop fails); paths are built from the folder structure, not by replacing the substring ``rgb``; frames are read
+in sorted order. The training samples carry the same keys as the NOCS reader's: ``model_points`` come from the
+instance's mesh (``meta.txt`` names it; the released reader reads no mesh), ``pc_mask`` is all true unless
+``object_aware=True`` (the released HouseCat6D training has ``obj_aware: False``: no object-aware mask), and
+``domain`` is 1 (real).
+
+Randomness and bad inputs as in :mod:`agpose.data.nocs`: an item is a pure function of its key, and a bad file
+raises :class:`~agpose.data.nocs.BadFrameError` naming it and the fix (``on_bad_frame="skip"`` draws another
+training frame, or yields the test frame's ground truth alone).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from agpose.data import depth as dp
+from agpose.data import preprocess as pp
+from agpose.data.constants import HOUSECAT6D_IMAGE_HEIGHT, HOUSECAT6D_IMAGE_WIDTH, HOUSECAT6D_MODEL_DIR
+from agpose.data.nocs import (
+    BadFrameError,
+    DataError,
+    NOCSTestDataset,
+    OnBadFrame,
+    _rng_for,
+    _SkipCounter,
+    load_color,
+    load_depth,
+    load_mask,
+    load_pickle,
+    training_inputs,
+)
+from agpose.geometry import HOUSECAT6D_CATEGORIES, HOUSECAT6D_SYMMETRIC_IDS, canonicalize_symmetric
+
+__all__ = [
+    "HouseCat6DTrainDataset",
+    "HouseCat6DTestDataset",
+    "LABEL_KEYS",
+    "PREPARE_HINT",
+    "SIZE",
+    "frame_files",
+    "list_frames",
+    "load_intrinsics",
+    "load_meta",
+    "load_model_points",
+    "mesh_path",
+    "scene_dirs",
+]
+
+log = logging.getLogger(__name__)
+
+PREPARE_HINT = "check the data root with `python -m agpose.data.prepare ROOT --dataset housecat6d`"
+#: Keys of a ``labels/NNNNNN_label.pkl`` that the readers need.
+LABEL_KEYS = ("instance_ids", "class_ids", "bboxes", "gt_scales", "rotations", "translations")
+#: ``(width, height)`` of every HouseCat6D image.
+SIZE = (HOUSECAT6D_IMAGE_WIDTH, HOUSECAT6D_IMAGE_HEIGHT)
+TRAIN_SCENES, TEST_SCENES = "scene*", "test_scene*"
+#: HouseCat6D is a real-sensor set: the ``domain`` id of the NOCS readers' ``real``.
+DOMAIN = 1
+
+_FIX = (
+    "re-create the frame's files (from the HouseCat6D download, or regenerate the synthetic tree with "
+    "`python -m agpose.data.synthetic ROOT --layout housecat6d`), or remove the frame; or pass on_bad_frame='skip'"
+)
+_KEYS_FIX = (
+    f"write it with the HouseCat6D label keys {list(LABEL_KEYS)} (the HouseCat6D download has them); "
+    "or pass on_bad_frame='skip'"
+)
+_MESH_FIX = (
+    f"put the HouseCat6D object meshes under ROOT/{HOUSECAT6D_MODEL_DIR}/<class>/<class>-<name>.obj (part of the "
+    "HouseCat6D download), or fix the name in the scene's meta.txt; or pass on_bad_frame='skip'"
+)
+
+
+# ------------------------------------------------------------------------------------------- layout
+def scene_dirs(root: str | os.PathLike, pattern: str) -> list[Path]:
+    """The scene folders ``root/<pattern>`` that hold an ``rgb/`` folder, sorted (``scene*`` does not match
+    ``val_scene*`` or ``test_scene*``)."""
+    return sorted(p.parent for p in Path(root).glob(f"{pattern}/rgb") if p.is_dir())
+
+
+def list_frames(scene: Path) -> list[str]:
+    """Frame stems (``000000``, ...) of a scene: its ``rgb/*.png``, sorted."""
+    return sorted(p.stem for p in (scene / "rgb").glob("*.png"))
+
+
+def frame_files(scene: Path, stem: str) -> dict[str, Path]:
+    """The files of one frame: ``rgb``, ``depth``, ``instance`` PNGs and the ``label`` pickle."""
+    return {
+        "rgb": scene / "rgb" / f"{stem}.png",
+        "depth": scene / "depth" / f"{stem}.png",
+        "instance": scene / "instance" / f"{stem}.png",
+        "label": scene / "labels" / f"{stem}_label.pkl",
+    }
+
+
+def load_intrinsics(path: str | os.PathLike) -> tuple[float, float, float, float]:
+    """``intrinsics.txt`` (a 3x3 matrix as text) -> ``(fx, fy, cx, cy)``; :class:`DataError` naming the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(
+            f"missing camera intrinsics: {path}. Every HouseCat6D scene folder holds intrinsics.txt (its 3x3 camera "
+            f"matrix, from the download); {PREPARE_HINT}."
+        )
+    try:
+        k = np.loadtxt(path, dtype=np.float64).reshape(-1)
+    except ValueError as e:
+        raise DataError(f"unreadable camera intrinsics {path} ({e}): expected 9 numbers, a 3x3 matrix") from None
+    if k.size != 9 or not np.all(np.isfinite(k)) or k[0] <= 0 or k[4] <= 0:
+        raise DataError(
+            f"bad camera intrinsics {path}: expected a 3x3 matrix [[fx 0 cx] [0 fy cy] [0 0 1]] with fx, fy > 0, "
+            f"got {k.size} numbers {k.tolist()[:9]}; restore the file from the HouseCat6D download"
+        )
+    return float(k[0]), float(k[4]), float(k[2]), float(k[5])
+
+
+def load_meta(path: str | os.PathLike) -> dict[int, tuple[int, str]]:
+    """``meta.txt`` -> ``{inst_id: (class_id, name)}`` (lines ``inst_id class_id <class>-<name>``; 1-based ids)."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(
+            f"missing scene meta file: {path}. Every HouseCat6D training scene holds meta.txt (lines "
+            f"'inst_id class_id <class>-<name>', from the download); {PREPARE_HINT}."
+        )
+    meta: dict[int, tuple[int, str]] = {}
+    for n, line in enumerate(path.read_text().splitlines(), start=1):
+        fields = line.split()
+        if not fields:
+            continue
+        if len(fields) < 3 or not (fields[0].isdigit() and fields[1].isdigit()):
+            raise DataError(f"{path} line {n}: {line.strip()!r} is not 'inst_id class_id <class>-<name>'")
+        meta[int(fields[0])] = (int(fields[1]), fields[2])
+    return meta
+
+
+def mesh_path(root: str | os.PathLike, class_id: int, name: str) -> Path:
+    """The mesh of an object: ``<model dir>/<class>/<class>-<name>.obj`` (``name`` with or without the prefix)."""
+    cls = HOUSECAT6D_CATEGORIES[class_id - 1]
+    stem = name if name.startswith(f"{cls}-") else f"{cls}-{name}"
+    return Path(root) / HOUSECAT6D_MODEL_DIR / cls / f"{stem}.obj"
+
+
+def _read_obj(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices ``(V, 3)`` and triangles ``(F, 3)`` (0-based; polygons fanned) of a Wavefront OBJ file."""
+    verts: list[list[float]] = []
+    tris: list[tuple[int, int, int]] = []
+    for line in path.read_text(errors="replace").splitlines():
+        if line.startswith("v "):
+            verts.append([float(x) for x in line.split()[1:4]])
+        elif line.startswith("f "):
+            idx = [int(tok.split("/")[0]) for tok in line.split()[1:]]
+            idx = [i - 1 if i > 0 else len(verts) + i for i in idx]
+            tris.extend((idx[0], idx[j], idx[j + 1]) for j in range(1, len(idx) - 1))
+    v, f = np.asarray(verts, dtype=np.float64).reshape(-1, 3), np.asarray(tris, dtype=np.int64).reshape(-1, 3)
+    if len(f) == 0 or f.min() < 0 or f.max() >= len(v):
+        raise ValueError(f"{len(v)} vertices and {len(f)} faces with indices outside them")
+    return v, f
+
+
+def load_model_points(path: str | os.PathLike, n: int = 1024) -> np.ndarray:
+    """``n`` area-weighted surface samples of an OBJ mesh, divided by the norm of its box extents
+    ``2 max|v|`` (the toolbox's box of the mesh; the NOCS models' unit-diagonal normalisation). The samples
+    depend only on the file name and content. Returns ``(n, 3)`` float32; ``ValueError`` for a bad mesh."""
+    path = Path(path)
+    v, f = _read_obj(path)
+    tri = v[f]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    extent = float(np.linalg.norm(2 * np.abs(v).max(0)))
+    if not area.sum() > 0 or not extent > 0:
+        raise ValueError("the mesh has no area")
+    rng = np.random.default_rng(zlib.crc32(path.name.encode()))
+    pick = rng.choice(len(f), n, p=area / area.sum())
+    a, b = rng.random((2, n, 1))
+    flip = a + b > 1
+    a, b = np.where(flip, 1 - a, a), np.where(flip, 1 - b, b)
+    t = tri[pick]
+    pts = t[:, 0] + a * (t[:, 1] - t[:, 0]) + b * (t[:, 2] - t[:, 0])
+    return (pts / extent).astype(np.float32)
+
+
+def _check_root(root: str | os.PathLike) -> Path:
+    root = Path(root)
+    if not root.is_dir():
+        raise DataError(
+            f"data root {str(root)!r} does not exist. Download HouseCat6D (README) or generate the synthetic "
+            f"HouseCat6D tree with `python -m agpose.data.synthetic ROOT --layout housecat6d`; {PREPARE_HINT}."
+        )
+    return root
+
+
+@dataclass(frozen=True)
+class _Scene:
+    path: Path
+    intrinsics: tuple[float, float, float, float]
+    meta: dict[int, tuple[int, str]]
+
+
+def _scenes(root: Path, pattern: str, with_meta: bool, max_scenes: int | None = None) -> list[_Scene]:
+    found = scene_dirs(root, pattern)[:max_scenes]
+    if not found:
+        raise DataError(
+            f"no {pattern}/rgb/ folder in {root}: the reader expects the HouseCat6D layout (scene01/, ..., "
+            f"test_scene1/, ..., each with rgb/, depth/, instance/, labels/, intrinsics.txt); {PREPARE_HINT}."
+        )
+    return [
+        _Scene(p, load_intrinsics(p / "intrinsics.txt"), load_meta(p / "meta.txt") if with_meta else {}) for p in found
+    ]
+
+
+def _window(bbox: Any, path: Path) -> tuple[int, int, int, int]:
+    b = np.asarray(bbox)
+    if b.shape != (4,) or not np.issubdtype(b.dtype, np.number):
+        raise BadFrameError(path, f"bbox {b.tolist()} is not [y1, x1, y2, x2]", _FIX)
+    return pp.crop_window(b.astype(np.int64), HOUSECAT6D_IMAGE_HEIGHT, HOUSECAT6D_IMAGE_WIDTH)
+
+
+def _label(path: Path, what: str) -> dict:
+    """A label pickle with its keys, arrays of one length ``n``; 1-based class ids in 1..10."""
+    label = load_pickle(path, what, LABEL_KEYS, fix=_FIX, keys_fix=_KEYS_FIX)
+    n = len(label["instance_ids"])
+    lengths = {k: len(label[k]) for k in LABEL_KEYS}
+    if any(v != n for v in lengths.values()):
+        raise BadFrameError(path, f"{what} arrays differ in length {lengths}", _FIX)
+    cls = np.asarray(label["class_ids"], dtype=np.int64).reshape(n)
+    if n and (cls.min() < 1 or cls.max() > len(HOUSECAT6D_CATEGORIES)):
+        raise BadFrameError(path, f"class ids {cls.tolist()} outside 1..{len(HOUSECAT6D_CATEGORIES)}", _FIX)
+    return label
+
+
+# -------------------------------------------------------------------------------------------- train
+class HouseCat6DTrainDataset(Dataset):
+    """HouseCat6D training frames (``scene*``), one random instance per item (module doc).
+
+    Args:
+        root: the HouseCat6D root.
+        image_size, num_points, outlier_threshold, fill_holes, point_noise, color_jitter, image_noise,
+            on_bad_frame, seed, max_skips: as :class:`agpose.data.nocs.NOCSTrainDataset` (released: 224, 1024).
+        object_aware: compute ``pc_mask`` from the instance's mesh points (``outlier_threshold``); the released
+            HouseCat6D training has none (``obj_aware: False``), so by default every point is kept.
+        max_scenes, max_frames_per_scene: the released ``seq_length`` / ``img_length`` (None: all).
+        model_points: points sampled from each mesh (``model_points`` of the sample).
+
+    Item: the keys of the NOCS training sample: ``pts (N,3)``, ``rgb (3,S,S)``, ``choose (N,)``,
+    ``category ()`` 0-based (box 0 ... tube 9), ``rotation (3,3)``, ``translation (3,)``, ``size (3,)`` metres,
+    ``model_points (M,3)``, ``pc_mask (N,)``, ``domain ()`` (1), ``path`` (``<scene>/<frame>``).
+    """
+
+    def __init__(
+        self,
+        root: str | os.PathLike,
+        image_size: int = 224,
+        num_points: int = 1024,
+        outlier_threshold: float = 0.1,
+        object_aware: bool = False,
+        fill_holes: bool = True,
+        point_noise: bool = True,
+        color_jitter: bool = True,
+        image_noise: bool = True,
+        on_bad_frame: OnBadFrame = "raise",
+        seed: int = 0,
+        max_skips: int = 100,
+        max_scenes: int | None = None,
+        max_frames_per_scene: int | None = None,
+        model_points: int = 1024,
+    ):
+        if on_bad_frame not in ("raise", "skip"):
+            raise ValueError(f"on_bad_frame must be 'raise' or 'skip', got {on_bad_frame!r}")
+        if image_size < 1 or num_points < 1 or model_points < 1:
+            raise ValueError(f"image_size, num_points, model_points must be positive: {image_size}, {num_points}")
+        self.root = _check_root(root)
+        self.scenes = _scenes(self.root, TRAIN_SCENES, with_meta=True, max_scenes=max_scenes)
+        self.frames = [
+            (i, stem) for i, sc in enumerate(self.scenes) for stem in list_frames(sc.path)[:max_frames_per_scene]
+        ]
+        if not self.frames:
+            raise DataError(f"no frame (rgb/*.png) in the training scenes of {self.root}; {PREPARE_HINT}.")
+        self.image_size, self.num_points, self.n_model_points = int(image_size), int(num_points), int(model_points)
+        self.outlier_threshold, self.object_aware = float(outlier_threshold), bool(object_aware)
+        self.fill_holes, self.point_noise = bool(fill_holes), bool(point_noise)
+        self.color_jitter, self.image_noise = bool(color_jitter), bool(image_noise)
+        self.on_bad_frame: OnBadFrame = on_bad_frame
+        self.seed, self.max_skips = int(seed), int(max_skips)
+        self.domain = DOMAIN
+        self._skips = _SkipCounter("HouseCat6DTrainDataset")
+        self._models: dict[Path, np.ndarray] = {}
+
+    @property
+    def skipped(self) -> int:
+        return self._skips.count
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def __getitem__(self, key: int | tuple[int, int]) -> dict[str, Any]:
+        index, rng = _rng_for(self.seed, key)
+        for _ in range(self.max_skips + 1):
+            try:
+                return self.load(index, rng)
+            except BadFrameError as e:
+                if self.on_bad_frame == "raise":
+                    raise
+                self._skips.note(e)
+                index = int(rng.integers(len(self.frames)))
+        raise DataError(f"{self.max_skips} bad frames in a row in {self.root}; {PREPARE_HINT}.")
+
+    def frame_path(self, index: int) -> str:
+        scene, stem = self.frames[index]
+        return f"{self.scenes[scene].path.name}/{stem}"
+
+    def model(self, scene: _Scene, instance_id: int, class_id: int) -> np.ndarray:
+        """The mesh points ``(M, 3)`` of one object of a scene (cached); :class:`BadFrameError` if unusable."""
+        meta_path = scene.path / "meta.txt"
+        if instance_id not in scene.meta:
+            raise BadFrameError(meta_path, f"instance {instance_id} of the label is not in meta.txt", _FIX)
+        meta_class, name = scene.meta[instance_id]
+        if meta_class != class_id:
+            raise BadFrameError(meta_path, f"instance {instance_id} has class {meta_class}, the label {class_id}", _FIX)
+        path = mesh_path(self.root, class_id, name)
+        if path not in self._models:
+            if not path.is_file():
+                raise BadFrameError(path, "missing object mesh", _MESH_FIX)
+            try:
+                self._models[path] = load_model_points(path, self.n_model_points)
+            except (OSError, ValueError) as e:
+                raise BadFrameError(path, f"unreadable object mesh ({e})", _MESH_FIX) from e
+        return self._models[path]
+
+    def load(self, index: int, rng: np.random.Generator) -> dict[str, Any]:
+        """The sample of frame ``index`` with generator ``rng``; raises :class:`BadFrameError`."""
+        scene = self.scenes[self.frames[index][0]]
+        files = frame_files(scene.path, self.frames[index][1])
+        label = _label(files["label"], "training label")
+        n_inst = len(label["instance_ids"])
+        if n_inst == 0:
+            raise BadFrameError(files["label"], "label has no instance", _FIX)
+        k = int(rng.integers(n_inst))
+        class_id, instance_id = int(label["class_ids"][k]), int(label["instance_ids"][k])
+        cat = class_id - 1
+        window = _window(label["bboxes"][k], files["label"])
+        depth = load_depth(files["depth"], size=SIZE, fix=_FIX)
+        if self.fill_holes:
+            depth = dp.fill_missing(depth, window=window)  # exact inside the window
+        mask = load_mask(files["instance"], size=SIZE, fix=_FIX) == instance_id
+        inputs = training_inputs(
+            depth, mask, window, lambda: load_color(files["rgb"], size=SIZE, fix=_FIX), scene.intrinsics, self, rng
+        )
+        if inputs is None:
+            raise BadFrameError(
+                files["instance"], f"instance {instance_id} has no pixel with valid depth in its crop", _FIX
+            )
+        pts, rgb, choose = inputs
+        rotation = torch.as_tensor(np.asarray(label["rotations"][k], dtype=np.float32).reshape(3, 3))
+        if cat in HOUSECAT6D_SYMMETRIC_IDS:
+            rotation = canonicalize_symmetric(rotation[None], torch.tensor([cat]), HOUSECAT6D_SYMMETRIC_IDS)[0]
+        translation = np.asarray(label["translations"][k], dtype=np.float32).reshape(3)
+        size = np.asarray(label["gt_scales"][k], dtype=np.float32).reshape(3)
+        model = self.model(scene, instance_id, class_id)
+        if self.object_aware:
+            pc_mask = pp.outlier_mask(
+                pts.astype(np.float64), rotation.numpy().astype(np.float64), translation.astype(np.float64), size,
+                model, self.outlier_threshold,
+            )  # fmt: skip
+        else:
+            pc_mask = np.ones(len(pts), dtype=bool)
+        return {
+            "pts": torch.from_numpy(pts),
+            "rgb": torch.from_numpy(rgb),
+            "choose": torch.from_numpy(choose),
+            "category": torch.tensor(cat, dtype=torch.long),
+            "rotation": rotation,
+            "translation": torch.from_numpy(translation),
+            "size": torch.from_numpy(size),
+            "model_points": torch.from_numpy(model),
+            "pc_mask": torch.from_numpy(pc_mask),
+            "domain": torch.tensor(self.domain, dtype=torch.long),
+            "path": self.frame_path(index),
+        }
+
+
+# --------------------------------------------------------------------------------------------- test
+def ground_truth(label: dict) -> dict[str, np.ndarray]:
+    """A label's ground truth in the NOCS result form, as the released test reader builds it: 1-based class
+    ids, boxes, ``gt_RTs = [||s|| R | t]`` (last row exactly 0 0 0 1), ``gt_scales = s / ||s||`` for the metric
+    extents ``s = gt_scales``, handle visibility 1."""
+    n = len(label["instance_ids"])
+    scales = np.asarray(label["gt_scales"], dtype=np.float64).reshape(n, 3)
+    norm = np.linalg.norm(scales, axis=1)
+    rts = np.tile(np.eye(4), (n, 1, 1))
+    rts[:, :3, :3] = np.asarray(label["rotations"], dtype=np.float64).reshape(n, 3, 3) * norm[:, None, None]
+    rts[:, :3, 3] = np.asarray(label["translations"], dtype=np.float64).reshape(n, 3)
+    return {
+        "gt_class_ids": np.asarray(label["class_ids"], dtype=np.int64).reshape(n),
+        "gt_bboxes": np.asarray(label["bboxes"], dtype=np.int64).reshape(n, 4),
+        "gt_RTs": rts,
+        "gt_scales": scales / np.maximum(norm, 1e-12)[:, None],
+        "gt_handle_visibility": np.ones(n, dtype=np.int64),
+    }
+
+
+#: Inputs of a test frame's kept instances: ``kept (g,)`` and lists of ``pts``, ``rgb`` and ``choose`` arrays.
+_Inputs = tuple[np.ndarray, list[np.ndarray], list[np.ndarray], list[np.ndarray]]
+
+
+class HouseCat6DTestDataset(Dataset):
+    """HouseCat6D test frames (``test_scene*``) with the labels as detections (module doc).
+
+    Args: as :class:`agpose.data.nocs.NOCSTestDataset` (``min_pixels``: an instance is kept with more valid
+    pixels than this in the whole frame, released 16); ``scenes``: the glob of the scene folders.
+
+    Item: the keys of the NOCS test item (K kept instances, g label instances): ``pts (K,N,3)``,
+    ``rgb (K,3,S,S)``, ``choose (K,N)``, ``category (K,)``, ``pred_class_ids (K,)`` (the label's, 0-based),
+    ``pred_bboxes (K,4)``, ``pred_scores (K,)`` (1), ``kept (g,)``, ``gt_class_ids (g,)`` 0-based,
+    ``gt_bboxes``, ``gt_RTs (g,4,4)``, ``gt_scales (g,3)`` (normalised), ``gt_handle_visibility (g,)`` (1),
+    ``domain`` (1), ``index``, ``path`` (``<scene>/<frame>``), ``result_path`` (the label pickle), ``skipped``,
+    ``reason``.
+    """
+
+    def __init__(
+        self,
+        root: str | os.PathLike,
+        image_size: int = 224,
+        num_points: int = 1024,
+        fill_holes: bool = True,
+        min_pixels: int = 16,
+        on_bad_frame: OnBadFrame = "raise",
+        seed: int = 0,
+        max_frames: int | None = None,
+        scenes: str = TEST_SCENES,
+    ):
+        if on_bad_frame not in ("raise", "skip"):
+            raise ValueError(f"on_bad_frame must be 'raise' or 'skip', got {on_bad_frame!r}")
+        self.root = _check_root(root)
+        self.scenes = _scenes(self.root, scenes, with_meta=False)
+        self.frames = [(i, stem) for i, sc in enumerate(self.scenes) for stem in list_frames(sc.path)]
+        if not self.frames:
+            raise DataError(f"no frame (rgb/*.png) in the {scenes} scenes of {self.root}; {PREPARE_HINT}.")
+        if max_frames is not None:
+            self.frames = self.frames[: int(max_frames)]
+        self.image_size, self.num_points = int(image_size), int(num_points)
+        self.fill_holes, self.min_pixels = bool(fill_holes), int(min_pixels)
+        self.on_bad_frame: OnBadFrame = on_bad_frame
+        self.seed, self.domain = int(seed), DOMAIN
+        self._skips = _SkipCounter("HouseCat6DTestDataset")
+
+    @property
+    def skipped(self) -> int:
+        return self._skips.count
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def __getitem__(self, key: int | tuple[int, int]) -> dict[str, Any]:
+        index, rng = _rng_for(self.seed, key)
+        scene = self.scenes[self.frames[index][0]]
+        files = frame_files(scene.path, self.frames[index][1])
+        gt = None
+        try:
+            label = _label(files["label"], "test label")
+            gt = ground_truth(label)
+            return self.load(index, scene, files, label, gt, rng)
+        except BadFrameError as e:
+            if self.on_bad_frame == "raise":
+                raise
+            self._skips.note(e)
+            return self._item(index, files["label"], gt, None, reason=str(e))
+
+    def _item(
+        self, index: int, label_path: Path, gt: dict | None, inputs: _Inputs | None, reason: str = ""
+    ) -> dict[str, Any]:
+        """The frame's dict: ``inputs = (kept, pts, rgbs, chooses)`` of the kept instances, or None (none kept)."""
+        s, n = self.image_size, self.num_points
+        g = 0 if gt is None else len(gt["gt_class_ids"])
+        kept = np.zeros(g, dtype=bool) if inputs is None else inputs[0]
+        cls = np.zeros(0, np.int64) if gt is None else gt["gt_class_ids"][kept] - 1
+        boxes = np.zeros((0, 4), np.int64) if gt is None else gt["gt_bboxes"][kept]
+        some = inputs is not None and bool(kept.any())
+        pts, rgbs, chooses = inputs[1:] if inputs is not None and some else ([], [], [])
+        item: dict[str, Any] = {
+            "pts": torch.from_numpy(np.stack(pts)) if some else torch.zeros(0, n, 3),
+            "rgb": torch.from_numpy(np.stack(rgbs)) if some else torch.zeros(0, 3, s, s),
+            "choose": torch.from_numpy(np.stack(chooses)) if some else torch.zeros(0, n, dtype=torch.long),
+            "category": torch.from_numpy(cls),
+            "pred_class_ids": torch.from_numpy(cls.copy()),
+            "pred_bboxes": torch.from_numpy(boxes),
+            "pred_scores": torch.ones(len(cls)),
+            "kept": torch.from_numpy(kept),
+        }
+        item.update(NOCSTestDataset._gt_fields(gt))
+        scene, stem = self.frames[index]
+        item.update(
+            domain=torch.tensor(self.domain),
+            index=torch.tensor(index),
+            path=f"{self.scenes[scene].path.name}/{stem}",
+            result_path=str(label_path),
+            skipped=bool(reason),
+            reason=reason,
+        )
+        return item
+
+    def load(
+        self, index: int, scene: _Scene, files: dict[str, Path], label: dict, gt: dict, rng: np.random.Generator
+    ) -> dict[str, Any]:
+        """The item of one frame from its label and ground truth; raises :class:`BadFrameError`."""
+        label_path = files["label"]
+        windows = [_window(b, label_path) for b in label["bboxes"]]
+        ids = [int(i) for i in label["instance_ids"]]
+        inst = load_mask(files["instance"], size=SIZE, fix=_FIX)
+        depth = load_depth(files["depth"], size=SIZE, fix=_FIX)
+        color = load_color(files["rgb"], size=SIZE, fix=_FIX)
+        masks = np.stack([inst == i for i in ids], axis=-1) if ids else np.zeros(inst.shape + (0,), bool)
+        if self.fill_holes and ids:
+            depth = dp.fill_missing(depth, window=_fill_region(windows, np.asarray(masks.any(-1))))
+        valid = masks & (depth > 0)[:, :, None]
+        candidates = np.flatnonzero(valid.sum(axis=(0, 1)) > self.min_pixels)  # over the whole frame
+        kept_c, pts, rgbs, chooses = pp.prepare_detections(
+            color, depth, masks[:, :, candidates], [windows[j] for j in candidates], scene.intrinsics,
+            self.image_size, self.num_points, 0, rng,
+        )  # fmt: skip
+        kept = np.zeros(len(ids), dtype=bool)
+        kept[candidates[kept_c]] = True
+        return self._item(index, label_path, gt, (kept, pts, rgbs, chooses))
+
+
+def _fill_region(windows: list[tuple[int, int, int, int]], any_mask: np.ndarray) -> tuple[int, int, int, int]:
+    """The box that holds every crop window and every instance pixel: the hole filling is exact inside it."""
+    boxes = list(windows)
+    rows, cols = np.flatnonzero(any_mask.any(1)), np.flatnonzero(any_mask.any(0))
+    if len(rows):
+        boxes.append((int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1))
+    b = np.asarray(boxes)
+    return int(b[:, 0].min()), int(b[:, 1].max()), int(b[:, 2].min()), int(b[:, 3].max())
