@@ -1,5 +1,9 @@
 """Synthetic CAMERA25 / REAL275 look-alike: procedural objects, exact ray-cast rendering, NOCS layout.
 
+(``--layout housecat6d`` / ``generate(..., layout="housecat6d")`` writes a HouseCat6D look-alike in that
+dataset's layout instead, with the same renderer: :mod:`agpose.data.synthetic_housecat6d`. What follows is the
+NOCS layout, the default, whose output does not depend on that option's existence.)
+
 ``generate(root, n_train, n_test, seed)`` (or ``python -m agpose.data.synthetic ROOT --n-train N
 --n-test M --seed S``) writes, under ``root``, the tree the NOCS readers expect
 (``docs: nocs-data-format.md`` sections 1-5)::
@@ -62,6 +66,7 @@ import colorsys
 import json
 import os
 import pickle
+import re
 import shutil
 import sys
 import time
@@ -77,6 +82,7 @@ from agpose import __version__
 from agpose.data.constants import (
     CAMERA_INTRINSICS,
     DEPTH_SCALE,
+    HOUSECAT6D_MODEL_DIR,
     IMAGE_HEIGHT,
     IMAGE_WIDTH,
     MASK_BACKGROUND,
@@ -291,19 +297,24 @@ def sample_camera(rng: np.random.Generator, layout: list[Placed]) -> tuple[np.nd
 _RAYS: dict[tuple, np.ndarray] = {}
 
 
-def pixel_rays(intr: tuple[float, float, float, float]) -> np.ndarray:
+#: (rows, columns) of the NOCS frames, the default image size of the renderer.
+NOCS_SHAPE = (IMAGE_HEIGHT, IMAGE_WIDTH)
+
+
+def pixel_rays(intr: tuple[float, float, float, float], shape: tuple[int, int] = NOCS_SHAPE) -> np.ndarray:
     """(H, W, 3) camera rays through pixel centres (u, v) with z = 1, so ray parameter = depth."""
-    if intr not in _RAYS:
-        fx, fy, cx, cy = intr
-        v, u = np.mgrid[0:IMAGE_HEIGHT, 0:IMAGE_WIDTH].astype(np.float64)
-        _RAYS[intr] = np.stack([(u - cx) / fx, (v - cy) / fy, np.ones_like(u)], -1)
-    return _RAYS[intr]
-
-
-def _unit_rays(intr) -> np.ndarray:
-    key = ("unit",) + tuple(intr)
+    key = (tuple(intr), tuple(shape))
     if key not in _RAYS:
-        r = pixel_rays(intr)
+        fx, fy, cx, cy = intr
+        v, u = np.mgrid[0 : shape[0], 0 : shape[1]].astype(np.float64)
+        _RAYS[key] = np.stack([(u - cx) / fx, (v - cy) / fy, np.ones_like(u)], -1)
+    return _RAYS[key]
+
+
+def _unit_rays(intr, shape: tuple[int, int] = NOCS_SHAPE) -> np.ndarray:
+    key = ("unit", tuple(intr), tuple(shape))
+    if key not in _RAYS:
+        r = pixel_rays(intr, shape)
         _RAYS[key] = (r / np.linalg.norm(r, axis=-1, keepdims=True)).astype(np.float32)
     return _RAYS[key]
 
@@ -325,12 +336,17 @@ class Render:
 
 
 def render(
-    poses: list[tuple[Shape, float, np.ndarray, np.ndarray]], intr, plane_rot: np.ndarray, plane_centre: np.ndarray
+    poses: list[tuple[Shape, float, np.ndarray, np.ndarray]],
+    intr,
+    plane_rot: np.ndarray,
+    plane_centre: np.ndarray,
+    image_shape: tuple[int, int] = NOCS_SHAPE,
 ) -> Render:
     """Ray-cast objects ``(shape, s, R, t)`` (x_cam = s R p + t) and the plane y_world = 0 seen by a
-    camera with world->camera rotation ``plane_rot`` and centre ``plane_centre``."""
-    H, W = IMAGE_HEIGHT, IMAGE_WIDTH
-    rays = pixel_rays(intr)
+    camera with world->camera rotation ``plane_rot`` and centre ``plane_centre``; images of ``image_shape``
+    (rows, columns)."""
+    H, W = image_shape
+    rays = pixel_rays(intr, image_shape)
     fx, fy, cx, cy = intr
     zbuf = np.full((H, W), np.inf)
     inst = np.full((H, W), -1, np.int64)
@@ -376,7 +392,7 @@ def render(
     tp = np.where(plane, tp, 0.0)
     plane_xz = (plane_centre[0] + tp * (rays @ plane_rot[:, 0]), plane_centre[2] + tp * (rays @ plane_rot[:, 2]))
     depth = np.where(obj, obj_depth, tp)
-    ur = _unit_rays(intr)
+    ur = _unit_rays(intr, image_shape)
     cos_obj = np.abs(normal[..., 0] * ur[..., 0] + normal[..., 1] * ur[..., 1] + normal[..., 2] * ur[..., 2])
     cos_view = np.where(obj, cos_obj, np.abs(ur @ up.astype(np.float32))).astype(np.float32)
     return Render(depth, obj_depth, inst, nocs, normal, albedo, handle, unocc, plane, plane_xz, up, cos_view)
@@ -405,11 +421,11 @@ def noisy_depth(rng: np.random.Generator, r: Render, where: np.ndarray) -> np.nd
 
 def shade(rng: np.random.Generator, r: Render, intr, light_c: np.ndarray) -> np.ndarray:
     """8-bit RGB: albedo x (ambient + Lambert) + specular; textured plane; far wall; sensor noise."""
-    H, W = IMAGE_HEIGHT, IMAGE_WIDTH
+    H, W = r.inst.shape
     f32 = np.float32
     obj, plane = r.inst >= 0, r.plane
     wall = ~obj & ~plane
-    ur = _unit_rays(intr)
+    ur = _unit_rays(intr, (H, W))
     lc = light_c.astype(f32)
     # support-plane texture: two-tone checker or wavy stripes (computed everywhere, used on the plane)
     px, pz = r.plane_xz[0].astype(f32), r.plane_xz[1].astype(f32)
@@ -472,7 +488,10 @@ def _bbox(mask: np.ndarray) -> np.ndarray:
     return np.array([rows[0], cols[0], rows[-1] + 1, cols[-1] + 1], np.int32)
 
 
-def _valid(r: Render, depth_png: np.ndarray, n: int) -> bool:
+def _valid(r: Render, depth_png: np.ndarray, n: int, max_box: tuple[int, int] = (MAX_BOX_ROWS, MAX_BOX_COLS)) -> bool:
+    """Every one of the first ``n`` objects is seen enough, with valid depth, fully inside the image, with a box
+    of at most ``max_box`` (rows, columns)."""
+    height, width = r.inst.shape
     for i in range(n):
         m = r.inst == i
         vis = int(m.sum())
@@ -481,14 +500,16 @@ def _valid(r: Render, depth_png: np.ndarray, n: int) -> bool:
         if int((m & (depth_png > 0)).sum()) < MIN_VALID_PIXELS:
             return False
         y1, x1, y2, x2 = _bbox(m)
-        if y2 - y1 > MAX_BOX_ROWS or x2 - x1 > MAX_BOX_COLS:
+        if y2 - y1 > max_box[0] or x2 - x1 > max_box[1]:
             return False
-        if y1 == 0 or x1 == 0 or y2 == IMAGE_HEIGHT or x2 == IMAGE_WIDTH:
+        if y1 == 0 or x1 == 0 or y2 == height or x2 == width:
             return False
     return True
 
 
-def _in_view(layout: list[Placed], rot_wc: np.ndarray, centre: np.ndarray, intr) -> bool:
+def _in_view(
+    layout: list[Placed], rot_wc: np.ndarray, centre: np.ndarray, intr, image_shape: tuple[int, int] = NOCS_SHAPE
+) -> bool:
     fx, fy, cx, cy = intr
     for p in layout:
         cam = ((p.scale * box_corners(p.inst.shape.sizes)) @ p.rot_w.T + p.pos_w - centre) @ rot_wc.T
@@ -496,7 +517,7 @@ def _in_view(layout: list[Placed], rot_wc: np.ndarray, centre: np.ndarray, intr)
             return False
         u = cam[:, 0] / cam[:, 2] * fx + cx
         v = cam[:, 1] / cam[:, 2] * fy + cy
-        if u.min() < 4 or u.max() > IMAGE_WIDTH - 5 or v.min() < 4 or v.max() > IMAGE_HEIGHT - 5:
+        if u.min() < 4 or u.max() > image_shape[1] - 5 or v.min() < 4 or v.max() > image_shape[0] - 5:
             return False
     return True
 
@@ -693,6 +714,14 @@ def _work(task: FrameTask) -> tuple[FrameTask, str]:
     return task, write_frame(_WORKER["root"], task, _WORKER["models"], _WORKER["seed"])
 
 
+def written_paths(root: Path) -> list[str]:
+    """The top-level paths of ``root`` that a generator run wrote, of either layout: :data:`WRITTEN` and the
+    HouseCat6D layout's scene folders (``scene<N>``, ``val_scene<N>``, ``test_scene<N>``) and model folder."""
+    pattern = re.compile(r"(scene|val_scene|test_scene)\d+")
+    scenes = sorted(p.name for p in root.iterdir() if p.is_dir() and pattern.fullmatch(p.name))
+    return [*WRITTEN, HOUSECAT6D_MODEL_DIR, *scenes]
+
+
 def _same_run(info: dict | None, args: dict) -> bool:
     return bool(
         info
@@ -722,7 +751,7 @@ def _check_root(root: Path, args: dict, overwrite: bool) -> bool:
         info = {}
     if _same_run(info, args) and not overwrite:
         return False
-    for name in WRITTEN:
+    for name in written_paths(root):
         p = root / name
         if p.is_dir():
             shutil.rmtree(p)
@@ -751,23 +780,58 @@ def existing_run(root: str | os.PathLike) -> dict | None:
 
 def generate(
     root: str | os.PathLike,
-    n_train: int = 150,
-    n_test: int = 50,
+    n_train: int | None = None,
+    n_test: int | None = None,
     seed: int = 0,
     *,
-    n_models_train: int = 5,
-    n_models_test: int = 3,
+    layout: str = "nocs",
+    n_models_train: int | None = None,
+    n_models_test: int | None = None,
     workers: int | None = None,
     progress: bool = True,
     overwrite: bool = False,
+    **scenes: int | None,
 ) -> Path:
-    """Write a synthetic CAMERA25/REAL275-style tree under ``root`` and return its path.
+    """Write a synthetic CAMERA25/REAL275-style tree (``layout="nocs"``) or HouseCat6D-style tree
+    (``layout="housecat6d"``, :mod:`agpose.data.synthetic_housecat6d`) under ``root`` and return its path.
 
-    ``n_train`` / ``n_test``: frames per training / test split of each domain (CAMERA-like and
-    REAL-like), so ``2 n_train`` training and ``2 n_test`` test frames in all. ``workers``: processes
-    (default ``min(2, cpu_count)``); the output does not depend on it. See the module docstring for the
-    layout and for what happens when ``root`` is not empty.
+    NOCS: ``n_train`` / ``n_test`` (default 150 / 50): frames per training / test split of each domain
+    (CAMERA-like and REAL-like), so ``2 n_train`` training and ``2 n_test`` test frames in all;
+    ``n_models_*`` (default 5 / 3) instances per category and domain. HouseCat6D: ``n_train`` / ``n_test``
+    frames per training / test scene, ``scenes`` the keywords ``n_train_scenes``, ``n_val_scenes``,
+    ``n_test_scenes`` (defaults: ``synthetic_housecat6d.DEFAULTS``). ``workers``: processes (default
+    ``min(2, cpu_count)``); the output does not depend on it. See the module docstring for the layout and
+    for what happens when ``root`` is not empty.
     """
+    if layout == "housecat6d":
+        from agpose.data import synthetic_housecat6d
+
+        counts = dict(n_train=n_train, n_test=n_test, n_models_train=n_models_train, n_models_test=n_models_test)
+        return synthetic_housecat6d.generate(
+            root, seed, workers=workers, progress=progress, overwrite=overwrite, **counts, **scenes
+        )
+    if layout != "nocs":
+        raise ValueError(f"layout must be 'nocs' or 'housecat6d', got {layout!r}")
+    if scenes:
+        raise TypeError(f"{sorted(scenes)}: scene counts are arguments of the housecat6d layout only")
+    n_train, n_test = (150 if n_train is None else n_train), (50 if n_test is None else n_test)
+    n_models_train = 5 if n_models_train is None else n_models_train
+    n_models_test = 3 if n_models_test is None else n_models_test
+    return _generate_nocs(root, n_train, n_test, seed, n_models_train, n_models_test, workers, progress, overwrite)
+
+
+def _generate_nocs(
+    root: str | os.PathLike,
+    n_train: int,
+    n_test: int,
+    seed: int,
+    n_models_train: int,
+    n_models_test: int,
+    workers: int | None,
+    progress: bool,
+    overwrite: bool,
+) -> Path:
+    """:func:`generate` for the NOCS layout."""
     if n_train < 1 or n_test < 1:
         raise ValueError(f"n_train and n_test must be >= 1, got {n_train}, {n_test}")
     if n_models_train < 1 or n_models_test < 1:
@@ -829,47 +893,73 @@ def generate(
     return root
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m agpose.data.synthetic", description=__doc__.split("\n")[0])
     p.add_argument("root", help="output folder (new, empty, or made by this generator)")
-    p.add_argument("--n-train", type=int, default=150, help="frames per training split and domain")
-    p.add_argument("--n-test", type=int, default=50, help="frames per test split and domain")
+    p.add_argument(
+        "--layout",
+        choices=("nocs", "housecat6d"),
+        default="nocs",
+        help="the tree to write: NOCS (CAMERA25/REAL275) or HouseCat6D (default nocs)",
+    )
+    p.add_argument(
+        "--n-train", type=int, default=None, help="frames per training split and domain (nocs, default 150) or per "
+        "training scene (housecat6d, default 4)",
+    )  # fmt: skip
+    p.add_argument(
+        "--n-test", type=int, default=None, help="frames per test split and domain (nocs, default 50) or per test "
+        "and validation scene (housecat6d, default 3)",
+    )  # fmt: skip
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--n-models-train", type=int, default=5, help="training instances per category and domain")
-    p.add_argument("--n-models-test", type=int, default=3, help="held-out instances per category and domain")
+    p.add_argument(
+        "--n-models-train", type=int, default=None, help="training instances per category (and domain; default 5, "
+        "housecat6d 1)",
+    )  # fmt: skip
+    p.add_argument(
+        "--n-models-test", type=int, default=None, help="held-out instances per category (and domain; default 3, "
+        "housecat6d 1)",
+    )  # fmt: skip
+    for split, default in (("train", 3), ("val", 1), ("test", 2)):
+        p.add_argument(f"--{split}-scenes", type=int, default=None, help=f"housecat6d: {split} scenes ({default})")
     p.add_argument("--workers", type=int, default=None, help="processes (default: min(2, cpu count))")
     p.add_argument("--overwrite", action="store_true", help="regenerate even if the same run is complete")
     p.add_argument("--no-progress", action="store_true")
-    a = p.parse_args(argv)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = _parser().parse_args(argv)
     t0 = time.time()
-    args = {
-        "n_train": a.n_train,
-        "n_test": a.n_test,
-        "seed": a.seed,
-        "n_models_train": a.n_models_train,
-        "n_models_test": a.n_models_test,
-    }
-    if _same_run(existing_run(a.root), args) and not a.overwrite:
-        print(
-            f"{a.root} already holds this synthetic tree (same arguments); nothing to do (--overwrite regenerates it)"
-        )
-        return 0
+    counts = {"n_train": a.n_train, "n_test": a.n_test, "n_models_train": a.n_models_train}
+    counts["n_models_test"] = a.n_models_test
+    scenes = {f"n_{s}_scenes": getattr(a, f"{s}_scenes") for s in ("train", "val", "test")}
     try:
+        if a.layout == "housecat6d":
+            from agpose.data.synthetic_housecat6d import _arguments
+
+            args = _arguments(a.seed, **{k: v for k, v in {**counts, **scenes}.items() if v is not None})
+        else:
+            if any(v is not None for v in scenes.values()):
+                raise ValueError("--train-scenes, --val-scenes, --test-scenes are options of --layout housecat6d")
+            defaults = {"n_train": 150, "n_test": 50, "n_models_train": 5, "n_models_test": 3}
+            args = {k: defaults[k] if v is None else v for k, v in counts.items()}
+            args = {"n_train": args["n_train"], "n_test": args["n_test"], "seed": a.seed, **args}
+            scenes = {}
+        if _same_run(existing_run(a.root), args) and not a.overwrite:
+            print(
+                f"{a.root} already holds this synthetic tree (same arguments); nothing to do (--overwrite "
+                "regenerates it)"
+            )
+            return 0
         root = generate(
-            a.root,
-            a.n_train,
-            a.n_test,
-            a.seed,
-            n_models_train=a.n_models_train,
-            n_models_test=a.n_models_test,
-            workers=a.workers,
-            progress=not a.no_progress,
-            overwrite=a.overwrite,
-        )
+            a.root, seed=a.seed, layout=a.layout, workers=a.workers, progress=not a.no_progress,
+            overwrite=a.overwrite, **counts, **{k: v for k, v in scenes.items() if v is not None},
+        )  # fmt: skip
     except (FileExistsError, NotADirectoryError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    print(f"synthetic NOCS data in {root} ({time.time() - t0:.1f} s)")
+    what = "HouseCat6D" if a.layout == "housecat6d" else "NOCS"
+    print(f"synthetic {what} data in {root} ({time.time() - t0:.1f} s)")
     return 0
 
 
