@@ -1,7 +1,9 @@
 # What every dataset of conf/data/ shares: the NOCS reader's settings at the paper's values (recipes change
 # the budget: crop, points, batch, batches per epoch). The other files of conf/data/ are deltas on this one.
 _target_: agpose.data.datamodule.NOCSDataModule
-dataset: ???               # synthetic, camera25, real275 or camera_real: set by each file
+dataset: ???               # synthetic, camera25, real275, camera_real or housecat6d: set by each file
+num_categories: 6         # the dataset's categories (NOCS 6, HouseCat6D 10); the network reads it (conf/model/)
+category_set: nocs        # its category set (agpose.geometry.CATEGORY_SETS): nocs or housecat6d
 root: ${paths.data_dir}
 image_size: 192
 num_points: 1024

@@ -17,7 +17,7 @@ net:
   nocs_head:
     _target_: agpose.models.heads.MLPNOCSHead
     dim: ${dim}
-    num_categories: 6
+    num_categories: ${data.num_categories}
   estimator:
     _target_: agpose.models.heads.PoseSizeEstimator
     dim: ${dim}
@@ -26,7 +26,7 @@ net:
   augmentation:
     angle_range_deg: [0.0, 20.0]
   gafa_input: keypoint_features
-  num_categories: 6
+  num_categories: ${data.num_categories}  # the data config's category count (NOCS 6, HouseCat6D 10)
 loss: ${loss}
 optimizer:
   _target_: torch.optim.Adam

@@ -62,7 +62,7 @@ VALUE_CHECKS: tuple[tuple[str, type, float | None, bool, str], ...] = (
 )
 #: Keys that take one of a few words.
 CHOICE_CHECKS: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("data.dataset", ("synthetic", "camera25", "real275", "camera_real")),
+    ("data.dataset", ("synthetic", "camera25", "real275", "camera_real", "housecat6d")),
     ("data.on_bad_frame", ("raise", "skip")),
     ("model.on_nonfinite_loss", ("raise", "skip")),
     ("model.iou", ("nocs", "catre", "exact")),
@@ -123,6 +123,12 @@ def check_config(cfg: DictConfig) -> None:
         check_synthetic_root(cfg)
     else:
         root = Path(str(cfg.data.root))
+        if not root.is_dir() and cfg.data.dataset == "housecat6d":
+            raise ConfigError(
+                f"data.root={root}: the folder does not exist; point data.root at your HouseCat6D root (check it "
+                "with `python -m agpose.data.prepare ROOT --dataset housecat6d`; a synthetic stand-in: "
+                "`python -m agpose.data.synthetic ROOT --layout housecat6d`)"
+            )
         if not root.is_dir():
             raise ConfigError(
                 f"data.root={root}: the folder does not exist; point data.root at your NOCS data root "

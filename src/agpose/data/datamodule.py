@@ -9,7 +9,12 @@ synthetic      CAMERA-like + REAL-like of the generated tree     REAL275-like
 camera25       CAMERA train (composed depth)                     CAMERA25
 real275        REAL train                                        REAL275
 camera_real    CAMERA + REAL in every batch (3:1 by default)     REAL275
+housecat6d     HouseCat6D scene*/ (agpose.data.housecat6d)       test_scene*/
 =============  ==============================================  ====================
+
+``num_categories`` (6 for the NOCS sets, 10 for HouseCat6D) and ``category_set`` (``nocs``, ``housecat6d``: a key
+of ``agpose.geometry.CATEGORY_SETS``) say which categories the dataset has; both are checked here, and the
+network and metric configs read them from the data config (``data.num_categories``, ``data.category_set``).
 
 Training epochs are ``num_mini_batch_per_epoch`` batches drawn afresh each epoch, as the official code
 does: per source, ``num_batches * per-batch count`` frames drawn at random (with replacement when the
@@ -38,6 +43,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
+from agpose.data.housecat6d import HouseCat6DTestDataset, HouseCat6DTrainDataset
 from agpose.data.nocs import (
     DataError,
     NOCSTestDataset,
@@ -47,8 +53,9 @@ from agpose.data.nocs import (
     TestSplit,
     collate_frames,
 )
+from agpose.geometry import CATEGORY_SETS
 
-__all__ = ["NOCSDataModule", "EpochBatchSampler", "MixedDataset", "DATASETS"]
+__all__ = ["NOCSDataModule", "EpochBatchSampler", "MixedDataset", "DATASETS", "CATEGORY_SET", "HOUSECAT6D"]
 
 log = logging.getLogger(__name__)
 
@@ -59,6 +66,10 @@ DATASETS: dict[str, tuple[tuple[Source, ...], TestSplit]] = {
     "real275": (("real",), "REAL275"),
     "camera_real": (("camera", "real"), "REAL275"),
 }
+#: The HouseCat6D dataset (its own readers, not a NOCS source/split).
+HOUSECAT6D = "housecat6d"
+#: dataset name -> its category set (``agpose.geometry.CATEGORY_SETS``)
+CATEGORY_SET: dict[str, str] = {**{name: "nocs" for name in DATASETS}, HOUSECAT6D: "housecat6d"}
 
 
 def _synthetic_complete(root: Path) -> bool:
@@ -75,7 +86,7 @@ def _synthetic_complete(root: Path) -> bool:
 class MixedDataset(Dataset):
     """Several datasets behind one index space: key ``(source, index, sample_seed)``."""
 
-    def __init__(self, datasets: Sequence[NOCSTrainDataset]):
+    def __init__(self, datasets: Sequence[NOCSTrainDataset | HouseCat6DTrainDataset]):
         self.datasets = list(datasets)
 
     def __len__(self) -> int:
@@ -211,12 +222,13 @@ class ResumableDataLoader(DataLoader):
 
 
 class NOCSDataModule(L.LightningDataModule):
-    """NOCS data for training (one instance per sample) and testing (one frame per item).
+    """NOCS or HouseCat6D data for training (one instance per sample) and testing (one frame per item).
 
     Args:
-        dataset: ``synthetic``, ``camera25``, ``real275`` or ``camera_real``.
-        root: data root in the NOCS layout (``docs/nocs-data-format.md``). Default ``data`` for the real sets
-            and ``data/synthetic`` for ``synthetic``, which is generated there on first use when missing.
+        dataset: ``synthetic``, ``camera25``, ``real275``, ``camera_real`` or ``housecat6d``.
+        root: data root in the NOCS layout (``docs/nocs-data-format.md``), or the HouseCat6D layout for
+            ``housecat6d``. Default ``data`` for the real NOCS sets, ``data/housecat6d`` for ``housecat6d`` and
+            ``data/synthetic`` for ``synthetic``, which is generated there on first use when missing.
         image_size: crop size S (224 official, 192 paper).
         num_points: points per instance N.
         batch_size: training samples per (global) batch (official camera_real: 40 = 30 CAMERA + 10 REAL);
@@ -235,11 +247,17 @@ class NOCSDataModule(L.LightningDataModule):
         test_split: override the test split (``CAMERA25`` or ``REAL275``).
         synthetic: keyword arguments of :func:`agpose.data.synthetic.generate` (``n_train``, ``n_test``,
             ``seed``) used when the synthetic tree is generated.
+        num_categories: the dataset's number of categories (6 NOCS, 10 HouseCat6D), ``None`` for no check; the
+            network config reads it (``data.num_categories``) so that it cannot disagree with the data.
+        category_set: the dataset's category set (``nocs`` or ``housecat6d``), ``None`` for no check; it is also
+            the attribute ``category_set``.
+        object_aware: HouseCat6D only: ``pc_mask`` from the instances' meshes (True) or all points kept
+            (False, the released HouseCat6D training); ``None`` is False there. The NOCS readers always make it.
     """
 
     def __init__(
         self,
-        dataset: Literal["synthetic", "camera25", "real275", "camera_real"] = "synthetic",
+        dataset: Literal["synthetic", "camera25", "real275", "camera_real", "housecat6d"] = "synthetic",
         root: str | os.PathLike | None = None,
         image_size: int = 224,
         num_points: int = 1024,
@@ -261,17 +279,25 @@ class NOCSDataModule(L.LightningDataModule):
         on_bad_frame: OnBadFrame = "raise",
         test_split: TestSplit | None = None,
         synthetic: dict[str, Any] | None = None,
+        num_categories: int | None = None,
+        category_set: str | None = None,
+        object_aware: bool | None = None,
     ):
         super().__init__()
-        if dataset not in DATASETS:
-            raise ValueError(f"dataset must be one of {sorted(DATASETS)}, got {dataset!r}")
-        if batch_size < 1:
-            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        self._check_args(dataset, batch_size, num_categories, object_aware, test_split)
+        if category_set is not None and category_set != CATEGORY_SET.get(dataset):
+            raise ValueError(f"category_set={category_set!r}, but dataset {dataset} has {CATEGORY_SET[dataset]!r}")
         self.dataset = dataset
-        self.root = Path(root if root is not None else ("data/synthetic" if dataset == "synthetic" else "data"))
-        self.sources, self.test_split = DATASETS[dataset]
+        default_root = {"synthetic": "data/synthetic", HOUSECAT6D: "data/housecat6d"}.get(dataset, "data")
+        self.root = Path(root if root is not None else default_root)
+        self.category_set = CATEGORY_SET[dataset]
+        self.sources: tuple[Source, ...] = ()
+        self.test_split: TestSplit | None = None
+        if dataset in DATASETS:
+            self.sources, self.test_split = DATASETS[dataset]
         if test_split is not None:
             self.test_split = test_split
+        self.object_aware = bool(object_aware)
         self.per_batch = self._split_batch(batch_size, mix_ratio) if len(self.sources) == 2 else [batch_size]
         self.batch_size = int(batch_size)
         self.num_mini_batch_per_epoch = num_mini_batch_per_epoch
@@ -300,8 +326,26 @@ class NOCSDataModule(L.LightningDataModule):
         )
         self.synthetic_kwargs = dict(synthetic or {})
         self.train_set: MixedDataset | None = None
-        self.test_set: NOCSTestDataset | None = None
-        self.val_set: NOCSTestDataset | None = None
+        self.test_set: NOCSTestDataset | HouseCat6DTestDataset | None = None
+        self.val_set: NOCSTestDataset | HouseCat6DTestDataset | None = None
+
+    @staticmethod
+    def _check_args(
+        dataset: str, batch_size: int, num_categories: int | None, object_aware: bool | None, test_split: str | None
+    ) -> None:
+        if dataset not in CATEGORY_SET:
+            raise ValueError(f"dataset must be one of {sorted(CATEGORY_SET)}, got {dataset!r}")
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        n = len(CATEGORY_SETS[CATEGORY_SET[dataset]].categories)
+        if num_categories is not None and num_categories != n:
+            raise ValueError(
+                f"num_categories={num_categories}, but dataset {dataset} has {n} categories: set it to {n}"
+            )
+        if dataset == HOUSECAT6D and test_split is not None:
+            raise ValueError(f"test_split={test_split!r}: housecat6d tests on its test_scene* folders; leave it null")
+        if dataset != HOUSECAT6D and object_aware is False:
+            raise ValueError("object_aware=False is a HouseCat6D option: the NOCS readers always make pc_mask")
 
     @staticmethod
     def _split_batch(batch_size: int, ratio: Sequence[float]) -> list[int]:
@@ -329,13 +373,23 @@ class NOCSDataModule(L.LightningDataModule):
     def setup(self, stage: str | None = None) -> None:
         self.prepare_data()  # no-op when present; covers use outside a Trainer
         if stage in (None, "fit") and self.train_set is None:
-            self.train_set = MixedDataset([NOCSTrainDataset(self.root, s, **self.train_kwargs) for s in self.sources])
+            if self.dataset == HOUSECAT6D:
+                train: list[NOCSTrainDataset | HouseCat6DTrainDataset] = [
+                    HouseCat6DTrainDataset(self.root, object_aware=self.object_aware, **self.train_kwargs)
+                ]
+            else:
+                train = [NOCSTrainDataset(self.root, s, **self.train_kwargs) for s in self.sources]
+            self.train_set = MixedDataset(train)
         if stage in (None, "fit", "validate") and self.val_set is None:
-            self.val_set = NOCSTestDataset(
-                self.root, self.test_split, max_frames=self.val_max_frames, **self.test_kwargs
-            )
+            self.val_set = self._test_set(max_frames=self.val_max_frames)
         if stage in (None, "test", "predict") and self.test_set is None:
-            self.test_set = NOCSTestDataset(self.root, self.test_split, **self.test_kwargs)
+            self.test_set = self._test_set()
+
+    def _test_set(self, max_frames: int | None = None) -> NOCSTestDataset | HouseCat6DTestDataset:
+        if self.dataset == HOUSECAT6D:
+            return HouseCat6DTestDataset(self.root, max_frames=max_frames, **self.test_kwargs)
+        assert self.test_split is not None
+        return NOCSTestDataset(self.root, self.test_split, max_frames=max_frames, **self.test_kwargs)
 
     # ---------------------------------------------------------------------------------- dataloaders
     def _loader_kwargs(self) -> dict[str, Any]:
@@ -373,7 +427,7 @@ class NOCSDataModule(L.LightningDataModule):
             sampler.set_epoch(trainer.current_epoch)
         return ResumableDataLoader(self.train_set, batch_sampler=sampler, **self._loader_kwargs())
 
-    def _frames_loader(self, ds: NOCSTestDataset) -> DataLoader:
+    def _frames_loader(self, ds: NOCSTestDataset | HouseCat6DTestDataset) -> DataLoader:
         return DataLoader(
             ds,
             batch_size=self.test_batch_size,
