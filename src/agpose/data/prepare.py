@@ -1,10 +1,12 @@
-"""Check a NOCS data root before training: ``python -m agpose.data.prepare ROOT [--dataset NAME]``.
+"""Check a data root before training: ``python -m agpose.data.prepare ROOT [--dataset NAME]``.
 
 Reports what is present and what is missing, with the fix for each, and exits non-zero when something
 that the chosen dataset(s) need is missing or broken. Besides the tree of ``docs/nocs-data-format.md`` it
 opens a sample of frames (``--frames``, spread over each list) as the readers would: label keys, PNG
-decoding, the instance mask and the results-pickle keys. ``--generate`` writes the synthetic tree first
-when ROOT does not hold one.
+decoding, the instance mask and the results-pickle keys. ``--dataset housecat6d`` checks a HouseCat6D root
+(section 7 of that file) the same way: the training and test scenes with their intrinsics and meta files, the
+object meshes, and a sample of frames (label keys, image sizes, instance ids, the meshes the labels need).
+``--generate`` writes the synthetic tree (of the chosen layout) first when ROOT does not hold one.
 """
 
 from __future__ import annotations
@@ -16,11 +18,14 @@ from pathlib import Path
 
 import numpy as np
 
+from agpose.data import housecat6d as hc
+from agpose.data.constants import HOUSECAT6D_MODEL_DIR
 from agpose.data.nocs import (
     LABEL_KEYS,
     RESULT_GT_KEYS,
     RESULT_PRED_KEYS,
     BadFrameError,
+    DataError,
     _frame_of,
     depth_file,
     load_color,
@@ -29,7 +34,7 @@ from agpose.data.nocs import (
     load_pickle,
 )
 
-__all__ = ["Check", "check_root", "main", "NEEDS"]
+__all__ = ["Check", "check_root", "check_housecat6d", "main", "NEEDS", "HOUSECAT6D"]
 
 _NOCS_FIX = (
     "download the NOCS data (CAMERA, Real, composed depths, object models, segmentation results) and run the "
@@ -105,13 +110,14 @@ class Report:
     root: Path
     dataset: str
     checks: list[Check] = field(default_factory=list)
+    title: str = "NOCS data root"
 
     @property
     def ok(self) -> bool:
         return all(c.ok for c in self.checks if c.needed)
 
     def format(self) -> str:
-        lines = [f"NOCS data root: {self.root}  (dataset: {self.dataset})"]
+        lines = [f"{self.title}: {self.root}  (dataset: {self.dataset})"]
         for c in self.checks:
             mark = "ok     " if c.ok else ("MISSING" if c.needed else "absent ")
             lines.append(f"  [{mark}] {c.what:<28} {c.path}" + (f"  ({c.detail})" if c.detail else ""))
@@ -165,8 +171,10 @@ def _check_results(root: Path, files: list[Path]) -> list[str]:
 
 def check_root(root: str | Path, dataset: str = "all", frames: int = 8) -> Report:
     """Check ``root`` for ``dataset`` (a key of :data:`NEEDS`); open ``frames`` sample frames per split."""
+    if dataset == HOUSECAT6D:
+        return check_housecat6d(root, frames)
     if dataset not in NEEDS:
-        raise ValueError(f"dataset must be one of {sorted(NEEDS)}, got {dataset!r}")
+        raise ValueError(f"dataset must be one of {sorted(NEEDS) + [HOUSECAT6D]}, got {dataset!r}")
     root = Path(root)
     rep = Report(root, dataset)
     needed = set(NEEDS[dataset])
@@ -220,22 +228,129 @@ def check_root(root: str | Path, dataset: str = "all", frames: int = 8) -> Repor
     return rep
 
 
+# ------------------------------------------------------------------------------------------- HouseCat6D
+HOUSECAT6D = "housecat6d"
+_HC_FIX = (
+    "download HouseCat6D (its scene folders and obj_models_small_size_final/) into ROOT; or, for a synthetic "
+    "stand-in, run `python -m agpose.data.prepare ROOT --dataset housecat6d --generate`"
+)
+_HC_SCENE_FIX = "restore the scene's files from the HouseCat6D download (or regenerate the synthetic tree)"
+
+
+def _hc_scenes(root: Path, pattern: str, what: str, meta: bool, needed: bool) -> tuple[list[Check], list[Path]]:
+    """A split's scenes, and their intrinsics (and meta) files."""
+    scenes = hc.scene_dirs(root, pattern)
+    n_frames = sum(len(hc.list_frames(sc)) for sc in scenes)
+    found = Check(
+        pattern, what, str(root / f"{pattern}/rgb"), bool(scenes) and n_frames > 0,
+        f"{len(scenes)} scenes, {n_frames} frames", _HC_FIX, needed,
+    )  # fmt: skip
+    if not scenes:
+        return [found], []
+    problems = []
+    for sc in scenes:
+        try:
+            hc.load_intrinsics(sc / "intrinsics.txt")
+            if meta:
+                hc.load_meta(sc / "meta.txt")
+        except DataError as e:
+            problems.append(str(e).split(". Every")[0])
+    files = "intrinsics.txt" + (", meta.txt" if meta else "")
+    scene_files = Check(
+        f"{pattern}_files", what.replace("scenes", "scene files"), f"{len(scenes)} scenes: {files}", not problems,
+        _problems(problems),
+        _HC_SCENE_FIX, needed,
+    )  # fmt: skip
+    return [found, scene_files], scenes
+
+
+def _problems(problems: list[str]) -> str:
+    problems = list(dict.fromkeys(problems))  # one line per distinct problem
+    return "; ".join(problems[:3]) + (f" (+{len(problems) - 3} more)" if len(problems) > 3 else "")
+
+
+def _hc_frame(root: Path, scene: Path, stem: str, meta: dict[int, tuple[int, str]] | None) -> list[str]:
+    """What is wrong with one frame, as the readers open it (``meta``: check the meshes of a training frame)."""
+    files = hc.frame_files(scene, stem)
+    try:
+        label = load_pickle(files["label"], "label", hc.LABEL_KEYS)
+        inst = load_mask(files["instance"], size=hc.SIZE)
+        load_color(files["rgb"], size=hc.SIZE)
+        load_depth(files["depth"], size=hc.SIZE)
+    except BadFrameError as e:
+        return [str(e).split(". Fix:")[0]]
+    problems = []
+    absent = [int(i) for i in label["instance_ids"] if not (inst == int(i)).any()]
+    if absent:
+        problems.append(f"{files['instance']}: instance ids {absent} of the label have no pixel")
+    for iid, cid in zip(label["instance_ids"], label["class_ids"]):
+        if meta is None:
+            break
+        if int(iid) not in meta:
+            problems.append(f"{scene / 'meta.txt'}: no line for instance {int(iid)} of {files['label'].name}")
+        elif not hc.mesh_path(root, int(cid), meta[int(iid)][1]).is_file():
+            problems.append(f"missing object mesh {hc.mesh_path(root, int(cid), meta[int(iid)][1])}")
+    return problems
+
+
+def _hc_sample(root: Path, scenes: list[Path], frames: int, train: bool, needed: bool) -> Check:
+    pairs = _sample([(sc, stem) for sc in scenes for stem in hc.list_frames(sc)], frames)
+    problems = []
+    for sc, stem in pairs:
+        meta = None
+        if train:
+            try:
+                meta = hc.load_meta(sc / "meta.txt")
+            except DataError:
+                meta = None  # reported by the scene-files check
+        problems += _hc_frame(root, sc, stem, meta)
+    what = "training" if train else "test"
+    return Check(
+        f"{what}_sample", f"{what} sample frames", f"{len(pairs)} opened", not problems, _problems(problems),
+        "re-create the listed files (HouseCat6D download, or regenerate the synthetic tree)", needed,
+    )  # fmt: skip
+
+
+def check_housecat6d(root: str | Path, frames: int = 8) -> Report:
+    """Check a HouseCat6D root: training and test scenes, their files, the meshes, ``frames`` sample frames each."""
+    root = Path(root)
+    rep = Report(root, HOUSECAT6D, title="HouseCat6D data root")
+    if not root.is_dir():
+        rep.checks.append(Check("root", "data root", str(root), False, "does not exist", _HC_FIX))
+        return rep
+    train_checks, train_scenes = _hc_scenes(root, hc.TRAIN_SCENES, "training scenes", meta=True, needed=True)
+    test_checks, test_scenes = _hc_scenes(root, hc.TEST_SCENES, "test scenes", meta=False, needed=True)
+    val_checks, _ = _hc_scenes(root, "val_scene*", "validation scenes (unused)", meta=False, needed=False)
+    models = root / HOUSECAT6D_MODEL_DIR
+    n_obj = len(list(models.glob("*/*.obj"))) if models.is_dir() else 0
+    mesh_check = Check("meshes", "object meshes", str(models), n_obj > 0, f"{n_obj} .obj files", _HC_FIX, True)
+    rep.checks += train_checks + test_checks + val_checks[:1] + [mesh_check]
+    if frames > 0 and train_scenes:
+        rep.checks.append(_hc_sample(root, train_scenes, frames, train=True, needed=True))
+    if frames > 0 and test_scenes:
+        rep.checks.append(_hc_sample(root, test_scenes, frames, train=False, needed=True))
+    return rep
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m agpose.data.prepare", description=__doc__.split("\n")[0])
-    p.add_argument("root", help="data root (NOCS layout)")
-    p.add_argument("--dataset", default="all", choices=sorted(NEEDS), help="what the data must serve (default: all)")
+    p.add_argument("root", help="data root (NOCS layout, or the HouseCat6D layout with --dataset housecat6d)")
+    p.add_argument(
+        "--dataset", default="all", choices=sorted(NEEDS) + [HOUSECAT6D], help="what the data must serve (default: all)"
+    )
     p.add_argument("--frames", type=int, default=8, help="sample frames opened per split (0: only the tree)")
     p.add_argument("--generate", action="store_true", help="generate the synthetic tree in ROOT if it has none")
-    p.add_argument("--n-train", type=int, default=150, help="with --generate: frames per training split")
-    p.add_argument("--n-test", type=int, default=50, help="with --generate: frames per test split")
+    p.add_argument("--n-train", type=int, default=None, help="with --generate: frames per training split (or scene)")
+    p.add_argument("--n-test", type=int, default=None, help="with --generate: frames per test split (or scene)")
     p.add_argument("--seed", type=int, default=0, help="with --generate")
     a = p.parse_args(argv)
     if a.generate:
         from agpose.data import synthetic
 
-        print(f"generating synthetic data in {a.root} (if not already there)")
+        layout = "housecat6d" if a.dataset == HOUSECAT6D else "nocs"
+        print(f"generating synthetic {layout} data in {a.root} (if not already there)")
         try:
-            synthetic.generate(a.root, n_train=a.n_train, n_test=a.n_test, seed=a.seed)
+            synthetic.generate(a.root, n_train=a.n_train, n_test=a.n_test, seed=a.seed, layout=layout)
         except (FileExistsError, NotADirectoryError, ValueError) as err:
             print(f"error: {err}", file=sys.stderr)
             return 2
