@@ -479,3 +479,30 @@ def test_cli_and_rerun(hc_root: Path, tmp_path: Path, capsys) -> None:
         syn.generate(tmp_path / "nocs2", layout="nocs", n_test_scenes=2)
     with pytest.raises(ValueError, match="layout must be"):
         syn.generate(tmp_path / "x", layout="ycb")
+
+
+@pytest.mark.slow
+def test_train_and_eval_on_housecat6d_as_typed(hc_root: Path, tmp_path: Path) -> None:
+    """The README's commands: a training step on the generated tree writes metrics for the ten categories, and
+    agpose.eval evaluates the checkpoint of a one-batch run with the HouseCat6D evaluation."""
+    import json
+    import subprocess
+    import sys
+
+    def agpose(*args: str) -> dict:
+        proc = subprocess.run([sys.executable, "-m", *args], cwd=tmp_path, capture_output=True, text=True, timeout=900)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        found = sorted(tmp_path.glob("logs/*/runs/*/metrics.json"), key=lambda p: p.stat().st_mtime)
+        return json.loads(found[-1].read_text())
+
+    record = agpose("agpose.train", "data=housecat6d", f"data.root={hc_root}", "trainer.fast_dev_run=true")
+    names = {k.split("/")[0] for k in record["metrics"]}
+    assert names == set(HOUSECAT6D_CATEGORIES) | {"mean"}
+    assert "mean/5deg10cm" in record["metrics"]  # HouseCat6D's grid has 10 cm
+    agpose(
+        "agpose.train", "data=housecat6d", f"data.root={hc_root}", "trainer.max_epochs=1",
+        "data.num_mini_batch_per_epoch=1", "test=false", "logger=csv",
+    )  # fmt: skip
+    ckpt = next(tmp_path.glob("logs/train/runs/*/checkpoints/last.ckpt"))
+    evaluated = agpose("agpose.eval", f"ckpt_path={ckpt}", "data=housecat6d", f"data.root={hc_root}")
+    assert evaluated["status"] == "completed" and "tube/IoU25" in evaluated["metrics"]

@@ -46,6 +46,7 @@ viz_dir: ${paths.output_dir}/viz
 num_viz: 4
 seed: ${seed}
 iou: nocs
+category_set: ${data.category_set}  # the evaluation of the data's benchmark (nocs, housecat6d)
 on_nonfinite_loss: raise   # raise: stop with the step, frames and loss terms; skip: skip the step and count it
 compile: false             # torch.compile the network (in place; checkpoints keep their keys)
 compile_backend: inductor

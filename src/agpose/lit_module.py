@@ -105,6 +105,7 @@ class AGPoseModule(L.LightningModule):
         num_viz: int = 4,
         seed: int = 0,
         iou: str = "nocs",
+        category_set: str = "nocs",
         on_nonfinite_loss: str = "raise",
         compile: bool = False,
         compile_backend: str = "inductor",
@@ -118,8 +119,9 @@ class AGPoseModule(L.LightningModule):
         self.viz_dir = Path(viz_dir) if viz_dir else None
         self.num_viz = num_viz
         self.seed = int(seed)
-        self.val_metric = NOCSPoseMAP(iou=iou)
-        self.test_metric = NOCSPoseMAP(iou=iou)
+        # the benchmark's evaluation: its classes, symmetric ids and grids (NOCS, or HouseCat6D's)
+        self.val_metric = NOCSPoseMAP(iou=iou, category_set=category_set)
+        self.test_metric = NOCSPoseMAP(iou=iou, category_set=category_set)
         if on_nonfinite_loss not in ("raise", "skip"):
             raise ValueError(f"on_nonfinite_loss={on_nonfinite_loss!r}: expected 'raise' or 'skip'")
         self.on_nonfinite_loss = on_nonfinite_loss
