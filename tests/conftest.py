@@ -54,6 +54,16 @@ def synthetic_root(tmp_path_factory: pytest.TempPathFactory):
 
 
 @pytest.fixture(scope="session")
+def housecat6d_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A small synthetic HouseCat6D tree (2 training, 1 validation, 2 test scenes of 2 frames), once per session."""
+    from agpose.data.synthetic import generate
+
+    root = tmp_path_factory.mktemp("housecat6d") / "housecat6d"
+    counts = dict(n_train=2, n_test=2, n_train_scenes=2, n_val_scenes=1, n_test_scenes=2)
+    return generate(root, seed=0, layout="housecat6d", progress=False, **counts)
+
+
+@pytest.fixture(scope="session")
 def checkpoint(tmp_path_factory: pytest.TempPathFactory):
     """A checkpoint in the form agpose.train writes (network config and crop size stored): the paper network
     with kpt=16, untrained (seed 0), crop 32."""

@@ -6,7 +6,8 @@ Here a command runs as a subprocess in a fresh working directory and gets nothin
 ``trainer.fast_dev_run=true`` where it is not a smoke test already: no ``hydra.*``, path or data override.
 The working directory's ``data/`` holds the session's synthetic tree at the default places, as a user's
 would after the first run: ``data/synthetic`` for ``data=synthetic``, and the same tree's NOCS-layout
-folders directly under ``data/`` for ``data=camera25|real275|camera_real`` (the readers read it as NOCS).
+folders directly under ``data/`` for ``data=camera25|real275|camera_real`` (the readers read it as NOCS), and a
+synthetic HouseCat6D tree at ``data/housecat6d`` for ``data=housecat6d``.
 """
 
 from __future__ import annotations
@@ -64,14 +65,16 @@ SINGLE_RUNS = [
 
 
 @pytest.fixture
-def workdir(tmp_path: Path, synthetic_root: Path) -> Path:
-    """A fresh working directory with the synthetic tree at data/synthetic and its NOCS folders in data/."""
+def workdir(tmp_path: Path, synthetic_root: Path, housecat6d_root: Path) -> Path:
+    """A fresh working directory with the synthetic tree at data/synthetic and its NOCS folders in data/, and a
+    synthetic HouseCat6D tree at data/housecat6d."""
     cwd = tmp_path / "work"
     data = cwd / "data"
     data.mkdir(parents=True)
     for child in synthetic_root.iterdir():
         (data / child.name).symlink_to(child)
     (data / "synthetic").symlink_to(synthetic_root)
+    (data / "housecat6d").symlink_to(housecat6d_root)
     return cwd
 
 
