@@ -316,3 +316,19 @@ def test_paper_results_data() -> None:
         spec = paper_table(tid)
         default = next(r for r in spec["rows"] if r["key"] == spec["default"])
         assert default["values"] == {m: full[m] for m in METRICS4}, tid
+
+
+def test_housecat6d_run_beside_the_released_readme(tmp_path: Path) -> None:
+    """A HouseCat6D run is tabulated beside the released code's README (DINOv2 row), with both backbones'
+    rows for context; the expected Markdown is written out here."""
+    values = dict(zip(("IoU25", *METRICS6), (0.9, 0.8, 0.5, 0.2, 0.25, 0.5, 0.55)))
+    write_job(tmp_path, 0, [], dataset="housecat6d", metrics=values)
+    table = build_table(collect_runs(tmp_path))
+    assert table.id == "housecat6d" and table.title == (
+        "HouseCat6D: the released code's results on HouseCat6D (its README; not in the CVPR paper)"
+    )
+    md = table.to_markdown()
+    assert "| AG-Pose (ours) | 1 | 90.0 | 88.1 | +1.9 | 80.0 | 76.9 | +3.1 | 50.0 | 53.0 | -3.0 |" in md
+    assert "The released code's README (its numbers, %):" in md
+    assert "| AG-Pose, PSP-ResNet-18 (ImageNet start) | no | 82.4 | 66.0 | 40.5 | 11.5 | 12.6 | 37.4 | 42.5 |" in md
+    assert "| AG-Pose, frozen DINOv2 ViT-S/14 | no | 88.1 | 76.9 | 53.0 | 21.3 | 22.1 | 51.3 | 54.3 |" in md

@@ -11,3 +11,4 @@ defaults:
 task_name: housecat6d
 K: [16, 32]
 tags: [housecat6d, dino]
+experiment_table: housecat6d

@@ -35,6 +35,9 @@ __all__ = [
 ]
 
 TABLE_IDS = ("table1", "table2", "table3", "table4", "table5", "table6", "table7")
+#: Tables of the released code's README that the paper does not have: its HouseCat6D results.
+RELEASED_TABLE_IDS = ("housecat6d",)
+RELEASED_METRICS = ("IoU25", "IoU50", "IoU75", "5deg2cm", "5deg5cm", "10deg2cm", "10deg5cm")
 
 
 @lru_cache(maxsize=1)
@@ -53,19 +56,38 @@ def normalize_table_id(table: str | int) -> str:
     s = str(table).strip().lower().replace(" ", "").replace("_", "")
     if s.isdigit():
         s = f"table{s}"
-    if s not in TABLE_IDS:
-        raise ValueError(f"unknown table {table!r}; choose one of {', '.join(TABLE_IDS)}")
+    if s not in TABLE_IDS + RELEASED_TABLE_IDS:
+        raise ValueError(f"unknown table {table!r}; choose one of {', '.join(TABLE_IDS + RELEASED_TABLE_IDS)}")
     return s
 
 
 def paper_table(table: str | int) -> dict[str, Any]:
-    """One table of the paper: caption, dataset, row_key, row_header, metrics and rows (in the paper's order)."""
-    return copy.deepcopy(_load()["tables"][normalize_table_id(table)])
+    """One table of the paper: caption, dataset, row_key, row_header, metrics and rows (in the paper's order).
+
+    ``housecat6d`` is the released code's README table in the same form: its rows are the two image backbones,
+    and the DINOv2 row (the released default) is the one a run is compared with."""
+    tid = normalize_table_id(table)
+    if tid == "housecat6d":
+        released = _load()["released"]
+        rows = [
+            {"key": f"AG-Pose ({b})", "label": f"AG-Pose, {released['backbones'][b]}", "values": values}
+            for b, values in released["results"]["HouseCat6D"].items()
+        ]
+        return {
+            "caption": "the released code's results on HouseCat6D (its README; not in the CVPR paper)",
+            "dataset": "HouseCat6D",
+            "row_key": None,
+            "row_header": "Method",
+            "ours_row": "AG-Pose (dino)",
+            "metrics": list(RELEASED_METRICS),
+            "rows": copy.deepcopy(rows),
+        }
+    return copy.deepcopy(_load()["tables"][tid])
 
 
 def paper_value(table: str | int, row_key: str, metric: str) -> float | None:
     """The paper's number (percent) for one row (its ``key``) and metric of a table."""
-    for row in _load()["tables"][normalize_table_id(table)]["rows"]:
+    for row in paper_table(table)["rows"]:
         if row["key"] == str(row_key):
             return row["values"].get(metric)
     raise KeyError(f"{normalize_table_id(table)} has no row {row_key!r}")

@@ -49,7 +49,7 @@ from typing import Any
 
 import yaml
 
-from agpose.paper_results import TABLE_IDS, normalize_table_id, paper_table, released_results
+from agpose.paper_results import RELEASED_TABLE_IDS, TABLE_IDS, normalize_table_id, paper_table, released_results
 
 __all__ = ["Run", "Cell", "Row", "Table", "collect_runs", "build_table", "plot_table", "infer_table", "main"]
 
@@ -63,7 +63,13 @@ METRIC_LABELS = {
     "10deg5cm": "10°5cm",
 }
 #: data.dataset of our runs -> the benchmark it evaluates on (camera_real: trained on CAMERA+REAL, tested on REAL275).
-DATASET_BENCHMARK = {"real275": "REAL275", "camera_real": "REAL275", "camera25": "CAMERA25", "synthetic": "synthetic"}
+DATASET_BENCHMARK = {
+    "real275": "REAL275",
+    "camera_real": "REAL275",
+    "camera25": "CAMERA25",
+    "housecat6d": "HouseCat6D",
+    "synthetic": "synthetic",
+}
 #: the ablation tables' row keys (overrides), used to infer the table of a sweep.
 ABLATION_KEYS = {paper_table(t)["row_key"]: t for t in TABLE_IDS if paper_table(t)["row_key"]}
 OURS_LABEL = "AG-Pose (ours)"
@@ -282,8 +288,9 @@ class Table:
     source: str = ""  # the sweep folder
 
     @property
-    def number(self) -> int:
-        return int(self.id.removeprefix("table"))
+    def number(self) -> str:
+        """The paper's table number (``4``), or the table's name for a released-code table (``housecat6d``)."""
+        return self.id.removeprefix("table")
 
     @property
     def synthetic(self) -> bool:
@@ -303,6 +310,8 @@ class Table:
     def title(self) -> str:
         if self.synthetic:
             return f"Table {self.number} on synthetic data: {self.caption} (paper: {self.paper_dataset})"
+        if not self.number.isdigit():
+            return f"{self.paper_dataset}: {self.caption}"
         return f"Table {self.number}: {self.caption} ({self.paper_dataset})"
 
     def warning(self) -> str | None:
@@ -347,7 +356,8 @@ class Table:
             out.append(_md_escape(_cut(row.note)))
             lines.append(_md_row(out))
         if context and self.context:
-            lines += ["", f"The paper's Table {self.number} (its numbers, %):", ""]
+            source = f"The paper's Table {self.number}" if self.number.isdigit() else "The released code's README"
+            lines += ["", f"{source} (its numbers, %):", ""]
             head = [self.row_header, "shape prior"] + [METRIC_LABELS.get(m, m) for m in self.metrics]
             lines.append(_md_row(head))
             lines.append(_md_row(["---"] * len(head)))
@@ -358,7 +368,8 @@ class Table:
                         + [_num(prow["values"].get(m)) for m in self.metrics]
                     )
                 )
-            lines += _released_lines(self.paper_dataset, self.metrics)
+            if self.number.isdigit():  # the released table's context is the released rows already
+                lines += _released_lines(self.paper_dataset, self.metrics)
         return "\n".join(lines) + "\n"
 
     # ---------------------------------------------------------------- csv
@@ -448,9 +459,11 @@ def infer_table(runs: Sequence[Run]) -> str:
         return "table1"
     if benches == {"CAMERA25"}:
         return "table2"
+    if benches == {"HouseCat6D"}:
+        return "housecat6d"
     raise ValueError(
         "cannot infer the table of this sweep (no `table` in metrics.json, no experiment_table, "
-        "no ablation key varied, dataset not REAL275/CAMERA25); pass --table table1..table7"
+        "no ablation key varied, dataset not REAL275/CAMERA25/HouseCat6D); pass --table table1..table7"
     )
 
 
@@ -624,7 +637,9 @@ def plot_table(table: Table, path: str | Path) -> Path:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m agpose.tables", description=__doc__.split("\n\n")[0])
     parser.add_argument("sweep_dir", type=Path, help="a Hydra multirun folder (one subfolder per job)")
-    parser.add_argument("--table", help=f"which paper table ({', '.join(TABLE_IDS)}); inferred when omitted")
+    parser.add_argument(
+        "--table", help=f"which table ({', '.join(TABLE_IDS + RELEASED_TABLE_IDS)}); inferred when omitted"
+    )
     parser.add_argument("--format", choices=("markdown", "csv"), default="markdown", help="what to print")
     parser.add_argument("--out", type=Path, help="where <table>.csv/.md/.png go (default: SWEEP_DIR)")
     parser.add_argument("--plot", action="store_true", help="also save <table>.png (needs matplotlib)")
