@@ -91,8 +91,9 @@ def test_train_reader(data_root, source):
         "model_points": shapes["model_points"],
         "pc_mask": (N,),
         "domain": (),
+        "bad_draws": (),  # frames skipped to draw this one (0 here)
     }
-    assert shapes["model_points"][1] == 3
+    assert shapes["model_points"][1] == 3 and s["bad_draws"].item() == 0
     assert s["pts"].dtype == s["rgb"].dtype == torch.float32 and s["choose"].dtype == torch.long
     assert s["pc_mask"].dtype == torch.bool and s["pc_mask"].float().mean() > 0.8  # points lie on the model
     assert 0 <= s["choose"].min() and s["choose"].max() < S * S

@@ -483,8 +483,8 @@ def test_cli_and_rerun(hc_root: Path, tmp_path: Path, capsys) -> None:
 
 @pytest.mark.slow
 def test_train_and_eval_on_housecat6d_as_typed(hc_root: Path, tmp_path: Path) -> None:
-    """The README's commands: a training step on the generated tree writes metrics for the ten categories, and
-    agpose.eval evaluates the checkpoint of a one-batch run with the HouseCat6D evaluation."""
+    """agpose.eval evaluates the checkpoint of a one-batch run on the generated tree with the HouseCat6D
+    evaluation: metrics for the ten categories (the README's fast_dev_run command runs in test_commands)."""
     import json
     import subprocess
     import sys
@@ -495,14 +495,13 @@ def test_train_and_eval_on_housecat6d_as_typed(hc_root: Path, tmp_path: Path) ->
         found = sorted(tmp_path.glob("logs/*/runs/*/metrics.json"), key=lambda p: p.stat().st_mtime)
         return json.loads(found[-1].read_text())
 
-    record = agpose("agpose.train", "data=housecat6d", f"data.root={hc_root}", "trainer.fast_dev_run=true")
-    names = {k.split("/")[0] for k in record["metrics"]}
-    assert names == set(HOUSECAT6D_CATEGORIES) | {"mean"}
-    assert "mean/5deg10cm" in record["metrics"]  # HouseCat6D's grid has 10 cm
     agpose(
         "agpose.train", "data=housecat6d", f"data.root={hc_root}", "trainer.max_epochs=1",
         "data.num_mini_batch_per_epoch=1", "test=false", "logger=csv",
     )  # fmt: skip
     ckpt = next(tmp_path.glob("logs/train/runs/*/checkpoints/last.ckpt"))
     evaluated = agpose("agpose.eval", f"ckpt_path={ckpt}", "data=housecat6d", f"data.root={hc_root}")
-    assert evaluated["status"] == "completed" and "tube/IoU25" in evaluated["metrics"]
+    assert evaluated["status"] == "completed"
+    names = {k.split("/")[0] for k in evaluated["metrics"]}
+    assert names == set(HOUSECAT6D_CATEGORIES) | {"mean"}  # metrics for the ten categories
+    assert "mean/5deg10cm" in evaluated["metrics"]  # HouseCat6D's grid has 10 cm

@@ -139,9 +139,12 @@ EXPERIMENTS = sorted(p.stem for p in (Path(CONFIG_DIR) / "experiment").glob("*.y
 
 @pytest.mark.slow
 @pytest.mark.parametrize("experiment", EXPERIMENTS)
-def test_fast_dev_run_every_experiment(tmp_path: Path, synthetic_root: Path, experiment: str) -> None:
+def test_fast_dev_run_every_experiment(
+    tmp_path: Path, synthetic_root: Path, housecat6d_root: Path, experiment: str
+) -> None:
+    root = housecat6d_root if experiment == "housecat6d" else synthetic_root  # its own layout
     metrics, cfg = run_train(
-        tmp_path, synthetic_root, [f"+experiment={experiment}", "trainer.fast_dev_run=true", "kpt=16", *FAST]
+        tmp_path, root, [f"+experiment={experiment}", "trainer.fast_dev_run=true", "kpt=16", *FAST]
     )
     assert cfg.task_name == experiment
     assert "mean/5deg2cm" in metrics

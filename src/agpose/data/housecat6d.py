@@ -338,9 +338,11 @@ class HouseCat6DTrainDataset(Dataset):
 
     def __getitem__(self, key: int | tuple[int, int]) -> dict[str, Any]:
         index, rng = _rng_for(self.seed, key)
-        for _ in range(self.max_skips + 1):
+        for bad in range(self.max_skips + 1):
             try:
-                return self.load(index, rng)
+                sample = self.load(index, rng)
+                sample["bad_draws"] = torch.tensor(bad)  # frames skipped to draw this one (train/bad_frames)
+                return sample
             except BadFrameError as e:
                 if self.on_bad_frame == "raise":
                     raise
