@@ -326,7 +326,7 @@ class HouseCat6DTrainDataset(Dataset):
         self.on_bad_frame: OnBadFrame = on_bad_frame
         self.seed, self.max_skips = int(seed), int(max_skips)
         self.domain = DOMAIN
-        self._skips = _SkipCounter("HouseCat6DTrainDataset")
+        self._skips = _SkipCounter(f"HouseCat6DTrainDataset({root})")
         self._models: dict[Path, np.ndarray] = {}
 
     @property
@@ -338,17 +338,9 @@ class HouseCat6DTrainDataset(Dataset):
 
     def __getitem__(self, key: int | tuple[int, int]) -> dict[str, Any]:
         index, rng = _rng_for(self.seed, key)
-        for bad in range(self.max_skips + 1):
-            try:
-                sample = self.load(index, rng)
-                sample["bad_draws"] = torch.tensor(bad)  # frames skipped to draw this one (train/bad_frames)
-                return sample
-            except BadFrameError as e:
-                if self.on_bad_frame == "raise":
-                    raise
-                self._skips.note(e)
-                index = int(rng.integers(len(self.frames)))
-        raise DataError(f"{self.max_skips} bad frames in a row in {self.root}; {PREPARE_HINT}.")
+        return self._skips.draw(
+            self.load, index, rng, len(self.frames), self.on_bad_frame, self.max_skips, PREPARE_HINT
+        )
 
     def frame_path(self, index: int) -> str:
         scene, stem = self.frames[index]

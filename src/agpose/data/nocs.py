@@ -221,6 +221,30 @@ class _SkipCounter:
         self.reasons: Counter[str] = Counter()
         self._logged: set[str] = set()
 
+    def draw(
+        self,
+        load: Callable[[int, np.random.Generator], dict[str, Any]],
+        index: int,
+        rng: np.random.Generator,
+        n_frames: int,
+        on_bad_frame: OnBadFrame,
+        max_skips: int,
+        hint: str = PREPARE_HINT,
+    ) -> dict[str, Any]:
+        """``load(index, rng)``; with ``on_bad_frame="skip"`` a bad frame is noted and another one drawn from
+        ``rng``. The sample carries ``bad_draws``, the frames skipped to draw it (``train/bad_frames``)."""
+        for bad in range(max_skips + 1):
+            try:
+                sample = load(index, rng)
+                sample["bad_draws"] = torch.tensor(bad)
+                return sample
+            except BadFrameError as e:
+                if on_bad_frame == "raise":
+                    raise
+                self.note(e)
+                index = int(rng.integers(n_frames))
+        raise DataError(f"{max_skips} bad frames in a row in {self.name}; {hint}.")
+
     def note(self, err: BadFrameError) -> None:
         self.count += 1
         self.reasons[err.reason.split(" (")[0]] += 1
@@ -362,7 +386,7 @@ class NOCSTrainDataset(Dataset):
         self.color_jitter, self.image_noise = bool(color_jitter), bool(image_noise)
         self.on_bad_frame: OnBadFrame = on_bad_frame
         self.seed, self.max_skips = int(seed), int(max_skips)
-        self._skips = _SkipCounter(f"NOCSTrainDataset({source})")
+        self._skips = _SkipCounter(f"NOCSTrainDataset({root}/{source})")
         self._trees: dict[str, Any] = {}
 
     @property
@@ -375,17 +399,7 @@ class NOCSTrainDataset(Dataset):
 
     def __getitem__(self, key: int | tuple[int, int]) -> dict[str, Any]:
         index, rng = _rng_for(self.seed, key)
-        for bad in range(self.max_skips + 1):
-            try:
-                sample = self.load(index, rng)
-                sample["bad_draws"] = torch.tensor(bad)  # frames skipped to draw this one (train/bad_frames)
-                return sample
-            except BadFrameError as e:
-                if self.on_bad_frame == "raise":
-                    raise
-                self._skips.note(e)
-                index = int(rng.integers(len(self.frames)))
-        raise DataError(f"{self.max_skips} bad frames in a row in {self.root}/{self.source}; {PREPARE_HINT}.")
+        return self._skips.draw(self.load, index, rng, len(self.frames), self.on_bad_frame, self.max_skips)
 
     def _tree(self, name: str):
         tree = self._trees.get(name)
