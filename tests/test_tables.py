@@ -1,4 +1,4 @@
-"""agpose.tables on small fake multirun folders: exact Markdown/CSV, seeds, failures, inference, plot, bad input."""
+"""agpose.tables on small fake multirun folders: exact Markdown/CSV written out by hand, seeds, failures, inference, plot, bad input."""
 
 from __future__ import annotations
 
@@ -109,6 +109,71 @@ table4,REAL275,REAL275,true,128,128,0,0,,,0,52.80,,,,0,59.90,,,,0,74.30,,,,0,83.
 """
 
 
+# The expected tables below are written out by hand: "ours" from the jobs' metrics in each test, "paper" from
+# the paper's Tables 2 and 6 (../shared/paper/agpose-cvpr2024.tex) and from the released code's README
+# (Leeiieeo/AG-Pose), Δ = ours − paper rounded to 0.1.
+EXPECTED_TABLE6_SYNTHETIC_MD = """### Table 6 on synthetic data: Ablation study on two-stage feature aggregation (paper: REAL275)
+
+> **synthetic data — not comparable with the paper's REAL275 numbers; the paper column is shown for orientation only**
+
+Sweep `{src}`: 3 jobs on synthetic. Values in %; ours = mean ± std over seeds; Δ = ours − paper.
+
+| Setting | runs | 5°2cm ours | paper | Δ | 5°5cm ours | paper | Δ | 10°2cm ours | paper | Δ | 10°5cm ours | paper | Δ | note |
+| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |
+| Full | 1 | 30.0 | 54.7 | -24.7 | 30.0 | 61.7 | -31.7 | 30.0 | 74.7 | -44.7 | 30.0 | 83.1 | -53.1 |  |
+| w/o GAFA | 1 | 20.0 | 47.1 | -27.1 | 20.0 | 55.3 | -35.3 | 20.0 | 70.2 | -50.2 | 20.0 | 80.9 | -60.9 |  |
+| w/o Local | 0 | not run | 49.0 | — | not run | 57.8 | — | not run | 71.2 | — | not run | 82.2 | — | not run |
+| w/o Global | 0 | not run | 50.1 | — | not run | 55.8 | — | not run | 74.5 | — | not run | 82.7 | — | not run |
+| w/ vanilla attn | 1 | 25.0 | 53.0 | -28.0 | 25.0 | 61.0 | -36.0 | 25.0 | 72.2 | -47.2 | 25.0 | 82.1 | -57.1 |  |
+"""
+
+EXPECTED_TABLE2_MD = """### Table 2: Quantitative comparisons with state-of-the-art methods on the CAMERA25 dataset (CAMERA25)
+
+Sweep `{src}`: 2 jobs on CAMERA25. Values in %; ours = mean ± std over seeds; Δ = ours − paper.
+
+| Method | runs | IoU50 ours | paper | Δ | IoU75 ours | paper | Δ | 5°2cm ours | paper | Δ | 5°5cm ours | paper | Δ | 10°2cm ours | paper | Δ | 10°5cm ours | paper | Δ | note |
+| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |
+| AG-Pose (ours) | 2 | 93.5 ± 0.7 | 93.8 | -0.3 | 90.5 ± 0.7 | 91.3 | -0.8 | 77.5 ± 0.7 | 77.8 | -0.3 | 82.5 ± 0.7 | 82.8 | -0.3 | 85.5 ± 0.7 | 85.5 | +0.0 | 91.5 ± 0.7 | 91.6 | -0.1 |  |
+
+The paper's Table 2 (its numbers, %):
+
+| Method | shape prior | IoU50 | IoU75 | 5°2cm | 5°5cm | 10°2cm | 10°5cm |
+| --- | --- | --- | --- | --- | --- | --- | --- |
+| NOCS | no | 83.9 | 69.5 | 32.3 | 40.9 | 48.2 | 64.4 |
+| DualPoseNet | no | 92.4 | 86.4 | 64.7 | 70.7 | 77.2 | 84.7 |
+| GPV-Pose | no | 93.4 | 88.3 | 72.1 | 79.1 | — | 89.0 |
+| Query6DoF | no | 91.9 | 88.1 | 78.0 | 83.1 | 83.9 | 90.0 |
+| SPD | yes | 93.2 | 83.1 | 54.3 | 59.0 | 73.3 | 81.5 |
+| SGPA | yes | 93.2 | 88.1 | 70.7 | 74.5 | 82.7 | 88.4 |
+| SAR-Net | yes | 86.8 | 79.0 | 66.7 | 70.9 | 75.3 | 80.3 |
+| RBP-Pose | yes | 93.1 | 89.0 | 73.5 | 79.6 | 82.1 | 89.5 |
+| AG-Pose | no | 93.8 | 91.3 | 77.8 | 82.8 | 85.5 | 91.6 |
+
+The released code's README on CAMERA25 (the extended AG-Pose, %):
+
+| backbone | IoU50 | IoU75 | 5°2cm | 5°5cm | 10°2cm | 10°5cm |
+| --- | --- | --- | --- | --- | --- | --- |
+| resnet | 94.1 | 91.7 | 77.1 | 82.0 | 85.5 | 91.6 |
+| dino | 94.2 | 92.5 | 79.5 | 83.7 | 87.1 | 92.6 |
+"""
+
+EXPECTED_HOUSECAT6D_MD = """### HouseCat6D: the released code's results on HouseCat6D (its README; not in the CVPR paper)
+
+Sweep `{src}`: 1 job on HouseCat6D. Values in %; ours = mean ± std over seeds; Δ = ours − paper.
+
+| Method | runs | IoU25 ours | paper | Δ | IoU50 ours | paper | Δ | IoU75 ours | paper | Δ | 5°2cm ours | paper | Δ | 5°5cm ours | paper | Δ | 10°2cm ours | paper | Δ | 10°5cm ours | paper | Δ | note |
+| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |
+| AG-Pose (ours) | 1 | 90.0 | 88.1 | +1.9 | 80.0 | 76.9 | +3.1 | 50.0 | 53.0 | -3.0 | 20.0 | 21.3 | -1.3 | 25.0 | 22.1 | +2.9 | 50.0 | 51.3 | -1.3 | 55.0 | 54.3 | +0.7 |  |
+
+The released code's README (its numbers, %):
+
+| Method | shape prior | IoU25 | IoU50 | IoU75 | 5°2cm | 5°5cm | 10°2cm | 10°5cm |
+| --- | --- | --- | --- | --- | --- | --- | --- | --- |
+| AG-Pose, PSP-ResNet-18 (ImageNet start) | no | 82.4 | 66.0 | 40.5 | 11.5 | 12.6 | 37.4 | 42.5 |
+| AG-Pose, frozen DINOv2 ViT-S/14 | no | 88.1 | 76.9 | 53.0 | 21.3 | 22.1 | 51.3 | 54.3 |
+"""
+
+
 def test_markdown_and_csv_exact(kpt_sweep: Path) -> None:
     runs = collect_runs(kpt_sweep)
     assert [r.job for r in runs] == ["0", "1", "2", "3", "4"]
@@ -155,15 +220,8 @@ def test_synthetic_label(tmp_path: Path) -> None:
             metrics=m4(v, v, v, v),
         )
     table = build_table(collect_runs(tmp_path))
-    md = table.to_markdown()
     assert table.synthetic and not table.comparable
-    assert md.startswith(
-        "### Table 6 on synthetic data: Ablation study on two-stage feature aggregation "
-        "(paper: REAL275)\n\n> **synthetic data — not comparable with the paper's REAL275 numbers; "
-        "the paper column is shown for orientation only**\n"
-    )
-    assert [r.label for r in table.rows] == ["Full", "w/o GAFA", "w/o Local", "w/o Global", "w/ vanilla attn"]
-    assert "| w/o GAFA | 1 | 20.0 | 47.1 | -27.1 |" in md
+    assert table.to_markdown() == EXPECTED_TABLE6_SYNTHETIC_MD.format(src=tmp_path)
     assert table.to_csv().splitlines()[1].startswith("table6,synthetic,REAL275,false,full,Full,1,1,30.00,")
 
 
@@ -188,14 +246,8 @@ def test_table_inference(tmp_path: Path) -> None:
     write_job(c, 1, ["seed=1"], dataset="camera25", metrics={k: v + 0.01 for k, v in full.items()})
     t2 = build_table(collect_runs(c))
     assert t2.id == "table2" and [r.label for r in t2.rows] == ["AG-Pose (ours)"]
-    md = t2.to_markdown()
-    assert "| AG-Pose (ours) | 2 | 93.5 ± 0.7 | 93.8 | -0.3 | 90.5 ± 0.7 | 91.3 | -0.8 |" in md
-    assert "| GPV-Pose | no | 93.4 | 88.3 | 72.1 | 79.1 | — | 89.0 |" in md
-    assert "| RBP-Pose | yes | 93.1 | 89.0 | 73.5 | 79.6 | 82.1 | 89.5 |" in md
-    # and the released code's README rows for both image backbones
-    assert "The released code's README on CAMERA25" in md
-    assert "| resnet | 94.1 | 91.7 | 77.1 | 82.0 | 85.5 | 91.6 |" in md
-    assert "| dino | 94.2 | 92.5 | 79.5 | 83.7 | 87.1 | 92.6 |" in md
+    # ... and the paper's other methods and the released code's README rows (both backbones) for context
+    assert t2.to_markdown() == EXPECTED_TABLE2_MD.format(src=c)
     # camera_real is evaluated on REAL275 -> table 1; --table wins over the inference
     d = tmp_path / "d"
     write_job(d, 0, [], dataset="camera_real", metrics=full)
@@ -327,8 +379,4 @@ def test_housecat6d_run_beside_the_released_readme(tmp_path: Path) -> None:
     assert table.id == "housecat6d" and table.title == (
         "HouseCat6D: the released code's results on HouseCat6D (its README; not in the CVPR paper)"
     )
-    md = table.to_markdown()
-    assert "| AG-Pose (ours) | 1 | 90.0 | 88.1 | +1.9 | 80.0 | 76.9 | +3.1 | 50.0 | 53.0 | -3.0 |" in md
-    assert "The released code's README (its numbers, %):" in md
-    assert "| AG-Pose, PSP-ResNet-18 (ImageNet start) | no | 82.4 | 66.0 | 40.5 | 11.5 | 12.6 | 37.4 | 42.5 |" in md
-    assert "| AG-Pose, frozen DINOv2 ViT-S/14 | no | 88.1 | 76.9 | 53.0 | 21.3 | 22.1 | 51.3 | 54.3 |" in md
+    assert table.to_markdown() == EXPECTED_HOUSECAT6D_MD.format(src=tmp_path)
