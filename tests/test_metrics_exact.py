@@ -101,3 +101,29 @@ def test_exact_iou_between_legacy_and_truth() -> None:
     sym = np.ones(n, bool)
     assert np.all(pair_iou(RT1, s1, RT2, s2, sym, "exact") >= pair_iou(RT1, s1, RT2, s2, no_sym, "exact") - 1e-12)
     assert box_corners(np.ones(3)).shape == (8, 3)
+
+
+def test_near_coincident_float32_boxes() -> None:
+    """A prediction a few float32 ulps off its GT box (faces coplanar up to rounding) used to raise IndexError
+    in the face clipping; the IoU is the closed form of a box shifted along its own axes."""
+    rng = np.random.default_rng(5)
+    for trial in range(200):
+        R = _random_rotation(rng)
+        s, t = rng.uniform(0.1, 0.3), rng.normal(size=3)
+        scales = rng.uniform(0.2, 1.0, 3)
+        scales /= np.linalg.norm(scales)
+        shift = rng.normal(size=3) * 10.0 ** rng.uniform(-9, -5)  # in the box's frame, metres
+        gt, pred = np.eye(4), np.eye(4)
+        gt[:3, :3] = pred[:3, :3] = R * s
+        gt[:3, 3], pred[:3, 3] = t, t + R @ shift
+        iou = pair_iou(
+            pred[None].astype(np.float32),
+            scales[None].astype(np.float32),
+            gt[None].astype(np.float32),
+            scales[None].astype(np.float32),
+            np.array([trial % 4 == 0]),
+            method="exact",
+        )[0]
+        extent = s * scales
+        inter = np.prod(extent - np.abs(shift))
+        assert iou == pytest.approx(inter / (2 * np.prod(extent) - inter), abs=1e-4), trial

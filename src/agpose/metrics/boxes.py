@@ -358,6 +358,7 @@ def _clip_faces(
         idx = np.arange(nv)
         valid = idx[None] < count[:, None]
         d: NDArray[np.float64] = np.einsum("mvk,mk->mv", poly, n) - o[:, None]
+        d = np.where(np.abs(d) <= eps_f[:, None], 0.0, d)  # on the plane within eps: inside, no crossing
         inside = d <= 0
         on_plane = np.all((np.abs(d) <= eps_f[:, None]) | ~valid, axis=1)
         if keep_same_direction:
@@ -380,7 +381,8 @@ def _clip_faces(
         count = cand_ok.sum(axis=1)
         slot = np.cumsum(cand_ok, axis=1) - 1  # compaction by scatter (a clipped convex polygon gains <= 1 vertex)
         rows, cols = np.nonzero(cand_ok)
-        poly = np.zeros((len(cand), nv + 1, 3))  # padding slots stay finite
+        # a convex polygon gains at most one vertex; rounding could make more crossings, so size by the count
+        poly = np.zeros((len(cand), max(int(count.max(initial=0)), 1), 3))  # padding slots stay finite
         poly[rows, slot[rows, cols]] = cand[rows, cols]
     return poly, count
 
@@ -418,12 +420,13 @@ def oriented_box_iou(corners1: ArrayLike, corners2: ArrayLike) -> NDArray[np.flo
     """
     c1 = np.asarray(corners1, dtype=np.float64)
     c2 = np.asarray(corners2, dtype=np.float64)
+    # corners often come from float32 poses: a tolerance of 1e-6 of the coordinates' magnitude (1 µm at 1 m)
+    # treats planes that agree to float32 rounding as one plane
+    eps = 1e-6 * np.maximum(np.abs(c1).max(axis=(1, 2)), np.abs(c2).max(axis=(1, 2)))
     centre = c2.mean(axis=1, keepdims=True)
     c1, c2 = c1 - centre, c2 - centre  # flux about a nearby origin: less cancellation
     n1, o1 = _box_planes(c1)
     n2, o2 = _box_planes(c2)
-    size = np.maximum(np.abs(c1).max(axis=(1, 2)), np.abs(c2).max(axis=(1, 2)))
-    eps = 1e-10 * size
     vol1 = _box_volume(c1)
     vol2 = _box_volume(c2)
     poly, cnt = _clip_faces(c1[:, _FACES], n1, n2, o2, eps, keep_same_direction=True)
