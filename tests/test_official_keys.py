@@ -139,3 +139,23 @@ def test_eval_and_predict_read_released_checkpoints(tmp_path: Path, backbone: st
     ours = predictor.net.state_dict()
     assert set(ours) == set(reference.state_dict())
     assert all(torch.equal(ours[k], v) for k, v in reference.state_dict().items())
+
+
+def test_housecat6d_checkpoint_has_ten_categories(tmp_path: Path) -> None:
+    """The released HouseCat6D checkpoints (``cat_num: 10``) differ only in the NOCS head's last layer
+    (10 x 3 x 64 channels): load_official and read_checkpoint read the category count off it."""
+    from agpose.checkpoint import read_checkpoint
+
+    state = _official_state()
+    g = torch.Generator().manual_seed(2)
+    state["nocs_predictor.atten_mlp.4.weight"] = torch.randn(10 * 3 * 64, 512, 1, generator=g)
+    state["nocs_predictor.atten_mlp.4.bias"] = torch.randn(10 * 3 * 64, generator=g)
+    torch.save(state, tmp_path / "housecat6d.pth")
+    model = load_official(tmp_path / "housecat6d.pth")
+    assert model.num_categories == model.nocs_head.num_categories == 10
+    assert torch.equal(model.nocs_head.atten_mlp[-1].bias, state["nocs_predictor.atten_mlp.4.bias"])
+    assert read_checkpoint(tmp_path / "housecat6d.pth")["agpose_model_config"]["num_categories"] == 10
+    assert load_official(_official_state()).num_categories == 6
+    state["nocs_predictor.atten_mlp.4.bias"] = torch.zeros(100)
+    with pytest.raises(ValueError, match="atten_mlp.4.bias has 100 channels"):
+        load_official(state)

@@ -72,13 +72,13 @@ def _official_state(ckpt: Any) -> dict[str, torch.Tensor] | None:
 def _official_as_agpose(path: Path, state: dict[str, torch.Tensor]) -> dict[str, Any]:
     """A released-code checkpoint in the form agpose.train writes: ``net.*`` weights, network config, crop."""
     from agpose.config import compose
-    from agpose.models.official import backbone_overrides, load_official
+    from agpose.models.official import load_official, official_overrides
 
     try:
         net = load_official(state)
     except ValueError as err:
         raise CheckpointError(f"{path}: a checkpoint of the released AG-Pose code that does not load: {err}") from None
-    cfg = compose("train", ["model=agpose_official", "recipe=official", *backbone_overrides(state)])
+    cfg = compose("train", ["model=agpose_official", "recipe=official", *official_overrides(state)])
     return {
         "state_dict": {f"net.{k}": v for k, v in net.state_dict().items()},
         "agpose_model_config": OmegaConf.to_container(cfg.model.net, resolve=True),

@@ -32,6 +32,7 @@ from os import PathLike
 
 import torch
 
+from agpose.config import compose
 from agpose.models.agpose import AGPose
 
 _IAKD_BLOCK = {"multihead_attn": "cross_attn", "norm1": "norm_cross", "norm2": "norm_self", "norm3": "norm_ffn"}
@@ -121,20 +122,37 @@ def convert_official_state_dict(official: dict[str, torch.Tensor], model: AGPose
     return converted
 
 
-def backbone_overrides(state: dict[str, torch.Tensor]) -> list[str]:
-    """The config overrides of the image backbone that an official state dict was trained with, read off its
-    keys (``feature_mlp.*``: DINOv2), set to take every weight from the checkpoint (no pretrained file)."""
-    if any(k.removeprefix("module.").startswith("feature_mlp.") for k in state):
-        return ["model/rgb_backbone=dino", "model.net.rgb_backbone.weights=checkpoint"]
-    return ["model/rgb_backbone=resnet", "model.net.rgb_backbone.pretrained=null"]
+#: the released NOCS head's last layer: ``cat_num * 3 * bins`` output channels
+_NOCS_HEAD_BIAS = "nocs_predictor.atten_mlp.4.bias"
+
+
+def official_overrides(state: dict[str, torch.Tensor]) -> list[str]:
+    """The config overrides that an official state dict was trained with, read off its keys and shapes.
+
+    The image backbone: ``feature_mlp.*`` means DINOv2, set to take every weight from the checkpoint (no
+    pretrained file). The category count: the NOCS head's ``cat_num * 3 * bins`` output channels (6 for the
+    CAMERA25/REAL275 checkpoints, 10 for HouseCat6D's).
+    """
+    keys = {k.removeprefix("module."): k for k in state}
+    if any(k.startswith("feature_mlp.") for k in keys):
+        overrides = ["model/rgb_backbone=dino", "model.net.rgb_backbone.weights=checkpoint"]
+    else:
+        overrides = ["model/rgb_backbone=resnet", "model.net.rgb_backbone.pretrained=null"]
+    if _NOCS_HEAD_BIAS in keys:
+        bins = int(compose("train", ["model=agpose_official"]).model.net.nocs_head.bins)
+        channels = state[keys[_NOCS_HEAD_BIAS]].shape[0]
+        if channels % (3 * bins):
+            raise ValueError(f"{_NOCS_HEAD_BIAS} has {channels} channels, not a multiple of 3 x {bins} bins")
+        overrides.append(f"data.num_categories={channels // (3 * bins)}")
+    return overrides
 
 
 def load_official(
     state_dict_or_path: dict[str, torch.Tensor] | str | PathLike[str], overrides: Sequence[str] = ()
 ) -> AGPose:
     """Build ``AGPose.from_preset("agpose_official", overrides)`` (``conf/model/agpose_official.yaml``, with
-    ``model/rgb_backbone=dino`` when the checkpoint holds the DINOv2 backbone) and load an official checkpoint
-    into it. No pretrained file is read: the checkpoint holds every weight.
+    the image backbone and category count of the checkpoint: :func:`official_overrides`) and load an official
+    checkpoint into it. No pretrained file is read: the checkpoint holds every weight.
 
     ``state_dict_or_path``: a state dict or the path of a file saved by the official code (a bare state
     dict, or a dict holding it under ``state_dict`` / ``model``). Returns the model in eval mode.
@@ -154,6 +172,6 @@ def load_official(
                 state = state[wrapper]
     if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
         raise ValueError("expected an official AG-Pose state dict (a mapping of key -> tensor)")
-    model = AGPose.from_preset("agpose_official", [*backbone_overrides(state), *overrides])
+    model = AGPose.from_preset("agpose_official", [*official_overrides(state), *overrides])
     model.load_state_dict(convert_official_state_dict(state, model), strict=True)
     return model.eval()
