@@ -154,7 +154,8 @@ def test_documented_single_run_executes(command: str, workdir: Path) -> None:
         return
     assert proc.returncode == 0, proc.stderr[-3000:]
     console = proc.stdout + proc.stderr
-    assert "Tip:" not in console and "LeafSpec" not in console, "third-party noise on the console"
+    noise = re.findall(r"Tip:|LeafSpec|'pin_memory' argument", console)  # third-party lines a user cannot act on
+    assert not noise, console[-2000:]
     records = list((workdir / "logs").rglob("metrics.json"))
     assert len(records) == 1 and json.loads(records[0].read_text())["status"] == "completed"
     assert not list((workdir / "logs").rglob("*.ckpt"))

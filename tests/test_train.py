@@ -134,6 +134,18 @@ def test_fast_dev_run_every_group_option(
     assert list((tmp_path / "run" / "results" / "test").glob("results_*.pkl"))
 
 
+@pytest.mark.parametrize("smoke", [True, 2, False])
+def test_smoke_run_reads_only_the_batches_it_runs(tmp_path: Path, synthetic_root: Path, smoke: bool | int) -> None:
+    """Each loader worker prefetches two batches: a fast_dev_run of n batches keeps at most n workers (the
+    recipes' 8 would read 16 batches a stage to run one); pinned memory only with a GPU."""
+    from agpose.runner import build
+
+    cfg = make_cfg(tmp_path, synthetic_root, [f"trainer.fast_dev_run={smoke}", "data.num_workers=8"])
+    datamodule, _, trainer = build(cfg)
+    assert datamodule.num_workers == {True: 1, 2: 2, False: 8}[smoke]
+    assert datamodule.persistent_workers and not datamodule.pin_memory
+
+
 EXPERIMENTS = sorted(p.stem for p in (Path(CONFIG_DIR) / "experiment").glob("*.yaml"))
 
 

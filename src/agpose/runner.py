@@ -218,7 +218,20 @@ def _build(cfg: DictConfig, with_callbacks: bool) -> tuple[L.LightningDataModule
         # Lightning suppresses them, except save_last at the end of training (a 290 MB last.ckpt)
         callbacks = [c for c in callbacks if not isinstance(c, ModelCheckpoint)]
         log.info("fast_dev_run: no checkpoints are written")
+    smoke = cfg.trainer.get("fast_dev_run")
+    batches = 1 if smoke is True else int(smoke or 0)
+    if batches and getattr(datamodule, "num_workers", 0) > batches:
+        # each worker prefetches 2 batches: 8 workers would read 16 batches per stage to run one
+        log.info(
+            "fast_dev_run: data.num_workers=%d -> %d (it runs %d batch(es) a stage)",
+            datamodule.num_workers,
+            batches,
+            batches,
+        )
+        datamodule.num_workers = batches
     trainer_cfg: DictConfig = cfg.trainer
+    if getattr(datamodule, "pin_memory", False) and not _uses_cuda(trainer_cfg):
+        datamodule.pin_memory = False  # pinned memory is for host-to-GPU copies (torch warns without a GPU)
     if trainer_cfg.get("sync_batchnorm") and not _uses_cuda(trainer_cfg):
         # SyncBatchNorm runs on CUDA only: each CPU process normalises over its own share of the batch
         trainer_cfg = cast(DictConfig, OmegaConf.merge(trainer_cfg, {"sync_batchnorm": False}))
