@@ -1,11 +1,11 @@
-"""agpose.data.preprocess, .depth and .augment: hand cases against the official formulas and brute-force references."""
+"""agpose.data.preprocess, .depth and .augment: hand cases against the official formulas and brute-force references.
+
+Their outputs against the released readers' on the same frames: ``tests/test_released_readers.py``."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
-import torch
-from scipy import ndimage
 
 from agpose.data import augment
 from agpose.data import depth as dp
@@ -122,19 +122,12 @@ def test_decode_depth_both_encodings():
     d16 = np.array([[0, 1234], [65535, 32001]], np.uint16)
     assert np.array_equal(dp.decode_depth(d16), d16)
     enc = np.zeros((2, 2, 3), np.uint8)
-    enc[0, 1] = (1234 % 256, 1234 // 256, 0)  # RGB order: R low byte, G high byte
-    enc[1, 0] = (32001 % 256, 32001 // 256, 0)  # "no depth"
+    enc[0, 1] = (0, 1234 // 256, 1234 % 256)  # OpenCV's BGR order: R low byte, G high byte
+    enc[1, 0] = (0, 32001 // 256, 32001 % 256)  # "no depth"
     out = dp.decode_depth(enc)
     assert out.dtype == np.uint16 and out.tolist() == [[0, 1234], [0, 0]]
     with pytest.raises(ValueError):
         dp.decode_depth(np.zeros((2, 2), np.uint8))
-
-
-def test_median5_is_exact():
-    rng = np.random.default_rng(3)
-    for x in (rng.random((48, 64)), rng.integers(0, 3, (30, 41)), rng.random((5, 7))):
-        x = x.astype(np.float32)
-        assert np.array_equal(dp._median5(x), ndimage.median_filter(x, size=5, mode="nearest"))
 
 
 def _scene_depth(rng):
@@ -171,23 +164,6 @@ def test_fill_missing_window_is_exact():
 
 
 # ---------------------------------------------------------------------------------------- colour
-def test_resize_bilinear_matches_inter_linear_mapping():
-    rng = np.random.default_rng(6)
-    for src, dst in [(120, 224), (440, 192), (224, 224), (7, 3)]:
-        img = rng.random((src, src, 3)).astype(np.float32)
-        ref = (
-            torch.nn.functional.interpolate(
-                torch.from_numpy(img).permute(2, 0, 1)[None], size=(dst, dst), mode="bilinear", align_corners=False
-            )[0]
-            .permute(1, 2, 0)
-            .numpy()
-        )
-        np.testing.assert_allclose(pp.resize_bilinear(img, dst), ref, atol=1e-4)
-    u8 = rng.integers(0, 256, (100, 100, 3), dtype=np.uint8)
-    out = pp.resize_bilinear(u8, 224)
-    assert out.dtype == np.uint8 and out.shape == (224, 224, 3)
-
-
 def test_colour_augmentations_are_seeded():
     img = np.random.default_rng(7).integers(0, 256, (64, 64, 3), dtype=np.uint8)
     a = augment.official_image_noise(augment.color_jitter(img, np.random.default_rng(1)), np.random.default_rng(2))
@@ -201,18 +177,6 @@ def test_colour_augmentations_are_seeded():
     x = pp.normalize_rgb(img)
     assert x.shape == (3, 64, 64) and x.dtype == np.float32
     np.testing.assert_allclose(x[:, 0, 0], (img[0, 0] / 255.0 - pp.IMAGENET_MEAN) / pp.IMAGENET_STD, rtol=1e-5)
-
-
-def test_hsv_scaling_matches_colorsys():
-    import colorsys
-
-    rng = np.random.default_rng(9)
-    img = rng.integers(0, 256, (20, 20, 3), dtype=np.uint8)
-    out = augment.scale_saturation_value(img, 1.35, 1.25)
-    for (r, g, b), o in zip(img.reshape(-1, 3) / 255.0, out.reshape(-1, 3) / 255.0):
-        h, s, v = colorsys.rgb_to_hsv(r, g, b)
-        ref = colorsys.hsv_to_rgb(h, min(s * 1.35, 1.0), min(v * 1.25, 1.0))
-        np.testing.assert_allclose(o, ref, atol=1e-5)
 
 
 def test_point_noise_is_clipped():

@@ -370,7 +370,7 @@ def keypoints_to_crop_pixels(
     """Map camera-frame points to pixel coordinates of the resized network crop.
 
     The frame projection ``(u, v)`` is shifted by the crop window and scaled with the pixel-centre
-    mapping of the bilinear resize (:func:`agpose.data.preprocess.resize_bilinear`):
+    mapping of the readers' bilinear resize (``cv2.resize(..., INTER_LINEAR)``):
     ``u' = (u - cmin + 0.5) * crop_size / (cmax - cmin) - 0.5`` (and likewise ``v'`` with rows).
 
     Args:

@@ -28,9 +28,9 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, Literal, Protocol
 
+import cv2
 import numpy as np
 import torch
-from PIL import Image
 from torch.utils.data import Dataset
 
 from agpose.data import augment
@@ -115,51 +115,48 @@ _KEYS_FIX = (
 )
 
 
-def _open_image(path: Path, what: str, size: tuple[int, int] = NOCS_SIZE, fix: str = _FRAME_FIX) -> Image.Image:
+def _read_image(path: Path, what: str, flags: int, size: tuple[int, int], fix: str) -> np.ndarray:
+    """``cv2.imread(path, flags)``, the released readers' call, with a :class:`BadFrameError` for a missing or
+    undecodable file (OpenCV returns None for both) and for a size other than ``size`` ``(width, height)``."""
     if not path.is_file():
         raise BadFrameError(path, f"missing {what}", fix)
-    try:
-        img = Image.open(path)
-        img.load()
-    except (OSError, SyntaxError, ValueError) as e:  # truncated or corrupt PNG
-        raise BadFrameError(path, f"unreadable {what} ({e})", fix) from e
-    if img.size != tuple(size):
-        raise BadFrameError(path, f"{what} is {img.size[0]}x{img.size[1]}, expected {size[0]}x{size[1]}", fix)
+    img = cv2.imread(str(path), flags)
+    if img is None:
+        raise BadFrameError(path, f"unreadable {what} (OpenCV cannot decode it: truncated, corrupt or no image)", fix)
+    if img.shape[1::-1] != tuple(size):
+        raise BadFrameError(path, f"{what} is {img.shape[1]}x{img.shape[0]}, expected {size[0]}x{size[1]}", fix)
     return img
 
 
 def load_color(path: str | os.PathLike, *, size: tuple[int, int] = NOCS_SIZE, fix: str = _FRAME_FIX) -> np.ndarray:
-    """``_color.png`` -> ``(480, 640, 3)`` uint8 RGB (a 4th channel is dropped, grey is replicated).
+    """``_color.png`` -> ``(480, 640, 3)`` uint8 RGB: the released ``cv2.imread(path)[:, :, ::-1]`` (OpenCV's
+    colour decoding: an alpha channel is dropped, grey is replicated, 16-bit is scaled to 8), made contiguous.
 
     ``size`` is the expected ``(width, height)`` (HouseCat6D: 1096 x 852); ``fix`` the advice of the errors."""
-    img = _open_image(Path(path), "colour image", size, fix)
-    if img.mode != "RGB":
-        img = img.convert("RGB")
-    return np.asarray(img)
+    bgr = _read_image(Path(path), "colour image", cv2.IMREAD_COLOR, size, fix)
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
 def load_depth(path: str | os.PathLike, *, size: tuple[int, int] = NOCS_SIZE, fix: str = _FRAME_FIX) -> np.ndarray:
-    """``_depth.png`` / ``_composed.png`` -> ``(480, 640)`` uint16 millimetres (both encodings)."""
+    """``_depth.png`` / ``_composed.png`` -> ``(480, 640)`` uint16 millimetres (both encodings), read as the
+    released ``cv2.imread(path, -1)``."""
     path = Path(path)
-    img = _open_image(path, "depth image", size, fix)
-    if img.mode in ("RGBA", "P"):
-        img = img.convert("RGB")
+    arr = _read_image(path, "depth image", cv2.IMREAD_UNCHANGED, size, fix)
     try:
-        return dp.decode_depth(np.asarray(img))
+        return dp.decode_depth(arr)
     except ValueError as e:
         raise BadFrameError(path, f"bad depth image ({e})", fix) from e
 
 
 def load_mask(path: str | os.PathLike, *, size: tuple[int, int] = NOCS_SIZE, fix: str = _FRAME_FIX) -> np.ndarray:
-    """``_mask.png`` -> ``(480, 640)`` uint8 instance ids (the red channel of a colour PNG, as OpenCV's
-    channel 2); background is 255."""
+    """``_mask.png`` -> ``(480, 640)`` uint8 instance ids; background is 255. The released
+    ``cv2.imread(path)[:, :, 2]``: the red channel of a colour PNG, a grey PNG as it is. A 16-bit PNG is an
+    error (OpenCV's colour decoding would scale its ids down to 8 bits)."""
     path = Path(path)
-    img = _open_image(path, "instance mask", size, fix)
-    if img.mode == "L":
-        return np.asarray(img)
-    if img.mode in ("RGB", "RGBA", "P", "LA"):
-        return np.asarray(img.convert("RGB"))[:, :, 0]
-    raise BadFrameError(path, f"instance mask has mode {img.mode}, expected an 8-bit PNG", fix)
+    img = _read_image(path, "instance mask", cv2.IMREAD_UNCHANGED, size, fix)
+    if img.dtype != np.uint8:
+        raise BadFrameError(path, f"instance mask has {img.dtype} pixels, expected an 8-bit PNG", fix)
+    return img if img.ndim == 2 else np.ascontiguousarray(img[:, :, 2])
 
 
 def load_pickle(
@@ -312,7 +309,7 @@ def training_inputs(
     if opts.point_noise:
         pts = augment.point_noise(pts, rng)
     rmin, rmax, cmin, cmax = window
-    rgb = pp.resize_bilinear(color()[rmin:rmax, cmin:cmax], opts.image_size)
+    rgb = cv2.resize(color()[rmin:rmax, cmin:cmax], (opts.image_size,) * 2, interpolation=cv2.INTER_LINEAR)
     if opts.color_jitter:
         rgb = augment.color_jitter(rgb, rng)
     if opts.image_noise:
@@ -337,7 +334,7 @@ class NOCSTrainDataset(Dataset):
         image_size: crop size S (224 official, 192 paper).
         num_points: N.
         outlier_threshold: ``pc_mask`` distance threshold in NOCS units (official 0.1).
-        fill_holes: IP-Basic hole filling of the depth (official: on; about 0.1 s per frame on one core).
+        fill_holes: IP-Basic hole filling of the depth (released: on; a few ms for the crop of one sample).
         point_noise, color_jitter, image_noise: the official training augmentations.
         on_bad_frame: ``"raise"`` or ``"skip"`` (see module doc).
         seed: base seed for integer keys.

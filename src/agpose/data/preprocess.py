@@ -1,9 +1,9 @@
 """Per-instance preprocessing shared by every NOCS reader: crop, sample, back-project; array in, array out.
 
-Semantics follow the official AG-Pose preprocessing (``provider/nocs_dataset.py``, ``utils/data_utils.py``),
-written for speed: only the chosen pixels are back-projected (no full-frame coordinate grids) and the crop is
-resized once. Depth decoding and hole filling are in :mod:`agpose.data.depth`, the training augmentation in
-:mod:`agpose.data.augment`.
+Semantics follow the released AG-Pose preprocessing (``provider/nocs_dataset.py``, ``utils/data_utils.py``),
+written for speed: only the chosen pixels are back-projected (no full-frame coordinate grids). The crop is resized
+with ``cv2.resize(..., INTER_LINEAR)`` on uint8, as the released readers do. Depth decoding and hole filling
+are in :mod:`agpose.data.depth`, the training augmentation in :mod:`agpose.data.augment`.
 
 Conventions: images are ``(H, W[, C])`` NumPy arrays, rows first; depth is in millimetres until
 :func:`backproject` turns it into metres; boxes are ``[y1, x1, y2, x2]`` with exclusive maxima;
@@ -13,8 +13,7 @@ Functions (all pure; randomness comes in as a ``numpy.random.Generator``):
 
 * :func:`crop_window`: the official ``get_bbox`` square window rule.
 * :func:`select_pixels`, :func:`sample_choose`, :func:`remap_choose`, :func:`backproject`.
-* :func:`resize_bilinear`: OpenCV ``INTER_LINEAR`` semantics (no antialiasing).
-* :func:`normalize_rgb`: uint8 crop -> ImageNet-normalised network input.
+* :func:`normalize_rgb`: uint8 crop -> ImageNet-normalised network input (torchvision ``ToTensor`` + ``Normalize``).
 * :func:`outlier_mask`: the training label ``pc_mask``.
 * :func:`prepare_detections`: every detection of a frame -> network inputs (test reader, ``agpose.predict``).
 """
@@ -23,6 +22,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import cv2
 import numpy as np
 
 from agpose.data.constants import IMAGE_HEIGHT, IMAGE_WIDTH
@@ -35,7 +35,6 @@ __all__ = [
     "sample_choose",
     "remap_choose",
     "backproject",
-    "resize_bilinear",
     "normalize_rgb",
     "outlier_mask",
     "prepare_detections",
@@ -139,46 +138,14 @@ def backproject(
     return np.stack([x, y, z], axis=1).astype(np.float32)
 
 
-# ---------------------------------------------------------------------------- resize and normalise
-def _linear_taps(src_size: int, dst_size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    scale = src_size / dst_size
-    s = (np.arange(dst_size) + 0.5) * scale - 0.5
-    i0 = np.floor(s).astype(np.int64)
-    f = (s - i0).astype(np.float32)
-    low = i0 < 0
-    i0[low], f[low] = 0, 0.0
-    high = i0 >= src_size - 1
-    i0[high], f[high] = src_size - 1, 0.0
-    i1 = np.minimum(i0 + 1, src_size - 1)
-    return i0, i1, f
-
-
-def resize_bilinear(img: np.ndarray, size: int | tuple[int, int]) -> np.ndarray:
-    """Bilinear resize with ``cv2.resize(..., INTER_LINEAR)`` semantics (pixel-centre mapping, edge
-    clamping, no antialiasing), separable. uint8 in, uint8 out (rounded); float in, float32 out.
-
-    Args:
-        img: ``(H, W)`` or ``(H, W, C)``.
-        size: ``S`` or ``(rows, cols)``.
-    """
-    rows, cols = (size, size) if isinstance(size, int) else size
-    r0, r1, fr = _linear_taps(img.shape[0], rows)
-    c0, c1, fc = _linear_taps(img.shape[1], cols)
-    x = img.astype(np.float32)
-    shape = (-1,) + (1,) * (x.ndim - 1)
-    fr = fr.reshape(shape)
-    x = x[r0] + (x[r1] - x[r0]) * fr
-    shape = (1, -1) + (1,) * (x.ndim - 2)
-    fc = fc.reshape(shape)
-    x = x[:, c0] + (x[:, c1] - x[:, c0]) * fc
-    if img.dtype == np.uint8:
-        return np.clip(np.rint(x), 0, 255).astype(np.uint8)
-    return x
-
-
+# ------------------------------------------------------------------------------------------ normalise
 def normalize_rgb(img: np.ndarray) -> np.ndarray:
-    """``(H, W, 3)`` uint8 RGB -> ``(3, H, W)`` float32, scaled to [0, 1] and ImageNet-normalised."""
-    x = img.astype(np.float32) * np.float32(1.0 / 255.0)
+    """``(H, W, 3)`` uint8 RGB -> ``(3, H, W)`` float32, scaled to [0, 1] and ImageNet-normalised.
+
+    The arithmetic of torchvision's ``ToTensor`` (``x / 255``) and ``Normalize`` (``(x - mean) / std``) in float32,
+    which the released readers apply, so the values are equal to theirs.
+    """
+    x = img.astype(np.float32) / np.float32(255.0)
     x = (x - IMAGENET_MEAN) / IMAGENET_STD
     return np.ascontiguousarray(x.transpose(2, 0, 1))
 
@@ -246,6 +213,7 @@ def prepare_detections(
         kept[j] = True
         choose = sample_choose(candidates, num_points, rng)
         pts.append(backproject(depth_mm, choose, window, intrinsics))
-        rgbs.append(normalize_rgb(resize_bilinear(color[rmin:rmax, cmin:cmax], image_size)))
+        crop = cv2.resize(color[rmin:rmax, cmin:cmax], (image_size, image_size), interpolation=cv2.INTER_LINEAR)
+        rgbs.append(normalize_rgb(crop))
         chooses.append(remap_choose(choose, rmax - rmin, image_size))
     return kept, pts, rgbs, chooses
