@@ -13,7 +13,16 @@ from PIL import Image
 
 from agpose.data import prepare
 from agpose.data.datamodule import NOCSDataModule
-from agpose.data.nocs import BadFrameError, DataError, NOCSTestDataset, NOCSTrainDataset, collate_frames
+from agpose.data.nocs import (
+    BadFrameError,
+    DataError,
+    NOCSTestDataset,
+    NOCSTrainDataset,
+    collate_frames,
+    load_color,
+    load_depth,
+    load_mask,
+)
 from agpose.geometry import SYMMETRIC_IDS
 
 S, N = 64, 128  # small crops and point counts keep the tests fast
@@ -159,6 +168,34 @@ def test_missing_file_raises_or_skips(data_root, tmp_path, caplog):
         s = skip[(0, 1)]
     assert s["path"] == skip.frames[1] and skip.skipped >= 1
     assert "skipped bad frame (1 so far" in caplog.text and str(bad) in caplog.text
+
+
+def test_loaders_read_pngs_as_the_released_cv2_imread(tmp_path):
+    """Colour comes back RGB (the released ``imread(...)[:, :, ::-1]``), a mask's ids from the red channel, an
+    encoded depth as 256 G + R (R, G, B written by PIL); 16-bit masks and 8-bit grey depth are clear errors."""
+    size = (5, 4)
+    rgb = np.arange(4 * 5 * 3, dtype=np.uint8).reshape(4, 5, 3) * 3
+    Image.fromarray(rgb).save(tmp_path / "c.png")
+    Image.fromarray(np.dstack([rgb, np.full((4, 5), 7, np.uint8)])).save(tmp_path / "rgba.png")
+    assert np.array_equal(load_color(tmp_path / "c.png", size=size), rgb)
+    assert np.array_equal(load_color(tmp_path / "rgba.png", size=size), rgb)  # alpha dropped
+    Image.fromarray(rgb[:, :, 0]).save(tmp_path / "grey.png")
+    assert np.array_equal(load_color(tmp_path / "grey.png", size=size), np.repeat(rgb[:, :, :1], 3, axis=2))
+    assert np.array_equal(load_mask(tmp_path / "c.png", size=size), rgb[:, :, 0])  # red
+    assert np.array_equal(load_mask(tmp_path / "grey.png", size=size), rgb[:, :, 0])
+    Image.fromarray(rgb[:, :, 0].astype(np.uint16) * 300).save(tmp_path / "m16.png")
+    with pytest.raises(BadFrameError, match="instance mask has uint16 pixels, expected an 8-bit PNG"):
+        load_mask(tmp_path / "m16.png", size=size)
+    mm = np.array([[1234, 32001, 0, 65535, 700]] * 4, np.uint32)
+    enc = np.dstack([mm % 256, mm // 256, np.zeros_like(mm)]).astype(np.uint8)  # R low byte, G high byte
+    Image.fromarray(enc).save(tmp_path / "d3.png")
+    assert load_depth(tmp_path / "d3.png", size=size).tolist() == [[1234, 0, 0, 65535, 700]] * 4
+    Image.fromarray(mm.astype(np.uint16)).save(tmp_path / "d16.png")
+    assert np.array_equal(load_depth(tmp_path / "d16.png", size=size), mm.astype(np.uint16))
+    with pytest.raises(BadFrameError, match="bad depth image .*expected a 16-bit single-channel"):
+        load_depth(tmp_path / "grey.png", size=size)
+    with pytest.raises(BadFrameError, match=r"colour image is 5x4, expected 640x480: .*c\.png"):
+        load_color(tmp_path / "c.png")
 
 
 def test_truncated_png(data_root, tmp_path):
