@@ -197,6 +197,8 @@ def test_loggers_write_offline(tmp_path: Path, synthetic_root: Path, logger: str
     if logger in ("wandb", "many"):
         offline = list((run / "wandb").glob("offline-run-*"))
         assert offline, "no offline wandb run folder"
+        # the validation drawings, as the JPEG files of viz/ (wandb keeps a copy of each)
+        assert list(offline[0].glob("files/media/images/val/boxes_*.jpg"))
     if logger in ("csv", "many"):
         metrics_csv = list((run / "csv").rglob("metrics.csv"))
         assert metrics_csv and "train/loss" in metrics_csv[0].read_text()
@@ -206,7 +208,7 @@ def test_loggers_write_offline(tmp_path: Path, synthetic_root: Path, logger: str
     assert "optimizer_states" not in epoch and epoch["agpose_model_config"] == last["agpose_model_config"]
     assert last["optimizer_states"] and last["global_step"] == epoch["global_step"] == 2
     assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["epoch_000.ckpt", "last.ckpt"]
-    assert list((run / "viz" / "epoch_000").glob("*_boxes.png"))
+    assert list((run / "viz" / "epoch_000").glob("*_boxes.jpg"))
 
 
 @pytest.mark.slow

@@ -315,10 +315,11 @@ class AGPoseModule(L.LightningModule):
         name = Path(str(frame["path"])).as_posix().replace("/", "_")
         out_dir = self.viz_dir / f"epoch_{self.current_epoch:03d}"
         for kind, drawing in viz.draw_validation_frame(image, frame, outputs, intrinsics).items():
-            viz.save_image(drawing, out_dir / f"{name}_{kind}.png")
+            # JPEG: a PNG of these noisy crops is 230 KB, and wandb keeps a copy of each (the file as it is)
+            path = viz.save_image(drawing, out_dir / f"{name}_{kind}.jpg")
             for logger in self.loggers:
                 if hasattr(logger, "log_image"):  # WandbLogger
-                    logger.log_image(key=f"val/{kind}", images=[drawing], step=self.global_step)
+                    logger.log_image(key=f"val/{kind}", images=[str(path)], step=self.global_step)
 
     # ----------------------------------------------------------------------------- checkpoints
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:

@@ -565,11 +565,17 @@ def denormalize_rgb(rgb: Any) -> np.ndarray:
 
 
 def save_image(image: Any, path: str | Path) -> Path:
-    """Write an ``(H, W, 3)`` uint8 RGB image as PNG (creating parent folders); returns the path."""
+    """Write an ``(H, W, 3)`` uint8 RGB image (creating parent folders); returns the path.
+
+    PNG, or JPEG at quality 90 for a ``.jpg`` path (a fifth of the size on noisy crops: the validation drawings).
+    """
     img = _image(image)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    Image.fromarray(np.ascontiguousarray(img)).save(path, format="PNG")
+    jpeg = path.suffix.lower() in (".jpg", ".jpeg")
+    Image.fromarray(np.ascontiguousarray(img)).save(
+        path, format="JPEG" if jpeg else "PNG", **({"quality": 90} if jpeg else {})
+    )
     return path
 
 
