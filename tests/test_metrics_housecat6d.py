@@ -23,6 +23,7 @@ from agpose.metrics.categories import resolve_category_set
 from agpose.metrics.nocs import curve_rows
 from agpose.metrics.results import housecat6d_result_files
 from agpose.metrics.table import render, row_names
+from metric_cases import assert_degrees_close
 
 DATA = Path(__file__).resolve().parent / "data" / "housecat6d_eval"
 CASES = ["perfect", "misses_fps", "symmetric_yaw", "absent_classes"]
@@ -69,7 +70,7 @@ def check_pairs(details: dict[str, np.ndarray], e: np.lib.npyio.NpzFile, iou: st
     np.testing.assert_allclose(details["pair_iou"][idx], ref, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(details["pair_iou"][idx].astype(np.float32), ref.astype(np.float32))
     if iou == "nocs":
-        np.testing.assert_allclose(details["pair_deg"][idx], e["pair_deg"], rtol=0, atol=1e-9)  # NaN == NaN
+        assert_degrees_close(details["pair_deg"][idx], e["pair_deg"])  # float32 poses: see metric_cases
         np.testing.assert_allclose(details["pair_cm"][idx], e["pair_cm"], rtol=0, atol=1e-9)
 
 

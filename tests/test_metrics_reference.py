@@ -1,7 +1,9 @@
 """NOCS evaluation against the official evaluator's outputs (shared worked cases and our own cases).
 
-The expected outputs were made by running the official AG-Pose code (commit 09daeee) on CPU with numpy 2.4.6
-outside this repository; only inputs and outputs are stored here (tests/data/nocs_eval/*).
+The expected outputs of our own cases (tests/data/nocs_eval/*) were made by running the official AG-Pose
+evaluator (commit 09daeee) on CPU; ``make_cases.py`` there moved their inputs off the knife edges (no decision
+within rounding of a threshold, a NaN angle or a tie; ``tests/test_metrics_knife_edges.py`` checks it), so the
+APs and matches are compared exactly and the float errors with tolerances that follow from float32 poses.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import pytest
 
 from agpose.metrics import evaluate_results, evaluate_results_full
 from agpose.metrics.nocs import FINE_DEGREE_THRESHOLDS, FINE_IOU_THRESHOLDS, FINE_SHIFT_THRESHOLDS
+from metric_cases import assert_degrees_close
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "nocs_eval"
@@ -137,14 +140,13 @@ def test_own_case(case: str) -> None:
         pos = {(a, b): k for k, (a, b) in enumerate(zip(D["pair_pred"], D["pair_gt"]))}
         assert len(pos) == len(e["pair_pred"])
         idx = np.array([pos[(a, b)] for a, b in zip(e["pair_pred"], e["pair_gt"])], dtype=np.int64)
-        if len(idx):
+        if len(idx):  # float64 IoUs of float32 boxes: the kernels move them by ~1e-15
             np.testing.assert_allclose(D["pair_iou"][idx], e["pair_iou"], rtol=0, atol=1e-12)
-            np.testing.assert_array_equal(D["pair_iou"][idx].astype(np.float32), e["pair_iou"].astype(np.float32))
         if iou == "nocs":
             np.testing.assert_array_equal(ev.pose_aps, e["pose_aps"])
             for k in ("pred_pose_match", "gt_pose_match"):
                 np.testing.assert_array_equal(D[k], e[k])
             j = np.array([pos[(a, b)] for a, b in zip(e["pose_pair_pred"], e["pose_pair_gt"])], dtype=np.int64)
-            if len(j):  # the official code's own pose errors: bit for bit, NaN angles included
-                np.testing.assert_array_equal(D["pair_deg"][j], e["pose_pair_deg"])
-                np.testing.assert_array_equal(D["pair_cm"][j], e["pose_pair_cm"])
+            if len(j):  # the official code's own pose errors, to the float32 rounding of the rotations
+                assert_degrees_close(D["pair_deg"][j], e["pose_pair_deg"])
+                np.testing.assert_allclose(D["pair_cm"][j], e["pose_pair_cm"], rtol=0, atol=1e-9)

@@ -16,18 +16,18 @@ when it is not installed, and the logger they write to is a silent one. The scri
 (the reference's ``iou_3d_aps`` (12, 4), ``pose_aps`` (12, 3, 4), CATRE ``iou_3d_aps``, and for every same-class
 (pred, GT) pair of an image the reference's IoU, degree and cm errors) and ``expected.json`` (the APs by name).
 Scores are all distinct (the reference's argsort is not stable, so ties would make the expected numbers depend
-on the machine's sort).
+on the machine's sort), and each case is moved off the knife edges (``tests/metric_cases.py``: predictions of
+pairs within rounding of a threshold, of a NaN angle or of a tie are rotated and shifted a little), so that its
+expected outputs hold on every processor. The generated inputs themselves differ in the last float32 bit across
+processors: the stored ``inputs.npz`` are the inputs, not a rerun of this script.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
-import hashlib
-import importlib.util
 import io
 import json
-import logging
 import sys
 import types
 from pathlib import Path
@@ -36,6 +36,10 @@ from typing import Any
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parents[1]))  # tests/, for metric_cases
+
+from metric_cases import load_reference, move_off_edges, silent_logger  # noqa: E402
+
 COMMIT = "09daeee6b3297a29595967c1dce822bfaa739cf2"
 SHA256 = {
     "housecat6d_eval_utils.py": "3e650d277d4e51bcce369be19fa8f94fe5706285d420acc755af3e73545fecec",
@@ -63,36 +67,6 @@ SIZES = {
 # --------------------------------------------------------------------------------------------------
 # The reference
 # --------------------------------------------------------------------------------------------------
-
-
-def load_reference(root: Path) -> tuple[types.ModuleType, types.ModuleType]:
-    """The two evaluator modules from ``root/utils`` (checked against the sha256 of the commit)."""
-    try:
-        import tqdm  # noqa: F401
-    except ImportError:  # the evaluators only wrap loops in tqdm(...)
-        stub = types.ModuleType("tqdm")
-        stub.tqdm = lambda it, *a, **k: it  # type: ignore[attr-defined]
-        sys.modules["tqdm"] = stub
-    mods = []
-    for name, digest in SHA256.items():
-        path = root / "utils" / name
-        if not path.is_file():
-            sys.exit(f"{path} not found: see this script's docstring for how to get AG-Pose at {COMMIT[:7]}")
-        if hashlib.sha256(path.read_bytes()).hexdigest() != digest:
-            sys.exit(f"{path} is not the file of AG-Pose commit {COMMIT[:7]} (sha256 differs)")
-        spec = importlib.util.spec_from_file_location(f"agpose_ref_{path.stem}", path)
-        assert spec is not None and spec.loader is not None
-        mod = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(mod)
-        mods.append(mod)
-    return mods[0], mods[1]
-
-
-def silent_logger() -> logging.Logger:
-    log = logging.getLogger("housecat6d_reference")
-    log.handlers[:] = [logging.NullHandler()]
-    log.propagate = False
-    return log
 
 
 def run_reference(hc: types.ModuleType, catre: types.ModuleType, results: list[dict[str, Any]]) -> dict[str, Any]:
@@ -241,7 +215,8 @@ def with_scores(rng: np.random.Generator, images: list[tuple[list[Any], list[Any
 
 
 def case_perfect(rng: np.random.Generator) -> list[dict[str, Any]]:
-    """Four images, every class at least once; each prediction is its GT (rounded to float32 as test_func)."""
+    """Four images, every class at least once; each prediction is its GT (rounded to float32 as test_func), then
+    rotated by under a degree and moved by under 0.1 cm off the knife edges (exact copies sit on them)."""
     classes = [[1, 2, 3, 4], [5, 6, 7, 8], [9, 10, 2, 8], [3, 8, 1, 6, 2]]
     images = []
     for cls_list in classes:
@@ -347,9 +322,10 @@ def main() -> int:
     ap.add_argument("--reference", type=Path, default=Path("/tmp/AG-Pose"), help="AG-Pose checkout (09daeee)")
     ap.add_argument("--out", type=Path, default=HERE)
     args = ap.parse_args()
-    hc, catre = load_reference(args.reference)
+    hc, catre = load_reference(args.reference, SHA256, COMMIT)
     for name, (make, seed) in CASES.items():
         results = make(np.random.default_rng(seed))
+        results, moved = move_off_edges(results, np.random.default_rng(seed + 100), "housecat6d")
         ref = run_reference(hc, catre, results)
         pairs = reference_pairs(hc, catre, results)
         folder = args.out / name
@@ -364,11 +340,15 @@ def main() -> int:
             n_pred=int(sum(len(r["pred_class_ids"]) for r in results)),
             made_with=f"AG-Pose utils/housecat6d_eval_utils.py + CATRE_evaluation_utils.py at {COMMIT[:7]}, "
             f"numpy {np.__version__}; tests/data/housecat6d_eval/make_cases.py (seed {seed})",
+            moved_off_edges=f"{moved} predictions rotated by 0.4-0.8 degrees and moved by 0.05-0.1 cm",
             ap=ap_names(ref["iou_3d_aps"], ref["pose_aps"]),
             ap_catre=ap_names(ref["iou_3d_aps_catre"], None),
         )
         (folder / "expected.json").write_text(json.dumps(doc, indent=1) + "\n")
-        print(f"{name}: {doc['images']} images, {doc['n_gt']} GT, {doc['n_pred']} predictions; mean", doc["ap"]["mean"])
+        print(
+            f"{name}: {moved} predictions moved off an edge, {doc['images']} images, {doc['n_gt']} GT, {doc['n_pred']} predictions; mean",
+            doc["ap"]["mean"],
+        )
     return 0
 
 
