@@ -8,6 +8,20 @@ from pathlib import Path
 
 import pytest
 
+if os.environ.get("AGPOSE_CV2_UNOPTIMIZED") == "1":  # part of the second floating-point setting
+    import cv2
+
+    cv2.setUseOptimized(False)
+
+
+def pytest_report_header() -> str:
+    """The floating-point setting the run computes under (``tests/test_float_environments.py`` reads it)."""
+    import cv2
+    import torch
+
+    blas = os.environ.get("OPENBLAS_CORETYPE", "auto")
+    return f"floating point: torch {torch.backends.cpu.get_cpu_capability()}, cv2 optimised {cv2.useOptimized()}, OpenBLAS {blas}"
+
 
 @pytest.fixture(scope="session", autouse=True)
 def pretrained_cache(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:

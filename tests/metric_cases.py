@@ -38,6 +38,12 @@ DEGREE_MARGIN, CM_MARGIN, IOU_MARGIN = 0.02, 0.01, 1e-4
 TIE_MARGIN_IOU, TIE_MARGIN_POSE = 1e-6, 1e-3
 
 
+#: How far a stored IoU may be from ours on another processor: the boxes' corners are float32 products of
+#: float32 poses (relative rounding 6e-8 each, ~1.4e-7 measured between BLAS kernels on an IoU of 0.99); the
+#: cases keep IoUs 1e-4 away from every threshold.
+IOU_ATOL = 2e-6
+
+
 def degree_tolerance(theta_deg: np.ndarray) -> np.ndarray:
     """How far a stored rotation error may be from ours on another processor, per pair ``(K,) -> (K,)`` degrees.
 

@@ -24,7 +24,6 @@ released network) and stores all BatchNorm statistics with the outputs (:func:`p
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import re
@@ -88,14 +87,16 @@ def deterministic_state(keys: Mapping[str, Sequence[int]]) -> dict[str, torch.Te
     return {name: deterministic_tensor(name, shape) for name, shape in keys.items()}
 
 
-def state_checksum(state: Mapping[str, torch.Tensor]) -> str:
-    """SHA-256 over the sorted keys, dtypes, shapes and bytes of a state dict (to spot a changed generator)."""
-    h = hashlib.sha256()
+def state_summary(state: Mapping[str, torch.Tensor]) -> np.ndarray:
+    """``(n_tensors, 2)`` float64: the sums of ``|x|`` and of ``x^2`` of every tensor, by sorted key, to spot a
+    changed generator (another one moves them by 1e-2 relative or more), while torch's vectorised ``randn``
+    differs between SIMD levels only in the last float32 bits (~1e-7 relative; sums of positive terms keep that,
+    where a plain sum's cancellation would not). Compare with ``rtol=1e-5``."""
+    rows = []
     for name in sorted(state):
-        value = state[name].detach().cpu().contiguous()
-        h.update(f"{name}:{value.dtype}:{tuple(value.shape)}".encode())
-        h.update(value.numpy().tobytes())
-    return h.hexdigest()
+        value = state[name].detach().cpu().to(torch.float64)
+        rows.append((float(value.abs().sum()), float(value.square().sum())))
+    return np.asarray(rows, dtype=np.float64)
 
 
 def normalise_rgb(image: np.ndarray) -> torch.Tensor:

@@ -1,9 +1,12 @@
 import numpy as np
+import pytest
 import torch
 
 from agpose import geometry
 from agpose.geometry import box_corners, canonicalize_symmetric, symmetric_ids
 from agpose.models.rotation import rotation_about_x, rotation_about_y
+
+pytestmark = pytest.mark.numeric  # also run under the second floating-point setting (tests/test_float_environments.py)
 
 
 def test_box_corners_reference_order():

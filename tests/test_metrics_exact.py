@@ -8,6 +8,8 @@ import pytest
 from agpose.geometry import box_corners
 from agpose.metrics.boxes import oriented_box_iou, pair_iou, transform_boxes
 
+pytestmark = pytest.mark.numeric  # also run under the second floating-point setting (tests/test_float_environments.py)
+
 
 def _corners(R, s, t, scales):
     RT = np.eye(4)

@@ -23,7 +23,9 @@ from agpose.metrics.categories import resolve_category_set
 from agpose.metrics.nocs import curve_rows
 from agpose.metrics.results import housecat6d_result_files
 from agpose.metrics.table import render, row_names
-from metric_cases import assert_degrees_close
+from metric_cases import IOU_ATOL, assert_degrees_close
+
+pytestmark = pytest.mark.numeric  # also run under the second floating-point setting (tests/test_float_environments.py)
 
 DATA = Path(__file__).resolve().parent / "data" / "housecat6d_eval"
 CASES = ["perfect", "misses_fps", "symmetric_yaw", "absent_classes"]
@@ -67,8 +69,7 @@ def check_pairs(details: dict[str, np.ndarray], e: np.lib.npyio.NpzFile, iou: st
     assert len(pos) == len(e["pair_pred"])
     idx = np.array([pos[(a, b)] for a, b in zip(e["pair_pred"], e["pair_gt"])], dtype=np.int64)
     ref = e["pair_iou" if iou == "nocs" else "pair_iou_catre"]
-    np.testing.assert_allclose(details["pair_iou"][idx], ref, rtol=0, atol=1e-12)
-    np.testing.assert_array_equal(details["pair_iou"][idx].astype(np.float32), ref.astype(np.float32))
+    np.testing.assert_allclose(details["pair_iou"][idx], ref, rtol=0, atol=IOU_ATOL)
     if iou == "nocs":
         assert_degrees_close(details["pair_deg"][idx], e["pair_deg"])  # float32 poses: see metric_cases
         np.testing.assert_allclose(details["pair_cm"][idx], e["pair_cm"], rtol=0, atol=1e-9)

@@ -19,6 +19,8 @@ import test_metrics_reference as nocs_cases
 from agpose.metrics import evaluate_results_full
 from metric_cases import knife_edge_rows, perturbed
 
+pytestmark = pytest.mark.numeric  # also run under the second floating-point setting (tests/test_float_environments.py)
+
 NOCS_CASES = [("nocs", c) for c in nocs_cases.OWN_CASES]
 HC_CASES = [("housecat6d", c) for c in hc_cases.CASES]
 

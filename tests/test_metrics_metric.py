@@ -17,6 +17,8 @@ from agpose.metrics import NOCSPoseMAP, evaluate_results, evaluate_results_full
 from agpose.metrics.nocs import FINE_DEGREE_THRESHOLDS, FINE_IOU_THRESHOLDS, FINE_SHIFT_THRESHOLDS
 from test_metrics_reference import OWN, load_inputs
 
+pytestmark = pytest.mark.numeric  # also run under the second floating-point setting (tests/test_float_environments.py)
+
 
 def _same(a: dict, b: dict) -> None:
     assert set(a) == set(b)

@@ -16,7 +16,9 @@ import pytest
 
 from agpose.metrics import evaluate_results, evaluate_results_full
 from agpose.metrics.nocs import FINE_DEGREE_THRESHOLDS, FINE_IOU_THRESHOLDS, FINE_SHIFT_THRESHOLDS
-from metric_cases import assert_degrees_close
+from metric_cases import IOU_ATOL, assert_degrees_close
+
+pytestmark = pytest.mark.numeric  # also run under the second floating-point setting (tests/test_float_environments.py)
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "nocs_eval"
@@ -87,8 +89,7 @@ def test_shared_case_arrays(case: str) -> None:
         assert len(pos) == len(e["pair_pred"])
         idx = np.array([pos[(a, b)] for a, b in zip(e["pair_pred"], e["pair_gt"])])
         ref = e["pair_iou" if iou == "nocs" else "pair_iou_catre"]
-        np.testing.assert_allclose(D["pair_iou"][idx], ref, rtol=0, atol=1e-12)
-        np.testing.assert_array_equal(D["pair_iou"][idx].astype(np.float32), ref.astype(np.float32))
+        np.testing.assert_allclose(D["pair_iou"][idx], ref, rtol=0, atol=IOU_ATOL)
         if iou == "nocs":
             np.testing.assert_array_equal(ev.pose_aps, e["pose_aps"])
             np.testing.assert_allclose(D["pair_cm"][idx], e["pair_cm"], rtol=0, atol=1e-9)
@@ -140,8 +141,8 @@ def test_own_case(case: str) -> None:
         pos = {(a, b): k for k, (a, b) in enumerate(zip(D["pair_pred"], D["pair_gt"]))}
         assert len(pos) == len(e["pair_pred"])
         idx = np.array([pos[(a, b)] for a, b in zip(e["pair_pred"], e["pair_gt"])], dtype=np.int64)
-        if len(idx):  # float64 IoUs of float32 boxes: the kernels move them by ~1e-15
-            np.testing.assert_allclose(D["pair_iou"][idx], e["pair_iou"], rtol=0, atol=1e-12)
+        if len(idx):
+            np.testing.assert_allclose(D["pair_iou"][idx], e["pair_iou"], rtol=0, atol=IOU_ATOL)
         if iou == "nocs":
             np.testing.assert_array_equal(ev.pose_aps, e["pose_aps"])
             for k in ("pred_pose_match", "gt_pose_match"):

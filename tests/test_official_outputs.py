@@ -19,6 +19,8 @@ import torch
 import official_weights as W
 from agpose.models.official import load_official
 
+pytestmark = pytest.mark.numeric  # also run under the second floating-point setting (tests/test_float_environments.py)
+
 #: our output -> the released name (``heat_map``: the first keypoints only, ``recon_*``: forward hooks)
 OUTPUTS = {
     "rotation": "pred_rotation",
@@ -42,10 +44,11 @@ def record() -> dict[str, np.ndarray]:
 def released_outputs(tmp_path: Path, record: dict[str, np.ndarray], backbone: str) -> dict[str, torch.Tensor]:
     """Our network's outputs for the recorded batch, from the deterministic weights saved as a released .pt."""
     state = W.with_bn_stats(W.deterministic_state(W.official_keys(backbone)), record[f"{backbone}.bn_stats"])
-    assert W.state_checksum(state) == str(record[f"{backbone}.state_sha256"]), (
-        "the deterministic weights differ from those the outputs were recorded with (a changed torch generator?): "
-        "rerun tests/data/official_outputs/make_official_outputs.py"
-    )
+    np.testing.assert_allclose(
+        W.state_summary(state), record[f"{backbone}.state_summary"], rtol=1e-5, atol=0,
+        err_msg="the deterministic weights differ from those the outputs were recorded with (a changed torch "
+        "generator?): rerun tests/data/official_outputs/make_official_outputs.py",
+    )  # fmt: skip
     path = tmp_path / f"released_{backbone}.pt"
     torch.save(state, path)
     model = load_official(path)

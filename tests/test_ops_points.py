@@ -10,6 +10,8 @@ import torch
 
 from agpose.ops import ball_query, farthest_point_sample, gather_points, knn, three_interpolate, three_nn
 
+pytestmark = pytest.mark.numeric  # also run under the second floating-point setting (tests/test_float_environments.py)
+
 F32 = np.float32
 
 

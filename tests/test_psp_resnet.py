@@ -9,6 +9,8 @@ from agpose.models.psp_resnet import (
     load_resnet18_weights,
 )
 
+pytestmark = pytest.mark.numeric  # also run under the second floating-point setting (tests/test_float_environments.py)
+
 
 def _count(m: nn.Module) -> int:
     return sum(p.numel() for p in m.parameters())
@@ -132,25 +134,30 @@ def test_gather_pixel_features(memory_format):
 
 
 def test_channels_last_equals_contiguous_layout():
-    """The NHWC default computes what the NCHW module does (same weights), forward and backward."""
+    """The NHWC default computes what the NCHW module does (same weights), forward and backward.
+
+    In float64: the layouts run other conv algorithms, which sum in other orders, and train-mode BatchNorm over a
+    batch of 2 amplifies that rounding in the gradients (float32: 1e-3 relative between two x86 machines'
+    kernels). In float64 the same amplification leaves ~1e-12; a layout bug (a view of the wrong memory order, a
+    lost permute) moves the outputs by O(1)."""
     torch.manual_seed(0)
-    nhwc = PSPResNet18(out_dim=16).train()
-    nchw = PSPResNet18(out_dim=16, channels_last=False).train()
+    nhwc = PSPResNet18(out_dim=16).train().double()
+    nchw = PSPResNet18(out_dim=16, channels_last=False).train().double()
     nchw.load_state_dict(nhwc.state_dict())
     assert nhwc.feats.conv1.weight.is_contiguous(memory_format=torch.channels_last)
     assert nchw.feats.conv1.weight.is_contiguous()
-    rgb = torch.randn(2, 3, 32, 32)
+    rgb = torch.randn(2, 3, 32, 32, dtype=torch.float64)
     torch.manual_seed(1)  # the same dropout masks
     a = nhwc(rgb)
     torch.manual_seed(1)
     b = nchw(rgb)
     assert a.is_contiguous(memory_format=torch.channels_last)
-    torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-4)  # float rounding of other conv algorithms
+    torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-9)
     a.square().sum().backward()
     b.square().sum().backward()
-    for name in ("feats.conv1.weight", "up_1.conv.1.weight", "final.0.weight"):  # float32 rounding of BN sums
+    for name in ("feats.conv1.weight", "up_1.conv.1.weight", "final.0.weight"):
         ga, gb = (dict(m.named_parameters())[name].grad for m in (nhwc, nchw))
-        assert (ga - gb).norm() / gb.norm() < 1e-3, name
+        assert (ga - gb).norm() / gb.norm() < 1e-8, name
 
 
 def test_imagenet_start_from_the_cache_or_random(tmp_path, monkeypatch, caplog):

@@ -1,10 +1,10 @@
 """Our readers against the released AG-Pose readers on the same frames (``tests/data/released_readers/``).
 
-``make_released_readers.py`` there ran the released dataset classes on small synthetic trees and stored their
-outputs; here the trees are regenerated with the same seeds and checked against the md5s stored with them (so a
-changed generator is reported as such, not as a reader difference), the same holes are punched into their
-depth, and our readers run on the same frames with the same generator seeds (colour jitter off: it is not
-compared). Integers and uint8 images must be equal, floats equal to 1e-6; the largest differences are printed.
+``make_released_readers.py`` there ran the released dataset classes on small synthetic trees stored beside it
+(``trees.tar.gz``, holes punched into some depth maps) and stored their outputs; here our readers run on the same
+files and frames with the same generator seeds (colour jitter off: it is not compared). Integers must be equal,
+floats equal to 1e-6, and images that went through the image noise within :data:`NOISE_ATOL` (see there); the
+largest differences are printed.
 """
 
 from __future__ import annotations
@@ -32,8 +32,14 @@ _spec.loader.exec_module(make)
 
 REGENERATE = f"PYTHONPATH=src python {HERE.relative_to(HERE.parents[2])}/make_released_readers.py CHECKOUT"
 FLOAT_ATOL = 1e-6
+#: The image noise filters uint8 images with float kernels (``filter2D``, ``GaussianBlur``) and rounds back to
+#: uint8; OpenCV's SIMD paths (AVX2, AVX-512, SSE, none) sum in different orders, so a value near x.5 rounds
+#: either way: 128 of 12,288 values differed by 1 between two x86 machines. A later blur can carry such a
+#: difference on (measured with ``cv2.setUseOptimized(False)``, see ``NOISE_MAX_FRACTION``). A wrong branch, kernel
+#: or draw moves most values by many levels.
+NOISE_ATOL, NOISE_MAX_FRACTION = 2, 0.05
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.numeric]  # numeric: also run under the second floating-point setting
 
 
 @pytest.fixture(scope="module")
@@ -47,31 +53,10 @@ def meta(released) -> dict:
     return json.loads(str(released["meta"]))
 
 
-def _changed(expected: dict, actual: dict) -> list[str]:
-    """Files whose content md5 differs, or that are missing or new."""
-    names = sorted(set(expected) | set(actual))
-    return [n for n in names if expected.get(n, {}).get("content") != actual.get(n, {}).get("content")]
-
-
 @pytest.fixture(scope="module")
 def roots(tmp_path_factory) -> dict[str, Path]:
-    """The regenerated trees, checked against the stored md5s, with the holes punched."""
-    stored = json.loads((HERE / "tree_md5.json").read_text())
-    trees = make.make_trees(tmp_path_factory.mktemp("released_readers"))
-    for layout, root in trees.items():
-        changed = _changed(stored[layout], make.tree_md5(root))
-        assert not changed, (
-            f"the synthetic generator's {layout} tree is not the one the released readers read ({len(changed)} "
-            f"files differ, e.g. {changed[:3]}): the generator changed, so the comparison would be meaningless. "
-            f"If the change is intended, regenerate the released outputs: {REGENERATE}"
-        )
-    make.punch_holes(trees)
-    for layout, root in trees.items():
-        got = {k: v for k, v in make.tree_md5(root).items() if k in stored[f"{layout}_with_holes"]}
-        assert not _changed(stored[f"{layout}_with_holes"], got), (
-            f"punch_holes no longer makes the stored holes; {REGENERATE}"
-        )
-    return trees
+    """The stored input trees (holes punched), extracted: the released outputs were made on these very files."""
+    return make.extract_trees(tmp_path_factory.mktemp("released_readers"))
 
 
 def _torchvision_normalize(u8: np.ndarray) -> np.ndarray:
@@ -106,6 +91,19 @@ class Diffs:
         self.rows.append(f"{name}: max |diff| {diff:.3g}")
         if not diff <= atol:
             self.bad.append(f"{name}: max |diff| {diff:.3g} > {atol}")
+
+    def rounding(self, name: str, ours, theirs) -> None:
+        """uint8 images equal up to the rounding of float filters: within :data:`NOISE_ATOL`, and differing in at
+        most :data:`NOISE_MAX_FRACTION` of the values."""
+        ours, theirs = np.asarray(ours, np.int64), np.asarray(theirs, np.int64)
+        if ours.shape != theirs.shape:
+            self.bad.append(f"{name}: shape {ours.shape} vs {theirs.shape}")
+            return
+        diff = np.abs(ours - theirs)
+        frac = float((diff > 0).mean()) if diff.size else 0.0
+        self.rows.append(f"{name}: max |diff| {int(diff.max(initial=0))}, {frac:.2%} differ")
+        if diff.max(initial=0) > NOISE_ATOL or frac > NOISE_MAX_FRACTION:
+            self.bad.append(f"{name}: max |diff| {int(diff.max(initial=0))}, {frac:.2%} of the values differ")
 
     def report(self) -> None:
         print(f"\n[{self.case}] " + "; ".join(self.rows))
@@ -170,8 +168,9 @@ def test_training_readers_equal_released(case, roots, released, meta) -> None:
     theirs = {k.split(".", 1)[1]: v for k, v in released.items() if k.startswith(f"{name}.")}
     d = Diffs(name, meta["versions"])
     d.close("pts", item["pts"], theirs["pts"])
-    d.equal("rgb (uint8 crop)", _u8(item["rgb"].numpy()), theirs["rgb"])
-    d.close("rgb", item["rgb"], _torchvision_normalize(theirs["rgb"]))
+    ours_u8 = _u8(item["rgb"].numpy())
+    d.rounding("rgb (uint8 crop, image noise on)", ours_u8, theirs["rgb"])
+    d.close("rgb (normalised)", item["rgb"], _torchvision_normalize(ours_u8))
     d.equal("choose", item["choose"], theirs["choose"])
     d.equal("category", item["category"].reshape(1), theirs["category_label"])
     d.close("rotation", item["rotation"], theirs["rotation_label"])
@@ -197,6 +196,6 @@ def test_image_noise_equals_released(released, meta) -> None:
     assert ran == set(make.NOISE_BRANCHES), ran
     d = Diffs("image noise", meta["versions"])
     for s in seeds:
-        d.equal(f"seed {s} ({', '.join(released[f'noise_{s}_branches'].tolist())})",
-                augment.official_image_noise(patch, np.random.default_rng(s)), released[f"noise_{s}"])  # fmt: skip
+        d.rounding(f"seed {s} ({', '.join(released[f'noise_{s}_branches'].tolist())})",
+                   augment.official_image_noise(patch, np.random.default_rng(s)), released[f"noise_{s}"])  # fmt: skip
     d.report()

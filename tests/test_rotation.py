@@ -14,6 +14,8 @@ from agpose.models.rotation import (
     rotation_about_z,
 )
 
+pytestmark = pytest.mark.numeric  # also run under the second floating-point setting (tests/test_float_environments.py)
+
 
 def _assert_rotation(R, atol=1e-5):
     eye = torch.eye(3, dtype=R.dtype).expand_as(R)

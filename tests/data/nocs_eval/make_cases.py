@@ -184,7 +184,11 @@ def run_reference(ev: types.ModuleType, catre: types.ModuleType, results: list[d
             results, SYNSET, degree_thresholds=DEGREES, shift_thresholds=SHIFTS,
             iou_3d_thresholds=IOU_THRESHOLDS, logger=silent_logger(),
         )  # fmt: skip
-    nocs = dict(iou_3d_aps=iou_aps, pose_aps=pose_aps) | map_matches(results, log, pose=True) | all_pairs(ev, results, True)
+    nocs = (
+        dict(iou_3d_aps=iou_aps, pose_aps=pose_aps)
+        | map_matches(results, log, pose=True)
+        | all_pairs(ev, results, True)
+    )
     with quiet(), recording(catre, ("compute_3d_matches",)) as log:
         catre_aps = catre.compute_CATRE_IoU(results, SYNSET, iou_3d_thresholds=IOU_THRESHOLDS, logger=silent_logger())
     catre_out = dict(iou_3d_aps=catre_aps) | map_matches(results, log, pose=False) | all_pairs(catre, results, False)

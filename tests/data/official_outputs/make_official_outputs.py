@@ -27,7 +27,7 @@ of their inputs on the batch below (:func:`calibrate_batchnorm`), runs it in eva
   Reconstructor's points in the camera frame, ``recon_model^T + c``, as the training branch writes it without
   augmentation) and ``recon_delta``;
 * ``<backbone>.bn_stats``: the BatchNorm statistics, calibrated ones included
-  (:func:`official_weights.pack_bn_stats`), and ``<backbone>.state_sha256``: :func:`official_weights.state_checksum` of the weights used (with them).
+  (:func:`official_weights.pack_bn_stats`), and ``<backbone>.state_summary``: :func:`official_weights.state_summary` of the weights used (with them).
 
 It also checks that the released ResNet ``Net`` has exactly the keys and shapes of
 ``tests/data/official_state_keys.json`` and writes ``tests/data/official_state_keys_dino.json`` (the DINOv2
@@ -412,7 +412,7 @@ def main(argv: list[str] | None = None) -> None:
         for name, value in outputs.items():
             record[f"{backbone}.{name}"] = value
             print(f"{backbone:6s} {name:16s} {tuple(value.shape)!s:16s} max|x| {np.abs(value).max():.4g}")
-        record[f"{backbone}.state_sha256"] = np.asarray(W.state_checksum(state))
+        record[f"{backbone}.state_summary"] = W.state_summary(state)
     record["provenance"] = np.asarray(
         f"AG-Pose {_commit(official)}, dinov2 {_commit(dinov2)}, torch {torch.__version__}, "
         f"made by tests/data/official_outputs/make_official_outputs.py"
