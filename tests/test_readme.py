@@ -77,3 +77,13 @@ def test_readme_module_commands_exist(module: str) -> None:
     proc = subprocess.run([sys.executable, "-m", module, "--help"], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert "usage" in proc.stdout.lower()
+
+
+def test_ci_runs_the_readme_test_command() -> None:
+    """`.ci/run` runs exactly the Quick start's test command (with the pinned versions of constraints.txt)."""
+    quick = README.read_text().split("## Quick start", 1)[1].split("\n## ", 1)[0]
+    commands = [line for line in quick.splitlines() if line.startswith("pip install ")]
+    assert len(commands) == 2, commands
+    ci = (README.parent / ".ci" / "run").read_text().splitlines()
+    assert commands[1] in ci, (commands[1], ci)
+    assert "-c constraints.txt" in commands[1] and (README.parent / "constraints.txt").is_file()
