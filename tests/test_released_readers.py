@@ -31,7 +31,10 @@ sys.modules[_spec.name] = make
 _spec.loader.exec_module(make)
 
 REGENERATE = f"PYTHONPATH=src python {HERE.relative_to(HERE.parents[2])}/make_released_readers.py CHECKOUT"
-FLOAT_ATOL = 1e-6
+#: Floats: float32 arithmetic (back-projection, point noise, normalisation) in other orders and SIMD widths moves
+#: values by a few ulps (measured: 7.5e-7 on points 1-2 m away under ATEN_CPU_CAPABILITY=default, ~6 ulps), so
+#: |ours - theirs| <= FLOAT_ATOL + FLOAT_RTOL * |theirs| (32 ulps of float32 plus an absolute floor).
+FLOAT_ATOL, FLOAT_RTOL = 1e-6, 4e-6
 #: The image noise filters uint8 images with float kernels (``filter2D``, ``GaussianBlur``) and rounds back to
 #: uint8; OpenCV's SIMD paths (AVX2, AVX-512, SSE, none) sum in different orders, so a value near x.5 rounds
 #: either way: 128 of 12,288 values differed by 1 between two x86 machines. A later blur can carry such a
@@ -89,8 +92,11 @@ class Diffs:
             return
         diff = float(np.abs(ours - theirs).max(initial=0.0))
         self.rows.append(f"{name}: max |diff| {diff:.3g}")
-        if not diff <= atol:
-            self.bad.append(f"{name}: max |diff| {diff:.3g} > {atol}")
+        over = np.abs(ours - theirs) > atol + FLOAT_RTOL * np.abs(theirs)
+        if over.any() or np.isnan(ours).any() != np.isnan(theirs).any():
+            self.bad.append(
+                f"{name}: max |diff| {diff:.3g}, {int(over.sum())} values beyond {atol} + {FLOAT_RTOL} x |value|"
+            )
 
     def rounding(self, name: str, ours, theirs) -> None:
         """uint8 images equal up to the rounding of float filters: within :data:`NOISE_ATOL`, and differing in at

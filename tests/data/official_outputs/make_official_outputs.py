@@ -37,7 +37,8 @@ The released code is run as it is on disk (no file is copied or edited). What it
 before it is imported:
 
 * ``pointnet2._ext`` (the compiled PointNet++ CUDA ops) by :data:`EXT`, pure-PyTorch functions that follow
-  ``model/pointnet2/_ext_src/src/*_gpu.cu`` step by step (see each function);
+  ``model/pointnet2/_ext_src/src/*_gpu.cu`` step by step (see each function), their ``*_grad`` kernels too
+  (used by ``tests/data/official_training/make_official_training.py``);
 * ``torch.Tensor.cuda`` by the identity (``Net.forward``, ``NOCS_Predictor``, ``utils/rotation_utils.py``);
 * ``torch.hub.load('facebookresearch/dinov2', 'dinov2_vits14')`` by the local ``--dinov2`` checkout's hubconf
   with ``pretrained=False``, and ``torch.utils.model_zoo.load_url`` (the ImageNet ResNet-18 that
@@ -207,21 +208,45 @@ def three_interpolate(features: torch.Tensor, idx: torch.Tensor, weight: torch.T
     return terms[0] + terms[1] + terms[2]
 
 
-def _no_grad(*_: object) -> None:
-    raise RuntimeError("the PointNet++ stand-ins are for inference only")
+def gather_points_grad(grad_out: torch.Tensor, idx: torch.Tensor, n: int) -> torch.Tensor:
+    """``gather_points_grad_kernel``: ``grad_points[b, c, idx[b, j]] += grad_out[b, c, j]`` (atomicAdd),
+    (B, C, M) -> (B, C, N)."""
+    b, c, _ = grad_out.shape
+    out = grad_out.new_zeros(b, c, n)
+    return out.scatter_add_(2, idx.long()[:, None, :].expand(-1, c, -1), grad_out)
+
+
+def group_points_grad(grad_out: torch.Tensor, idx: torch.Tensor, n: int) -> torch.Tensor:
+    """``group_points_grad_kernel``: ``grad_points[b, c, idx[b, j, k]] += grad_out[b, c, j, k]``,
+    (B, C, M, K) -> (B, C, N)."""
+    b, c, m, k = grad_out.shape
+    out = grad_out.new_zeros(b, c, n)
+    flat = idx.long().reshape(b, 1, m * k).expand(-1, c, -1)
+    return out.scatter_add_(2, flat, grad_out.reshape(b, c, m * k))
+
+
+def three_interpolate_grad(grad_out: torch.Tensor, idx: torch.Tensor, weight: torch.Tensor, m: int) -> torch.Tensor:
+    """``three_interpolate_grad_kernel``: ``grad_points[b, c, idx[b, j, i]] += grad_out[b, c, j] * w[b, j, i]``
+    for the three neighbours ``i``, (B, C, n) -> (B, C, m)."""
+    b, c, _ = grad_out.shape
+    out = grad_out.new_zeros(b, c, m)
+    for i in range(3):
+        index = idx[:, None, :, i].long().expand(-1, c, -1)
+        out.scatter_add_(2, index, grad_out * weight[:, None, :, i].to(grad_out.dtype))
+    return out
 
 
 EXT = types.ModuleType("pointnet2._ext")
 EXT.__dict__.update(
     furthest_point_sampling=furthest_point_sampling,
     gather_points=gather_points,
-    gather_points_grad=_no_grad,
+    gather_points_grad=gather_points_grad,
     ball_query=ball_query,
     group_points=group_points,
-    group_points_grad=_no_grad,
+    group_points_grad=group_points_grad,
     three_nn=three_nn,
     three_interpolate=three_interpolate,
-    three_interpolate_grad=_no_grad,
+    three_interpolate_grad=three_interpolate_grad,
 )
 
 
