@@ -9,6 +9,5 @@ defaults:
   - override /loss: official
   - override /recipe: housecat6d
 task_name: housecat6d
-K: [16, 32]
 tags: [housecat6d, dino]
 experiment_table: housecat6d

@@ -7,5 +7,4 @@ defaults:
   - override /loss: official
   - override /recipe: official
 task_name: official
-K: [16, 32]
 tags: [official]

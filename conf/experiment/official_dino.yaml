@@ -9,5 +9,4 @@ defaults:
   - override /loss: official
   - override /recipe: official
 task_name: official_dino
-K: [16, 32]
 tags: [official, dino]

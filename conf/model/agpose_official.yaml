@@ -4,6 +4,7 @@
 # +experiment=official. Checkpoints of the official code load with agpose.models.load_official.
 defaults:
   - agpose
+  - /preset/agpose_official  # K: [16, 32] at the top level, where ${K} is read
   - _self_
 
 net:
@@ -16,5 +17,3 @@ net:
     points_per_keypoint: 10
   augmentation:
     angle_range_deg: [-20.0, 20.0]
-  gafa:
-    K: [16, 32]

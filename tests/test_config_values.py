@@ -1,0 +1,65 @@
+"""Every top-level value reaches the module it names, under every model preset and every experiment.
+
+The options are read from ``conf/`` (a new preset or experiment is tested without editing this file). Each is
+composed with overrides of ``kpt``, ``K``, ``dim``, ``augment.points`` and ``seed``, its LightningModule is
+built, and the values are read off the built modules: no override may be composed at the root and dropped on
+the way (as ``model=agpose_official K=8`` once was, its GAFA keeping ``K=[16, 32]``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import hydra
+import pytest
+from omegaconf import OmegaConf
+
+from agpose.config import compose
+
+CONF = Path(__file__).resolve().parents[1] / "conf"
+PRESETS = sorted(p.stem for p in (CONF / "model").glob("*.yaml"))
+EXPERIMENTS = sorted(p.stem for p in (CONF / "experiment").glob("*.yaml"))
+VALUES = ["kpt=12", "K=[5,7]", "dim=64", "augment.points=false", "seed=7"]
+NO_FILES = ["model.results_dir=null", "model.viz_dir=null"]
+
+
+def build(overrides: list[str]):
+    cfg = compose("train", [*overrides, *NO_FILES])
+    return cfg, hydra.utils.instantiate(cfg.model)
+
+
+def gafa_ks(net) -> list[int]:
+    return [int(b.K) for b in net.gafa.blocks]
+
+
+def test_options_are_found() -> None:
+    assert {"agpose", "agpose_official"} <= set(PRESETS) and {"official", "official_dino", "ablate_k"} <= set(
+        EXPERIMENTS
+    )
+
+
+@pytest.mark.parametrize("option", [f"model={p}" for p in PRESETS] + [f"+experiment={e}" for e in EXPERIMENTS])
+def test_top_level_values_reach_the_modules(option: str) -> None:
+    cfg, module = build([option, *VALUES])
+    net = module.net
+    assert net.detector.kpt == 12 and net.detector.dim == 64, option
+    assert gafa_ks(net) == [5, 7], option
+    assert net.augment is False and module.seed == 7, option
+    assert cfg.kpt == 12 and OmegaConf.to_container(cfg.K) == [5, 7]
+
+
+def test_released_network_keeps_its_k_and_takes_the_users() -> None:
+    """``K=[16, 32]`` is the released preset's default; ``K`` on the command line reaches its blocks (an int
+    gives one block, a list one block per entry)."""
+    for option in ("model=agpose_official", "+experiment=official", "+experiment=official_dino"):
+        assert gafa_ks(build([option])[1].net) == [16, 32], option
+    assert gafa_ks(build(["model=agpose_official", "K=8"])[1].net) == [8]
+    assert gafa_ks(build(["+experiment=official", "K=[8,16]"])[1].net) == [8, 16]
+    assert gafa_ks(build([])[1].net) == [16]  # the paper preset: one block, K=16
+
+
+def test_table7_grid_on_the_released_network_builds_different_networks() -> None:
+    grid = str(OmegaConf.load(CONF / "experiment" / "ablate_k.yaml").hydra.sweeper.params.K).split(",")
+    assert len(grid) >= 4
+    built = {tuple(gafa_ks(build(["+experiment=ablate_k", "model=agpose_official", f"K={k}"])[1].net)) for k in grid}
+    assert len(built) == len(grid), built
