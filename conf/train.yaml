@@ -31,6 +31,11 @@ pretrained_if_missing: error
 # the feature width C of the network (F_obj, keypoint features, GAFA, heads), interpolated into conf/model/
 dim: 256
 seed: 1
+# float32 matmuls on GPU (torch.set_float32_matmul_precision): high = TF32 tensor cores on Ampere and later
+# (10 mantissa bits in the products; NVIDIA quotes several times the float32 matmul throughput on A100, not yet
+# measured here: benchmarks/), highest = plain float32, as the released code (torch 1.12) trains and as
+# +experiment=official* sets it; medium also allows bf16 products. No effect on CPU.
+matmul_precision: high
 # resume training from this checkpoint (e.g. .../checkpoints/last.ckpt)
 ckpt_path: null
 train: true

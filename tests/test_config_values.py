@@ -63,3 +63,19 @@ def test_table7_grid_on_the_released_network_builds_different_networks() -> None
     assert len(grid) >= 4
     built = {tuple(gafa_ks(build(["+experiment=ablate_k", "model=agpose_official", f"K={k}"])[1].net)) for k in grid}
     assert len(built) == len(grid), built
+
+
+def test_released_recipes_keep_float32_matmuls_and_validate_cheaply() -> None:
+    """TF32 is a named setting (``matmul_precision``): ``high`` by default, ``highest`` (plain float32, as the
+    released code trains) under the released experiments; their recipes validate on 100 frames every 5 or 10
+    epochs (the released code never validates while training)."""
+    from agpose.errors import ConfigError
+    from agpose.runner import check_config
+
+    assert compose("train").matmul_precision == "high"
+    for experiment, every in (("official", 5), ("official_dino", 5), ("housecat6d", 10)):
+        cfg = compose("train", [f"+experiment={experiment}"])
+        assert cfg.matmul_precision == "highest", experiment
+        assert cfg.trainer.check_val_every_n_epoch == every and cfg.data.val_max_frames == 100, experiment
+    with pytest.raises(ConfigError, match="matmul_precision='fast': must be one of highest, high, medium"):
+        check_config(compose("train", ["matmul_precision=fast"]))

@@ -421,6 +421,25 @@ def test_datamodule_housecat6d(hc_root: Path) -> None:
         NOCSDataModule("housecat6d", category_set="nocs")
 
 
+def test_housecat6d_epochs_draw_every_frame_once(hc_root: Path) -> None:
+    """4 training frames, batches of 2 (a multiple): each epoch is a permutation of the 4, as the released reader
+    shuffles its frames; the NOCS sets keep the released rule (with replacement when the frames are no more
+    than the draws)."""
+    dm = NOCSDataModule("housecat6d", hc_root, image_size=S, num_points=N, batch_size=2, num_categories=10)
+    dm.setup("fit")
+    sampler = dm.train_batch_sampler()
+    assert sampler.permute and len(sampler) == 2
+    epochs = [sorted(f for batch in sampler for _, f, _ in batch) for _ in range(5)]
+    assert epochs == [[0, 1, 2, 3]] * 5
+    from agpose.data.datamodule import EpochBatchSampler
+
+    longer = EpochBatchSampler([4], [2], num_batches=5, seed=3, permute=True)  # 10 draws: 3 passes, cut
+    draws = [f for batch in longer for _, f, _ in batch]
+    assert sorted(draws[:4]) == sorted(draws[4:8]) == [0, 1, 2, 3]
+    nocs = EpochBatchSampler([4], [2], num_batches=2, seed=3)
+    assert any(len({f for b in nocs for _, f, _ in b}) < 4 for _ in range(20))  # with replacement, as released
+
+
 def test_config_takes_the_category_count_from_the_data(hc_root: Path) -> None:
     from hydra.utils import instantiate
 

@@ -11,3 +11,4 @@ defaults:
 task_name: housecat6d
 tags: [housecat6d, dino]
 experiment_table: housecat6d
+matmul_precision: highest  # float32 matmuls, as the released code trains (TF32 off)

@@ -8,3 +8,4 @@ defaults:
   - override /recipe: official
 task_name: official
 tags: [official]
+matmul_precision: highest  # float32 matmuls, as the released code trains (TF32 off)

@@ -10,3 +10,4 @@ defaults:
   - override /recipe: official
 task_name: official_dino
 tags: [official, dino]
+matmul_precision: highest  # float32 matmuls, as the released code trains (TF32 off)

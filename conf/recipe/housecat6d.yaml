@@ -6,8 +6,10 @@ data:
   image_size: 224
   batch_size: 36
   num_mini_batch_per_epoch: null
+  val_max_frames: 100          # the released code never validates while training: a cheap look every 10 epochs
 trainer:
   max_epochs: 150
+  check_val_every_n_epoch: 10
 model:
   scheduler:
     mode: triangular

@@ -6,8 +6,10 @@ data:
   image_size: 224
   batch_size: 40
   num_mini_batch_per_epoch: 4000
+  val_max_frames: 100         # the released code never validates while training: a cheap look every 5 epochs
 trainer:
   max_epochs: 30
+  check_val_every_n_epoch: 5  # trainer.check_val_every_n_epoch=1 data.val_max_frames=500 for a full curve
 model:
   scheduler:
     mode: triangular

@@ -68,6 +68,7 @@ CHOICE_CHECKS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("data.on_bad_test_frame", ("raise", "skip")),
     ("model.on_nonfinite_loss", ("raise", "skip")),
     ("model.iou", ("nocs", "catre", "exact")),
+    ("matmul_precision", ("highest", "high", "medium")),
 )
 _ABSENT = object()
 

@@ -94,7 +94,8 @@ def train(cfg: DictConfig) -> dict[str, float]:
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="train")
 def main(cfg: DictConfig) -> float | None:
     joblog.setup()
-    torch.set_float32_matmul_precision("high")
+    # float32 matmuls: "high" lets Ampere and later GPUs use TF32 (conf/train.yaml says what it trades)
+    torch.set_float32_matmul_precision(str(cfg.get("matmul_precision", "high")))
     metrics = run(cfg, train)
     return metrics.get("mean/5deg2cm")
 

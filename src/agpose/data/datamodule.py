@@ -17,8 +17,9 @@ of ``agpose.geometry.CATEGORY_SETS``) say which categories the dataset has; both
 network and metric configs read them from the data config (``data.num_categories``, ``data.category_set``).
 
 Training epochs are ``num_mini_batch_per_epoch`` batches drawn afresh each epoch, as the official code
-does: per source, ``num_batches * per-batch count`` frames drawn at random (with replacement when the
-source has no more frames than that, otherwise without), one random instance per frame. A mixed batch
+does: per source, ``num_batches * per-batch count`` frames drawn at random (NOCS: with replacement when the
+source has no more frames than that, otherwise without, as the released readers; HouseCat6D: permutations,
+every frame once before any repeats, as the released HouseCat6D reader), one random instance per frame. A mixed batch
 holds ``round(batch_size * a / (a + b))`` CAMERA samples then the REAL ones (``mix_ratio=(a, b)``); each
 sample's ``domain`` (0 camera, 1 real) lets the module weight losses per domain.
 
@@ -135,9 +136,19 @@ class EpochBatchSampler(Sampler):
         num_batches: batches per epoch (``num_mini_batch_per_epoch``); ``None`` for one pass, i.e.
             ``max(1, min(size // count))`` over the sources.
         seed: base seed. The epoch is set by Lightning (``set_epoch``) or counted per ``__iter__``.
+        permute: draw each source's frames as permutations (every frame once before any repeats: the released
+            HouseCat6D reader shuffles all its frames every epoch); otherwise the released NOCS readers' rule,
+            ``choice(size, n, replace=size <= n)``.
     """
 
-    def __init__(self, sizes: Sequence[int], per_batch: Sequence[int], num_batches: int | None, seed: int = 0):
+    def __init__(
+        self,
+        sizes: Sequence[int],
+        per_batch: Sequence[int],
+        num_batches: int | None,
+        seed: int = 0,
+        permute: bool = False,
+    ):
         if len(sizes) != len(per_batch) or not sizes:
             raise ValueError("sizes and per_batch must be non-empty and of equal length")
         if any(c < 0 for c in per_batch) or sum(per_batch) < 1:
@@ -147,7 +158,7 @@ class EpochBatchSampler(Sampler):
             num_batches = max(1, min(s // c for s, c in zip(self.sizes, self.per_batch) if c > 0))
         if num_batches < 1:
             raise ValueError(f"num_mini_batch_per_epoch must be >= 1, got {num_batches}")
-        self.num_batches, self.seed, self.epoch = int(num_batches), int(seed), 0
+        self.num_batches, self.seed, self.epoch, self.permute = int(num_batches), int(seed), 0, bool(permute)
         self.batch_size = sum(self.per_batch)
         self.drop_last = True
         self.skip = 0  # batches of the next epoch already trained on (mid-epoch resume); used once
@@ -172,7 +183,12 @@ class EpochBatchSampler(Sampler):
         draws = []
         for size, count in zip(self.sizes, self.per_batch):
             n = self.num_batches * count
-            frames = rng.choice(size, n, replace=size <= n) if n else np.zeros(0, dtype=np.int64)
+            if not n:
+                frames = np.zeros(0, dtype=np.int64)
+            elif self.permute:
+                frames = np.concatenate([rng.permutation(size) for _ in range(-(-n // size))])[:n]
+            else:
+                frames = rng.choice(size, n, replace=size <= n)
             draws.append(frames.reshape(self.num_batches, count))
         seeds = rng.integers(0, 2**63 - 1, size=(self.num_batches, self.batch_size), dtype=np.int64)
         for b in range(skip, self.num_batches):  # the draws above are those of the whole epoch
@@ -425,7 +441,10 @@ class NOCSDataModule(L.LightningDataModule):
     def train_batch_sampler(self) -> EpochBatchSampler:
         assert self.train_set is not None, "call setup('fit') first"
         sizes = [len(d) for d in self.train_set.datasets]
-        return EpochBatchSampler(sizes, self.per_process_batch(), self.num_mini_batch_per_epoch, seed=self.seed)
+        permute = self.dataset == HOUSECAT6D  # the released HouseCat6D reader shuffles every frame each epoch
+        return EpochBatchSampler(
+            sizes, self.per_process_batch(), self.num_mini_batch_per_epoch, seed=self.seed, permute=permute
+        )
 
     def train_dataloader(self) -> DataLoader:
         if self.train_set is None:
