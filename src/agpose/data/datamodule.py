@@ -184,12 +184,12 @@ class EpochBatchSampler(Sampler):
         for size, count in zip(self.sizes, self.per_batch):
             n = self.num_batches * count
             if not n:
-                frames = np.zeros(0, dtype=np.int64)
+                picked = np.zeros(0, dtype=np.int64)
             elif self.permute:
-                frames = np.concatenate([rng.permutation(size) for _ in range(-(-n // size))])[:n]
+                picked = np.concatenate([rng.permutation(size) for _ in range(-(-n // size))])[:n]
             else:
-                frames = rng.choice(size, n, replace=size <= n)
-            draws.append(frames.reshape(self.num_batches, count))
+                picked = rng.choice(size, n, replace=size <= n)
+            draws.append(picked.reshape(self.num_batches, count))
         seeds = rng.integers(0, 2**63 - 1, size=(self.num_batches, self.batch_size), dtype=np.int64)
         for b in range(skip, self.num_batches):  # the draws above are those of the whole epoch
             batch, col = [], 0
