@@ -350,22 +350,42 @@ def test_oracle_predictions_score_full_marks(synthetic_root: Path):
     assert out["mean/IoU75"] == 1.0 and out["mean/5deg2cm"] == 1.0
 
 
+def _content(path: Path):
+    """What a generated file holds: a PNG's pixels, a pickle's data, a text's text."""
+    if path.suffix == ".png":
+        return np.asarray(Image.open(path))
+    if path.suffix == ".pkl":
+        with open(path, "rb") as f:
+            return pickle.load(f)
+    return path.read_text()
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    if isinstance(a, np.ndarray):
+        return isinstance(b, np.ndarray) and a.dtype == b.dtype and np.array_equal(a, b)
+    return bool(a == b)
+
+
 def test_frames_are_deterministic_and_independent(synthetic_root: Path, tmp_path: Path):
     """A frame depends only on (seed, split, index): rebuilt alone, with other split sizes and in one
-    process, it is byte-identical to the fixture's (made by 2 worker processes)."""
+    process, it holds exactly what the fixture's does (made by 2 worker processes on this machine: a check of
+    determinism in one environment, not a stored expectation; another processor may render other last bits)."""
     models = syn.build_models(0, 2, 2)
     tasks = {(t.domain, t.rel): t for t in syn.frame_tasks(12, 5)}
     (tmp_path / "segmentation_results" / "CAMERA25").mkdir(parents=True)
     for rel in ("val/00000/0003", "train/00000/0005"):
         syn.write_frame(tmp_path, tasks[("camera", rel)], models, seed=0)
         for suffix in ("_color.png", "_depth.png", "_mask.png", "_coord.png", "_label.pkl", "_meta.txt"):
-            a = (tmp_path / "camera" / (rel + suffix)).read_bytes()
-            b = (synthetic_root / "camera" / (rel + suffix)).read_bytes()
-            assert a == b, (rel, suffix)
+            a = _content(tmp_path / "camera" / (rel + suffix))
+            b = _content(synthetic_root / "camera" / (rel + suffix))
+            assert _same(a, b), (rel, suffix)
     name = "results_val_00000_0003.pkl"
-    assert (tmp_path / "segmentation_results" / "CAMERA25" / name).read_bytes() == (
-        synthetic_root / "segmentation_results" / "CAMERA25" / name
-    ).read_bytes()
+    results = Path("segmentation_results") / "CAMERA25" / name
+    assert _same(_content(tmp_path / results), _content(synthetic_root / results))
     a = syn.render_frame(tasks[("camera", "train/00000/0001")], models, seed=1)
     b = syn.render_frame(tasks[("camera", "train/00000/0001")], models, seed=0)
     assert not np.array_equal(a["color"], b["color"])
