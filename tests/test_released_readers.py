@@ -30,7 +30,6 @@ make = importlib.util.module_from_spec(_spec)
 sys.modules[_spec.name] = make
 _spec.loader.exec_module(make)
 
-REGENERATE = f"PYTHONPATH=src python {HERE.relative_to(HERE.parents[2])}/make_released_readers.py CHECKOUT"
 #: Floats: float32 arithmetic (back-projection, point noise, normalisation) in other orders and SIMD widths moves
 #: values by a few ulps (measured: 7.5e-7 on points 1-2 m away under ATEN_CPU_CAPABILITY=default, ~6 ulps), so
 #: |ours - theirs| <= FLOAT_ATOL + FLOAT_RTOL * |theirs| (32 ulps of float32 plus an absolute floor).
