@@ -18,7 +18,9 @@ Here ``+experiment=official`` / ``official_dino`` builds our module, the same we
 
 from __future__ import annotations
 
+import importlib.util
 import json
+import sys
 from pathlib import Path
 
 import hydra
@@ -35,7 +37,13 @@ from agpose.models.official import official_to_ours
 
 pytestmark = pytest.mark.slow  # float64 on both sides: not rerun under the second floating-point setting
 
-RECORD = Path(__file__).parent / "data" / "official_training" / "official_training.npz"
+HERE = Path(__file__).parent / "data" / "official_training"
+RECORD = HERE / "official_training.npz"
+_spec = importlib.util.spec_from_file_location("make_official_training", HERE / "make_official_training.py")
+assert _spec is not None and _spec.loader is not None
+make = importlib.util.module_from_spec(_spec)
+sys.modules[_spec.name] = make
+_spec.loader.exec_module(make)  # its sample_index and dropout_off, the same on both sides
 EXPERIMENTS = {"resnet": "official", "dino": "official_dino"}
 #: the released ``Loss`` entries (weighted) and our unweighted terms
 LOSS_KEYS = ("loss_all", "loss_pose", "loss_nocs", "loss_cd", "loss_diversity", "loss_recon", "loss_delta")
@@ -48,19 +56,6 @@ LOSS_RTOL, GRAD_RTOL, ZERO_GRAD = 1e-6, 1e-3, 1e-9
 def record() -> dict[str, np.ndarray]:
     with np.load(RECORD) as data:
         return {k: data[k] for k in data.files}
-
-
-def sample_index(numel: int) -> np.ndarray:
-    """As ``make_official_training.sample_index``: up to 32 flat indices, evenly spread."""
-    return np.unique(np.linspace(0, numel - 1, min(32, numel)).round().astype(np.int64))
-
-
-def dropout_off(net: torch.nn.Module) -> None:
-    for m in net.modules():
-        if isinstance(m, torch.nn.modules.dropout._DropoutNd):
-            m.p = 0.0
-        elif isinstance(m, torch.nn.MultiheadAttention):
-            m.dropout = 0.0
 
 
 def build_module(experiment: str, overrides=()) -> AGPoseModule:
@@ -83,7 +78,7 @@ def our_step(backbone: str, record: dict[str, np.ndarray], monkeypatch: pytest.M
         torch.set_default_dtype(torch.float32)
     ours = {official_to_ours(k): v for k, v in state.items()}
     module.net.load_state_dict({k: v for k, v in ours.items() if k is not None}, strict=True)
-    dropout_off(module.net)
+    make.dropout_off(module.net)
     module.net.double().train()
     aug = PointAugmentation(
         rotation=torch.from_numpy(record["delta_r"]),
@@ -130,7 +125,7 @@ def compare_gradients(module, record: dict[str, np.ndarray], backbone: str) -> l
         assert p.grad is not None, f"{name}: no gradient in ours"
         g = p.grad.reshape(-1)
         scale = max(float(norms[i]), floor)
-        idx = sample_index(g.numel())
+        idx = make.sample_index(g.numel())
         err = max(abs(float(g.norm()) - norms[i]), float(np.abs(g[idx].numpy() - samples[i, : len(idx)]).max()))
         if not err <= GRAD_RTOL * scale:
             bad.append(f"{name}: |diff| {err:.3g} against norm {norms[i]:.3g}")
