@@ -33,9 +33,18 @@ def gafa_ks(net) -> list[int]:
 
 
 def test_options_are_found() -> None:
-    assert {"agpose", "agpose_official"} <= set(PRESETS) and {"official", "official_dino", "ablate_k"} <= set(
+    assert {"agpose", "agpose_official"} <= set(PRESETS) and {"official_resnet", "official_dino", "ablate_k"} <= set(
         EXPERIMENTS
     )
+
+
+def test_official_experiments_are_named_for_their_backbones() -> None:
+    """``official_resnet`` / ``official_dino`` build the ResNet-18 / DINOv2 image backbone; the earlier name
+    ``official`` composes exactly ``official_resnet`` (earlier commands and ``resume=`` of old run folders)."""
+    resnet, dino = (compose("train", [f"+experiment={e}"]) for e in ("official_resnet", "official_dino"))
+    assert resnet.model.net.rgb_backbone._target_.endswith("PSPResNet18")
+    assert dino.model.net.rgb_backbone._target_.endswith("DinoV2Backbone")
+    assert OmegaConf.to_yaml(compose("train", ["+experiment=official"])) == OmegaConf.to_yaml(resnet)
 
 
 @pytest.mark.parametrize("option", [f"model={p}" for p in PRESETS] + [f"+experiment={e}" for e in EXPERIMENTS])
@@ -51,10 +60,10 @@ def test_top_level_values_reach_the_modules(option: str) -> None:
 def test_released_network_keeps_its_k_and_takes_the_users() -> None:
     """``K=[16, 32]`` is the released preset's default; ``K`` on the command line reaches its blocks (an int
     gives one block, a list one block per entry)."""
-    for option in ("model=agpose_official", "+experiment=official", "+experiment=official_dino"):
+    for option in ("model=agpose_official", "+experiment=official_resnet", "+experiment=official_dino"):
         assert gafa_ks(build([option])[1].net) == [16, 32], option
     assert gafa_ks(build(["model=agpose_official", "K=8"])[1].net) == [8]
-    assert gafa_ks(build(["+experiment=official", "K=[8,16]"])[1].net) == [8, 16]
+    assert gafa_ks(build(["+experiment=official_resnet", "K=[8,16]"])[1].net) == [8, 16]
     assert gafa_ks(build([])[1].net) == [16]  # the paper preset: one block, K=16
 
 
@@ -73,7 +82,7 @@ def test_released_recipes_keep_float32_matmuls_and_validate_cheaply() -> None:
     from agpose.runner import check_config
 
     assert compose("train").matmul_precision == "high"
-    for experiment, every in (("official", 5), ("official_dino", 5), ("housecat6d", 10)):
+    for experiment, every in (("official_resnet", 5), ("official_dino", 5), ("housecat6d", 10)):
         cfg = compose("train", [f"+experiment={experiment}"])
         assert cfg.matmul_precision == "highest", experiment
         assert cfg.trainer.check_val_every_n_epoch == every and cfg.data.val_max_frames == 100, experiment

@@ -4,7 +4,7 @@
 batch (3 CAMERA + 1 REAL objects in one forward, each domain's loss weighted by its count), in float64, from the
 deterministic weights of ``tests/official_weights.py``, with fixed augmentation draws and dropout off, and
 stored the loss terms, every gradient's norm and a sample of its elements, and the optimiser's learning rates.
-Here ``+experiment=official`` / ``official_dino`` builds our module, the same weights are loaded (renamed by
+Here ``+experiment=official_resnet`` / ``official_dino`` builds our module, the same weights are loaded (renamed by
 ``official_to_ours``), the same draws injected, and one step is compared:
 
 - the loss terms to 1e-6 relative: float64 on both sides, the same operations in another order (measured 7e-8);
@@ -44,7 +44,7 @@ assert _spec is not None and _spec.loader is not None
 make = importlib.util.module_from_spec(_spec)
 sys.modules[_spec.name] = make
 _spec.loader.exec_module(make)  # its sample_index and dropout_off, the same on both sides
-EXPERIMENTS = {"resnet": "official", "dino": "official_dino"}
+EXPERIMENTS = {"resnet": "official_resnet", "dino": "official_dino"}
 #: the released ``Loss`` entries (weighted) and our unweighted terms
 LOSS_KEYS = ("loss_all", "loss_pose", "loss_nocs", "loss_cd", "loss_diversity", "loss_recon", "loss_delta")
 OURS = {"loss_pose": "pose", "loss_nocs": "nocs", "loss_cd": "cd", "loss_diversity": "div"}
@@ -152,10 +152,10 @@ def test_training_step_equals_released(backbone: str, record, monkeypatch) -> No
 
 
 def test_optimiser_and_schedule_equal_released(record) -> None:
-    """``+experiment=official``'s optimiser, learning rates and update settings against the released solver."""
-    cfg = compose("train", ["+experiment=official"])
+    """``+experiment=official_resnet``'s optimiser, learning rates and update settings against the released solver."""
+    cfg = compose("train", ["+experiment=official_resnet"])
     released = json.loads(str(record["optimizer"]))
-    module = build_module("official")
+    module = build_module("official_resnet")
     conf = module.configure_optimizers()
     optimizer = conf["optimizer"] if isinstance(conf, dict) else conf
     scheduler = conf["lr_scheduler"]["scheduler"] if isinstance(conf, dict) else None

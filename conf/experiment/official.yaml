@@ -1,11 +1,6 @@
 # @package _global_
-# The released code's extended AG-Pose on REAL275: official network, loss and recipe.
-#   python -m agpose.train +experiment=official
+# The earlier name of +experiment=official_resnet (the released network with the ResNet-18 image backbone), kept
+# so that earlier commands and run folders (resume=) still work; new commands should name the backbone:
+# official_resnet or official_dino (the released default).
 defaults:
-  - override /data: camera_real
-  - override /model: agpose_official
-  - override /loss: official
-  - override /recipe: official
-task_name: official
-tags: [official]
-matmul_precision: highest  # float32 matmuls, as the released code trains (TF32 off)
+  - official_resnet
