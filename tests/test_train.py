@@ -481,12 +481,16 @@ def test_ddp_trains_on_two_cpu_processes(tmp_path: Path, synthetic_root: Path) -
 
 
 @pytest.mark.slow
-def test_ddp_step_equals_one_process_on_the_global_batch(tmp_path: Path, synthetic_root: Path) -> None:
-    """An SGD step of trainer=ddp on 2 CPU processes (4 samples each) equals, to float tolerance, a step of one
-    process on the 8-sample batch that is the two ranks' batches joined. The network trains in eval
-    mode (BatchNorm on its running statistics, no dropout, no point augmentation: ``ddp_probe.EvalModeTraining``),
-    the configuration in which the two must agree: DDP's gradient is then the mean of the ranks' gradients,
-    that is the gradient of the joined batch's mean loss."""
+def test_ddp_training_equals_one_process_on_the_global_batches(tmp_path: Path, synthetic_root: Path) -> None:
+    """Four optimiser steps of trainer=ddp on 2 CPU processes (4 samples each) equal, to float tolerance, four
+    steps of one process whose batches are the two ranks' batches joined (``ddp_probe.GlobalBatches``).
+
+    The network trains in eval mode (BatchNorm on its running statistics, no dropout, no point augmentation:
+    ``ddp_probe.EvalModeTraining``), the configuration in which the two must agree: DDP's gradient is then the
+    mean of the ranks' gradients, the gradient of the joined batch's mean loss. It runs in float64
+    (``trainer.precision=64-true``) so that the float gaps of the reordered sums stay far below the keypoints'
+    kNN choices over several steps; SGD with momentum and the configured cyclic schedule, as Adam would hide a
+    gradient off by a constant factor (a mean taken over the wrong count)."""
     common = [
         "agpose.train",
         "kpt=16",
@@ -494,13 +498,16 @@ def test_ddp_step_equals_one_process_on_the_global_batch(tmp_path: Path, synthet
         f"data.root={synthetic_root}",
         *FAST,
         "data.batch_size=8",
-        "trainer.max_steps=1",
+        "trainer.precision=64-true",
+        "trainer.max_steps=4",
         "trainer.max_epochs=1",
-        "data.num_mini_batch_per_epoch=1",
+        "data.num_mini_batch_per_epoch=4",
         "test=false",
         "model.optimizer._target_=torch.optim.SGD",
-        "model.optimizer.lr=0.05",
-        "model.scheduler=null",
+        "+model.optimizer.momentum=0.9",
+        "model.scheduler.base_lr=0.01",
+        "model.scheduler.max_lr=0.05",
+        "model.scheduler.step_size_up=2",
         "+callbacks.eval_mode._target_=ddp_probe.EvalModeTraining",
         "+callbacks.probe._target_=ddp_probe.RankProbe",
     ]
@@ -522,20 +529,19 @@ def test_ddp_step_equals_one_process_on_the_global_batch(tmp_path: Path, synthet
         assert proc.returncode == 0, proc.stderr[-3000:]
         final[name] = torch.load(out / "probe" / "rank0.pt", weights_only=False)
     initial, a, b = final["single"]["initial"], final["single"]["final"], final["ddp"]["final"]
-    assert final["ddp"]["world_size"] == 2 and final["single"]["world_size"] == 1
+    assert [(final[n]["world_size"], final[n]["step"]) for n in runs] == [(2, 4), (1, 4)]
+    assert all(v.dtype == torch.float64 for v in a.values())
     for key in initial:
         assert torch.equal(initial[key], final["ddp"]["initial"][key]), key
     moved = {k: (a[k] - initial[k]).abs().max().item() for k in a}
     assert sum(m > 0 for m in moved.values()) > 0.9 * len(a)
-    # The runs agree to far less than the step moved the weights; not bit for bit, as the sums over the batch
-    # run in another order. Measured: at most 4e-4 of the move, median 1.4e-5; with one rank's batch twice
-    # instead of the joined batch, gaps of the order of the move itself. (After further steps such float
-    # gaps reach the keypoints' kNN, a discrete choice, and grow to a few percent: one step is the clean test.
-    # test_ddp_trains_on_two_cpu_processes checks that the ranks stay identical over several steps.)
-    rel = {k: (a[k] - b[k]).abs().max().item() / max(moved[k], 1e-6) for k in a}  # 1e-6: float noise of a still one
+    # Not bit for bit: the sums over the batch run in another order. Measured (float64, 4 steps): at most 7e-10
+    # of the move, median 7e-14. Broken on purpose, the gaps are of the order of the move itself: one rank's
+    # batch twice in place of the joined batch, or a loss summed over the samples instead of averaged.
+    # (In float32 one step already gives gaps of 4e-4, and a few steps carry them into the kNN choices.)
+    rel = {k: (a[k] - b[k]).abs().max().item() / max(moved[k], 1e-12) for k in a}  # 1e-12: a still one
     worst = max(rel, key=rel.get)
-    assert rel[worst] < 5e-3, f"{worst}: ddp and single differ by {rel[worst]:.2%} of what training moved it"
-    assert sorted(rel.values())[len(rel) // 2] < 1e-4
+    assert rel[worst] < 1e-6, f"{worst}: ddp and single differ by {rel[worst]:.2e} of what training moved it"
 
 
 @pytest.mark.slow
