@@ -49,33 +49,43 @@ def test_resnet_starts_from_the_cached_imagenet_file(
 
 
 @pytest.mark.parametrize(
-    "overrides,filename",
-    [(["model/rgb_backbone=dino"], "dinov2_vits14_pretrain.pth"), (["recipe=paper"], "resnet18-5c106cde.pth")],
+    "overrides,filename,key",
+    [
+        (["model/rgb_backbone=dino"], "dinov2_vits14_pretrain.pth", "model.net.rgb_backbone.weights=FILE"),
+        (["recipe=paper"], "resnet18-5c106cde.pth", "model.net.rgb_backbone.pretrained=FILE"),
+    ],
+    ids=["dino", "resnet"],
 )
-def test_missing_weights_stop_at_start_with_one_line(
-    tmp_path: Path, synthetic_root: Path, overrides: list[str], filename: str
+def test_missing_weights_stop_a_real_run_at_start_and_not_a_smoke_run(
+    tmp_path: Path, synthetic_root: Path, overrides: list[str], filename: str, key: str
 ) -> None:
-    """No file in the cache and no network: one ``error:`` line naming the file, the cache folder and the URL."""
+    """No file in the cache and no network: a real run stops at start with one ``error:`` line naming the file,
+    the cache folder, the URL, the config key and the escapes; the same command as a smoke run
+    (``trainer.fast_dev_run=true``) runs from random weights and says so."""
     empty = tmp_path / "empty_torch_home"
     env = {**__import__("os").environ, "TORCH_HOME": str(empty), "AGPOSE_OFFLINE": "1"}
-    argv = [
-        sys.executable,
-        "-m",
-        "agpose.train",
-        *overrides,
-        "trainer.fast_dev_run=true",
-        f"data.root={synthetic_root}",
-    ]
+    argv = [sys.executable, "-m", "agpose.train", *overrides, f"data.root={synthetic_root}"]
     proc = subprocess.run(argv, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
     errors = [line for line in proc.stderr.splitlines() if line.startswith("error:")]
     assert proc.returncode == 2, proc.stderr[-2000:]
     assert len(errors) == 1 and "Traceback" not in proc.stderr
     assert filename in errors[0] and str(empty / "hub" / "checkpoints") in errors[0] and "https://" in errors[0]
+    assert key in errors[0] and "trainer.fast_dev_run=true" in errors[0]
+    if "recipe=paper" in overrides:  # the ResNet smoke runs: test_commands.py runs the grids with no cache
+        return
+    smoke = [*argv, "trainer.fast_dev_run=true", "logger=csv"]
+    proc = subprocess.run(smoke, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "random ViT weights: dinov2_vits14_pretrain.pth is not in the cache" in proc.stdout + proc.stderr
 
 
-def test_a_checkpoint_rebuilds_without_pretrained_files(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_checkpoint_rebuilds_without_pretrained_files(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
     """eval and predict rebuild the stored network without reading the ImageNet or DINOv2 file: the
-    checkpoint holds every weight (a machine without the cached files evaluates it)."""
+    checkpoint holds every weight (a machine without the cached files evaluates it), and the log says so."""
+    import logging
+
     from hydra.utils import instantiate
     from omegaconf import OmegaConf
 
@@ -88,5 +98,8 @@ def test_a_checkpoint_rebuilds_without_pretrained_files(tmp_path: Path, monkeypa
         stored = OmegaConf.to_container(cfg.model.net, resolve=True)
         with pytest.raises(Exception, match="not in"):
             instantiate(stored)  # as trained: needs its pretrained file
-        net = instantiate(net_config_for_restore(stored))
+        caplog.clear()
+        with caplog.at_level(logging.INFO, logger="agpose.models"):
+            net = instantiate(net_config_for_restore(stored))
         assert type(net.rgb_backbone).__name__ == ("DinoV2Backbone" if backbone == "dino" else "PSPResNet18")
+        assert "from the checkpoint" in caplog.text and "random" not in caplog.text, caplog.text

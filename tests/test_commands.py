@@ -78,11 +78,16 @@ def workdir(tmp_path: Path, synthetic_root: Path, housecat6d_root: Path) -> Path
     return cwd
 
 
-def run_documented(command: str, cwd: Path, *extra: str, timeout: int = 900) -> subprocess.CompletedProcess:
-    """Run ``command`` as typed (``python`` is this interpreter), with ``extra`` arguments appended."""
+def run_documented(
+    command: str, cwd: Path, *extra: str, timeout: int = 900, torch_home: Path | None = None
+) -> subprocess.CompletedProcess:
+    """Run ``command`` as typed (``python`` is this interpreter), with ``extra`` arguments appended;
+    ``torch_home``: torch.hub's cache there instead of the session's (which holds the pretrained files)."""
     argv = shlex.split(command)
     assert argv[0] == "python", command
     env = {k: v for k, v in os.environ.items() if not k.startswith(("HYDRA_", "WANDB_"))}
+    if torch_home is not None:
+        env["TORCH_HOME"] = str(torch_home)
     return subprocess.run(
         [sys.executable, *argv[1:], *extra], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout
     )
@@ -117,8 +122,9 @@ def test_the_docs_have_the_commands() -> None:
 @pytest.mark.slow
 @pytest.mark.parametrize("command", GRID_SMOKE)
 def test_documented_grid_runs_as_typed(command: str, workdir: Path) -> None:
-    """The multirun exits 0, leaves one small folder per job with its metrics.json, and makes its table."""
-    proc = run_documented(command, workdir)
+    """The multirun exits 0, leaves one small folder per job with its metrics.json, and makes its table, on a
+    machine as a new user's: no network and nothing in torch.hub's cache (a smoke run needs no download)."""
+    proc = run_documented(command, workdir, torch_home=workdir / "empty_torch_home")
     assert proc.returncode == 0, proc.stderr[-3000:]
     task = re.search(r"\+experiment=(\w+)", command).group(1)
     sweeps = list((workdir / "logs" / task / "multiruns").iterdir())

@@ -15,6 +15,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from agpose.errors import CheckpointError
+from agpose.weights import CHECKPOINT
 
 
 def read_checkpoint(path: str | Path) -> dict[str, Any]:
@@ -97,14 +98,13 @@ def read_ckpt_path(cfg: DictConfig) -> dict[str, Any]:
 
 def net_config_for_restore(net_config: dict[str, Any]) -> dict[str, Any]:
     """A copy of a stored network config whose image backbone reads no pretrained file at construction: the
-    ResNet starts from random weights (``pretrained: null``), the DINOv2 ViT is filled by the checkpoint
-    (``weights: checkpoint``). Evaluating or predicting from a checkpoint then needs no ImageNet or DINOv2
+    ResNet trunk and the DINOv2 ViT are filled by the checkpoint (``pretrained`` / ``weights``: ``checkpoint``). Evaluating or predicting from a checkpoint then needs no ImageNet or DINOv2
     file in the cache."""
     config = {**net_config}
     backbone = dict(config.get("rgb_backbone") or {})
     target = str(backbone.get("_target_", ""))
     if target.endswith("PSPResNet18"):
-        backbone["pretrained"] = None
+        backbone["pretrained"] = CHECKPOINT
     elif target.endswith("DinoV2Backbone"):
         backbone["weights"] = "checkpoint"
     if backbone:

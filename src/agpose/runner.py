@@ -207,7 +207,25 @@ def instantiation_message(err: InstantiationException) -> str:
     return f"{where}: {reason}" + (f" (in {target.group(1)}); fix the value under {where}" if target else "")
 
 
+def allow_missing_weights(node: DictConfig, prefix: str = "model") -> list[str]:
+    """Set every ``if_missing: error`` under ``node`` to ``random`` (a backbone then starts from random weights,
+    and says so in the log, when its pretrained file is not in the cache); returns the keys it changed. A
+    ``trainer.fast_dev_run`` smoke run checks the plumbing, so it needs no download."""
+    changed = []
+    for key in node:
+        value = node[key]
+        if isinstance(value, DictConfig):
+            changed += allow_missing_weights(value, f"{prefix}.{key}")
+        elif key == "if_missing" and value == "error":
+            node[key] = "random"
+            changed.append(f"{prefix}.{key}")
+    return changed
+
+
 def _build(cfg: DictConfig, with_callbacks: bool) -> tuple[L.LightningDataModule, AGPoseModule, L.Trainer]:
+    smoke = cfg.trainer.get("fast_dev_run")
+    if smoke and (changed := allow_missing_weights(cfg.model)):
+        log.info("fast_dev_run: %s=random (a pretrained file missing from the cache: random weights)", changed[0])
     datamodule = instantiate(cfg.data)
     module = instantiate(cfg.model)
     module.model_config = OmegaConf.to_container(cfg.model.net, resolve=True)
@@ -219,7 +237,6 @@ def _build(cfg: DictConfig, with_callbacks: bool) -> tuple[L.LightningDataModule
         # Lightning suppresses them, except save_last at the end of training (a 290 MB last.ckpt)
         callbacks = [c for c in callbacks if not isinstance(c, ModelCheckpoint)]
         log.info("fast_dev_run: no checkpoints are written")
-    smoke = cfg.trainer.get("fast_dev_run")
     batches = 1 if smoke is True else int(smoke or 0)
     if batches and getattr(datamodule, "num_workers", 0) > batches:
         # each worker prefetches 2 batches: 8 workers would read 16 batches per stage to run one

@@ -33,6 +33,7 @@ import torch
 from agpose.errors import InputError
 
 __all__ = [
+    "CHECKPOINT",
     "OFFLINE_ENV",
     "REGISTRY",
     "WeightsFile",
@@ -46,6 +47,8 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 OFFLINE_ENV = "AGPOSE_OFFLINE"
+#: A backbone's weights argument when a checkpoint loaded after construction fills it (no file is read).
+CHECKPOINT = "checkpoint"
 
 
 @dataclass(frozen=True)

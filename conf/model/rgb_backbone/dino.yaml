@@ -7,4 +7,5 @@ _target_: agpose.models.dinov2.DinoV2Backbone
 # without it the run stops at start. A random frozen ViT only as a smoke test: weights=null allow_random=true.
 weights: dinov2
 allow_random: false
+if_missing: error  # a trainer.fast_dev_run smoke run sets random: a random frozen ViT when the file is not cached
 out_dim: 128

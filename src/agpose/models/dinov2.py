@@ -40,20 +40,18 @@ from __future__ import annotations
 import logging
 import os
 from collections.abc import Mapping
+from typing import Literal
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from agpose.errors import InputError
-from agpose.weights import REGISTRY, cached_path, resolve_weights
+from agpose.weights import CHECKPOINT, REGISTRY, cached_path, find_weights
 
 __all__ = ["DinoV2ViT", "DinoV2Backbone", "dinov2_vit_from_file", "load_dinov2_weights", "read_dinov2_state"]
 
 log = logging.getLogger(__name__)
-
-#: ``weights=CHECKPOINT``: the ViT is filled by a checkpoint loaded after construction (no file needed).
-CHECKPOINT = "checkpoint"
 
 
 class LayerScale(nn.Module):
@@ -293,6 +291,8 @@ class DinoV2Backbone(nn.Module):
             is loaded next (``load_official``, a trained agpose checkpoint).
         allow_random: without ``weights``, build a random frozen ViT (smoke tests only; a warning is logged)
             instead of raising.
+        if_missing: ``"random"``: a registry name whose file is not in the cache gives a random frozen ViT (a
+            warning is logged; what ``trainer.fast_dev_run`` smoke runs set); ``"error"``: download it or stop.
         out_dim: channels of the projection (128).
         project_before_upsample: apply the 1x1 projection on the patch grid and then resize (False: resize the
             384-channel map, then project, as the released code). Bilinear resizing is a convex combination
@@ -304,6 +304,7 @@ class DinoV2Backbone(nn.Module):
         self,
         weights: str | os.PathLike[str] | None = None,
         allow_random: bool = False,
+        if_missing: Literal["error", "random"] = "error",
         out_dim: int = 128,
         project_before_upsample: bool = False,
     ) -> None:
@@ -312,7 +313,21 @@ class DinoV2Backbone(nn.Module):
             log.info("DinoV2Backbone: ViT weights from the checkpoint being loaded")
             self.vit = DinoV2ViT()
         elif weights is not None:
-            self.vit = dinov2_vit_from_file(resolve_weights(weights))
+            try:
+                path = find_weights(weights, if_missing)
+            except InputError as err:
+                raise InputError(
+                    f"{err} (model.net.rgb_backbone.weights=FILE); a smoke run, trainer.fast_dev_run=true, needs "
+                    "no file"
+                ) from None
+            if path is None:
+                log.warning(
+                    "DinoV2Backbone: random ViT weights: %s is not in the cache (if_missing=random: a smoke run)",
+                    cached_path("dinov2").name,
+                )
+                self.vit = DinoV2ViT()
+            else:
+                self.vit = dinov2_vit_from_file(path)
         elif allow_random:
             log.warning("DinoV2Backbone: random ViT weights (smoke test only; the frozen features are meaningless)")
             self.vit = DinoV2ViT()

@@ -137,7 +137,7 @@ def official_overrides(state: dict[str, torch.Tensor]) -> list[str]:
     if any(k.startswith("feature_mlp.") for k in keys):
         overrides = ["model/rgb_backbone=dino", "model.net.rgb_backbone.weights=checkpoint"]
     else:
-        overrides = ["model/rgb_backbone=resnet", "model.net.rgb_backbone.pretrained=null"]
+        overrides = ["model/rgb_backbone=resnet", "model.net.rgb_backbone.pretrained=checkpoint"]
     if _NOCS_HEAD_BIAS in keys:
         bins = int(compose("train", ["model=agpose_official"]).model.net.nocs_head.bins)
         channels = state[keys[_NOCS_HEAD_BIAS]].shape[0]

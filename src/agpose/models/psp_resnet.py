@@ -21,7 +21,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from agpose.weights import REGISTRY, cache_dir, find_weights
+from agpose.errors import InputError
+from agpose.weights import CHECKPOINT, REGISTRY, cache_dir, find_weights
 
 __all__ = [
     "BasicBlock",
@@ -148,7 +149,7 @@ class PSPResNet18(nn.Module):
     Input is expected normalised as for ImageNet-trained ResNets. ``pretrained`` names the trunk's start:
     ``"imagenet"`` (torchvision's ``resnet18-5c106cde.pth``, which the released code loads, resolved through
     torch.hub's cache by :func:`agpose.weights.find_weights`), the path of a torchvision-format ResNet-18 file,
-    or None (random weights). ``if_missing="random"`` starts from random weights when the ImageNet file is
+    None (random weights), or ``"checkpoint"`` when a checkpoint loaded next fills it. ``if_missing="random"`` starts from random weights when the ImageNet file is
     not in the cache (the CPU demo; nothing is downloaded then); ``"error"`` downloads it or stops with one
     line naming the file. The log says which start was used. With ``out_dim=128`` the module has 17,400,900
     parameters (the official extractor's 17,913,900 less the unused fc layer).
@@ -184,14 +185,23 @@ class PSPResNet18(nn.Module):
     def _load_pretrained(
         self, pretrained: str | os.PathLike[str] | None, if_missing: Literal["error", "random"]
     ) -> None:
+        if pretrained == CHECKPOINT:
+            log.info("rgb_backbone: ResNet-18 trunk from the checkpoint being loaded")
+            return
         if pretrained is None:
             log.info("rgb_backbone: ResNet-18 trunk from random weights (pretrained=null)")
             return
-        path = find_weights(pretrained, if_missing)
+        try:
+            path = find_weights(pretrained, if_missing)
+        except InputError as err:
+            raise InputError(
+                f"{err} (model.net.rgb_backbone.pretrained=FILE); or pretrained_if_missing=random to start from "
+                "random weights (a smoke run, trainer.fast_dev_run=true, does so by itself)"
+            ) from None
         if path is None:
             log.warning(
                 "rgb_backbone: ResNet-18 trunk from random weights: %s is not in %s (put it there, or set "
-                "model.net.rgb_backbone.if_missing=error to download it)",
+                "pretrained_if_missing=error to download it)",
                 REGISTRY[str(pretrained)].filename,
                 cache_dir(),
             )
