@@ -135,6 +135,7 @@ def test_documented_grid_runs_as_typed(command: str, workdir: Path) -> None:
     for job in jobs:
         record = json.loads((job / "metrics.json").read_text())
         assert record["status"] == "completed" and "mean/5deg2cm" in record["metrics"], record
+        assert record["training"]["smoke"] and not record["training"]["as_recipe"], record["training"]
         assert not list(job.rglob("*.ckpt")), "a smoke run wrote checkpoints"
         assert folder_size(job) < JOB_FOLDER_LIMIT, f"{job}: {folder_size(job)} bytes"
         # the job log holds what the console showed: the metric tables and the epoch summary
@@ -144,6 +145,8 @@ def test_documented_grid_runs_as_typed(command: str, workdir: Path) -> None:
     assert table.returncode == 0, table.stderr
     number = int(yaml.safe_load((jobs[0] / ".hydra" / "config.yaml").read_text())["experiment_table"][5:])
     assert f"Table {number}" in table.stdout and table.stdout.count("synthetic") >= 1
+    assert f"**smoke run: {len(jobs)} of {len(jobs)} jobs ran trainer.fast_dev_run" in table.stdout
+    assert "smoke run (trainer.fast_dev_run): 1 step" in table.stdout
 
 
 @pytest.mark.slow

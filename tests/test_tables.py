@@ -29,6 +29,7 @@ def write_job(
     no_json: bool = False,
     log: str | None = None,
     experiment_table: str | None = None,
+    training: dict | None = None,
 ) -> Path:
     job = root / str(num)
     (job / ".hydra").mkdir(parents=True)
@@ -54,6 +55,8 @@ def write_job(
             "table": table,
             "metrics": {} if error else {f"mean/{k}": v for k, v in (metrics or {}).items()},
         }
+        if training is not None:
+            doc["training"] = training
         (job / "metrics.json").write_text(json.dumps(doc))
     return job
 
@@ -207,6 +210,38 @@ def test_partial_seeds_keep_the_completed_ones_and_name_the_failed(tmp_path: Pat
     assert row.note == "job 1 (seed=1) failed: Killed (out of memory)"
     assert "| K=8 | 1/2 | 50.0 | 49.9 | +0.1 |" in table.to_markdown()
     assert [r.status for r in table.rows[1:]] == ["not run"] * 3
+
+
+def training(smoke: bool = False, steps: int = 120000, planned: int | None = 120000, budget=()) -> dict:
+    """metrics.json's ``training`` record as agpose.runner.training_record writes it."""
+    as_recipe = not smoke and not budget and planned is not None and steps >= planned
+    return {"recipe": "paper", "smoke": smoke, "steps": steps, "planned_steps": None if smoke else planned,
+            "budget_overrides": list(budget), "as_recipe": as_recipe}  # fmt: skip
+
+
+def test_smoke_and_short_runs_are_marked_where_the_numbers_are(tmp_path: Path) -> None:
+    """A smoke run (trainer.fast_dev_run) and a run of fewer steps than its recipe never read ``ok``: their
+    rows say ``smoke`` / ``short`` with what ran, in Markdown and CSV, under a banner."""
+    write_job(tmp_path, 0, ["kpt=16"], metrics=m4(0.1, 0.1, 0.1, 0.1), training=training(smoke=True, steps=1))
+    write_job(tmp_path, 1, ["kpt=32"], metrics=m4(0.2, 0.2, 0.2, 0.2), training=training())
+    short = training(steps=8000, planned=8000, budget=["trainer.max_epochs=2"])
+    write_job(tmp_path, 2, ["kpt=64"], metrics=m4(0.3, 0.3, 0.3, 0.3), training=short)
+    write_job(tmp_path, 3, ["kpt=96"], metrics=m4(0.4, 0.4, 0.4, 0.4), training=training(steps=500))
+    write_job(tmp_path, 4, ["kpt=128"], metrics=m4(0.4, 0.4, 0.4, 0.4))  # no record (an older run): as before
+    table = build_table(collect_runs(tmp_path), "4")
+    rows = {r.key: r for r in table.rows}
+    assert [rows[k].status for k in ("16", "32", "64", "96", "128")] == ["smoke", "ok", "short", "short", "ok"]
+    assert rows["16"].note == "smoke run (trainer.fast_dev_run): 1 step"
+    assert rows["64"].note == "short: trainer.max_epochs=2 (recipe paper), 8000 of 8000 steps"
+    assert rows["96"].note == "short: 500 of 120000 steps"
+    md = table.to_markdown()
+    assert (
+        "> **smoke run: 1 of 5 jobs ran trainer.fast_dev_run" in md and "smoke run (trainer.fast_dev_run): 1 step" in md
+    )
+    assert ",smoke,smoke run (trainer.fast_dev_run): 1 step" in table.to_csv()
+    (tmp_path / "0" / "metrics.json").unlink()
+    (tmp_path / "0" / ".hydra" / "overrides.yaml").write_text("[kpt=16]")
+    assert "jobs trained fewer steps than their recipe" in build_table(collect_runs(tmp_path), "4").to_markdown()
 
 
 def test_synthetic_label(tmp_path: Path) -> None:

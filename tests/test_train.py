@@ -267,7 +267,8 @@ def test_eval_reproduces_end_of_training_metrics(tmp_path: Path, synthetic_root:
     ckpt = tmp_path / "train" / "run" / "checkpoints" / "epoch_000.ckpt"
     # a different model config on the command line: eval rebuilds the network stored in the checkpoint
     cfg = make_cfg(tmp_path / "eval", synthetic_root, [f"ckpt_path={ckpt}", "kpt=32", "data.image_size=64"], "eval")
-    eval_metrics = evaluate(cfg)
+    eval_metrics, record = evaluate(cfg)
+    assert record == {"checkpoint": str(ckpt), "checkpoint_step": 2}
     assert eval_metrics.keys() == train_metrics.keys()
     for key, value in train_metrics.items():
         assert value == pytest.approx(eval_metrics[key], nan_ok=True), key

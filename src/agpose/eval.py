@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import sys
+from typing import Any
 from pathlib import Path
 
 import hydra
@@ -25,7 +26,9 @@ from agpose.runner import build, check_config, finish_loggers, log_config, run
 log = logging.getLogger("agpose.eval")
 
 
-def evaluate(cfg: DictConfig) -> dict[str, float]:
+def evaluate(cfg: DictConfig) -> tuple[dict[str, float], dict[str, Any]]:
+    """Test the checkpoint ``cfg.ckpt_path`` on the configured test split; returns the metrics and, for
+    ``metrics.json``, the checkpoint and its optimiser step."""
     if OmegaConf.is_missing(cfg, "ckpt_path") or cfg.get("ckpt_path") is None:
         raise ConfigError(
             "ckpt_path is required, e.g. python -m agpose.eval ckpt_path=logs/train/runs/<time>/checkpoints/last.ckpt"
@@ -55,7 +58,7 @@ def evaluate(cfg: DictConfig) -> dict[str, float]:
         trainer.test(module, datamodule=datamodule, verbose=False)
     finally:
         finish_loggers(trainer)
-    return module.last_metrics.get("test", {})
+    return module.last_metrics.get("test", {}), {"checkpoint": str(path), "checkpoint_step": ckpt.get("global_step")}
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="eval")

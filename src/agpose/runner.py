@@ -185,6 +185,41 @@ def write_metrics(
     path.write_text(json.dumps(record, indent=2))
 
 
+#: Keys that change a run's training budget: set on the command line, the run is not its recipe's.
+BUDGET_KEYS = (
+    "trainer.max_epochs",
+    "trainer.max_steps",
+    "trainer.limit_train_batches",
+    "trainer.accumulate_grad_batches",
+    "data.num_mini_batch_per_epoch",
+    "data.batch_size",
+)
+
+
+def training_record(cfg: DictConfig, trainer: L.Trainer) -> dict[str, Any]:
+    """What a training run ran, for ``metrics.json`` (``agpose.tables`` marks the runs that are not their
+    recipe's): the recipe, whether it was a smoke run (``trainer.fast_dev_run``), the optimiser steps taken
+    and planned, and the budget keys set on the command line (:data:`BUDGET_KEYS`). ``as_recipe`` is true
+    only for a run of its recipe's full budget."""
+    overrides, recipe = [], None
+    if HydraConfig.initialized():
+        hydra_cfg = HydraConfig.get()
+        overrides = list(hydra_cfg.overrides.task)
+        recipe = hydra_cfg.runtime.choices.get("recipe")
+    budget = [o for o in overrides if o.lstrip("+~").split("=", 1)[0] in BUDGET_KEYS]
+    smoke = bool(cfg.trainer.get("fast_dev_run"))
+    planned = None if smoke else int(trainer.estimated_stepping_batches)
+    steps = int(trainer.global_step)
+    return {
+        "recipe": recipe,
+        "smoke": smoke,
+        "steps": steps,
+        "planned_steps": planned,
+        "budget_overrides": budget,
+        "as_recipe": not smoke and not budget and planned is not None and steps >= planned,
+    }
+
+
 def build(cfg: DictConfig, with_callbacks: bool = True) -> tuple[L.LightningDataModule, AGPoseModule, L.Trainer]:
     """Instantiate data, model and trainer; a bad value that a constructor refuses becomes a ConfigError."""
     try:
@@ -212,7 +247,7 @@ def allow_missing_weights(node: DictConfig, prefix: str = "model") -> list[str]:
     and says so in the log, when its pretrained file is not in the cache); returns the keys it changed. A
     ``trainer.fast_dev_run`` smoke run checks the plumbing, so it needs no download."""
     changed = []
-    for key in node:
+    for key in map(str, node):
         value = node[key]
         if isinstance(value, DictConfig):
             changed += allow_missing_weights(value, f"{prefix}.{key}")
@@ -286,13 +321,15 @@ def finish_loggers(trainer: L.Trainer) -> None:
 def run(cfg: DictConfig, job: Any) -> dict[str, float]:
     """Run ``job(cfg)`` inside a Hydra job: metrics.json on success, and on failure too (status failed).
 
+    ``job`` returns the metrics and the other fields of ``metrics.json`` (e.g. ``training``, what ran).
+
     Bad input (:class:`InputError`) prints one ``error:`` line and exits with status 2; inside a multirun it
     is raised instead, so Hydra marks that job failed and runs the others.
     """
     out = Path(str(cfg.paths.output_dir)) / "metrics.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     try:
-        metrics = job(cfg)
+        metrics, extra = job(cfg)
     except InputError as err:
         # an error re-raised from a DataLoader worker carries the worker's traceback: keep its last line
         message = re.sub(r"^[\w.]+Error: ", "", str(err).strip().splitlines()[-1])
@@ -306,7 +343,7 @@ def run(cfg: DictConfig, job: Any) -> dict[str, float]:
         write_metrics(out, cfg, "failed", None, error=f"{type(err).__name__}: {err}")
         log.error("job failed: %s\n%s", err, traceback.format_exc())
         raise
-    write_metrics(out, cfg, "completed", metrics)
+    write_metrics(out, cfg, "completed", metrics, extra=extra)
     log.info("metrics written to %s", out)
     return metrics
 

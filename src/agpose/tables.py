@@ -4,7 +4,8 @@
 
 ``SWEEP_DIR`` is a Hydra multirun folder: one subfolder per job (``0/``, ``1/``, ...) holding
 ``.hydra/overrides.yaml``, ``.hydra/config.yaml`` and, once the job has finished, ``metrics.json``
-(``{"status", "error", "dataset", "table", "metrics": {"mean/5deg2cm": 0.547, ...}}``, fractions).
+(``{"status", "error", "dataset", "table", "metrics": {"mean/5deg2cm": 0.547, ...}, "training": {...}}``,
+fractions).
 A single run folder (``.hydra/`` directly inside) is read as a one-job sweep.
 
 * The table comes from ``--table``, else from ``table`` in metrics.json / ``experiment_table`` in the config,
@@ -20,6 +21,9 @@ A single run folder (``.hydra/`` directly inside) is read as a one-job sweep.
   job's ``*.log``, else "no metrics.json") are kept, as missing cells with the reason in the ``note``
   column; the paper's rows without any job read "not run".
 * Runs on synthetic data are labelled so in the title and the note, never as benchmark results.
+* Smoke runs (``trainer.fast_dev_run``) and runs of fewer steps than their recipe (a budget key such as
+  ``trainer.max_epochs`` on the command line, or stopped early: metrics.json's ``training``) get the status
+  ``smoke`` / ``short`` instead of ``ok``, a note saying what ran, and a banner above the table.
 
 Outputs: Markdown or CSV on stdout (``--format``); ``<out>/<table>.csv`` and ``<out>/<table>.md`` always,
 ``<out>/<table>.png`` with ``--plot`` (``--out`` defaults to SWEEP_DIR). Values are percent.
@@ -91,10 +95,36 @@ class Run:
     dataset: str | None = None  # synthetic, camera25, real275, camera_real
     table: str | None = None  # "table4" from metrics.json or experiment_table
     metrics: dict[str, float] = field(default_factory=dict)  # fractions, "{name}/{metric}"
+    training: dict[str, Any] | None = None  # metrics.json "training": what ran (None: not recorded)
 
     @property
     def ok(self) -> bool:
         return self.status == "completed"
+
+    @property
+    def budget(self) -> str | None:
+        """``"smoke"`` (a ``trainer.fast_dev_run``), ``"short"`` (fewer steps than its recipe) or None (its
+        recipe's full budget, or not recorded)."""
+        t = self.training
+        if not self.ok or not t:
+            return None
+        if t.get("smoke"):
+            return "smoke"
+        return None if t.get("as_recipe", True) else "short"
+
+    @property
+    def budget_note(self) -> str:
+        """Why :attr:`budget` says so, e.g. ``smoke run: 1 step`` or ``short: trainer.max_epochs=2 (recipe
+        paper), 200 of 200 steps``; empty for a run of its recipe's budget."""
+        t = self.training or {}
+        steps = t.get("steps")
+        if self.budget == "smoke":
+            return f"smoke run (trainer.fast_dev_run): {steps} step{'s' if steps != 1 else ''}"
+        if self.budget == "short":
+            why = ", ".join(t.get("budget_overrides") or [])
+            recipe = f" (recipe {t['recipe']})" if t.get("recipe") else ""
+            return f"short: {why + recipe + ', ' if why else ''}{steps} of {t.get('planned_steps')} steps"
+        return ""
 
     @property
     def seed(self) -> str | None:
@@ -190,6 +220,7 @@ def _read_run(folder: Path) -> Run:
         run.error = " ".join(str(doc.get("error") or "no error message").split())
     run.dataset = doc.get("dataset") or run.dataset
     run.table = doc.get("table") or run.table
+    run.training = doc.get("training") if isinstance(doc.get("training"), dict) else None
     run.metrics = {
         k: float(v)
         for k, v in (doc.get("metrics") or {}).items()
@@ -253,11 +284,15 @@ class Row:
 
     @property
     def status(self) -> str:
-        """ "ok", "partial" (some seeds failed), "failed" (no seed completed) or "not run"."""
+        """ "ok", "partial" (some seeds failed), "failed" (no seed completed) or "not run"; "smoke" / "short"
+        in place of "ok" when a completed run was a smoke run / trained fewer steps than its recipe."""
         if not self.runs:
             return "not run"
         n = len(self.completed)
-        return "ok" if n == len(self.runs) else ("partial" if n else "failed")
+        if n != len(self.runs):
+            return "partial" if n else "failed"
+        budgets = {r.budget for r in self.completed}
+        return "smoke" if "smoke" in budgets else ("short" if "short" in budgets else "ok")
 
     @property
     def note(self) -> str:
@@ -267,9 +302,10 @@ class Row:
         reasons = [f"{r.error}" if r.status == "missing" else f"failed: {r.error}" for r in bad]
         if len(self.runs) > 1:
             reasons = [f"{r.describe()} {text}" for r, text in zip(bad, reasons)]
+        budget = list(dict.fromkeys(r.budget_note for r in self.completed if r.budget_note))
         if not self.in_paper:
             reasons.insert(0, "not in the paper")
-        return "; ".join(reasons)
+        return "; ".join(budget + reasons)
 
 
 @dataclass
@@ -314,6 +350,19 @@ class Table:
             return f"{self.paper_dataset}: {self.caption}"
         return f"Table {self.number}: {self.caption} ({self.paper_dataset})"
 
+    def budget_warning(self) -> str | None:
+        """A banner when some runs were smoke runs or trained fewer steps than their recipe."""
+        runs = [r for row in self.rows for r in row.completed]
+        smoke, short = (sum(r.budget == b for r in runs) for b in ("smoke", "short"))
+        if smoke:
+            return (
+                f"smoke run: {smoke} of {len(runs)} jobs ran trainer.fast_dev_run (a step or so); these numbers "
+                "check the plumbing and say nothing about the method"
+            )
+        if short:
+            return f"{short} of {len(runs)} jobs trained fewer steps than their recipe (see the note column)"
+        return None
+
     def warning(self) -> str | None:
         if self.synthetic:
             return (
@@ -334,8 +383,9 @@ class Table:
         ``context``: for Tables 1 and 2, append the paper's rows of every method.
         """
         lines = [f"### {self.title}", ""]
-        if (w := self.warning()) is not None:
-            lines += [f"> **{w}**", ""]
+        for w in (self.budget_warning(), self.warning()):
+            if w is not None:
+                lines += [f"> **{w}**", ""]
         n_jobs = sum(len(r.runs) for r in self.rows)
         lines += [
             f"Sweep `{self.source}`: {n_jobs} job{'s' if n_jobs != 1 else ''} on {self.benchmark}. "

@@ -20,7 +20,7 @@ from agpose import joblog
 from agpose.checkpoint import read_ckpt_path
 from agpose.cli import CONFIG_DIR, prepare_argv
 from agpose.errors import CheckpointError, ConfigError
-from agpose.runner import build, check_config, finish_loggers, log_config, run
+from agpose.runner import build, check_config, finish_loggers, log_config, run, training_record
 
 log = logging.getLogger("agpose.train")
 
@@ -71,24 +71,27 @@ def _config_diff(a: Any, b: Any, prefix: str = "model.net") -> list[str]:
     return [] if a == b else [prefix]
 
 
-def train(cfg: DictConfig) -> dict[str, float]:
-    """Fit, then test on the configured test split; returns the test metrics."""
+def train(cfg: DictConfig) -> tuple[dict[str, float], dict[str, Any]]:
+    """Fit, then test on the configured test split; returns the test metrics and, for ``metrics.json``, what
+    the training ran (:func:`agpose.runner.training_record`)."""
     check_config(cfg)
     if cfg.get("ckpt_path") is not None:
         check_resume(cfg)
     L.seed_everything(cfg.seed, workers=True)
     datamodule, module, trainer = build(cfg)
     metrics: dict[str, float] = {}
+    extra: dict[str, Any] = {"training": None}
     try:
         log_config(trainer, cfg)
         if cfg.get("train", True):
             trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
+            extra["training"] = training_record(cfg, trainer)
         if cfg.get("test", True):
             trainer.test(module, datamodule=datamodule, verbose=False)
             metrics = module.last_metrics.get("test", {})
     finally:
         finish_loggers(trainer)
-    return metrics
+    return metrics, extra
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="train")
