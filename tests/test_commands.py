@@ -205,7 +205,7 @@ def test_resume_a_run_folder_and_evaluate_it(workdir: Path) -> None:
     assert list((workdir / "logs" / "train" / "runs").iterdir()) == [run], "resume started a new run folder"
     last = torch.load(run / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)
     assert last["global_step"] == 4  # 2 epochs of 2 steps: it went on, not restarted
-    assert (run / "checkpoints" / "epoch_001.ckpt").is_file()
+    assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["best.ckpt", "last.ckpt"]
     saved = yaml.safe_load((run / ".hydra" / "overrides.yaml").read_text())
     assert "kpt=12" in saved and "trainer.max_epochs=2" in saved  # its own overrides, and the new one
     log = (run / "train.log").read_text()

@@ -21,11 +21,11 @@ from test_train import CKPT, FAST, run_train
 REPO = Path(__file__).resolve().parents[1]
 STEPS_PER_EPOCH = 6
 # one worker process, so the resumed loader's place in the epoch is restored through a worker too; no
-# weights-only epoch files (only last.ckpt is compared; they would cost disk)
+# weights-only best.ckpt (only last.ckpt is compared; it would cost disk)
 RESUME = [
     *FAST,
     *CKPT,
-    "~callbacks.model_checkpoint",
+    "~callbacks.best_checkpoint",
     "data.num_workers=1",
     f"data.num_mini_batch_per_epoch={STEPS_PER_EPOCH}",
     "trainer.max_epochs=2",

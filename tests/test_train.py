@@ -4,6 +4,7 @@ ablation command, eval == end-of-training test, exact resume (bad input: tests/t
 from __future__ import annotations
 
 import json
+import logging
 import os
 import shutil
 import subprocess
@@ -202,18 +203,22 @@ def test_loggers_write_offline(tmp_path: Path, synthetic_root: Path, logger: str
     if logger in ("csv", "many"):
         metrics_csv = list((run / "csv").rglob("metrics.csv"))
         assert metrics_csv and "train/loss" in metrics_csv[0].read_text()
-    # the weights every epoch (with the network config), and the whole training state in last.ckpt
-    epoch = torch.load(run / "checkpoints" / "epoch_000.ckpt", weights_only=False)
+    # the best epoch's weights (with the network config), and the whole training state in last.ckpt
+    best = torch.load(run / "checkpoints" / "best.ckpt", weights_only=False)
     last = torch.load(run / "checkpoints" / "last.ckpt", weights_only=False)
-    assert "optimizer_states" not in epoch and epoch["agpose_model_config"] == last["agpose_model_config"]
-    assert last["optimizer_states"] and last["global_step"] == epoch["global_step"] == 2
-    assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["epoch_000.ckpt", "last.ckpt"]
+    assert "optimizer_states" not in best and best["agpose_model_config"] == last["agpose_model_config"]
+    assert last["optimizer_states"] and last["global_step"] == best["global_step"] == 2
+    assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["best.ckpt", "last.ckpt"]
     assert list((run / "viz" / "epoch_000").glob("*_boxes.jpg"))
 
 
 @pytest.mark.slow
-def test_last_ckpt_holds_every_epoch_end(tmp_path: Path, synthetic_root: Path, monkeypatch) -> None:
-    """With step checkpoints far apart (500), last.ckpt still holds the state at the end of each epoch."""
+def test_last_ckpt_holds_every_epoch_end(
+    tmp_path: Path, synthetic_root: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    """With step checkpoints far apart (500), last.ckpt still holds the state at the end of each epoch;
+    ``callbacks.model_checkpoint.every_n_epochs=2`` adds every second epoch's weights; best.ckpt holds the
+    epoch of the best validation mean 5°2cm; metrics.json says what ran; the log gives the folder's size."""
     from agpose.lit_module import AGPoseModule
 
     last = tmp_path / "run" / "checkpoints" / "last.ckpt"
@@ -225,36 +230,47 @@ def test_last_ckpt_holds_every_epoch_end(tmp_path: Path, synthetic_root: Path, m
         original(self)
 
     monkeypatch.setattr(AGPoseModule, "on_train_epoch_start", record_last_ckpt)
-    run_train(
-        tmp_path,
-        synthetic_root,
-        [
-            *CKPT,
-            "callbacks.model_checkpoint.save_top_k=-1",  # every epoch file (the CPU recipes keep the newest)
-            "trainer.max_epochs=3",
-            "data.num_mini_batch_per_epoch=2",
-            "kpt=16",
-            "logger=csv",
-            "test=false",
-            "data.val_max_frames=1",
-        ],
-    )
+    with caplog.at_level(logging.INFO, logger="agpose.runner"):
+        run_train(
+            tmp_path,
+            synthetic_root,
+            [
+                *CKPT,
+                "callbacks.model_checkpoint.every_n_epochs=2",
+                "trainer.max_epochs=3",
+                "data.num_mini_batch_per_epoch=2",
+                "kpt=16",
+                "logger=csv",
+                "test=false",
+                "data.val_max_frames=2",
+            ],
+        )
     assert seen == [None, 2, 4]
-    epochs = sorted((tmp_path / "run" / "checkpoints").glob("epoch_*.ckpt"))
-    assert [p.name for p in epochs] == ["epoch_000.ckpt", "epoch_001.ckpt", "epoch_002.ckpt"]
+    checkpoints = tmp_path / "run" / "checkpoints"
+    assert sorted(p.name for p in checkpoints.iterdir()) == ["best.ckpt", "epoch_001.ckpt", "last.ckpt"]
     assert torch.load(last, weights_only=False, mmap=True)["global_step"] == 6
+    csv = next((tmp_path / "run" / "csv").rglob("metrics.csv")).read_text().splitlines()
+    column = csv[0].split(",").index("val/mean/5deg2cm")
+    scores = [float(line.split(",")[column]) for line in csv[1:] if line.split(",")[column]]
+    assert len(scores) == 3
+    best = torch.load(checkpoints / "best.ckpt", weights_only=False, mmap=True)
+    assert best["epoch"] == scores.index(max(scores))  # the first epoch of the best score (ties keep it)
+    record = json.loads((tmp_path / "run" / "metrics.json").read_text())["training"]
+    assert (record["smoke"], record["steps"], record["planned_steps"], record["as_recipe"]) == (False, 6, 6, False)
+    assert {"trainer.max_epochs=3", "data.num_mini_batch_per_epoch=2"} <= set(record["budget_overrides"])
+    size = sum(p.stat().st_size for p in checkpoints.iterdir()) / 1e6
+    assert f"of which checkpoints {size:.1f} MB" in caplog.text
 
 
-def test_cpu_recipe_keeps_the_newest_epoch_file(tmp_path: Path, synthetic_root: Path) -> None:
-    """recipe=demo (the main job) keeps one epoch file and last.ckpt: a run folder under 400 MB."""
+def test_default_checkpoints_are_the_last_and_the_best(tmp_path: Path, synthetic_root: Path) -> None:
+    """By default a run keeps last.ckpt and best.ckpt whatever its length (recipe=demo here, 3 epochs)."""
     run_train(
         tmp_path,
         synthetic_root,
         [*CKPT, "trainer.max_epochs=3", "data.num_mini_batch_per_epoch=1", "kpt=16", "logger=csv", "test=false"],
     )
     files = sorted(p.name for p in (tmp_path / "run" / "checkpoints").glob("*.ckpt"))
-    assert files == ["epoch_002.ckpt", "last.ckpt"]
-    assert torch.load(tmp_path / "run" / "checkpoints" / "epoch_002.ckpt", weights_only=False, mmap=True)["epoch"] == 2
+    assert files == ["best.ckpt", "last.ckpt"]
 
 
 @pytest.mark.slow
@@ -263,8 +279,8 @@ def test_eval_reproduces_end_of_training_metrics(tmp_path: Path, synthetic_root:
 
     short = [*CKPT, "trainer.max_epochs=1", "data.num_mini_batch_per_epoch=2", "kpt=16", "logger=csv"]
     train_metrics, _ = run_train(tmp_path / "train", synthetic_root, short)
-    # the epoch file (weights only) of the one epoch holds the final weights
-    ckpt = tmp_path / "train" / "run" / "checkpoints" / "epoch_000.ckpt"
+    # best.ckpt (weights only) of the one epoch holds the final weights
+    ckpt = tmp_path / "train" / "run" / "checkpoints" / "best.ckpt"
     # a different model config on the command line: eval rebuilds the network stored in the checkpoint
     cfg = make_cfg(tmp_path / "eval", synthetic_root, [f"ckpt_path={ckpt}", "kpt=32", "data.image_size=64"], "eval")
     eval_metrics, record = evaluate(cfg)
@@ -279,6 +295,7 @@ def test_resume_from_last_ckpt_is_exact(tmp_path: Path, synthetic_root: Path) ->
     base = [
         *CKPT,
         "~callbacks.model_checkpoint",
+        "~callbacks.best_checkpoint",
         "data.num_mini_batch_per_epoch=2",
         "kpt=16",
         "logger=csv",

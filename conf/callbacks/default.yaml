@@ -1,18 +1,31 @@
-# What a run writes to <run dir>/checkpoints (sizes for the paper network):
-#   epoch_XXX.ckpt  the weights at the end of every epoch, with the network config and crop size, so that
-#                   agpose.eval and agpose.predict rebuild the model from the file (about 100 MB each);
+# What a run keeps in <run dir>/checkpoints (sizes for the paper network), whatever its number of epochs:
 #   last.ckpt       the whole training state: weights, Adam moments, LR schedule and the loader's place in
 #                   the epoch (about 290 MB), every `last_checkpoint.every_n_train_steps` optimiser steps and
-#                   at the end of every epoch.
-# Resume with ckpt_path=.../last.ckpt: a run killed mid-epoch goes on from its last step with no lost or
-# repeated optimiser step. Fewer epoch files: callbacks.model_checkpoint.every_n_epochs=10.
+#                   at the end of every epoch;
+#   best.ckpt       the weights of the epoch with the best validation mean 5°2cm (when validation runs), with
+#                   the network config and crop size, so that agpose.eval and agpose.predict rebuild the model
+#                   from the file (about 100 MB);
+#   epoch_XXX.ckpt  the weights every `model_checkpoint.every_n_epochs` epochs (100 MB each): 0, the default,
+#                   writes none; callbacks.model_checkpoint.every_n_epochs=10 keeps every tenth.
+# A 30-epoch paper run keeps about 390 MB (every epoch's file would be 3 GB). Resume with
+# ckpt_path=.../last.ckpt: a run killed mid-epoch goes on from its last step with no lost or repeated step.
+best_checkpoint:
+  _target_: lightning.pytorch.callbacks.ModelCheckpoint
+  dirpath: ${paths.output_dir}/checkpoints
+  filename: best
+  monitor: val/mean/5deg2cm
+  mode: max
+  save_top_k: 1
+  save_weights_only: true
+  auto_insert_metric_name: false
+  enable_version_counter: false
 model_checkpoint:
   _target_: lightning.pytorch.callbacks.ModelCheckpoint
   dirpath: ${paths.output_dir}/checkpoints
   filename: epoch_{epoch:03d}
   auto_insert_metric_name: false
   save_top_k: -1
-  every_n_epochs: 1
+  every_n_epochs: 0
   save_weights_only: true
   save_last: false
   enable_version_counter: false  # each run has its own folder: one file per name, never name-v1.ckpt

@@ -19,7 +19,5 @@ model:
   scheduler:
     step_size_up: 175
 callbacks:
-  model_checkpoint:
-    save_top_k: 1  # the newest epoch file only (about 100 MB); save_top_k=-1 keeps every epoch's
   last_checkpoint:
     every_n_train_steps: 50  # a resumable point every 50 steps

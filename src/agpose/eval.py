@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import logging
 import sys
-from typing import Any
 from pathlib import Path
+from typing import Any
 
 import hydra
 import lightning as L

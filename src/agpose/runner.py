@@ -53,6 +53,7 @@ VALUE_CHECKS: tuple[tuple[str, type, float | None, bool, str], ...] = (
     ("model.scheduler.max_lr", float, 0.0, False, "model.scheduler.max_lr=5e-4"),
     ("model.scheduler.step_size_up", int, 1, False, "model.scheduler.step_size_up=2000"),
     ("model.num_viz", int, 0, False, "model.num_viz=4"),
+    ("callbacks.model_checkpoint.every_n_epochs", int, 0, False, "callbacks.model_checkpoint.every_n_epochs=10"),
     (
         "callbacks.last_checkpoint.every_n_train_steps",
         int,
@@ -308,6 +309,14 @@ def log_config(trainer: L.Trainer, cfg: DictConfig) -> None:
     hparams = cast(dict[str, Any], OmegaConf.to_container(cfg, resolve=True))  # a DictConfig gives a dict
     for logger in trainer.loggers:
         logger.log_hyperparams(hparams)
+
+
+def log_run_folder(folder: Path) -> None:
+    """Log a run folder's size at the end of a run, with its checkpoints' share (symbolic links not counted)."""
+    files = [p for p in folder.rglob("*") if p.is_file() and not p.is_symlink()]
+    total = sum(p.stat().st_size for p in files)
+    ckpts = sum(p.stat().st_size for p in files if p.suffix == ".ckpt")
+    log.info("run folder %s: %.1f MB, of which checkpoints %.1f MB", folder, total / 1e6, ckpts / 1e6)
 
 
 def finish_loggers(trainer: L.Trainer) -> None:

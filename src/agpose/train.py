@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import sys
+from pathlib import Path
 from typing import Any
 
 import hydra
@@ -20,7 +21,7 @@ from agpose import joblog
 from agpose.checkpoint import read_ckpt_path
 from agpose.cli import CONFIG_DIR, prepare_argv
 from agpose.errors import CheckpointError, ConfigError
-from agpose.runner import build, check_config, finish_loggers, log_config, run, training_record
+from agpose.runner import build, check_config, finish_loggers, log_config, log_run_folder, run, training_record
 
 log = logging.getLogger("agpose.train")
 
@@ -91,6 +92,8 @@ def train(cfg: DictConfig) -> tuple[dict[str, float], dict[str, Any]]:
             metrics = module.last_metrics.get("test", {})
     finally:
         finish_loggers(trainer)
+    if trainer.is_global_zero:
+        log_run_folder(Path(str(cfg.paths.output_dir)))
     return metrics, extra
 
 
