@@ -10,3 +10,7 @@ job_logging:
   handlers:
     file:
       filename: ${hydra.runtime.output_dir}/${hydra.job.name}.log  # train.log, eval.log
+# the sweep folder at start and end of a multirun, one error line per failed job, exit status 2 if any failed
+callbacks:
+  sweep_report:
+    _target_: agpose.runner.SweepReport

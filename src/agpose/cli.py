@@ -6,12 +6,15 @@
 - ``resume=RUN_DIR`` (or ``ckpt_path=RUN_DIR``, a folder) becomes the run's own saved overrides
   (``RUN_DIR/.hydra/overrides.yaml``) plus ``ckpt_path=RUN_DIR/checkpoints/last.ckpt`` and
   ``hydra.run.dir=RUN_DIR``: the run goes on in its folder, and overrides typed after it still apply;
-- a mistyped config group option (``model/gafa=lcoal``) or config key (``kpts=16``) is refused with one
-  ``error:`` line and exit status 2, instead of Hydra's multi-line report (exit 1).
+- a mistyped config group option (``model/gafa=lcoal``) or config key (``trainer.max_step=20``) is refused
+  with one ``error:`` line naming the keys that exist near it (``trainer.max_steps``) and exit status 2,
+  instead of Hydra's multi-line report (exit 1) and its advice to add a ``+``.
 """
 
 from __future__ import annotations
 
+import difflib
+import re
 import sys
 from pathlib import Path
 
@@ -21,6 +24,7 @@ from hydra.core.global_hydra import GlobalHydra
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.core.override_parser.types import Override
 from hydra.errors import HydraException
+from omegaconf import DictConfig
 from omegaconf.errors import OmegaConfBaseException
 
 from agpose.config import CONFIG_DIR
@@ -92,11 +96,47 @@ def check_overrides(argv: list[str], config_name: str, config_dir: str = CONFIG_
     GlobalHydra.instance().clear()
     try:
         with initialize_config_dir(version_base="1.3", config_dir=config_dir):
-            compose(config_name=config_name, overrides=first_values)
-    except (HydraException, OmegaConfBaseException) as err:
+            try:
+                compose(config_name=config_name, overrides=first_values)
+            except (HydraException, OmegaConfBaseException) as err:
+                unknown = _UNKNOWN_KEY.search(str(err))
+                key = unknown and (unknown.group(1) or unknown.group(2))
+                line = next((o.input_line for o in parsed if key and o.key_or_group == key), None)
+                rest = [v for v, o in zip(first_values, parsed, strict=True) if o.key_or_group != key]
+                hint = key and line and _near_keys(key, compose(config_name=config_name, overrides=rest))
+                raise ConfigError(f"{line}: {hint}" if hint else _one_line(err)) from None
+    except (HydraException, OmegaConfBaseException) as err:  # the config without the unknown key fails too
         raise ConfigError(_one_line(err)) from None
     finally:
         GlobalHydra.instance().clear()
+
+
+#: Hydra's messages for a key that is not in the config (an override, a deletion); not for a config group
+#: missing from the defaults list, where Hydra's advice (``+experiment=...``) is right.
+_UNKNOWN_KEY = re.compile(
+    r"Could not override '([^']+)'\.?\s*To append to your config|Could not delete from config\. '([^']+)' does not"
+)
+
+
+def _near_keys(key: str, cfg: DictConfig) -> str | None:
+    """What the config has where ``key`` is not: the close matches among the keys of the deepest node of
+    ``key`` that exists (``trainer.max_step`` -> ``trainer.max_steps``), else that node's keys."""
+    parts = key.split(".")
+    node: object = cfg
+    depth = 0
+    while depth < len(parts) and isinstance(node, DictConfig) and parts[depth] in node:
+        node = node._get_node(parts[depth])  # the node itself: its value may be an unresolved interpolation
+        depth += 1
+    if not isinstance(node, DictConfig) or depth == len(parts):
+        return None
+    parent = ".".join(parts[:depth])
+    keys = [str(k) for k in node.keys()]
+    where = f"{parent}." if parent else ""
+    near = difflib.get_close_matches(parts[depth], keys, n=3, cutoff=0.6)
+    if near:
+        return f"the config has no key {key}; did you mean {' or '.join(where + k for k in near)}?"
+    listed = ", ".join(sorted(keys)[:16]) + (", ..." if len(keys) > 16 else "")
+    return f"the config has no key {key}; the keys of {parent or 'the top level'} are {listed}"
 
 
 def _check_group_choices(override: Override, config_dir: Path) -> None:

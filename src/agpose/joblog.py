@@ -54,3 +54,12 @@ def setup() -> None:
     for handler in logging.getLogger().handlers:
         if not any(isinstance(f, DropNoise) for f in handler.filters):
             handler.addFilter(DropNoise())
+
+
+def to_job_log(level: int, message: str) -> None:
+    """Write ``message`` to the job log files only (``train.log``), not to the console: for a message the
+    console shows another way (the ``error:`` line of bad input)."""
+    record = logging.getLogger("agpose").makeRecord("agpose", level, __file__, 0, message, (), None)
+    for handler in logging.getLogger().handlers:
+        if isinstance(handler, logging.FileHandler):
+            handler.handle(record)

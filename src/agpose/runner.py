@@ -4,6 +4,7 @@
 * :func:`build`: data module, LightningModule and Trainer from the config.
 * :func:`log_config`, :func:`finish_loggers`: the loggers' side of a run.
 * :func:`run`: one job inside Hydra, with its ``metrics.json`` on success and on failure.
+* :class:`SweepReport`: the end of a multirun: its folder, one ``error:`` line per failed job, exit status 2.
 """
 
 from __future__ import annotations
@@ -21,12 +22,14 @@ import lightning as L
 import torch
 from hydra.core.hydra_config import HydraConfig
 from hydra.errors import InstantiationException
+from hydra.experimental.callback import Callback
 from hydra.types import RunMode
 from hydra.utils import instantiate
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.utilities import rank_zero_only
 from omegaconf import DictConfig, OmegaConf
 
+from agpose import joblog
 from agpose.errors import ConfigError, InputError
 from agpose.lit_module import AGPoseModule
 
@@ -269,8 +272,10 @@ def finish_loggers(trainer: L.Trainer) -> None:
 def run(cfg: DictConfig, job: Any) -> dict[str, float]:
     """Run ``job(cfg)`` inside a Hydra job: metrics.json on success, and on failure too (status failed).
 
-    Bad input (:class:`InputError`) prints one ``error:`` line and exits with status 2; inside a multirun it
-    is raised instead, so Hydra marks that job failed and runs the others.
+    Bad input (:class:`InputError`) prints one ``error:`` line and exits with status 2, and the job log
+    holds it too. Inside a multirun a failed job (bad input or any other exception) is logged, recorded in
+    its metrics.json and returns no metrics, so the other jobs run; :class:`SweepReport` lists the failed
+    jobs at the end of the sweep and exits with status 2.
     """
     out = Path(str(cfg.paths.output_dir)) / "metrics.json"
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -282,12 +287,15 @@ def run(cfg: DictConfig, job: Any) -> dict[str, float]:
         write_metrics(out, cfg, "failed", None, error=message)
         if _in_multirun():
             log.error("job failed: %s", message)
-            raise
+            return {}
+        joblog.to_job_log(logging.ERROR, f"job failed: {message}")  # the console gets the error line below
         print(f"error: {message}", file=sys.stderr)
         raise SystemExit(2) from None
     except Exception as err:
         write_metrics(out, cfg, "failed", None, error=f"{type(err).__name__}: {err}")
         log.error("job failed: %s\n%s", err, traceback.format_exc())
+        if _in_multirun():
+            return {}
         raise
     write_metrics(out, cfg, "completed", metrics)
     log.info("metrics written to %s", out)
@@ -296,3 +304,60 @@ def run(cfg: DictConfig, job: Any) -> dict[str, float]:
 
 def _in_multirun() -> bool:
     return HydraConfig.initialized() and HydraConfig.get().mode == RunMode.MULTIRUN
+
+
+class SweepReport(Callback):
+    """Hydra callback of a multirun (``conf/hydra/default.yaml``), run by the process that launched it:
+    prints the sweep folder at start and at end, then one ``error:`` line per failed job (its folder and
+    the error of its metrics.json) and exits with status 2. It reads the job folders, whatever the launcher."""
+
+    def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
+        print(f"sweep folder: {config.hydra.sweep.dir}", flush=True)
+
+    def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
+        sweep = Path(str(config.hydra.sweep.dir))
+        failed = failed_jobs(sweep, f"{config.hydra.job.name}.log")
+        jobs = len(sweep_jobs(sweep))
+        print(
+            f"sweep folder: {sweep} ({jobs} jobs, {jobs - len(failed)} completed, {len(failed)} failed; "
+            f"its table: python -m agpose.tables {sweep})",
+            flush=True,
+        )
+        for folder, error in failed:
+            print(f"error: job {folder.name} ({folder}): {error}", file=sys.stderr, flush=True)
+        if failed:
+            raise SystemExit(2)
+
+
+def sweep_jobs(sweep: Path) -> list[tuple[Path, float]]:
+    """The job folders of the sweep last run in ``sweep``, in job order, and the time it started: those whose
+    ``.hydra/overrides.yaml`` is no older than its ``multirun.yaml`` (folders left by an earlier sweep into
+    the same folder are not counted)."""
+    marker = sweep / "multirun.yaml"
+    start = marker.stat().st_mtime - 1 if marker.is_file() else 0.0
+    jobs = [p for p in sweep.iterdir() if _mtime(p / ".hydra" / "overrides.yaml") >= start]
+    jobs.sort(key=lambda p: (not p.name.isdigit(), int(p.name) if p.name.isdigit() else 0, p.name))
+    return [(p, start) for p in jobs]
+
+
+def _mtime(path: Path) -> float:
+    return path.stat().st_mtime if path.is_file() else -1.0
+
+
+def failed_jobs(sweep: Path, log_name: str) -> list[tuple[Path, str]]:
+    """The failed jobs of a sweep folder and their errors: status failed in metrics.json, or no metrics.json
+    written by this sweep."""
+    failed = []
+    for folder, start in sweep_jobs(sweep):
+        path = folder / "metrics.json"
+        if _mtime(path) < start:
+            failed.append((folder, f"no metrics.json: the job stopped before its end (see {folder / log_name})"))
+            continue
+        try:
+            record = json.loads(path.read_text())
+        except (OSError, ValueError) as err:
+            failed.append((folder, f"{path} is not readable ({err})"))
+            continue
+        if record.get("status") != "completed":
+            failed.append((folder, str(record.get("error") or f"status {record.get('status')}")))
+    return failed

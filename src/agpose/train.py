@@ -74,6 +74,8 @@ def _config_diff(a: Any, b: Any, prefix: str = "model.net") -> list[str]:
 def train(cfg: DictConfig) -> dict[str, float]:
     """Fit, then test on the configured test split; returns the test metrics."""
     check_config(cfg)
+    # float32 matmuls: "high" lets Ampere and later GPUs use TF32 (conf/train.yaml says what it trades)
+    torch.set_float32_matmul_precision(str(cfg.get("matmul_precision", "high")))
     if cfg.get("ckpt_path") is not None:
         check_resume(cfg)
     L.seed_everything(cfg.seed, workers=True)
@@ -94,8 +96,6 @@ def train(cfg: DictConfig) -> dict[str, float]:
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="train")
 def main(cfg: DictConfig) -> float | None:
     joblog.setup()
-    # float32 matmuls: "high" lets Ampere and later GPUs use TF32 (conf/train.yaml says what it trades)
-    torch.set_float32_matmul_precision(str(cfg.get("matmul_precision", "high")))
     metrics = run(cfg, train)
     return metrics.get("mean/5deg2cm")
 
