@@ -303,6 +303,7 @@ def test_cli_train_and_eval(tmp_path: Path, synthetic_root: Path, damaged: dict[
         tmp_path,
     )
     assert proc.returncode == 2 and one_error_line(proc.stderr) == "kpt=0: must be >= 1 (e.g. kpt=96)"
+    assert "job failed: kpt=0: must be >= 1" in (tmp_path / "a" / "train.log").read_text()  # the log holds it too
     proc = cli(
         [
             "agpose.eval",
@@ -321,8 +322,11 @@ def test_cli_train_and_eval(tmp_path: Path, synthetic_root: Path, damaged: dict[
     )
     proc = cli(["agpose.train", "-m", "model/gafa=full,lcoal"], tmp_path)  # every value of a sweep is checked
     assert proc.returncode == 2 and "has no option 'lcoal'" in one_error_line(proc.stderr)
-    proc = cli(["agpose.train", "kpts=16"], tmp_path)  # a key that does not exist
-    assert proc.returncode == 2 and one_error_line(proc.stderr).startswith("Could not override 'kpts'")
+    proc = cli(["agpose.train", "trainer.max_step=20"], tmp_path)  # a key that does not exist: the keys near it
+    assert proc.returncode == 2 and one_error_line(proc.stderr) == (
+        "trainer.max_step=20: the config has no key trainer.max_step; did you mean trainer.max_steps or "
+        "trainer.max_epochs?"
+    )
     proc = cli(["agpose.train", "kpt=1", f"data.root={synthetic_root}"], tmp_path)  # passes kpt >= 1, not L_div
     assert proc.returncode == 2 and one_error_line(proc.stderr).startswith(
         "kpt=1: the diversity loss (loss.diversity=true) needs at least 2 keypoints"

@@ -97,29 +97,39 @@ def test_killed_mid_epoch_resumes_without_lost_or_repeated_steps(tmp_path: Path,
 
 @pytest.mark.slow
 def test_failed_multirun_job_is_reported_and_the_others_finish(tmp_path: Path, synthetic_root: Path) -> None:
-    sweep = tmp_path / "sweep"
+    """``python -m agpose.train -m kpt=0,16 ...`` as typed: job 0 fails on bad input inside the job (the command
+    line's pre-check checks keys, not values), job 1 still runs; the sweep prints its folder at start and end,
+    ends with one error line per failed job, naming its folder, and exits with status 2."""
     proc = cli(
         [
             "agpose.train",
             "-m",
-            "kpt=16,0,32",
+            "kpt=0,16",
             f"data.root={synthetic_root}",
             *FAST,
             "trainer.fast_dev_run=true",
             "logger=csv",
-            f"hydra.sweep.dir={sweep}",
         ],
         cwd=tmp_path,
     )
     proc.wait(timeout=900)
     out = (tmp_path / "cli.log").read_text()
-    assert proc.returncode != 0, out  # the sweep as a whole reports the failure ...
-    status = {n: json.loads((sweep / str(n) / "metrics.json").read_text()) for n in range(3)}
-    assert status[0]["status"] == status[2]["status"] == "completed", out  # ... after the later job ran
-    assert status[1]["status"] == "failed" and status[1]["error"] == "kpt=0: must be >= 1 (e.g. kpt=96)"
+    lines = out.splitlines()
+    printed = [line.removeprefix("sweep folder: ").split(" (")[0] for line in lines if line.startswith("sweep folder:")]
+    assert len(printed) == 2 and printed[0] == printed[1], out  # at start and at end
+    sweep = Path(printed[0])
+    assert sweep.parent.resolve() == (tmp_path / "logs" / "train" / "multiruns").resolve(), out
+    assert proc.returncode == 2, out
+    error = f"error: job 0 ({sweep / '0'}): kpt=0: must be >= 1 (e.g. kpt=96)"
+    assert [line for line in lines if line.startswith("error:")] == [error] and lines[-1] == error, out
+    assert "Traceback" not in out, out
+    status = {n: json.loads((sweep / str(n) / "metrics.json").read_text()) for n in range(2)}
+    assert status[1]["status"] == "completed", out  # the job after the failed one ran
+    assert status[0]["status"] == "failed" and status[0]["error"] == "kpt=0: must be >= 1 (e.g. kpt=96)"
+    assert "job failed: kpt=0: must be >= 1" in (sweep / "0" / "train.log").read_text()
     table = tables.build_table(tables.collect_runs(sweep))
     rows = {r.key: r for r in table.rows}
-    assert rows["16"].status == rows["32"].status == "ok"
+    assert rows["16"].status == "ok"
     assert rows["0"].status == "failed" and "failed: kpt=0: must be >= 1" in rows["0"].note
     assert "failed: kpt=0" in table.to_markdown()
 
