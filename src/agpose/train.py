@@ -76,6 +76,8 @@ def train(cfg: DictConfig) -> tuple[dict[str, float], dict[str, Any]]:
     """Fit, then test on the configured test split; returns the test metrics and, for ``metrics.json``, what
     the training ran (:func:`agpose.runner.training_record`)."""
     check_config(cfg)
+    # float32 matmuls: "high" lets Ampere and later GPUs use TF32 (conf/train.yaml says what it trades)
+    torch.set_float32_matmul_precision(str(cfg.get("matmul_precision", "high")))
     if cfg.get("ckpt_path") is not None:
         check_resume(cfg)
     L.seed_everything(cfg.seed, workers=True)
@@ -100,8 +102,6 @@ def train(cfg: DictConfig) -> tuple[dict[str, float], dict[str, Any]]:
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="train")
 def main(cfg: DictConfig) -> float | None:
     joblog.setup()
-    # float32 matmuls: "high" lets Ampere and later GPUs use TF32 (conf/train.yaml says what it trades)
-    torch.set_float32_matmul_precision(str(cfg.get("matmul_precision", "high")))
     metrics = run(cfg, train)
     return metrics.get("mean/5deg2cm")
 
