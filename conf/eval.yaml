@@ -1,9 +1,9 @@
 # Evaluate a checkpoint: `python -m agpose.eval ckpt_path=PATH [data=real275 data.root=...]`.
-# The train config with a CSV logger; the network is rebuilt from the model config stored in the checkpoint
-# (falls back to `model`), and callbacks, `train` and `test` are not used.
+# The train config, with its logger (wandb offline, as in training; logger=csv for a CSV file). The network is
+# rebuilt from the model config stored in the checkpoint (falls back to `model`); callbacks, `train` and `test`
+# are not used.
 defaults:
   - train
-  - override logger: csv
   - _self_
 
 task_name: eval

@@ -109,6 +109,10 @@ def test_predict_cli(negative_size_checkpoint: Path, synthetic_root: Path, tmp_p
         assert all(v > 0 for v in r["size"]) and r["size"][1:] == pytest.approx(np.abs(NEG_SIZE))
     assert records[-1]["status"].startswith("no valid depth")
     assert records[-1]["rotation"] is None and records[-1]["size"] is None
+    assert (
+        capsys.readouterr().err.strip().splitlines()[-1]
+        == f"wrote {out}: {len(records)} instances, {len(records) - 1} with a pose"
+    )
     missing = [str(tmp_path / "missing.ckpt"), "--color", "a", "--depth", "b", "--mask", "c", "--instance", "1=mug"]
     assert main(missing) == 2
     assert f"{tmp_path / 'missing.ckpt'}: no such checkpoint file" in capsys.readouterr().err

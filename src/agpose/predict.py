@@ -265,6 +265,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(text)
+        ok = sum(r["status"] == "ok" for r in records)
+        print(f"wrote {args.out}: {len(records)} instances, {ok} with a pose", file=sys.stderr)
     else:
         print(text)
     return 0

@@ -389,8 +389,7 @@ class NOCSDataModule(L.LightningDataModule):
 
             kwargs = {"n_train": 16, "n_test": 8, "seed": 0, **self.synthetic_kwargs}
             msg = f"synthetic data not found at {self.root}: generating it ({kwargs})"
-            log.warning(msg)
-            print(msg, flush=True)
+            log.warning(msg)  # the console and the job log (once: no print beside it)
             try:
                 synthetic.generate(self.root, **kwargs)
             except (FileExistsError, NotADirectoryError) as err:  # a folder of the user's: never written over
