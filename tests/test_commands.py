@@ -16,9 +16,11 @@ import json
 import os
 import re
 import shlex
+import struct
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 import torch
@@ -165,6 +167,43 @@ def wandb_run_files(run: Path) -> list[Path]:
     return sorted(run.glob("wandb/offline-run-*/*.wandb"))
 
 
+def wandb_records(path: Path) -> list[Any]:
+    """The protobuf Records of an offline run's ``.wandb`` file (wandb reads it back only through its server):
+    a 7-byte header, then LevelDB log blocks of 32 KiB, each record a 7-byte header (CRC, length, type: full,
+    first, middle, last) and its bytes."""
+    from wandb.proto import wandb_internal_pb2
+
+    data, pos, chunks, records = path.read_bytes(), 7, b"", []
+    while pos + 7 <= len(data):
+        if 32768 - pos % 32768 < 7:  # the block's padding
+            pos += 32768 - pos % 32768
+            continue
+        _, length, kind = struct.unpack("<IHB", data[pos : pos + 7])
+        if kind == 0:
+            break
+        chunk, pos = data[pos + 7 : pos + 7 + length], pos + 7 + length
+        chunks = chunk if kind in (1, 2) else chunks + chunk
+        if kind in (1, 4):
+            records.append(wandb_internal_pb2.Record.FromString(chunks))
+    return records
+
+
+def wandb_run_record(path: Path) -> Any:
+    """The run record (id, name, group) of an offline run's ``.wandb`` file."""
+    (run,) = [r.run for r in wandb_records(path) if r.WhichOneof("record_type") == "run"]
+    return run
+
+
+def wandb_history(path: Path, prefix: str) -> list[dict[str, Any]]:
+    """The logged rows of an offline run that have keys under ``prefix``, as ``{key: value}``."""
+    rows = [
+        {item.key or "/".join(item.nested_key): json.loads(item.value_json) for item in r.history.item}
+        for r in wandb_records(path)
+        if r.WhichOneof("record_type") == "history"
+    ]
+    return [row for row in rows if any(k.startswith(prefix) for k in row)]
+
+
 @pytest.mark.slow
 def test_resume_a_run_folder_and_evaluate_it(workdir: Path) -> None:
     """`resume=RUN_DIR` goes on in the run's folder with its saved overrides; the resolved config reaches
@@ -187,13 +226,24 @@ def test_resume_a_run_folder_and_evaluate_it(workdir: Path) -> None:
     # `data.on_bad_frame` is a key of the config and of nothing else that the run logs)
     (hparams,) = run.glob("csv/version_0/hparams.yaml")
     assert yaml.safe_load(hparams.read_text())["kpt"] == 12
-    assert all(b"on_bad_frame" in f.read_bytes() for f in wandb_run_files(run)) and wandb_run_files(run)
+    (started,) = wandb_run_files(run)
+    assert b"on_bad_frame" in started.read_bytes()
+    # the wandb run is named by the overrides, and its id kept in the run folder for a resume
+    kept = json.loads((run / "wandb_run.json").read_text())
+    assert wandb_run_record(started).run_id == kept["id"] and wandb_run_record(started).display_name == ",".join(short)
+    # the drawings of the one validation: one list per kind, captioned with the frames' paths
+    (boxes,) = wandb_history(started, "val/boxes/")
+    drawn = sorted(p.name for p in (run / "viz" / "epoch_000").glob("*_boxes.jpg"))
+    assert boxes["val/boxes/count"] == 2 == len(drawn) and len(wandb_history(started, "val/keypoints/")) == 1
+    assert sorted(c.replace("/", "_") + "_boxes.jpg" for c in boxes["val/boxes/captions"]) == drawn
 
     resumed = run_documented(
         f"python -m agpose.train resume={run.relative_to(workdir)}", workdir, "trainer.max_epochs=2"
     )
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert list((workdir / "logs" / "train" / "runs").iterdir()) == [run], "resume started a new run folder"
+    # the same wandb run goes on (a second offline file of it, which `wandb sync` appends)
+    assert [wandb_run_record(f).run_id for f in wandb_run_files(run)] == [kept["id"]] * 2
     last = torch.load(run / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)
     assert last["global_step"] == 4  # 2 epochs of 2 steps: it went on, not restarted
     assert (run / "checkpoints" / "epoch_001.ckpt").is_file()
@@ -207,6 +257,20 @@ def test_resume_a_run_folder_and_evaluate_it(workdir: Path) -> None:
     assert evaluated.returncode == 0, evaluated.stderr[-3000:]
     (eval_run,) = (workdir / "logs" / "eval" / "runs").iterdir()
     assert (eval_run / "eval.log").is_file() and list((eval_run / "results" / "test").glob("results_*.pkl"))
+
+
+@pytest.mark.slow
+def test_multirun_wandb_runs_are_named_and_grouped(workdir: Path) -> None:
+    """Each job of a multirun is a wandb run of its own, named by its swept overrides (not by the others, nor
+    the paths) and grouped by the sweep."""
+    small = ["data.batch_size=2", "data.num_workers=0", "data.image_size=32", "callbacks=none", "train=false"]
+    command = "python -m agpose.train -m kpt=12,16 model/gafa=local"
+    proc = run_documented(command, workdir, *small, "trainer.limit_test_batches=1")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    (sweep,) = (workdir / "logs" / "train" / "multiruns").iterdir()
+    runs = [wandb_run_record(f) for job in ("0", "1") for f in wandb_run_files(sweep / job)]
+    assert [r.display_name for r in runs] == ["kpt=12", "kpt=16"]
+    assert [r.run_group for r in runs] == [f"train/{sweep.name}"] * 2 and runs[0].run_id != runs[1].run_id
 
 
 def test_resume_refuses_a_folder_without_its_run(tmp_path: Path) -> None:

@@ -129,6 +129,7 @@ class AGPoseModule(L.LightningModule):
         self.skipped_steps = 0
         self.last_metrics: dict[str, dict[str, float]] = {}
         self._frames_seen = 0
+        self._val_images: dict[str, list[tuple[str, str]]] = {}  # kind -> (file, frame path) of this validation
         self._epoch_loss: tuple[torch.Tensor | float, int] = (0.0, 0)  # sum (on the device) and count
         self.bad_frames = 0  # training frames skipped as bad (data.on_bad_frame=skip), this process, whole run
         self._epoch_draws = (0, 0)  # bad frames and all frames drawn in this epoch
@@ -277,6 +278,7 @@ class AGPoseModule(L.LightningModule):
 
     def on_validation_epoch_start(self) -> None:
         self._frames_seen = 0
+        self._val_images = {}
 
     def _finish(self, stage: str) -> None:
         metric = self.val_metric if stage == "val" else self.test_metric
@@ -290,6 +292,19 @@ class AGPoseModule(L.LightningModule):
 
     def on_validation_epoch_end(self) -> None:
         self._finish("val")
+        self._log_val_images()
+
+    def _log_val_images(self) -> None:
+        """Log the drawings of this validation to the image loggers (WandbLogger): one list per kind under
+        ``val/<kind>``, each image captioned with its frame's path."""
+        for kind, drawn in self._val_images.items():
+            for logger in self.loggers:
+                if hasattr(logger, "log_image"):
+                    files, captions = zip(*drawn)
+                    logger.log_image(
+                        key=f"val/{kind}", images=list(files), step=self.global_step, caption=list(captions)
+                    )
+        self._val_images = {}
 
     def on_test_epoch_end(self) -> None:
         self._finish("test")
@@ -317,9 +332,7 @@ class AGPoseModule(L.LightningModule):
         for kind, drawing in viz.draw_validation_frame(image, frame, outputs, intrinsics).items():
             # JPEG: a PNG of these noisy crops is 230 KB, and wandb keeps a copy of each (the file as it is)
             path = viz.save_image(drawing, out_dir / f"{name}_{kind}.jpg")
-            for logger in self.loggers:
-                if hasattr(logger, "log_image"):  # WandbLogger
-                    logger.log_image(key=f"val/{kind}", images=[str(path)], step=self.global_step)
+            self._val_images.setdefault(kind, []).append((str(path), str(frame["path"])))
 
     # ----------------------------------------------------------------------------- checkpoints
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:

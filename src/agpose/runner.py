@@ -2,7 +2,8 @@
 
 * :func:`check_config`: fail fast, naming the key and the fix, on bad config values.
 * :func:`build`: data module, LightningModule and Trainer from the config.
-* :func:`log_config`, :func:`finish_loggers`: the loggers' side of a run.
+* :func:`wandb_run`, :func:`log_config`, :func:`finish_loggers`: the loggers' side of a run (the wandb run's
+  name, group and id, kept in the run folder so that a resume continues it).
 * :func:`run`: one job inside Hydra, with its ``metrics.json`` on success and on failure.
 """
 
@@ -20,10 +21,12 @@ from typing import Any, cast
 import lightning as L
 import torch
 from hydra.core.hydra_config import HydraConfig
+from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.errors import InstantiationException
 from hydra.types import RunMode
 from hydra.utils import instantiate
 from lightning.pytorch.callbacks import ModelCheckpoint
+from lightning.pytorch.loggers import WandbLogger
 from lightning.pytorch.utilities import rank_zero_only
 from omegaconf import DictConfig, OmegaConf
 
@@ -156,7 +159,7 @@ def check_synthetic_root(cfg: DictConfig) -> None:
 
 
 def instantiate_dict(node: DictConfig | None) -> list[Any]:
-    """Instantiate every ``_target_`` entry of a dict node (loggers, callbacks)."""
+    """Instantiate every ``_target_`` entry of a dict node (the callbacks)."""
     if not node:
         return []
     return [instantiate(v) for v in node.values() if isinstance(v, DictConfig) and "_target_" in v]
@@ -240,7 +243,7 @@ def _build(cfg: DictConfig, with_callbacks: bool) -> tuple[L.LightningDataModule
             "trainer.sync_batchnorm=false: SyncBatchNorm needs CUDA devices; BatchNorm per process on %s",
             trainer_cfg.get("accelerator"),
         )
-    trainer = instantiate(trainer_cfg, logger=instantiate_dict(cfg.get("logger")) or False, callbacks=callbacks)
+    trainer = instantiate(trainer_cfg, logger=instantiate_loggers(cfg) or False, callbacks=callbacks)
     return datamodule, module, trainer
 
 
@@ -250,12 +253,78 @@ def _uses_cuda(trainer_cfg: DictConfig) -> bool:
     return accelerator in ("gpu", "cuda") or (accelerator == "auto" and torch.cuda.is_available())
 
 
+#: The file of a run folder that keeps its wandb run's id, name and group (``resume=`` continues that run).
+WANDB_RUN_FILE = "wandb_run.json"
+#: Overrides left out of a wandb run's name: Hydra's and the loggers' settings, paths, the resumed checkpoint.
+NAME_SKIPPED_KEYS = ("hydra.", "paths.", "logger.", "data.root", "ckpt_path", "resume")
+
+
+def wandb_run(cfg: DictConfig) -> dict[str, str | None]:
+    """The wandb run of this job: the id, name and group kept in ``<run dir>/wandb_run.json`` by the run that
+    started it (a resume continues that run); otherwise no id (wandb makes one), the job's overrides as the
+    name (``kpt=32,model/gafa=local``: in a multirun the swept ones; ``task_name`` when there are none) and,
+    in a multirun, ``<task_name>/<sweep folder>`` as the group."""
+    kept = Path(str(cfg.paths.output_dir)) / WANDB_RUN_FILE
+    if kept.is_file():
+        try:
+            saved = json.loads(kept.read_text())
+            return {"id": str(saved["id"]), "name": saved.get("name"), "group": saved.get("group")}
+        except (ValueError, KeyError, TypeError) as err:
+            raise InputError(
+                f"{kept}: not a wandb run record ({type(err).__name__}: {err}); delete it to start a new wandb run"
+            ) from None
+    if not HydraConfig.initialized():
+        return {"id": None, "name": str(cfg.task_name), "group": None}
+    hydra_cfg = HydraConfig.get()
+    overrides = OverridesParser.create().parse_overrides(list(hydra_cfg.overrides.task))
+    shown = [o for o in overrides if not _noisy(o.key_or_group, str(o.value()))]
+    group = None
+    if hydra_cfg.mode == RunMode.MULTIRUN:
+        group = f"{cfg.task_name}/{Path(str(hydra_cfg.sweep.dir)).name}"
+        swept = _swept_keys(Path(str(hydra_cfg.sweep.dir)), hydra_cfg.sweeper.get("params") or {})
+        shown = [o for o in shown if o.key_or_group in swept] or shown
+    name = ",".join(str(o.input_line) for o in shown) or str(cfg.task_name)
+    return {"id": None, "name": name, "group": group}
+
+
+def _noisy(key: str, value: str) -> bool:
+    """Whether an override is left out of a run's name: a skipped key, or a path as the value."""
+    return key.startswith(NAME_SKIPPED_KEYS) or "/" in value or value.startswith("~")
+
+
+def _swept_keys(sweep_dir: Path, params: Any) -> set[str]:
+    """The keys a multirun sweeps: the experiment file's ``hydra.sweeper.params`` and the sweeps typed on its
+    command line (kept in ``<sweep dir>/multirun.yaml``, written by the launcher before the jobs run)."""
+    keys = set(params)
+    saved = sweep_dir / "multirun.yaml"
+    if saved.is_file():
+        typed = OmegaConf.select(OmegaConf.load(saved), "hydra.overrides.task", default=[]) or []
+        keys |= {o.key_or_group for o in OverridesParser.create().parse_overrides(list(typed)) if o.is_sweep_override()}
+    return keys
+
+
+def instantiate_loggers(cfg: DictConfig) -> list[Any]:
+    """Instantiate the ``logger`` node; a WandbLogger's null ``name``, ``group`` and ``id`` come from
+    :func:`wandb_run`."""
+    loggers = []
+    for node in (cfg.get("logger") or {}).values():
+        if isinstance(node, DictConfig) and "_target_" in node:
+            run = wandb_run(cfg) if str(node._target_).endswith("WandbLogger") else {}
+            loggers.append(instantiate(node, **{k: v for k, v in run.items() if node.get(k) is None}))
+    return loggers
+
+
 def log_config(trainer: L.Trainer, cfg: DictConfig) -> None:
     """Give every logger the resolved config as hyperparameters (wandb's run config, the CSV logger's
-    hparams.yaml), so the runs of a sweep can be grouped by their settings."""
+    hparams.yaml), so the runs of a sweep can be grouped by their settings; keep the wandb run's id, name and
+    group in ``<run dir>/wandb_run.json`` (rank 0), for a resume to continue it."""
     hparams = cast(dict[str, Any], OmegaConf.to_container(cfg, resolve=True))  # a DictConfig gives a dict
     for logger in trainer.loggers:
         logger.log_hyperparams(hparams)
+        if isinstance(logger, WandbLogger) and rank_zero_only.rank == 0:  # type: ignore[attr-defined]
+            experiment = logger.experiment
+            record = {"id": experiment.id, "name": experiment.name, "group": experiment.group or None}
+            (Path(str(cfg.paths.output_dir)) / WANDB_RUN_FILE).write_text(json.dumps(record, indent=2) + "\n")
 
 
 def finish_loggers(trainer: L.Trainer) -> None:
