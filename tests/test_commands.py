@@ -242,7 +242,7 @@ def test_resume_a_run_folder_and_evaluate_it(workdir: Path) -> None:
     )
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert list((workdir / "logs" / "train" / "runs").iterdir()) == [run], "resume started a new run folder"
-    # the same wandb run goes on (a second offline file of it, which `wandb sync` appends)
+    # the same wandb run goes on (a second offline folder of it; `wandb sync` uploads them in order)
     assert [wandb_run_record(f).run_id for f in wandb_run_files(run)] == [kept["id"]] * 2
     last = torch.load(run / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)
     assert last["global_step"] == 4  # 2 epochs of 2 steps: it went on, not restarted
