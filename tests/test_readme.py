@@ -87,3 +87,15 @@ def test_ci_runs_the_readme_test_command() -> None:
     ci = (README.parent / ".ci" / "run").read_text().splitlines()
     assert commands[1] in ci, (commands[1], ci)
     assert "-c constraints.txt" in commands[1] and (README.parent / "constraints.txt").is_file()
+
+
+def test_readme_stays_a_users_page() -> None:
+    """What a user does, not the measurement history: those live in sweeps/results/ and benchmarks/, which
+    the README links. (It was 30 KB with dated measurements inline.)"""
+    text = README.read_text()
+    assert len(text.encode()) < 20_000
+    assert not re.search(r"\b20\d\d-\d\d-\d\d\b", text), (
+        "a dated measurement: move it to sweeps/results/ or benchmarks/"
+    )
+    assert "sweeps/results/" in text and "benchmarks/README.md" in text
+    assert "Why `+experiment=`" in text

@@ -1,5 +1,5 @@
 # @package _global_
-# CPU-sized training budget for the synthetic main job (measured times: README, 'What the main job learns'):
+# CPU-sized training budget for the synthetic main job (measured: sweeps/results/main_job_cpu):
 # the paper network at a 32x32 crop (paper 192) on 512 points (paper 1024), batches of 8, 7 epochs
 # of 50 batches (350 steps), one triangular LR cycle 2e-5..5e-4..2e-5, without the online point
 # augmentation (at this budget it costs rotation accuracy: sweeps/results/rotation_cpu_budget).
