@@ -4,6 +4,8 @@ Hydra configures logging for a job: a console handler and ``<run dir>/<train|eva
 messages (device summary, seed, "fit stopped"), Python warnings, the metric tables and the epoch summaries
 all go through :mod:`logging`, so the job log holds what the console shows (less the live progress bar).
 :func:`setup` is called first thing in the Hydra entry points (``agpose.train``, ``agpose.eval``).
+Under DDP, rank 0 writes the job log; the other processes print only their warnings and errors, and write their
+errors alone (see :func:`errors_only`).
 """
 
 from __future__ import annotations
@@ -11,6 +13,9 @@ from __future__ import annotations
 import logging
 import re
 import warnings
+from pathlib import Path
+
+from lightning.pytorch.utilities import rank_zero_only
 
 #: Messages of other packages that a user of agpose cannot act on (a regex each, matched anywhere).
 NOISE: tuple[str, ...] = (
@@ -54,3 +59,33 @@ def setup() -> None:
     for handler in logging.getLogger().handlers:
         if not any(isinstance(f, DropNoise) for f in handler.filters):
             handler.addFilter(DropNoise())
+    # the rank of a DDP process: from LOCAL_RANK (set by Lightning for the processes it launches) or RANK (torchrun)
+    if rank_zero_only.rank > 0:  # type: ignore[attr-defined]  # Lightning sets .rank on the decorator
+        errors_only()
+
+
+def errors_only() -> None:
+    """Quiet a DDP process other than rank 0, whose messages repeat rank 0's: its console shows its warnings and
+    errors only, and its job log file holds its errors only, opened at the first one.
+
+    Lightning runs each process it launches as a Hydra job named ``train_ddp_process_<rank>``, whose job log Hydra
+    has just created empty: it is removed, and appears again only when that process fails, holding why (what
+    ``agpose.tables`` reads when a job left no metrics.json). Under torchrun or srun every process writes to
+    rank 0's ``train.log``, which stays; the others' errors are appended to it.
+    """
+    root = logging.getLogger()
+    for handler in list(root.handlers):
+        if not isinstance(handler, logging.FileHandler):
+            handler.setLevel(max(handler.level, logging.WARNING))
+            continue
+        root.removeHandler(handler)
+        handler.close()
+        path = Path(handler.baseFilename)
+        if "_ddp_process_" in path.name and path.is_file() and not path.stat().st_size:
+            path.unlink()
+        errors = logging.FileHandler(path, delay=True)
+        errors.setLevel(logging.ERROR)
+        errors.setFormatter(handler.formatter)
+        for noise in handler.filters:
+            errors.addFilter(noise)
+        root.addHandler(errors)

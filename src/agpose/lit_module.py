@@ -224,10 +224,16 @@ class AGPoseModule(L.LightningModule):
         """Log the epoch's mean loss (``train/loss_epoch``) and one summary line for the job log."""
         self._check_bad_fraction()
         total, count = self._epoch_loss
+        # the sum and the count over every process's batches: one all-reduce (none on one process)
+        local = torch.as_tensor(total, device=self.device)
+        local = local.to(torch.promote_types(local.dtype, torch.float32))  # (b)float16 counts are not exact
+        sums = self.trainer.strategy.reduce(torch.stack([local, local.new_tensor(count)]), reduce_op="sum")
+        total, count = float(sums[0]), int(sums[1])
         if not count:
             return
-        mean = float(total) / count
-        self.log("train/loss_epoch", mean, rank_zero_only=True)
+        mean = total / count
+        # already the same on every process: sync_dist's mean over the processes keeps it (to float rounding)
+        self.log("train/loss_epoch", mean, sync_dist=True)
         max_epochs = self.trainer.max_epochs if self.trainer.max_epochs not in (None, -1) else "?"
         lr = self.trainer.optimizers[0].param_groups[0]["lr"]
         if self.trainer.is_global_zero:
@@ -283,8 +289,10 @@ class AGPoseModule(L.LightningModule):
         values = metric.compute()
         metric.reset()
         self.last_metrics[stage] = values
-        # NaN stays NaN (a class predicted but absent from the GT, as the reference gives it)
-        self.log_dict({f"{stage}/{k}": v for k, v in values.items()}, sync_dist=False, rank_zero_only=True)
+        # NaN stays NaN (a class predicted but absent from the GT, as the reference gives it). The metric gathered
+        # every process's frames before computing: the values are the same on every process, and sync_dist's
+        # mean over the processes keeps them (to float rounding)
+        self.log_dict({f"{stage}/{k}": v for k, v in values.items()}, sync_dist=True)
         if self.trainer.is_global_zero and not self.trainer.sanity_checking:
             log_metric_table(values, title=f"{stage} (epoch {self.current_epoch})")
 

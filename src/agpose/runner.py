@@ -290,7 +290,8 @@ def run(cfg: DictConfig, job: Any) -> dict[str, float]:
         log.error("job failed: %s\n%s", err, traceback.format_exc())
         raise
     write_metrics(out, cfg, "completed", metrics)
-    log.info("metrics written to %s", out)
+    if rank_zero_only.rank == 0:  # type: ignore[attr-defined]  # the other DDP processes write no metrics.json
+        log.info("metrics written to %s", out)
     return metrics
 
 
