@@ -3,7 +3,9 @@ ablation command, eval == end-of-training test, exact resume (bad input: tests/t
 
 from __future__ import annotations
 
+import io
 import json
+import logging
 import os
 import shutil
 import subprocess
@@ -18,6 +20,7 @@ from hydra.core.global_hydra import GlobalHydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, open_dict
 
+from agpose import joblog
 from agpose.train import CONFIG_DIR, train
 
 REPO = Path(__file__).resolve().parents[1]
@@ -437,36 +440,42 @@ def probe_env() -> dict[str, str]:
 
 
 @pytest.mark.slow
-def test_ddp_trains_on_two_cpu_processes(tmp_path: Path, synthetic_root: Path) -> None:
-    """trainer=ddp trains on 2 CPU processes (gloo, plain BatchNorm): after 3 optimiser steps both ranks hold
-    the same weights, which moved from the initial ones; each rank drew its own point augmentation."""
+def test_ddp_try_out_trains_on_two_cpu_processes(tmp_path: Path, synthetic_root: Path) -> None:
+    """The README's DDP try-out, `python -m agpose.train trainer=ddp trainer.accelerator=cpu trainer.devices=2
+    trainer.fast_dev_run=true`, trains on 2 CPU processes (gloo, plain BatchNorm): after its optimiser step both
+    ranks hold the same weights, which moved from the initial ones; each rank drew its own point augmentation.
+    Rank 0 alone writes the run folder and says so: one job log, no sync_dist warning (the epoch-level values are
+    reduced across the processes), "metrics written" once."""
     probe = tmp_path / "probe"
     args = [
         "agpose.train",
-        "kpt=16",
-        "logger=csv",
-        f"data.root={synthetic_root}",
-        *FAST,
-        "data.batch_size=8",
         "trainer=ddp",
         "trainer.accelerator=cpu",
         "trainer.devices=2",
-        "trainer.max_steps=3",
-        "trainer.max_epochs=1",
-        "data.num_mini_batch_per_epoch=3",
-        "test=false",
-        "augment.points=true",
+        "trainer.fast_dev_run=true",
+        f"data.root={synthetic_root}",
+        *FAST,
+        "kpt=16",
+        "data.batch_size=8",
+        "augment.points=true",  # off in recipe=demo
         "+callbacks.probe._target_=ddp_probe.RankProbe",
         f"+callbacks.probe.out={probe}",
-        f"hydra.run.dir={tmp_path / 'ddp'}",
     ]
     proc = subprocess.run(
         [sys.executable, "-m", *args], cwd=tmp_path, env=probe_env(), capture_output=True, text=True, timeout=600
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
-    assert "trainer.sync_batchnorm=false" in (tmp_path / "ddp" / "train.log").read_text()
+    (run,) = (tmp_path / "logs" / "train" / "runs").iterdir()
+    log = (run / "train.log").read_text()
+    assert "trainer.sync_batchnorm=false" in log
+    assert all(part in log for part in ("val (epoch 0)", "epoch 1/1: step 1", "test (epoch"))  # every stage ran
+    assert sorted(p.name for p in run.glob("*.log")) == ["train.log"]  # rank 1 failed not: no log of its own
+    for text in (log, proc.stdout, proc.stderr):
+        assert "sync_dist" not in text
+    assert proc.stdout.count("metrics written to") == 1
+    assert json.loads((run / "metrics.json").read_text())["status"] == "completed"
     ranks = [torch.load(probe / f"rank{r}.pt", weights_only=False) for r in (0, 1)]
-    assert [(r["world_size"], r["step"]) for r in ranks] == [(2, 3), (2, 3)]
+    assert [(r["world_size"], r["step"]) for r in ranks] == [(2, 1), (2, 1)]
     a, b = ranks[0]["final"], ranks[1]["final"]
     assert a.keys() == b.keys() == ranks[0]["initial"].keys()
     for key in a:  # DDP averaged the gradients: every parameter is the same on both ranks
@@ -475,9 +484,38 @@ def test_ddp_trains_on_two_cpu_processes(tmp_path: Path, synthetic_root: Path) -
         assert torch.equal(ranks[0]["initial"][key], ranks[1]["initial"][key]), key
     moved = sum(not torch.equal(ranks[0]["initial"][k], a[k]) for k in a)
     assert moved > 0.9 * len(a), f"only {moved} of {len(a)} parameters changed in training"
-    assert len(ranks[0]["rotations"]) == len(ranks[1]["rotations"]) == 3
+    assert len(ranks[0]["rotations"]) == len(ranks[1]["rotations"]) == 1
     for r0, r1 in zip(ranks[0]["rotations"], ranks[1]["rotations"]):
         assert r0.shape == (4, 3, 3) and not torch.allclose(r0, r1)  # each rank drew its own augmentation
+
+
+def test_ddp_other_rank_logs_its_errors_only(tmp_path: Path) -> None:
+    """A DDP process other than rank 0: the empty job log Hydra opened for it (Lightning names the job
+    train_ddp_process_<rank>) is removed, its console keeps warnings and errors, and the file comes back with its
+    errors alone; a shared train.log (torchrun) stays and gets the errors appended."""
+    own, shared = tmp_path / "train_ddp_process_1.log", tmp_path / "train.log"
+    shared.write_text("rank 0's record\n")
+    console = io.StringIO()
+    root = logging.getLogger()
+    saved_handlers, saved_level = root.handlers[:], root.level
+    root.handlers = [logging.FileHandler(own), logging.FileHandler(shared), logging.StreamHandler(console)]
+    root.setLevel(logging.INFO)
+    try:
+        joblog.errors_only()
+        assert not own.exists()
+        log = logging.getLogger("agpose.test_rank1")
+        log.info("config as rank 0 has it")
+        assert not own.exists() and console.getvalue() == ""
+        log.warning("a warning of rank 1")
+        log.error("rank 1 failed")
+        assert own.read_text() == "rank 1 failed\n"
+        assert shared.read_text() == "rank 0's record\nrank 1 failed\n"
+        assert console.getvalue() == "a warning of rank 1\nrank 1 failed\n"
+    finally:
+        for handler in root.handlers:
+            handler.close()
+        root.handlers = saved_handlers
+        root.setLevel(saved_level)
 
 
 @pytest.mark.slow

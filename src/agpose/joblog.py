@@ -59,7 +59,7 @@ def setup() -> None:
     for handler in logging.getLogger().handlers:
         if not any(isinstance(f, DropNoise) for f in handler.filters):
             handler.addFilter(DropNoise())
-    # the rank of a DDP process: from LOCAL_RANK (set by Lightning for the processes it launches) or RANK (torchrun)
+    # the rank, which Lightning reads from the environment on import (LOCAL_RANK of the processes it launches, RANK)
     if rank_zero_only.rank > 0:  # type: ignore[attr-defined]  # Lightning sets .rank on the decorator
         errors_only()
 
@@ -70,8 +70,8 @@ def errors_only() -> None:
 
     Lightning runs each process it launches as a Hydra job named ``train_ddp_process_<rank>``, whose job log Hydra
     has just created empty: it is removed, and appears again only when that process fails, holding why (what
-    ``agpose.tables`` reads when a job left no metrics.json). Under torchrun or srun every process writes to
-    rank 0's ``train.log``, which stays; the others' errors are appended to it.
+    ``agpose.tables`` reads when a job left no metrics.json). A job log named otherwise (torchrun or srun start
+    each process as a Hydra job of its own, ``train.log``) is kept, and gets this process's errors only.
     """
     root = logging.getLogger()
     for handler in list(root.handlers):
