@@ -469,7 +469,7 @@ def test_ddp_try_out_trains_on_two_cpu_processes(tmp_path: Path, synthetic_root:
     log = (run / "train.log").read_text()
     assert "trainer.sync_batchnorm=false" in log
     assert all(part in log for part in ("val (epoch 0)", "epoch 1/1: step 1", "test (epoch"))  # every stage ran
-    assert sorted(p.name for p in run.glob("*.log")) == ["train.log"]  # rank 1 failed not: no log of its own
+    assert sorted(p.name for p in run.glob("*.log")) == ["train.log"]  # rank 1 did not fail: no log of its own
     for text in (log, proc.stdout, proc.stderr):
         assert "sync_dist" not in text
     assert proc.stdout.count("metrics written to") == 1
