@@ -7,11 +7,10 @@ import itertools
 import pytest
 import torch
 
-from agpose.config import compose
+from agpose.config import compose, options
 from agpose.losses import LossSet
 from agpose.models import AGPose
 from agpose.models.augmentation import sample_point_augmentation
-from agpose.models.gafa import VARIANTS
 
 S = 32  # small crop: the RGB branch works at any multiple of 8; the point branch is unchanged.
 
@@ -80,7 +79,7 @@ BINNED_HEAD = "model.net.nocs_head._target_=agpose.models.heads.BinnedNOCSHead"
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "detector,gafa,nocs_head,reconstructor",
-    list(itertools.product(["iakd", "fps"], VARIANTS, ["mlp", "binned"], [False, True])),
+    list(itertools.product(options("model/detector"), options("model/gafa"), ["mlp", "binned"], [False, True])),
 )
 def test_every_variant_forward_backward(detector: str, gafa: str, nocs_head: str, reconstructor: bool) -> None:
     torch.manual_seed(0)
@@ -89,7 +88,9 @@ def test_every_variant_forward_backward(detector: str, gafa: str, nocs_head: str
     overrides += [RECONSTRUCTOR] if reconstructor else []
     model = small(*overrides)
     assert type(model.nocs_head).__name__ == ("BinnedNOCSHead" if nocs_head == "binned" else "MLPNOCSHead")
-    assert model.gafa.variant == gafa and (model.reconstructor is not None) == reconstructor
+    block = compose("train", [f"model/gafa={gafa}"]).model.net.gafa.block._target_
+    assert f"{type(model.gafa.blocks[0]).__module__}.{type(model.gafa.blocks[0]).__name__}" == block
+    assert (model.reconstructor is not None) == reconstructor
     batch = make_batch()
     model.train()
     out = model(batch)

@@ -1,12 +1,28 @@
+"""GAFA and every variant of ``conf/model/gafa/`` (read from the folder: a new variant file is tested here
+unasked): parameter matching, shapes and gradients, the official block against a naive restatement."""
+
 import pytest
 import torch
 import torch.nn.functional as F
+from hydra.utils import instantiate
 
-from agpose.models.gafa import GAFA, VARIANTS, global_stage_params, local_stage_params
+from agpose.config import compose, options
+from agpose.models.gafa import GAFA, FullBlock, GlobalOnlyBlock, global_stage_params, local_stage_params
 from agpose.models.layers import ResidualMLP, count_parameters, hidden_for_budget
 from agpose.ops.points import knn
 
 B, k, N = 2, 24, 256
+VARIANTS = options("model/gafa")
+
+
+def build(variant: str, dim: int, K: int | list[int]) -> GAFA:
+    """The aggregator of ``model/gafa=<variant>`` with the top-level ``dim`` and ``K``, as a run builds it."""
+    cfg = compose("train", [f"model/gafa={variant}", f"dim={dim}", f"K={K}".replace(" ", "")])
+    return instantiate(cfg.model.net.gafa)
+
+
+def test_the_table6_variants_are_options() -> None:
+    assert {"full", "local", "global", "vanilla", "none"} <= set(VARIANTS)
 
 
 def _inputs(dim=256, seed=0):
@@ -19,10 +35,10 @@ def _inputs(dim=256, seed=0):
 
 
 def test_official_param_counts():
-    assert count_parameters(GAFA("full", 256, 16)) == 972_544
-    assert count_parameters(GAFA("full", 256, [16, 32])) == 1_945_088
+    assert count_parameters(GAFA(FullBlock, 256, 16)) == 972_544
+    assert count_parameters(GAFA(FullBlock, 256, [16, 32])) == 1_945_088
     assert local_stage_params(256) + global_stage_params(256) == 972_544
-    block = GAFA("full", 256, 16).blocks[0]
+    block = GAFA(FullBlock, 256, 16).blocks[0]
     sizes = {
         n: count_parameters(getattr(block, n))
         for n in ("fc_in", "fc_delta", "fc_delta_l", "fc_delta_abs", "fc_delta_1", "fuse_mlp", "out_mlp")
@@ -41,8 +57,8 @@ def test_official_param_counts():
 @pytest.mark.parametrize("dim,K", [(256, 16), (256, [16, 32]), (64, [16, 32]), (32, 8)])
 @pytest.mark.parametrize("variant", VARIANTS)
 def test_variants_match_full_param_count(variant, dim, K):
-    full = count_parameters(GAFA("full", dim, K))
-    ours = count_parameters(GAFA(variant, dim, K))
+    full = count_parameters(GAFA(FullBlock, dim, K))
+    ours = count_parameters(build(variant, dim, K))
     assert abs(ours - full) / full < 0.02
 
 
@@ -57,7 +73,8 @@ def test_hidden_for_budget():
 @pytest.mark.parametrize("variant", VARIANTS)
 def test_shapes_and_gradients(variant):
     dim = 64
-    gafa = GAFA(variant, dim, [8, 16])
+    gafa = build(variant, dim, [8, 16])
+    assert len(gafa.blocks) == 2 and [b.K for b in gafa.blocks] == [8, 16]
     f, p, F_obj, pts = _inputs(dim)
     f.requires_grad_(True)
     F_obj.requires_grad_(True)
@@ -69,7 +86,7 @@ def test_shapes_and_gradients(variant):
         assert torch.isfinite(param.grad).all(), name
         assert param.grad.abs().sum() > 0, name
     assert f.grad is not None and torch.isfinite(f.grad).all()
-    if variant in ("full", "local", "vanilla"):
+    if gafa.blocks[0].uses_neighbours:
         assert F_obj.grad.abs().sum() > 0
     else:
         assert F_obj.grad is None
@@ -77,7 +94,7 @@ def test_shapes_and_gradients(variant):
 
 def test_full_dim256_official_k():
     f, p, F_obj, pts = _inputs(256)
-    out = GAFA("full", 256, [16, 32])(f, p, F_obj, pts)
+    out = GAFA(FullBlock, 256, [16, 32])(f, p, F_obj, pts)
     assert out.shape == (B, k, 256) and torch.isfinite(out).all() and (out >= 0).all()
 
 
@@ -101,7 +118,7 @@ def _reference_block(blk, f, p, F_obj, pts, K):
 @pytest.mark.parametrize("train", [True, False])
 def test_full_matches_reference(train):
     torch.manual_seed(1)
-    gafa = GAFA("full", 64, [8, 16]).train(train)
+    gafa = GAFA(FullBlock, 64, [8, 16]).train(train)
     if not train:  # non-trivial running statistics
         for m in gafa.modules():
             if isinstance(m, torch.nn.BatchNorm1d):
@@ -117,7 +134,7 @@ def test_full_matches_reference(train):
 
 
 def test_official_key_names():
-    keys = set(GAFA("full", 256, [16, 32]).state_dict())
+    keys = set(GAFA(FullBlock, 256, [16, 32]).state_dict())
     assert "blocks.1.fc_in.1.running_mean" in keys
     assert "blocks.0.fuse_mlp.4.weight" in keys
     assert "blocks.0.fc_delta_l.4.bias" in keys
@@ -146,15 +163,15 @@ def test_knn_ordering():
 
 def test_bad_inputs():
     f, p, F_obj, pts = _inputs(64)
-    with pytest.raises(ValueError, match="variant.*full, local, global, vanilla, none"):
-        GAFA("nope", 64, 16)
+    with pytest.raises(ValueError, match="dim=0"):
+        GAFA(GlobalOnlyBlock, 0, 16)
     for bad in (0, -1, [16, 0], [], "16", [16, 2.5], True):
         with pytest.raises(ValueError, match="K="):
-            GAFA("full", 64, bad)
-    gafa = GAFA("full", 64, [16, N + 1])
+            GAFA(FullBlock, 64, bad)
+    gafa = GAFA(FullBlock, 64, [16, N + 1])
     with pytest.raises(ValueError, match="K=.*N=256"):
         gafa(f, p, F_obj, pts)
-    gafa = GAFA("full", 64, 8)
+    gafa = GAFA(FullBlock, 64, 8)
     with pytest.raises(ValueError, match="^f:"):
         gafa(f[..., :32], p, F_obj, pts)
     with pytest.raises(ValueError, match="^p:"):
@@ -163,3 +180,17 @@ def test_bad_inputs():
         gafa(f, p, F_obj[..., :32], pts)
     with pytest.raises(ValueError, match="^pts:"):
         gafa(f, p, F_obj, pts[:, :100])
+
+
+@pytest.mark.parametrize("variant", ["full", "local", "global", "vanilla", "none"])
+def test_network_configs_of_earlier_checkpoints_are_upgraded(variant: str) -> None:
+    """A checkpoint written before the variants became classes stored ``gafa: {variant: ...}``; reading it
+    gives the config that ``model/gafa=<variant>`` composes today (so eval, predict and resume take it)."""
+    from omegaconf import OmegaConf
+
+    from agpose.checkpoint import upgrade_net_config
+
+    today = compose("train", [f"model/gafa={variant}", "dim=64", "K=[8,16]"]).model.net
+    old = {**OmegaConf.to_container(today, resolve=True), "gafa": {"_target_": "agpose.models.gafa.GAFA",
+           "variant": variant, "dim": 64, "K": [8, 16]}}  # fmt: skip
+    assert upgrade_net_config(old) == OmegaConf.to_container(today, resolve=True)

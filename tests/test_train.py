@@ -21,6 +21,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, open_dict
 
 from agpose import joblog
+from agpose.config import options
 from agpose.train import CONFIG_DIR, train
 
 REPO = Path(__file__).resolve().parents[1]
@@ -107,7 +108,7 @@ GROUP_OPTIONS = [
     ["model/rgb_backbone=dino"],
     ["model/detector=iakd"],
     ["model/detector=fps"],
-    *[[f"model/gafa={v}"] for v in ("full", "local", "global", "vanilla", "none")],
+    *[[f"model/gafa={v}"] for v in options("model/gafa")],
     *[[f"loss={v}"] for v in ("div_ocd", "div_ucd", "div", "ocd", "none")],
     ["trainer=default"],
     ["trainer=cpu"],

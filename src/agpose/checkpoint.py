@@ -56,7 +56,36 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
             f"{path}: holds no agpose.train weights (no 'net.*' keys) and is no checkpoint of the released "
             "AG-Pose code; give a last.ckpt / epoch_XXX.ckpt of agpose.train or a .pth of the released code"
         )
+    if isinstance(ckpt.get("agpose_model_config"), dict):
+        ckpt["agpose_model_config"] = upgrade_net_config(ckpt["agpose_model_config"])
     return ckpt
+
+
+#: The block class of each GAFA ``variant`` name, as the network configs of earlier checkpoints wrote it.
+_GAFA_VARIANT_BLOCKS = {
+    "full": "FullBlock",
+    "local": "LocalOnlyBlock",
+    "global": "GlobalOnlyBlock",
+    "vanilla": "VanillaAttentionBlock",
+    "none": "MLPBlock",
+}
+
+
+def upgrade_net_config(net_config: dict[str, Any]) -> dict[str, Any]:
+    """A stored network config in today's form: the GAFA of earlier checkpoints named its Table 6 variant
+    (``variant: local``, ``heads``, ``tau``), today's names its block class (``block: {_target_, ...}``)."""
+    gafa = net_config.get("gafa")
+    if not isinstance(gafa, dict) or "variant" not in gafa:
+        return net_config
+    gafa = dict(gafa)
+    variant = gafa.pop("variant")
+    block: dict[str, Any] = {"_target_": f"agpose.models.gafa.{_GAFA_VARIANT_BLOCKS[variant]}", "_partial_": True}
+    heads, tau = gafa.pop("heads", None), gafa.pop("tau", None)
+    if variant == "vanilla" and heads is not None:
+        block["heads"] = heads
+    if variant in ("full", "local") and tau is not None:
+        block["tau"] = tau
+    return {**net_config, "gafa": {**gafa, "block": block}}
 
 
 def _official_state(ckpt: Any) -> dict[str, torch.Tensor] | None:

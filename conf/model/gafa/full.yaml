@@ -1,6 +1,10 @@
 # @package model.net.gafa
-# two-stage GAFA: local (kNN neighbours) then global (all keypoints); the other options change `variant`
+# Table 6 'Full': two-stage GAFA, local (kNN neighbours) then global (all keypoints), the official GAFA_block.
+# A variant is a block class (the contract of agpose.models.gafa.GAFABlock) named by block._target_; the other
+# options of this folder inherit this file and change that.
 _target_: agpose.models.gafa.GAFA
-variant: full
+block:
+  _target_: agpose.models.gafa.FullBlock
+  _partial_: true
 dim: ${dim}
 K: ${K}

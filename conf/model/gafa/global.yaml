@@ -4,4 +4,5 @@ defaults:
   - full
   - _self_
 
-variant: global
+block:
+  _target_: agpose.models.gafa.GlobalOnlyBlock

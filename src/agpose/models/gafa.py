@@ -6,7 +6,7 @@ detaches them, as the official ``Net`` does), object features ``F_obj`` (B, N, C
 (B, C, k), exactly as in the official ``GAFA_block``, so that official weights load by renaming and
 BatchNorm normalises over (B, k) per channel.
 
-One official block (``variant="full"``), with K neighbours of each keypoint in ``pts``:
+One official block (:class:`FullBlock`), with K neighbours of each keypoint in ``pts``:
 
 * local stage: ``q = fc_in(f)``; ``alpha_ij = fc_delta(p_i - x_ij)``;
   ``g_ij = fc_delta_1([F_ij || alpha_ij])``; ``w_ij = softmax_j(cos(q_i, g_ij) / tau)`` with tau = 5;
@@ -15,22 +15,27 @@ One official block (``variant="full"``), with K neighbours of each keypoint in `
   included); ``fbar = mean_i f_i``; ``f <- ReLU(fuse_mlp([f || fbar || e]) + f)``;
   ``f <- ReLU(f + out_mlp(f))``.
 
-The official module stacks two blocks with K = [16, 32]; the paper reports one aggregation with K = 16.
-``K`` here is an int (one block) or a list (one block per entry).
+:class:`GAFA` stacks one block per entry of ``K``: the official module two with K = [16, 32], the paper
+one aggregation with K = 16.
 
-Variants (Table 6; every one keeps the parameter count of ``full`` within a few hundred parameters,
-because each removed stage is replaced by parts sized by :func:`~agpose.models.layers.hidden_for_budget`):
+**A variant is a block class** (the contract of :class:`GAFABlock`: constructed as ``block(dim=C, K=K,
+**options)``, ``forward(f, p, F_obj, pts) -> (B, k, C)``), named by ``block._target_`` in its file of
+``conf/model/gafa/``; nothing else needs to know its name. The Table 6 variants keep the parameter count of
+``full`` within a few hundred parameters, because each removed stage is replaced by parts sized by
+:func:`~agpose.models.layers.hidden_for_budget`:
 
-* ``full``: local then global stage (the official block).
-* ``local`` (w/o Global): the local stage, then a residual MLP with the global stage's parameter count.
-* ``global`` (w/o Local): a residual MLP with the local stage's parameter count, then the global stage.
-* ``vanilla`` (w/ vanilla attn): standard multi-head attention without positional embeddings in place
-  of both geometric aggregations: each keypoint attends to the raw features of its K nearest points
-  (pre-norm cross-attention + FFN), then the keypoints attend to each other (pre-norm self-attention +
-  FFN). The FFN widths absorb the rest of each stage's parameter budget. The kNN selection is kept, so
-  the variant isolates the aggregation operator rather than the neighbourhood.
-* ``none`` (w/o GAFA): "we replace the GAFA with MLPs that have the same number of parameters": per
-  block two residual MLPs (one per stage budget) on the keypoint features; points are not used.
+* :class:`FullBlock` (``full``): local then global stage (the official block).
+* :class:`LocalOnlyBlock` (``local``, w/o Global): the local stage, then a residual MLP with the global
+  stage's parameter count.
+* :class:`GlobalOnlyBlock` (``global``, w/o Local): a residual MLP with the local stage's parameter count,
+  then the global stage.
+* :class:`VanillaAttentionBlock` (``vanilla``, w/ vanilla attn): standard multi-head attention without
+  positional embeddings in place of both geometric aggregations: each keypoint attends to the raw features
+  of its K nearest points (pre-norm cross-attention + FFN), then the keypoints attend to each other (pre-norm
+  self-attention + FFN). The FFN widths absorb the rest of each stage's parameter budget. The kNN selection
+  is kept, so the variant isolates the aggregation operator rather than the neighbourhood.
+* :class:`MLPBlock` (``none``, w/o GAFA): "we replace the GAFA with MLPs that have the same number of
+  parameters": two residual MLPs (one per stage budget) on the keypoint features; points are not used.
 
 Memory per block: the pairwise keypoint embedding is (B, k, k, 256) (about 377 MB in float32 for B=40,
 k=96, per stored activation) and the neighbour features are (B, k, K, 256) (126 MB for B=40, K=32). The
@@ -44,7 +49,8 @@ the sub-module names and Sequential indices are the official ones.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -52,8 +58,6 @@ from torch import nn
 
 from agpose.models.layers import AttentionBlock, ResidualMLP, conv_mlp, count_parameters, hidden_for_budget, linear_mlp
 from agpose.ops.points import gather_points, knn
-
-VARIANTS = ("full", "local", "global", "vanilla", "none")
 
 
 # --------------------------------------------------------------------------------------------------
@@ -109,18 +113,73 @@ def _sized_attention(dim: int, heads: int, budget: int, cross: bool) -> Attentio
 
 
 # --------------------------------------------------------------------------------------------------
-# one block and the module
+# the stages, registered on and run by a block
+# --------------------------------------------------------------------------------------------------
+def _add_local_stage(block: nn.Module, dim: int) -> None:
+    for name, module in _local_modules(dim).items():
+        block.add_module(name, module)
+
+
+def _add_global_stage(block: nn.Module, dim: int) -> None:
+    for name, module in _global_modules(dim).items():
+        block.add_module(name, module)
+
+
+def _local_stage(
+    block: Any, f: torch.Tensor, p: torch.Tensor, knn_xyz: torch.Tensor, knn_feat: torch.Tensor, tau: float
+) -> torch.Tensor:
+    """Local stage: f (B,k,C), p (B,k,3), knn_xyz (B,k,K,3), knn_feat (B,k,K,C) -> (B,k,C)."""
+    q = block.fc_in(f.transpose(1, 2)).transpose(1, 2)  # BN over (B, k) per channel
+    alpha = block.fc_delta(p.unsqueeze(2) - knn_xyz)  # (B,k,K,C)
+    g = block.fc_delta_1(torch.cat([knn_feat, alpha], dim=-1))  # (B,k,K,C)
+    w = F.softmax(F.cosine_similarity(q.unsqueeze(2), g, dim=-1) / tau, dim=2)  # (B,k,K)
+    return F.relu(torch.matmul(w.unsqueeze(2), g).squeeze(2) + f)
+
+
+def _global_stage(block: Any, f: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+    """Global stage: f (B,k,C), p (B,k,3) -> (B,k,C)."""
+    k = p.shape[1]
+    # mean_j fc_delta_l(p_i - p_j): the last Linear commutes with the mean over j.
+    hidden = block.fc_delta_l[:-1](p.unsqueeze(2) - p.unsqueeze(1))  # (B,k,k,C)
+    e = block.fc_delta_abs(p) + block.fc_delta_l[-1](hidden.mean(dim=2))  # (B,k,C)
+    fbar = f.mean(dim=1, keepdim=True).expand(-1, k, -1)
+    fused = block.fuse_mlp(torch.cat([f, fbar, e], dim=-1).transpose(1, 2)).transpose(1, 2)
+    f = F.relu(fused + f)
+    return F.relu(f + block.out_mlp(f))
+
+
+# --------------------------------------------------------------------------------------------------
+# the blocks (Table 6) and the module
 # --------------------------------------------------------------------------------------------------
 class GAFABlock(nn.Module):
-    """One GAFA block (or its ablation) with ``K`` neighbours; see the module docstring.
+    """The contract of a GAFA block, which a variant subclasses (or just follows).
 
-    ``full`` holds the official layers under the official names (``fc_in``, ``fc_delta``,
-    ``fc_delta_1``, ``fc_delta_l``, ``fc_delta_abs``, ``fuse_mlp``, ``out_mlp``). A stage an ablation
-    removes is replaced by ``local_mlp`` / ``global_mlp`` (residual MLPs) or ``local_attn`` /
-    ``global_attn`` (vanilla attention), each sized to the removed stage's parameter count.
+    Constructed by :class:`GAFA` as ``block(dim=C, K=K)`` (further options come from the block's config
+    node, ``block: {_target_: ..., _partial_: true, option: value}``). ``forward(f, p, F_obj, pts)``: keypoint
+    features ``f`` (B, k, C), keypoints ``p`` (B, k, 3) (detached), object features ``F_obj`` (B, N, C) and
+    centred points ``pts`` (B, N, 3) -> new keypoint features (B, k, C). ``uses_neighbours``: whether the
+    block reads ``F_obj`` / ``pts`` (their gradients are checked by the tests); :meth:`neighbours` gives the
+    ``K`` nearest points of each keypoint, nearest first, as the official block selects them.
     """
 
-    # the official layers, registered under their names by __init__ (those of the variant's stages)
+    uses_neighbours = True
+
+    def __init__(self, dim: int, K: int) -> None:
+        super().__init__()
+        self.dim, self.K = dim, K
+
+    def neighbours(self, p: torch.Tensor, F_obj: torch.Tensor, pts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The ``K`` nearest points of each keypoint: their xyz (B, k, K, 3) and features (B, k, K, C)."""
+        idx = knn(p, pts, self.K)[1]  # (B,k,K)
+        return gather_points(pts, idx), gather_points(F_obj, idx)
+
+
+class FullBlock(GAFABlock):
+    """The official ``GAFA_block`` (Table 6 'Full'): the local, then the global stage, under the official layer
+    names (``fc_in``, ``fc_delta``, ``fc_delta_1``, ``fc_delta_l``, ``fc_delta_abs``, ``fuse_mlp``,
+    ``out_mlp``). ``tau``: temperature dividing the local stage's cosine similarity (official 5.0)."""
+
+    # the official layers, registered under their names by the stages
     fc_in: nn.Sequential
     fc_delta: nn.Sequential
     fc_delta_1: nn.Sequential
@@ -129,68 +188,84 @@ class GAFABlock(nn.Module):
     fuse_mlp: nn.Sequential
     out_mlp: nn.Sequential
 
-    def __init__(self, variant: str, dim: int, K: int, heads: int = 4, tau: float = 5.0) -> None:
-        super().__init__()
-        if variant not in VARIANTS:
-            raise ValueError(f"variant={variant!r}; allowed: {VARIANTS}")
-        self.variant, self.K, self.tau = variant, K, tau
-        if variant in ("full", "local"):
-            for name, module in _local_modules(dim).items():
-                self.add_module(name, module)
-        elif variant in ("global", "none"):
-            self.local_mlp = ResidualMLP.for_budget(dim, local_stage_params(dim), out_relu=True)
-        else:
-            self.local_attn = _sized_attention(dim, heads, local_stage_params(dim), cross=True)
-        if variant in ("full", "global"):
-            for name, module in _global_modules(dim).items():
-                self.add_module(name, module)
-        elif variant in ("local", "none"):
-            self.global_mlp = ResidualMLP.for_budget(dim, global_stage_params(dim), out_relu=True)
-        else:
-            self.global_attn = _sized_attention(dim, heads, global_stage_params(dim), cross=False)
-
-    @property
-    def uses_neighbours(self) -> bool:
-        return self.variant in ("full", "local", "vanilla")
-
-    def _local(self, f: torch.Tensor, p: torch.Tensor, knn_xyz: torch.Tensor, knn_feat: torch.Tensor) -> torch.Tensor:
-        """Local stage: f (B,k,C), p (B,k,3), knn_xyz (B,k,K,3), knn_feat (B,k,K,C) -> (B,k,C)."""
-        q = self.fc_in(f.transpose(1, 2)).transpose(1, 2)  # BN over (B, k) per channel
-        alpha = self.fc_delta(p.unsqueeze(2) - knn_xyz)  # (B,k,K,C)
-        g = self.fc_delta_1(torch.cat([knn_feat, alpha], dim=-1))  # (B,k,K,C)
-        w = F.softmax(F.cosine_similarity(q.unsqueeze(2), g, dim=-1) / self.tau, dim=2)  # (B,k,K)
-        return F.relu(torch.matmul(w.unsqueeze(2), g).squeeze(2) + f)
-
-    def _global(self, f: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
-        """Global stage: f (B,k,C), p (B,k,3) -> (B,k,C)."""
-        k = p.shape[1]
-        # mean_j fc_delta_l(p_i - p_j): the last Linear commutes with the mean over j.
-        hidden = self.fc_delta_l[:-1](p.unsqueeze(2) - p.unsqueeze(1))  # (B,k,k,C)
-        e = self.fc_delta_abs(p) + self.fc_delta_l[-1](hidden.mean(dim=2))  # (B,k,C)
-        fbar = f.mean(dim=1, keepdim=True).expand(-1, k, -1)
-        fused = self.fuse_mlp(torch.cat([f, fbar, e], dim=-1).transpose(1, 2)).transpose(1, 2)
-        f = F.relu(fused + f)
-        return F.relu(f + self.out_mlp(f))
+    def __init__(self, dim: int, K: int, tau: float = 5.0) -> None:
+        super().__init__(dim, K)
+        if tau <= 0:
+            raise ValueError(f"tau={tau!r} must be > 0")
+        self.tau = tau
+        _add_local_stage(self, dim)
+        _add_global_stage(self, dim)
 
     def forward(self, f: torch.Tensor, p: torch.Tensor, F_obj: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
-        """f (B,k,C), p (B,k,3), F_obj (B,N,C), pts (B,N,3) -> (B,k,C)."""
-        if self.uses_neighbours:
-            idx = knn(p, pts, self.K)[1]  # (B,k,K), nearest first, as the official block selects them
-            knn_feat = gather_points(F_obj, idx)
-        if self.variant in ("full", "local"):
-            f = self._local(f, p, gather_points(pts, idx), knn_feat)
-        elif self.variant == "vanilla":  # each keypoint attends to its K neighbours' raw features
-            B, k, C = f.shape
-            f = self.local_attn(f.reshape(B * k, 1, C), knn_feat.reshape(B * k, self.K, C)).reshape(B, k, C)
-        else:
-            f = self.local_mlp(f)
-        if self.variant in ("full", "global"):
-            f = self._global(f, p)
-        elif self.variant == "vanilla":  # keypoints attend to each other
-            f = self.global_attn(f)
-        else:
-            f = self.global_mlp(f)
-        return f
+        f = _local_stage(self, f, p, *self.neighbours(p, F_obj, pts), self.tau)
+        return _global_stage(self, f, p)
+
+
+class LocalOnlyBlock(GAFABlock):
+    """Table 6 'w/o Global': the local stage, then ``global_mlp``, a residual MLP with the global stage's
+    parameter count."""
+
+    def __init__(self, dim: int, K: int, tau: float = 5.0) -> None:
+        super().__init__(dim, K)
+        self.tau = tau
+        _add_local_stage(self, dim)
+        self.global_mlp = ResidualMLP.for_budget(dim, global_stage_params(dim), out_relu=True)
+
+    def forward(self, f: torch.Tensor, p: torch.Tensor, F_obj: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
+        f = _local_stage(self, f, p, *self.neighbours(p, F_obj, pts), self.tau)
+        out: torch.Tensor = self.global_mlp(f)
+        return out
+
+
+class GlobalOnlyBlock(GAFABlock):
+    """Table 6 'w/o Local': ``local_mlp``, a residual MLP with the local stage's parameter count, then the
+    global stage (the points are not read)."""
+
+    uses_neighbours = False
+
+    def __init__(self, dim: int, K: int) -> None:
+        super().__init__(dim, K)
+        self.local_mlp = ResidualMLP.for_budget(dim, local_stage_params(dim), out_relu=True)
+        _add_global_stage(self, dim)
+
+    def forward(self, f: torch.Tensor, p: torch.Tensor, F_obj: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
+        return _global_stage(self, self.local_mlp(f), p)
+
+
+class VanillaAttentionBlock(GAFABlock):
+    """Table 6 'w/ vanilla attn': ``local_attn`` (each keypoint attends to its K neighbours' raw features),
+    then ``global_attn`` (the keypoints attend to each other); pre-norm attention + FFN blocks without
+    positional embeddings, the FFN widths filling each stage's parameter count. ``heads`` must divide ``dim``."""
+
+    def __init__(self, dim: int, K: int, heads: int = 4) -> None:
+        super().__init__(dim, K)
+        if dim % heads != 0:
+            raise ValueError(f"dim={dim} must be divisible by heads={heads} for the vanilla attention block")
+        self.local_attn = _sized_attention(dim, heads, local_stage_params(dim), cross=True)
+        self.global_attn = _sized_attention(dim, heads, global_stage_params(dim), cross=False)
+
+    def forward(self, f: torch.Tensor, p: torch.Tensor, F_obj: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
+        B, k, C = f.shape
+        knn_feat = self.neighbours(p, F_obj, pts)[1]
+        f = self.local_attn(f.reshape(B * k, 1, C), knn_feat.reshape(B * k, self.K, C)).reshape(B, k, C)
+        out: torch.Tensor = self.global_attn(f)
+        return out
+
+
+class MLPBlock(GAFABlock):
+    """Table 6 'w/o GAFA': ``local_mlp`` and ``global_mlp``, residual MLPs with the two stages' parameter
+    counts, on the keypoint features alone."""
+
+    uses_neighbours = False
+
+    def __init__(self, dim: int, K: int) -> None:
+        super().__init__(dim, K)
+        self.local_mlp = ResidualMLP.for_budget(dim, local_stage_params(dim), out_relu=True)
+        self.global_mlp = ResidualMLP.for_budget(dim, global_stage_params(dim), out_relu=True)
+
+    def forward(self, f: torch.Tensor, p: torch.Tensor, F_obj: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
+        out: torch.Tensor = self.global_mlp(self.local_mlp(f))
+        return out
 
 
 def _check_K(K: object, num_points: int | None = None) -> list[int]:
@@ -214,41 +289,34 @@ def _check_K(K: object, num_points: int | None = None) -> list[int]:
 
 
 class GAFA(nn.Module):
-    """Geometric-Aware Feature Aggregation: one :class:`GAFABlock` per entry of ``K``.
+    """Geometric-Aware Feature Aggregation: one block per entry of ``K``.
 
     Args:
-        variant: one of ``full``, ``local``, ``global``, ``vanilla``, ``none`` (Table 6).
+        block: the block class (or a partial with its options): :class:`FullBlock` (default) or a Table 6
+            variant, any class with :class:`GAFABlock`'s contract.
         dim: feature width C (256).
         K: neighbours per keypoint; an int gives one block (the paper, K=16), a list one block per entry
             (the official code, [16, 32]).
-        heads: attention heads of the ``vanilla`` variant.
-        tau: temperature dividing the cosine similarity of the local stage (official 5.0).
 
     Forward: ``f`` (B, k, C), ``p`` (B, k, 3) (detached by the caller), ``F_obj`` (B, N, C),
-    ``pts`` (B, N, 3) -> (B, k, C). ``K`` is checked against ``N`` on every forward, whatever the variant,
+    ``pts`` (B, N, 3) -> (B, k, C). ``K`` is checked against ``N`` on every forward, whatever the block,
     so an ablation fails on exactly the configs the full model fails on.
 
     Example:
-        >>> gafa = GAFA("full", dim=256, K=[16, 32])
+        >>> gafa = GAFA(FullBlock, dim=256, K=[16, 32])
         >>> sum(p.numel() for p in gafa.parameters())
         1945088
     """
 
     def __init__(
-        self, variant: str = "full", dim: int = 256, K: int | Sequence[int] = 16, heads: int = 4, tau: float = 5.0
+        self, block: Callable[..., nn.Module] = FullBlock, dim: int = 256, K: int | Sequence[int] = 16
     ) -> None:
         super().__init__()
-        if variant not in VARIANTS:
-            raise ValueError(f"variant={variant!r}; allowed: {', '.join(VARIANTS)}")
         if not isinstance(dim, int) or dim < 1:
             raise ValueError(f"dim={dim!r} must be a positive int")
-        if tau <= 0:
-            raise ValueError(f"tau={tau!r} must be > 0")
-        if variant == "vanilla" and dim % heads != 0:
-            raise ValueError(f"dim={dim} must be divisible by heads={heads} for variant='vanilla'")
-        self.variant, self.dim = variant, dim
+        self.dim = dim
         self.K = _check_K(K)
-        self.blocks = nn.ModuleList(GAFABlock(variant, dim, k, heads, tau) for k in self.K)
+        self.blocks = nn.ModuleList(block(dim=dim, K=k) for k in self.K)
 
     def forward(self, f: torch.Tensor, p: torch.Tensor, F_obj: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
         _check_inputs(f, p, F_obj, pts, self.dim)
