@@ -18,6 +18,7 @@ import pytest
 import torch
 
 from agpose.checkpoint import read_checkpoint
+from agpose.config import options
 from agpose.errors import CheckpointError
 from agpose.eval import evaluate
 from agpose.runner import run
@@ -317,7 +318,7 @@ def test_cli_train_and_eval(tmp_path: Path, synthetic_root: Path, damaged: dict[
     assert one_error_line(proc.stderr).startswith(f"ckpt_path={damaged['truncated']}: not a readable checkpoint")
     proc = cli(["agpose.train", "model/gafa=lcoal"], tmp_path)  # a group option that does not exist
     assert proc.returncode == 2 and one_error_line(proc.stderr) == (
-        "model/gafa=lcoal: model/gafa has no option 'lcoal'; choose one of full, global, local, none, vanilla "
+        f"model/gafa=lcoal: model/gafa has no option 'lcoal'; choose one of {', '.join(options('model/gafa'))} "
         "(the files of conf/model/gafa/)"
     )
     proc = cli(["agpose.train", "-m", "model/gafa=full,lcoal"], tmp_path)  # every value of a sweep is checked
@@ -329,7 +330,7 @@ def test_cli_train_and_eval(tmp_path: Path, synthetic_root: Path, damaged: dict[
     )
     proc = cli(["agpose.train", "kpt=1", f"data.root={synthetic_root}"], tmp_path)  # passes kpt >= 1, not L_div
     assert proc.returncode == 2 and one_error_line(proc.stderr).startswith(
-        "kpt=1: the diversity loss (loss.diversity=true) needs at least 2 keypoints"
+        "kpt=1: loss.terms.div needs at least 2 keypoints; use kpt>=2 (the paper: 96) or switch it off"
     )
     typo = synthetic_root.parent / "synthetc"
     proc = cli(["agpose.train", f"data.root={typo}"], tmp_path)  # a mistyped root is not filled with new data

@@ -324,7 +324,8 @@ def test_lossset_terms_match_functions():
     # Table 5 sets: the released diversity term with weight 10; the paper's literal sum is a switch
     assert ocd["loss_div"].item() == pytest.approx(L.diversity_loss(kp, 0.01, "official").item())
     assert L.LossSet.from_preset("div_ocd").weights["div"] == 10.0
-    literal = L.LossSet.from_preset("div_ocd", ["loss.div_form=paper", "loss.w_div=5"])
+    literal = L.LossSet.from_preset("div_ocd", ["loss.terms.div.form=paper", "loss.terms.div.weight=5"])
+    assert literal.weights["div"] == 5.0
     assert literal(outputs, batch)["loss_div"].item() == pytest.approx(L.diversity_loss(kp, 0.01, "paper").item())
     # a given pc_mask is used instead of the computed one
     keep_all = dict(batch, pc_mask=torch.ones_like(mask))
@@ -355,29 +356,34 @@ def test_lossset_domain_weights_and_errors():
         L.LossSet.from_preset("official")(outputs_nr, batch)
     with pytest.raises(KeyError, match="model_points"):
         L.LossSet.from_preset("ocd")(outputs, {k: v for k, v in batch.items() if k != "model_points"})
-    with pytest.raises(ValueError, match="chamfer"):
-        L.LossSet.from_preset("div_ocd", ["loss.chamfer=bad"])
+    with pytest.raises(ValueError, match="form must be 'official' or 'paper'"):
+        L.LossSet.from_preset("div_ocd", ["loss.terms.div.form=bad"])
+    with pytest.raises(ValueError, match="loss.terms.cd: expected"):
+        L.LossSet({"cd": {"weight": 1.0}})
     with pytest.raises(ValueError, match=r"loss='div_xcd'.*div_ocd"):
         L.LossSet.from_preset("div_xcd")
 
 
 def test_loss_configs_are_deltas_on_one_base():
-    """conf/loss/base.yaml holds every LossSet argument; each loss set changes a few of them."""
-    import inspect
-
+    """conf/loss/base.yaml holds every term with its weight and options; each loss set changes a few of them."""
     import yaml
 
     from agpose.config import CONFIG_DIR, options
 
     base = yaml.safe_load((Path(CONFIG_DIR) / "loss" / "base.yaml").read_text())
-    assert set(base) - {"_target_"} == set(inspect.signature(L.LossSet).parameters)
+    assert set(base["terms"]) == {"cd", "div", "nocs", "pose", "recon", "delta"}
     for name in options("loss"):
         if name != "base":
             delta = yaml.safe_load((Path(CONFIG_DIR) / "loss" / f"{name}.yaml").read_text())
-            assert delta["defaults"] == ["base", "_self_"] and len(delta) <= 6, name
+            assert delta["defaults"] == ["base", "_self_"] and set(delta) <= {"defaults", "terms"}, name
+            assert set(delta.get("terms", {})) <= set(base["terms"]), name
     table5 = dict(cd=1.0, div=10.0, nocs=1.0, pose=0.3)
     assert L.LossSet.from_preset("div_ocd").weights == table5
     assert L.LossSet.from_preset("none").weights == dict(nocs=1.0, pose=0.3)
     official = L.LossSet.from_preset("official")
     assert official.weights == dict(cd=2.0, div=10.0, nocs=2.0, pose=0.3, recon=15.0, delta=1.0)
-    assert official.div_form == "official" and official.chamfer == "ucd" and official.recon_masked
+    assert official.terms["div"].form == "official" and not official.terms["cd"].masked
+    assert official.terms["recon"].masked
+    assert (
+        L.LossSet.from_preset("div_ocd").terms["cd"].masked and not L.LossSet.from_preset("div_ucd").terms["cd"].masked
+    )

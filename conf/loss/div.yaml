@@ -1,6 +1,8 @@
-# L_div only (Table 5): no keypoint chamfer
+# L_div alone (Table 5): no keypoint chamfer
 defaults:
   - base
   - _self_
 
-chamfer: null
+terms:
+  cd:
+    weight: 0.0

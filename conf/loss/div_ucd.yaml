@@ -3,4 +3,6 @@ defaults:
   - base
   - _self_
 
-chamfer: ucd
+terms:
+  cd:
+    masked: false

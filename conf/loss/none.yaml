@@ -3,5 +3,8 @@ defaults:
   - base
   - _self_
 
-chamfer: null
-diversity: false
+terms:
+  cd:
+    weight: 0.0
+  div:
+    weight: 0.0

@@ -1,6 +1,8 @@
-# L_ocd only (Table 5): no diversity loss
+# L_ocd alone (Table 5): no diversity term
 defaults:
   - base
   - _self_
 
-diversity: false
+terms:
+  div:
+    weight: 0.0

@@ -4,8 +4,13 @@ defaults:
   - base
   - _self_
 
-chamfer: ucd
-w_cd: 2.0
-w_nocs: 2.0
-w_recon: 15.0
-w_delta: 1.0
+terms:
+  cd:
+    weight: 2.0
+    masked: false
+  nocs:
+    weight: 2.0
+  recon:
+    weight: 15.0
+  delta:
+    weight: 1.0

@@ -27,8 +27,8 @@ Paper (CVPR 2024) vs. the official implementation, as far as the losses go:
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
-from typing import Literal
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from typing import Any, Literal
 
 import torch
 import torch.nn.functional as F
@@ -49,6 +49,14 @@ __all__ = [
     "reconstruction_loss",
     "offset_loss",
     "weighted_mean",
+    "pc_mask_of",
+    "LossTerm",
+    "KeypointChamfer",
+    "KeypointDiversity",
+    "KeypointNOCS",
+    "PoseSize",
+    "Reconstruction",
+    "ReconstructionOffsets",
     "LossSet",
 ]
 
@@ -389,88 +397,197 @@ def weighted_mean(
 
 
 # ----------------------------------------------------------------------------------------------------
+# the terms: one per entry of LossSet's mapping
+# ----------------------------------------------------------------------------------------------------
+TermValue = torch.Tensor | tuple[torch.Tensor, torch.Tensor | None]
+
+
+def pc_mask_of(batch: Mapping[str, torch.Tensor], th2: float = 0.1) -> torch.Tensor:
+    """The object-aware mask ``(B, N)`` bool: ``batch["pc_mask"]`` when the data pipeline made it (used as it
+    is), else :func:`object_aware_mask` from ``batch["model_points"]`` with outlier distance ``th2``."""
+    if batch.get("pc_mask") is not None:
+        return batch["pc_mask"].bool()
+    if batch.get("model_points") is None:
+        raise KeyError("the object-aware mask needs batch['pc_mask'] or batch['model_points']")
+    return object_aware_mask(
+        batch["pts"], batch["rotation"], batch["translation"], batch["size"], batch["model_points"], th2
+    )
+
+
+class LossTerm:
+    """The contract of a loss term (a term may also be a plain function with the same call).
+
+    ``term(outputs, batch)`` returns the per-sample values ``(B,)``, or ``(values, valid)`` with ``valid``
+    ``(B,)`` bool: samples with ``valid`` False are left out of the batch mean (e.g. an empty mask).
+    ``needs``: the ``outputs`` keys it reads, checked against the network's outputs at start;
+    ``min_keypoints``: the fewest keypoints it is defined for. Constructor arguments are the term's options,
+    given beside its ``_target_`` and ``weight`` in ``conf/loss/``.
+    """
+
+    needs: tuple[str, ...] = ()
+    min_keypoints: int = 1
+
+    def __call__(self, outputs: Mapping[str, torch.Tensor], batch: Mapping[str, torch.Tensor]) -> TermValue:
+        raise NotImplementedError
+
+    def __repr__(self) -> str:
+        options = ", ".join(f"{k}={v!r}" for k, v in vars(self).items())
+        return f"{type(self).__name__}({options})"
+
+
+class KeypointChamfer(LossTerm):
+    """``L_cd``: keypoints to the observed points (:func:`chamfer_keypoints_to_points`). ``masked=True``:
+    ``L_ocd``, to the object-aware filtered points (:func:`pc_mask_of`, outlier distance ``th2``; a sample
+    with an empty mask is left out); ``masked=False``: ``L_ucd``, to all points (the released code)."""
+
+    needs = ("keypoints",)
+
+    def __init__(self, masked: bool = True, th2: float = 0.1) -> None:
+        if th2 <= 0:
+            raise ValueError(f"th2 must be > 0, got {th2}")
+        self.masked, self.th2 = bool(masked), float(th2)
+
+    def __call__(self, outputs: Mapping[str, torch.Tensor], batch: Mapping[str, torch.Tensor]) -> TermValue:
+        if not self.masked:
+            return chamfer_keypoints_to_points(outputs["keypoints"], batch["pts"], None, reduction="none")
+        mask = pc_mask_of(batch, self.th2)
+        values = chamfer_keypoints_to_points(outputs["keypoints"], batch["pts"], mask, reduction="none")
+        return values, mask.any(dim=1)
+
+
+class KeypointDiversity(LossTerm):
+    """``L_div`` (:func:`diversity_loss`): the hinge with margin ``th`` (m), ``form`` ``official`` (averaged
+    over pairs, the released code) or ``paper`` (the CVPR text's sum)."""
+
+    needs = ("keypoints",)
+    min_keypoints = 2
+
+    def __init__(self, th: float = 0.01, form: Literal["official", "paper"] = "official") -> None:
+        if form not in ("official", "paper"):
+            raise ValueError(f"form must be 'official' or 'paper', got {form!r}")
+        if th <= 0:
+            raise ValueError(f"th must be > 0, got {th}")
+        self.th, self.form = float(th), form
+
+    def __call__(self, outputs: Mapping[str, torch.Tensor], batch: Mapping[str, torch.Tensor]) -> TermValue:
+        return diversity_loss(outputs["keypoints"], self.th, self.form, reduction="none")
+
+
+class KeypointNOCS(LossTerm):
+    """``L_nocs`` (:func:`nocs_loss`): the predicted keypoint NOCS against the keypoints under the GT pose,
+    smooth-L1 with ``beta``."""
+
+    needs = ("keypoints", "keypoints_nocs")
+
+    def __init__(self, beta: float = 0.1) -> None:
+        self.beta = float(beta)
+
+    def __call__(self, outputs: Mapping[str, torch.Tensor], batch: Mapping[str, torch.Tensor]) -> TermValue:
+        return nocs_loss(
+            outputs["keypoints"],
+            outputs["keypoints_nocs"],
+            batch["rotation"],
+            batch["translation"],
+            batch["size"],
+            beta=self.beta,
+            reduction="none",
+        )
+
+
+class PoseSize(LossTerm):
+    """``L_pose`` (:func:`pose_loss`): rotation columns, translation and size against the GT."""
+
+    needs = ("rotation", "translation", "size")
+
+    def __call__(self, outputs: Mapping[str, torch.Tensor], batch: Mapping[str, torch.Tensor]) -> TermValue:
+        return pose_loss(
+            outputs["rotation"],
+            outputs["translation"],
+            outputs["size"],
+            batch["rotation"],
+            batch["translation"],
+            batch["size"],
+            reduction="none",
+        )
+
+
+class Reconstruction(LossTerm):
+    """``L_recon`` (:func:`reconstruction_loss`, the released extended model): the reconstruction's Chamfer
+    to the points, to the object-aware ones when ``masked`` (outlier distance ``th2``)."""
+
+    needs = ("reconstruction",)
+
+    def __init__(self, masked: bool = True, th2: float = 0.1) -> None:
+        self.masked, self.th2 = bool(masked), float(th2)
+
+    def __call__(self, outputs: Mapping[str, torch.Tensor], batch: Mapping[str, torch.Tensor]) -> TermValue:
+        mask = pc_mask_of(batch, self.th2) if self.masked else None
+        return reconstruction_loss(outputs["reconstruction"], batch["pts"], mask, reduction="none")
+
+
+class ReconstructionOffsets(LossTerm):
+    """``L_delta`` (:func:`offset_loss`): the mean L2 norm of the reconstruction offsets."""
+
+    needs = ("reconstruction_offsets",)
+
+    def __call__(self, outputs: Mapping[str, torch.Tensor], batch: Mapping[str, torch.Tensor]) -> TermValue:
+        return offset_loss(outputs["reconstruction_offsets"], reduction="none")
+
+
+# ----------------------------------------------------------------------------------------------------
 # the composable total
 # ----------------------------------------------------------------------------------------------------
 class LossSet:
-    """A configurable total loss: keypoint losses (chamfer, diversity), NOCS, pose and, for the official
-    extended model, reconstruction and offset terms.
+    """The total loss: a weighted sum of named terms, ``total = sum_name weight_name * L_name``.
 
-    ``total = w_cd L_cd + w_div L_div + w_nocs L_nocs + w_pose L_pose + w_recon L_recon + w_delta L_delta``
-    over the active terms. A term is active when its switch is on and its weight is non-zero:
-    ``L_cd`` needs ``chamfer`` in {"ocd", "ucd"}, ``L_div`` needs ``diversity=True``.
+    Args:
+        terms: ``{name: {"_target_": ..., "weight": w, **options}}``: each entry a term (:class:`LossTerm`'s
+            contract, or a function with its call and ``_partial_: true``) with its weight; a term of weight 0
+            is off. ``conf/loss/base.yaml`` holds the six terms of the paper and the released code (Table
+            5's row 1 as the released code computes it); the other files of ``conf/loss/`` are deltas on it,
+            and a run changes one with ``loss.terms.<name>.weight=...`` (``...=0`` switches it off).
+        domain_weights: per-domain sample weights (e.g. ``[30, 10]`` for CAMERA:REAL), None = all 1.
 
-    Built from keyword arguments, every one of them given: ``conf/loss/base.yaml`` holds them once, the other
-    files of ``conf/loss/`` are deltas on it, and :meth:`from_preset` builds one of them.
+    Call: ``loss_set(outputs, batch) -> dict`` with ``"loss"`` (the weighted total) and the **unweighted**
+    active terms ``"loss_<name>"`` (``loss_cd``, ``loss_div``, ``loss_nocs``, ``loss_pose``, ...).
 
-    Call: ``loss_set(outputs, batch) -> dict`` with ``"loss"`` (weighted total) and the **unweighted**
-    active terms ``"loss_cd"``, ``"loss_div"``, ``"loss_nocs"``, ``"loss_pose"``, ``"loss_recon"``,
-    ``"loss_delta"``.
-
-    ``outputs`` keys (camera frame, i.e. after mapping augmented predictions back):
-    ``rotation (B,3,3)``, ``translation (B,3)``, ``size (B,3)``, ``keypoints (B,k,3)``,
-    ``keypoints_nocs (B,k,3)``, and for the reconstruction terms ``reconstruction (B,M,3)`` and
-    ``reconstruction_offsets (B,M,3)``.
-
-    ``batch`` keys: ``pts (B,N,3)``, ``rotation`` (GT, already symmetry-canonicalised by the data
-    pipeline), ``translation``, ``size`` (metric extents), ``category``; ``pc_mask (B,N)`` if the data
-    pipeline made it, else ``model_points (B,M,3)`` from which :func:`object_aware_mask` computes it
-    (needed by ``chamfer="ocd"`` and the masked reconstruction only; ``th2`` applies only when the mask
-    is computed here, a given ``pc_mask`` is used as it is). Optional weighting keys (see
-    :func:`weighted_mean`): ``sample_weight (B,)``, ``domain (B,)`` int, ``domain_weights (D,)`` (else
-    the constructor's ``domain_weights``).
-
-    Batch reduction: every term is computed per sample and reduced with the same weights. Samples
-    whose ``pc_mask`` is empty are excluded from ``L_ocd`` (no target), but count (with 0) in
-    ``L_recon`` as in the official code.
+    ``outputs`` keys (camera frame, i.e. after mapping augmented predictions back): ``rotation (B,3,3)``,
+    ``translation (B,3)``, ``size (B,3)``, ``keypoints (B,k,3)``, ``keypoints_nocs (B,k,3)``, and for the
+    reconstruction terms ``reconstruction (B,M,3)`` and ``reconstruction_offsets (B,M,3)``. ``batch`` keys:
+    ``pts (B,N,3)``, ``rotation`` (GT, already symmetry-canonicalised by the data pipeline),
+    ``translation``, ``size`` (metric extents), ``category``; ``pc_mask (B,N)`` or ``model_points (B,M,3)``
+    for the masked terms. Optional weighting keys (see :func:`weighted_mean`): ``sample_weight (B,)``,
+    ``domain (B,)`` int, ``domain_weights (D,)`` (else the constructor's ``domain_weights``). Every term is
+    reduced per sample with the same weights; samples with an empty mask are left out of ``L_ocd`` but count
+    (with 0) in ``L_recon``, as in the official code.
 
     Example:
         >>> ls = LossSet.from_preset("div_ocd")
-        >>> sorted(ls.active)
-        ['cd', 'div', 'nocs', 'pose']
+        >>> ls.weights
+        {'cd': 1.0, 'div': 10.0, 'nocs': 1.0, 'pose': 0.3}
     """
 
-    def __init__(
-        self,
-        *,
-        chamfer: Literal["ocd", "ucd"] | None,
-        diversity: bool,
-        div_form: Literal["official", "paper"],
-        w_cd: float,
-        w_div: float,
-        w_nocs: float,
-        w_pose: float,
-        w_recon: float,
-        w_delta: float,
-        th1: float,
-        th2: float,
-        nocs_beta: float,
-        recon_masked: bool,
-        domain_weights: Sequence[float] | None,
-    ) -> None:
-        if chamfer not in ("ocd", "ucd", None):
-            raise ValueError(f"loss.chamfer must be 'ocd', 'ucd' or None, got {chamfer!r}")
-        if div_form not in ("official", "paper"):
-            raise ValueError(f"loss.div_form must be 'official' or 'paper', got {div_form!r}")
-        if th1 <= 0 or th2 <= 0:
-            raise ValueError(f"loss.th1 and loss.th2 must be > 0, got {th1}, {th2}")
-        self.chamfer = chamfer
-        self.diversity = bool(diversity)
-        self.div_form = div_form
-        self.th1, self.th2, self.nocs_beta = float(th1), float(th2), float(nocs_beta)
-        self.recon_masked = bool(recon_masked)
-        self.domain_weights = None if domain_weights is None else [float(x) for x in domain_weights]
-        weights = dict(cd=w_cd, div=w_div, nocs=w_nocs, pose=w_pose, recon=w_recon, delta=w_delta)
-        switch = dict(cd=chamfer is not None, div=self.diversity)
+    def __init__(self, terms: Mapping[str, Any], domain_weights: Sequence[float] | None = None) -> None:
+        from hydra.utils import instantiate
+
+        self.terms: dict[str, Callable[..., TermValue]] = {}
         #: weights of the active terms, in the order they are summed
-        self.weights: dict[str, float] = {
-            name: float(w) for name, w in weights.items() if switch.get(name, True) and float(w) != 0.0
-        }
+        self.weights: dict[str, float] = {}
+        for name, node in terms.items():
+            if not isinstance(node, Mapping) or "_target_" not in node or "weight" not in node:
+                raise ValueError(f"loss.terms.{name}: expected {{_target_: ..., weight: ..., options}}, got {node!r}")
+            weight = float(node["weight"])
+            if weight == 0.0:
+                continue
+            self.terms[name] = instantiate({k: v for k, v in node.items() if k != "weight"})
+            self.weights[name] = weight
+        self.domain_weights = None if domain_weights is None else [float(x) for x in domain_weights]
 
     @classmethod
     def from_preset(cls, name: str = "div_ocd", overrides: Sequence[str] = ()) -> LossSet:
         """The loss set of ``conf/loss/<name>.yaml`` as training builds it: ``div_ocd``, ``div_ucd``, ``div``,
         ``ocd``, ``none`` (Table 5) or ``official``. ``overrides`` are command-line overrides, e.g.
-        ``["loss.div_form=paper", "loss.w_div=5"]``."""
+        ``["loss.terms.div.form=paper", "loss.terms.div.weight=5"]``."""
         loss = instantiate_preset("loss", name, "loss", overrides)
         if not isinstance(loss, cls):
             raise TypeError(f"conf/loss/{name}.yaml builds {type(loss).__name__}, not {cls.__name__}")
@@ -480,84 +597,39 @@ class LossSet:
     def active(self) -> tuple[str, ...]:
         return tuple(self.weights)
 
-    def __repr__(self) -> str:
-        terms = ", ".join(f"{k}={v:g}" for k, v in self.weights.items())
-        return f"LossSet(chamfer={self.chamfer!r}, div_form={self.div_form!r}, th1={self.th1:g}, th2={self.th2:g}, {terms})"
+    @property
+    def min_keypoints(self) -> int:
+        """The fewest keypoints every active term is defined for."""
+        return max([getattr(t, "min_keypoints", 1) for t in self.terms.values()], default=1)
 
-    def _pc_mask(self, batch: Mapping[str, torch.Tensor]) -> torch.Tensor:
-        if batch.get("pc_mask") is not None:
-            return batch["pc_mask"].bool()
-        if batch.get("model_points") is None:
-            raise KeyError("the object-aware mask needs batch['pc_mask'] or batch['model_points']")
-        return object_aware_mask(
-            batch["pts"], batch["rotation"], batch["translation"], batch["size"], batch["model_points"], self.th2
-        )
+    def missing_outputs(self, produced: Iterable[str]) -> dict[str, list[str]]:
+        """Per active term, the ``outputs`` keys it needs (its ``needs``) that are not in ``produced``."""
+        have = set(produced)
+        missing = {name: [k for k in getattr(t, "needs", ()) if k not in have] for name, t in self.terms.items()}
+        return {name: keys for name, keys in missing.items() if keys}
+
+    def __repr__(self) -> str:
+        terms = ", ".join(f"{name}={self.weights[name]:g}*{term!r}" for name, term in self.terms.items())
+        return f"LossSet({terms})"
 
     def __call__(
         self, outputs: Mapping[str, torch.Tensor], batch: Mapping[str, torch.Tensor]
     ) -> dict[str, torch.Tensor]:
-        pts = batch["pts"]
-        kpts = outputs["keypoints"]
-        needs_mask = self.chamfer == "ocd" and "cd" in self.weights
-        needs_mask = needs_mask or ("recon" in self.weights and self.recon_masked)
-        pc_mask = self._pc_mask(batch) if needs_mask else None
-
-        per_sample: dict[str, tuple[torch.Tensor, torch.Tensor | None]] = {}
-        for name in self.weights:
-            valid = None
-            if name == "cd":
-                if self.chamfer == "ocd":
-                    assert pc_mask is not None  # _pc_mask gives one whenever chamfer="ocd"
-                    value = chamfer_keypoints_to_points(kpts, pts, pc_mask, reduction="none")
-                    valid = pc_mask.any(dim=1)
-                else:
-                    value = chamfer_keypoints_to_points(kpts, pts, None, reduction="none")
-            elif name == "div":
-                value = diversity_loss(kpts, self.th1, self.div_form, reduction="none")
-            elif name == "nocs":
-                value = nocs_loss(
-                    kpts,
-                    outputs["keypoints_nocs"],
-                    batch["rotation"],
-                    batch["translation"],
-                    batch["size"],
-                    beta=self.nocs_beta,
-                    reduction="none",
-                )
-            elif name == "pose":
-                value = pose_loss(
-                    outputs["rotation"],
-                    outputs["translation"],
-                    outputs["size"],
-                    batch["rotation"],
-                    batch["translation"],
-                    batch["size"],
-                    reduction="none",
-                )
-            elif name == "recon":
-                if outputs.get("reconstruction") is None:
-                    raise KeyError("loss term 'recon' is active but outputs has no 'reconstruction'")
-                value = reconstruction_loss(
-                    outputs["reconstruction"], pts, pc_mask if self.recon_masked else None, reduction="none"
-                )
-            else:  # delta
-                if outputs.get("reconstruction_offsets") is None:
-                    raise KeyError("loss term 'delta' is active but outputs has no 'reconstruction_offsets'")
-                value = offset_loss(outputs["reconstruction_offsets"], reduction="none")
-            per_sample[name] = (value, valid)
-
+        for name, keys in self.missing_outputs(outputs).items():
+            raise KeyError(f"loss term {name!r} is active but outputs has no {keys[0]!r}")
         domain_weights = batch.get("domain_weights", self.domain_weights)
         result: dict[str, torch.Tensor] = {}
-        total = pts.new_zeros(())
-        for name, (value, valid) in per_sample.items():
-            term = weighted_mean(
-                value,
+        total = batch["pts"].new_zeros(())
+        for name, term in self.terms.items():
+            value = term(outputs, batch)
+            values, valid = value if isinstance(value, tuple) else (value, None)
+            result[f"loss_{name}"] = weighted_mean(
+                values,
                 valid=valid,
                 sample_weight=batch.get("sample_weight"),
                 domain=batch.get("domain"),
                 domain_weights=domain_weights,
             )
-            result[f"loss_{name}"] = term
-            total = total + self.weights[name] * term
+            total = total + self.weights[name] * result[f"loss_{name}"]
         result["loss"] = total
         return result

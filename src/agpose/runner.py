@@ -111,18 +111,8 @@ def check_config(cfg: DictConfig) -> None:
             f"e.g. data.image_size={max(8, size // 8 * 8)}"
         )
     kpt, n = cfg.kpt, int(cfg.data.num_points)
-    ks = cfg.model.net.gafa.K
-    ks = list(ks) if OmegaConf.is_list(ks) else [ks]
-    for k in ks:
-        if not isinstance(k, int) or isinstance(k, bool) or k < 1 or k > n:
-            raise ConfigError(f"K={k}: GAFA neighbours must be an integer in 1..data.num_points={n} (e.g. K=16)")
     if kpt > n:
         raise ConfigError(f"kpt={kpt}: more keypoints than points (data.num_points={n})")
-    if kpt < 2 and bool(OmegaConf.select(cfg, "loss.diversity", default=False)):
-        raise ConfigError(
-            f"kpt={kpt}: the diversity loss (loss.diversity=true) needs at least 2 keypoints; use kpt>=2 "
-            "(the paper: 96) or a loss set without it (loss=ocd or loss=none)"
-        )
     accelerator = str(OmegaConf.select(cfg, "trainer.accelerator", default="auto"))
     if accelerator in ("gpu", "cuda") and not torch.cuda.is_available():
         raise ConfigError(
@@ -264,12 +254,45 @@ def allow_missing_weights(node: DictConfig, prefix: str = "model") -> list[str]:
     return changed
 
 
+def check_neighbours(net: torch.nn.Module, num_points: int) -> None:
+    """Refuse, at start, a feature aggregator that asks for more neighbours per keypoint (its ``K``, read off
+    the built module) than the points there are: it would fail at the first forward."""
+    for k in getattr(getattr(net, "gafa", None), "K", None) or []:
+        if k > num_points:
+            raise ConfigError(
+                f"K={k}: GAFA neighbours must be an integer in 1..data.num_points={num_points} (e.g. K=16)"
+            )
+
+
+def check_loss_terms(module: AGPoseModule) -> None:
+    """Refuse, at start, a loss term that reads a network output the built network does not produce (its
+    ``needs``), or that needs more keypoints than the network has (its ``min_keypoints``)."""
+    produced = getattr(module.net, "outputs", None)
+    if produced is not None:
+        for name, keys in module.loss.missing_outputs(produced).items():
+            raise ConfigError(
+                f"loss.terms.{name}: needs the network output {keys[0]!r}, which this network does not produce "
+                f"(it gives {', '.join(produced)}); switch the term off with loss.terms.{name}.weight=0 or use a "
+                "network that produces it (the reconstruction terms: model=agpose_official)"
+            )
+    kpt = getattr(getattr(module.net, "detector", None), "kpt", None)
+    if kpt is not None and kpt < module.loss.min_keypoints:
+        term = next(n for n, t in module.loss.terms.items() if getattr(t, "min_keypoints", 1) > kpt)
+        raise ConfigError(
+            f"kpt={kpt}: loss.terms.{term} needs at least {module.loss.min_keypoints} keypoints; use kpt>="
+            f"{module.loss.min_keypoints} (the paper: 96) or switch it off (loss.terms.{term}.weight=0, or a loss "
+            "set without it: loss=ocd or loss=none)"
+        )
+
+
 def _build(cfg: DictConfig, with_callbacks: bool) -> tuple[L.LightningDataModule, AGPoseModule, L.Trainer]:
     smoke = cfg.trainer.get("fast_dev_run")
     if smoke and (changed := allow_missing_weights(cfg.model)):
         log.info("fast_dev_run: %s=random (a pretrained file missing from the cache: random weights)", changed[0])
     datamodule = instantiate(cfg.data)
     module = instantiate(cfg.model)
+    check_neighbours(module.net, int(cfg.data.num_points))
+    check_loss_terms(module)
     module.model_config = OmegaConf.to_container(cfg.model.net, resolve=True)
     module.data_shape = {"image_size": int(cfg.data.image_size), "num_points": int(cfg.data.num_points)}
     mix = cfg.data.get("mix_ratio")

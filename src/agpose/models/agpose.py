@@ -138,6 +138,12 @@ class AGPose(nn.Module):
         # under mixed precision the heads run in bf16/fp16: hand out float32 (losses, metric, results)
         return {k: v.float() if v.dtype in (torch.float16, torch.bfloat16) else v for k, v in out.items()}
 
+    @property
+    def outputs(self) -> tuple[str, ...]:
+        """The keys of :meth:`forward`'s dict (what the loss terms may read, checked at start)."""
+        keys = ("rotation", "translation", "size", "keypoints", "keypoints_nocs", "heatmap")
+        return keys + (("reconstruction", "reconstruction_offsets") if self.reconstructor is not None else ())
+
     def _check_inputs(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, ...]:
         missing = [k for k in ("pts", "rgb", "choose", "category") if k not in batch]
         if missing:
