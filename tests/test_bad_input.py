@@ -81,6 +81,8 @@ def damaged(checkpoint: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[
         ("kpt=abc", "kpt='abc': must be an integer (e.g. kpt=96)"),
         ("kpt=0", "kpt=0: must be >= 1 (e.g. kpt=96)"),
         ("K=5000", "K=5000: GAFA neighbours must be an integer in 1..data.num_points=512 (e.g. K=16)"),
+        # a loss term reading an output the network does not produce (the paper network has no Reconstructor)
+        ("loss=official", "loss.terms.recon: needs the network output 'reconstruction', which this network does"),
         ("data.batch_size=0", "data.batch_size=0: must be >= 1 (e.g. data.batch_size=24)"),
         ("data.num_workers=-1", "data.num_workers=-1: must be >= 0 (e.g. data.num_workers=2)"),
         ("data.image_size=100", "data.image_size=100: the RGB crop must be a multiple of 8"),
