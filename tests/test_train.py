@@ -38,10 +38,12 @@ FAST = [
 CKPT = ["callbacks=default"]
 
 
-def make_cfg(tmp_path: Path, data_root: Path, overrides: list[str], config_name: str = "train") -> DictConfig:
+def make_cfg(
+    tmp_path: Path, data_root: Path, overrides: list[str], config_name: str = "train", config_dir: str = CONFIG_DIR
+) -> DictConfig:
     fast = FAST if config_name == "train" else [o for o in FAST if o != "callbacks=none"]  # eval has no callbacks
     GlobalHydra.instance().clear()
-    with initialize_config_dir(version_base="1.3", config_dir=CONFIG_DIR):
+    with initialize_config_dir(version_base="1.3", config_dir=config_dir):
         cfg = compose(
             config_name=config_name, return_hydra_config=True, overrides=[f"data.root={data_root}", *fast, *overrides]
         )

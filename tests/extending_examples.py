@@ -1,0 +1,35 @@
+"""The worked examples of ``docs/extending.md``: the guide shows this code, ``tests/test_extending.py`` checks
+that the guide's blocks are this file's and runs them through ``agpose.train``."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import torch
+
+from agpose.models.gafa import GAFABlock, global_stage_params, local_stage_params
+from agpose.models.layers import ResidualMLP
+
+
+class MeanNeighbourBlock(GAFABlock):
+    """A GAFA variant: each keypoint adds the mean feature of its K nearest points, then a residual MLP
+    with the parameters of both official stages (so that it compares with Table 6's rows)."""
+
+    def __init__(self, dim: int, K: int) -> None:
+        super().__init__(dim, K)
+        budget = local_stage_params(dim) + global_stage_params(dim)
+        self.mlp = ResidualMLP.for_budget(dim, budget, out_relu=True)
+
+    def forward(self, f: torch.Tensor, p: torch.Tensor, F_obj: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
+        knn_feat = self.neighbours(p, F_obj, pts)[1]  # (B, k, K, C)
+        out: torch.Tensor = self.mlp(f + knn_feat.mean(dim=2))
+        return out
+
+
+def keypoint_spread(outputs: Mapping[str, torch.Tensor], batch: Mapping[str, torch.Tensor]) -> torch.Tensor:
+    """A loss term: how far the keypoints' spread (RMS distance to their mean, m) is from the object's
+    (the half diagonal of its GT box over sqrt(3)), per sample (B,)."""
+    kpts = outputs["keypoints"]  # (B, k, 3)
+    spread = (kpts - kpts.mean(dim=1, keepdim=True)).pow(2).sum(-1).mean(-1).sqrt()
+    target = batch["size"].norm(dim=-1) / (2 * 3**0.5)
+    return (spread - target).abs()
