@@ -15,6 +15,7 @@ from typing import Any
 
 import pytest
 import torch
+import yaml
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from hydra.core.hydra_config import HydraConfig
@@ -99,31 +100,53 @@ def watch_training_step(monkeypatch: pytest.MonkeyPatch) -> dict[str, Any]:
     return step
 
 
-GROUP_OPTIONS = [
-    ["data=synthetic"],
-    ["data=camera25"],
-    ["data=real275"],
-    ["data=camera_real"],
-    ["model=agpose"],
-    ["model=agpose_official", "loss=official"],
-    ["model/rgb_backbone=resnet"],
-    ["model/rgb_backbone=dino"],
-    ["model/detector=iakd"],
-    ["model/detector=fps"],
-    *[[f"model/gafa={v}"] for v in options("model/gafa")],
-    *[[f"loss={v}"] for v in ("div_ocd", "div_ucd", "div", "ocd", "none")],
-    ["trainer=default"],
-    ["trainer=cpu"],
-    ["recipe=paper"],
-    ["recipe=official"],
-    ["callbacks=default"],
-]
+#: the config groups whose every option (every file of conf/<group>/ but the base the others inherit) gets a
+#: fast_dev_run here, read from conf/ so that a new option is tested unasked
+GROUPS = (
+    "data",
+    "model",
+    "model/rgb_backbone",
+    "model/detector",
+    "model/gafa",
+    "loss",
+    "trainer",
+    "recipe",
+    "callbacks",
+)
+#: options that run only beside a partner option
+PARTNERS = {"model=agpose_official": ["loss=official"], "loss=official": ["model=agpose_official"]}
+#: options run elsewhere, and why
+ELSEWHERE = {
+    "trainer=gpu": "needs a CUDA device: test_device_trainer_options_compose checks what it configures",
+    "trainer=ddp": "two processes: the DDP tests below",
+    "data=housecat6d": "its own tree: +experiment=housecat6d in test_fast_dev_run_every_experiment",
+    "recipe=housecat6d": "its data: +experiment=housecat6d in test_fast_dev_run_every_experiment",
+}
+
+
+def group_options() -> list[tuple[str, ...]]:
+    """One run per option of :data:`GROUPS` (with its partners); the tests' default config (:data:`FAST`) once,
+    for the options it chooses already (``model/gafa=full``, ``loss=div_ocd``, ...)."""
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(version_base="1.3", config_dir=CONFIG_DIR):
+        chosen = compose(config_name="train", overrides=FAST, return_hydra_config=True).hydra.runtime.choices
+    runs: dict[tuple[str, ...], None] = {(): None}
+    for group in GROUPS:
+        for value in options(group):
+            option = f"{group}={value}"
+            if value != "base" and option not in ELSEWHERE and chosen.get(group) != value:
+                runs[tuple(sorted([option, *PARTNERS.get(option, [])]))] = None
+    GlobalHydra.instance().clear()
+    return list(runs)
+
+
+GROUP_OPTIONS = group_options()
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("overrides", GROUP_OPTIONS, ids=lambda o: ",".join(o))
+@pytest.mark.parametrize("overrides", GROUP_OPTIONS, ids=lambda o: ",".join(o) or "default")
 def test_fast_dev_run_every_group_option(
-    tmp_path: Path, synthetic_root: Path, overrides: list[str], monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path, synthetic_root: Path, overrides: tuple[str, ...], monkeypatch: pytest.MonkeyPatch
 ) -> None:
     step = watch_training_step(monkeypatch)
     metrics, cfg = run_train(tmp_path, synthetic_root, ["trainer.fast_dev_run=true", "kpt=16", *overrides])
@@ -152,7 +175,12 @@ def test_smoke_run_reads_only_the_batches_it_runs(tmp_path: Path, synthetic_root
     assert datamodule.persistent_workers and not datamodule.pin_memory
 
 
-EXPERIMENTS = sorted(p.stem for p in (Path(CONFIG_DIR) / "experiment").glob("*.yaml"))
+#: the experiments of conf/experiment/, less the aliases (a file that only includes another, e.g. ``official``)
+EXPERIMENTS = sorted(
+    p.stem
+    for p in (Path(CONFIG_DIR) / "experiment").glob("*.yaml")
+    if set(yaml.safe_load(p.read_text())) != {"defaults"}
+)
 
 
 @pytest.mark.slow
