@@ -28,6 +28,7 @@ from omegaconf import DictConfig
 from omegaconf.errors import OmegaConfBaseException
 
 from agpose.config import CONFIG_DIR
+from agpose.config import options as group_options
 from agpose.errors import ConfigError
 
 MULTIRUN_FLAGS = ("-m", "--multirun")
@@ -142,7 +143,7 @@ def _near_keys(key: str, cfg: DictConfig) -> str | None:
 def _check_group_choices(override: Override, config_dir: Path) -> None:
     group = override.key_or_group
     values = list(override.sweep_string_iterator()) if override.is_sweep_override() else [override.value()]
-    options = sorted(p.stem for p in (config_dir / group).glob("*.yaml"))
+    options = group_options(group, str(config_dir))
     for value in values:
         if not isinstance(value, str) or value not in options:
             raise ConfigError(

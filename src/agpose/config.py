@@ -35,9 +35,10 @@ def compose(config_name: str = "train", overrides: Sequence[str] = ()) -> DictCo
         return hydra.compose(config_name=config_name, overrides=list(overrides))
 
 
-def options(group: str) -> list[str]:
-    """The options of a config group (``model``, ``loss``, ...): the YAML files of ``conf/<group>/``."""
-    return sorted(p.stem for p in (Path(CONFIG_DIR) / group).glob("*.yaml"))
+def options(group: str, config_dir: str = CONFIG_DIR) -> list[str]:
+    """The options of a config group (``model``, ``loss``, ...): the YAML files of ``conf/<group>/``; the one
+    list of them that the CLI's errors, the presets and the tests read."""
+    return sorted(p.stem for p in (Path(config_dir) / group).glob("*.yaml"))
 
 
 def instantiate_preset(group: str, name: str, node: str, overrides: Sequence[str] = ()) -> Any:

@@ -24,6 +24,7 @@ from torch import nn
 from agpose.data.nocs import DataError
 from agpose.losses import LossSet
 from agpose.metrics import NOCSPoseMAP, write_result
+from agpose.metrics.functional import TABLE_METRIC_NAMES
 
 log = logging.getLogger(__name__)
 
@@ -360,7 +361,6 @@ class AGPoseModule(L.LightningModule):
 BAD_FRACTION_MIN_DRAWS = 100
 
 #: The columns of the paper's tables, printed at the end of validation and test.
-TABLE_METRICS = ("IoU25", "IoU50", "IoU75", "5deg2cm", "5deg5cm", "10deg2cm", "10deg5cm")
 
 
 def log_metric_table(values: dict[str, float], title: str) -> None:
@@ -370,7 +370,7 @@ def log_metric_table(values: dict[str, float], title: str) -> None:
 
     from agpose.metrics.table import render
 
-    shown = {k: v for k, v in values.items() if k.rsplit("/", 1)[-1] in TABLE_METRICS}
+    shown = {k: v for k, v in values.items() if k.rsplit("/", 1)[-1] in TABLE_METRIC_NAMES}
     text = io.StringIO()
     console = Console(file=text, width=100, color_system=None)
     console.print(render(shown, ""))

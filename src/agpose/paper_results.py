@@ -25,6 +25,8 @@ from functools import lru_cache
 from importlib import resources
 from typing import Any
 
+from agpose.metrics.functional import TABLE_METRIC_NAMES
+
 __all__ = [
     "TABLE_IDS",
     "load_paper_results",
@@ -37,7 +39,6 @@ __all__ = [
 TABLE_IDS = ("table1", "table2", "table3", "table4", "table5", "table6", "table7")
 #: Tables of the released code's README that the paper does not have: its HouseCat6D results.
 RELEASED_TABLE_IDS = ("housecat6d",)
-RELEASED_METRICS = ("IoU25", "IoU50", "IoU75", "5deg2cm", "5deg5cm", "10deg2cm", "10deg5cm")
 
 
 @lru_cache(maxsize=1)
@@ -79,7 +80,7 @@ def paper_table(table: str | int) -> dict[str, Any]:
             "row_key": None,
             "row_header": "Method",
             "ours_row": "AG-Pose (dino)",
-            "metrics": list(RELEASED_METRICS),
+            "metrics": list(TABLE_METRIC_NAMES),
             "rows": copy.deepcopy(rows),
         }
     return copy.deepcopy(_load()["tables"][tid])

@@ -78,6 +78,8 @@ POSE_METRIC_NAMES: tuple[str, ...] = (
     "2cm",
     "5cm",
 )
+#: The columns of the papers' tables (AG-Pose's, and its released README's): what the console table shows.
+TABLE_METRIC_NAMES: tuple[str, ...] = ("IoU25", "IoU50", "IoU75", "5deg2cm", "5deg5cm", "10deg2cm", "10deg5cm")
 METRIC_NAMES: tuple[str, ...] = IOU_METRIC_NAMES + POSE_METRIC_NAMES
 #: The pose metrics at 10 cm, present where the shift grid has 10 (HouseCat6D's default).
 TEN_CM_METRIC_NAMES: tuple[str, ...] = ("5deg10cm", "10deg10cm", "10cm")
