@@ -33,6 +33,7 @@ from lightning.pytorch.utilities import rank_zero_only
 from omegaconf import DictConfig, OmegaConf
 
 from agpose import joblog
+from agpose.data.datasets import DATASETS
 from agpose.errors import ConfigError, InputError
 from agpose.lit_module import AGPoseModule
 
@@ -70,7 +71,7 @@ VALUE_CHECKS: tuple[tuple[str, type, float | None, bool, str], ...] = (
 )
 #: Keys that take one of a few words.
 CHOICE_CHECKS: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("data.dataset", ("synthetic", "camera25", "real275", "camera_real", "housecat6d")),
+    ("data.dataset", tuple(DATASETS)),
     ("data.on_bad_frame", ("raise", "skip")),
     ("data.on_bad_test_frame", ("raise", "skip")),
     ("model.on_nonfinite_loss", ("raise", "skip")),
@@ -123,7 +124,7 @@ def check_config(cfg: DictConfig) -> None:
         check_synthetic_root(cfg)
     else:
         root = Path(str(cfg.data.root))
-        if not root.is_dir() and cfg.data.dataset == "housecat6d":
+        if not root.is_dir() and DATASETS[cfg.data.dataset].layout == "housecat6d":
             raise ConfigError(
                 f"data.root={root}: the folder does not exist; point data.root at your HouseCat6D root (check it "
                 "with `python -m agpose.data.prepare ROOT --dataset housecat6d`; a synthetic stand-in: "

@@ -53,6 +53,7 @@ from typing import Any
 
 import yaml
 
+from agpose.data.datasets import DATASETS
 from agpose.paper_results import RELEASED_TABLE_IDS, TABLE_IDS, normalize_table_id, paper_table, released_results
 
 __all__ = ["Run", "Cell", "Row", "Table", "collect_runs", "build_table", "plot_table", "infer_table", "main"]
@@ -67,13 +68,7 @@ METRIC_LABELS = {
     "10deg5cm": "10°5cm",
 }
 #: data.dataset of our runs -> the benchmark it evaluates on (camera_real: trained on CAMERA+REAL, tested on REAL275).
-DATASET_BENCHMARK = {
-    "real275": "REAL275",
-    "camera_real": "REAL275",
-    "camera25": "CAMERA25",
-    "housecat6d": "HouseCat6D",
-    "synthetic": "synthetic",
-}
+DATASET_BENCHMARK = {name: d.benchmark for name, d in DATASETS.items()}
 #: the ablation tables' row keys (overrides), used to infer the table of a sweep.
 ABLATION_KEYS = {paper_table(t)["row_key"]: t for t in TABLE_IDS if paper_table(t)["row_key"]}
 OURS_LABEL = "AG-Pose (ours)"

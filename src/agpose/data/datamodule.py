@@ -37,13 +37,14 @@ import logging
 import os
 from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import Any, Literal, cast
+from typing import Any, cast
 
 import lightning as L
 import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
+from agpose.data.datasets import DATASETS
 from agpose.data.housecat6d import HouseCat6DTestDataset, HouseCat6DTrainDataset
 from agpose.data.nocs import (
     DataError,
@@ -56,21 +57,9 @@ from agpose.data.nocs import (
 )
 from agpose.geometry import CATEGORY_SETS
 
-__all__ = ["NOCSDataModule", "EpochBatchSampler", "MixedDataset", "DATASETS", "CATEGORY_SET", "HOUSECAT6D"]
+__all__ = ["NOCSDataModule", "EpochBatchSampler", "MixedDataset"]
 
 log = logging.getLogger(__name__)
-
-#: dataset name -> (training sources, test split)
-DATASETS: dict[str, tuple[tuple[Source, ...], TestSplit]] = {
-    "synthetic": (("camera", "real"), "REAL275"),
-    "camera25": (("camera",), "CAMERA25"),
-    "real275": (("real",), "REAL275"),
-    "camera_real": (("camera", "real"), "REAL275"),
-}
-#: The HouseCat6D dataset (its own readers, not a NOCS source/split).
-HOUSECAT6D = "housecat6d"
-#: dataset name -> its category set (``agpose.geometry.CATEGORY_SETS``)
-CATEGORY_SET: dict[str, str] = {**{name: "nocs" for name in DATASETS}, HOUSECAT6D: "housecat6d"}
 
 
 def _synthetic_complete(root: Path) -> bool:
@@ -241,7 +230,7 @@ class NOCSDataModule(L.LightningDataModule):
     """NOCS or HouseCat6D data for training (one instance per sample) and testing (one frame per item).
 
     Args:
-        dataset: ``synthetic``, ``camera25``, ``real275``, ``camera_real`` or ``housecat6d``.
+        dataset: a name of :data:`agpose.data.datasets.DATASETS` (``synthetic``, ``camera_real``, ``housecat6d``, ...).
         root: data root in the NOCS layout (``docs/nocs-data-format.md``), or the HouseCat6D layout for
             ``housecat6d``. Default ``data`` for the real NOCS sets, ``data/housecat6d`` for ``housecat6d`` and
             ``data/synthetic`` for ``synthetic``, which is generated there on first use when missing.
@@ -278,7 +267,7 @@ class NOCSDataModule(L.LightningDataModule):
 
     def __init__(
         self,
-        dataset: Literal["synthetic", "camera25", "real275", "camera_real", "housecat6d"] = "synthetic",
+        dataset: str = "synthetic",
         root: str | os.PathLike | None = None,
         image_size: int = 224,
         num_points: int = 1024,
@@ -308,16 +297,14 @@ class NOCSDataModule(L.LightningDataModule):
     ):
         super().__init__()
         self._check_args(dataset, batch_size, num_categories, object_aware, test_split)
-        if category_set is not None and category_set != CATEGORY_SET.get(dataset):
-            raise ValueError(f"category_set={category_set!r}, but dataset {dataset} has {CATEGORY_SET[dataset]!r}")
-        self.dataset = dataset
-        default_root = {"synthetic": "data/synthetic", HOUSECAT6D: "data/housecat6d"}.get(dataset, "data")
-        self.root = Path(root if root is not None else default_root)
-        self.category_set = CATEGORY_SET[dataset]
-        self.sources: tuple[Source, ...] = ()
-        self.test_split: TestSplit | None = None
-        if dataset in DATASETS:
-            self.sources, self.test_split = DATASETS[dataset]
+        spec = DATASETS[dataset]
+        if category_set is not None and category_set != spec.category_set:
+            raise ValueError(f"category_set={category_set!r}, but dataset {dataset} has {spec.category_set!r}")
+        self.dataset, self.layout = dataset, spec.layout
+        self.root = Path(root if root is not None else spec.default_root)
+        self.category_set = spec.category_set
+        self.sources: tuple[Source, ...] = spec.sources
+        self.test_split: TestSplit | None = spec.test_split
         if test_split is not None:
             self.test_split = test_split
         self.object_aware = bool(object_aware)
@@ -359,18 +346,18 @@ class NOCSDataModule(L.LightningDataModule):
     def _check_args(
         dataset: str, batch_size: int, num_categories: int | None, object_aware: bool | None, test_split: str | None
     ) -> None:
-        if dataset not in CATEGORY_SET:
-            raise ValueError(f"dataset must be one of {sorted(CATEGORY_SET)}, got {dataset!r}")
+        if dataset not in DATASETS:
+            raise ValueError(f"dataset must be one of {', '.join(DATASETS)}, got {dataset!r}")
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-        n = len(CATEGORY_SETS[CATEGORY_SET[dataset]].categories)
+        n = len(CATEGORY_SETS[DATASETS[dataset].category_set].categories)
         if num_categories is not None and num_categories != n:
             raise ValueError(
                 f"num_categories={num_categories}, but dataset {dataset} has {n} categories: set it to {n}"
             )
-        if dataset == HOUSECAT6D and test_split is not None:
+        if DATASETS[dataset].layout == "housecat6d" and test_split is not None:
             raise ValueError(f"test_split={test_split!r}: housecat6d tests on its test_scene* folders; leave it null")
-        if dataset != HOUSECAT6D and object_aware is False:
+        if DATASETS[dataset].layout != "housecat6d" and object_aware is False:
             raise ValueError("object_aware=False is a HouseCat6D option: the NOCS readers always make pc_mask")
 
     @staticmethod
@@ -398,7 +385,7 @@ class NOCSDataModule(L.LightningDataModule):
     def setup(self, stage: str | None = None) -> None:
         self.prepare_data()  # no-op when present; covers use outside a Trainer
         if stage in (None, "fit") and self.train_set is None:
-            if self.dataset == HOUSECAT6D:
+            if self.layout == "housecat6d":
                 train: list[NOCSTrainDataset | HouseCat6DTrainDataset] = [
                     HouseCat6DTrainDataset(self.root, object_aware=self.object_aware, **self.train_kwargs)
                 ]
@@ -411,7 +398,7 @@ class NOCSDataModule(L.LightningDataModule):
             self.test_set = self._test_set()
 
     def _test_set(self, max_frames: int | None = None) -> NOCSTestDataset | HouseCat6DTestDataset:
-        if self.dataset == HOUSECAT6D:
+        if self.layout == "housecat6d":
             return HouseCat6DTestDataset(self.root, max_frames=max_frames, **self.test_kwargs)
         assert self.test_split is not None
         return NOCSTestDataset(self.root, self.test_split, max_frames=max_frames, **self.test_kwargs)
@@ -440,7 +427,7 @@ class NOCSDataModule(L.LightningDataModule):
     def train_batch_sampler(self) -> EpochBatchSampler:
         assert self.train_set is not None, "call setup('fit') first"
         sizes = [len(d) for d in self.train_set.datasets]
-        permute = self.dataset == HOUSECAT6D  # the released HouseCat6D reader shuffles every frame each epoch
+        permute = self.layout == "housecat6d"  # the released HouseCat6D reader shuffles every frame each epoch
         return EpochBatchSampler(
             sizes, self.per_process_batch(), self.num_mini_batch_per_epoch, seed=self.seed, permute=permute
         )

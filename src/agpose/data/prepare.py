@@ -20,6 +20,7 @@ import numpy as np
 
 from agpose.data import housecat6d as hc
 from agpose.data.constants import HOUSECAT6D_MODEL_DIR
+from agpose.data.datasets import DATASETS
 from agpose.data.nocs import (
     LABEL_KEYS,
     RESULT_GT_KEYS,
@@ -82,16 +83,9 @@ ITEMS: dict[str, tuple[str, str, str]] = {
         "unpack the segmentation results (DPDN/AG-Pose release) into segmentation_results/REAL275",
     ),
 }
-_CAMERA = ("camera_train_list", "camera_frames", "camera_composed", "camera_models")
-_REAL = ("real_train_list", "real_frames", "real_models")
-#: dataset -> the items it needs
-NEEDS: dict[str, tuple[str, ...]] = {
-    "camera25": _CAMERA + ("camera25_results",),
-    "real275": _REAL + ("real275_results",),
-    "camera_real": _CAMERA + _REAL + ("real275_results",),
-    "synthetic": _CAMERA + _REAL + ("camera25_results", "real275_results"),
-}
-NEEDS["all"] = tuple(dict.fromkeys(NEEDS["synthetic"]))
+#: dataset of the NOCS layout -> the items it needs (:data:`agpose.data.datasets.DATASETS`), and "all"
+NEEDS: dict[str, tuple[str, ...]] = {n: d.prepare_items for n, d in DATASETS.items() if d.layout == "nocs"}
+NEEDS["all"] = tuple(dict.fromkeys(item for items in NEEDS.values() for item in items))
 
 
 @dataclass
@@ -229,7 +223,7 @@ def check_root(root: str | Path, dataset: str = "all", frames: int = 8) -> Repor
 
 
 # ------------------------------------------------------------------------------------------- HouseCat6D
-HOUSECAT6D = "housecat6d"
+HOUSECAT6D = next(n for n, d in DATASETS.items() if d.layout == "housecat6d")
 _HC_FIX = (
     "download HouseCat6D (its scene folders and obj_models_small_size_final/) into ROOT; or, for a synthetic "
     "stand-in, run `python -m agpose.data.prepare ROOT --dataset housecat6d --generate`"
