@@ -300,7 +300,11 @@ def test_datamodule_single_source_and_test(data_root):
         NOCSDataModule("nocs")
 
 
-def test_datamodule_generates_synthetic_on_first_use(tmp_path, monkeypatch, data_root, capsys):
+def test_datamodule_generates_synthetic_on_first_use(tmp_path, monkeypatch, data_root, capsys, caplog):
+    """A missing synthetic tree is generated on first use, and said once: in the log (the console and the
+    job log), with nothing printed beside it; a second setup finds it."""
+    import logging
+
     from agpose.data import synthetic
 
     calls = []
@@ -320,9 +324,12 @@ def test_datamodule_generates_synthetic_on_first_use(tmp_path, monkeypatch, data
         num_mini_batch_per_epoch=1,
         synthetic={"n_train": 3},
     )
-    dm.setup("fit")
+    with caplog.at_level(logging.INFO, logger="agpose.data"):
+        dm.setup("fit")
     assert calls == [{"n_train": 3, "n_test": 8, "seed": 0}]
-    assert "generating" in capsys.readouterr().out
+    said = [r.getMessage() for r in caplog.records if "generating it" in r.getMessage()]
+    assert len(said) == 1 and str(tmp_path / "syn") in said[0]
+    assert "generating" not in capsys.readouterr().out
     assert next(iter(dm.train_dataloader()))["pts"].shape == (4, N, 3)
     dm.setup("fit")  # present now: not generated again
     assert len(calls) == 1

@@ -502,8 +502,9 @@ def test_cli_and_rerun(hc_root: Path, tmp_path: Path, capsys) -> None:
 
 @pytest.mark.slow
 def test_train_and_eval_on_housecat6d_as_typed(hc_root: Path, tmp_path: Path) -> None:
-    """agpose.eval evaluates the checkpoint of a one-batch run on the generated tree with the HouseCat6D
-    evaluation: metrics for the ten categories (the README's fast_dev_run command runs in test_commands)."""
+    """A one-batch run on the generated tree draws its validation frames; agpose.eval evaluates its checkpoint
+    with the HouseCat6D evaluation: metrics for the ten categories (the README's fast_dev_run command runs in
+    test_commands)."""
     import json
     import subprocess
     import sys
@@ -519,6 +520,10 @@ def test_train_and_eval_on_housecat6d_as_typed(hc_root: Path, tmp_path: Path) ->
         "data.num_mini_batch_per_epoch=1", "test=false", "logger=csv",
     )  # fmt: skip
     ckpt = next(tmp_path.glob("logs/train/runs/*/checkpoints/last.ckpt"))
+    # the validation drew HouseCat6D frames (the frames carry their colour image and intrinsics)
+    run = ckpt.parents[1]
+    assert list(run.glob("viz/epoch_000/*_boxes.jpg")) and list(run.glob("viz/epoch_000/*_keypoints.jpg"))
+    assert "drawing skipped" not in (run / "train.log").read_text()
     evaluated = agpose("agpose.eval", f"ckpt_path={ckpt}", "data=housecat6d", f"data.root={hc_root}")
     assert evaluated["status"] == "completed"
     names = {k.split("/")[0] for k in evaluated["metrics"]}

@@ -439,23 +439,3 @@ def test_regenerates_own_folder_with_new_arguments(tmp_path: Path):
     assert json.loads((root / syn.MARKER).read_text())["args"]["n_train"] == 2
     with pytest.raises(ValueError):
         syn.generate(tmp_path / "x", n_train=0, n_test=1)
-
-
-def test_a_missing_tree_is_generated_and_said_once(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str], caplog: pytest.LogCaptureFixture
-) -> None:
-    """The data module generates a missing synthetic tree on first use and says so once (the log reaches the
-    console and the job log; nothing printed beside it); a second call finds it."""
-    import logging
-
-    from agpose.data.datamodule import NOCSDataModule
-
-    small = {"n_train": 1, "n_test": 1, "n_models_train": 1, "n_models_test": 1}
-    dm = NOCSDataModule(dataset="synthetic", root=tmp_path / "synthetic", synthetic=small)
-    with caplog.at_level(logging.INFO, logger="agpose.data"):
-        dm.prepare_data()
-        dm.prepare_data()
-    said = [r.getMessage() for r in caplog.records if "generating it" in r.getMessage()]
-    assert len(said) == 1 and str(tmp_path / "synthetic") in said[0]
-    assert "generating" not in capsys.readouterr().out
-    assert (tmp_path / "synthetic" / ".agpose_synthetic.json").is_file()

@@ -325,20 +325,18 @@ class AGPoseModule(L.LightningModule):
         from PIL import Image
 
         from agpose import viz
-        from agpose.data.constants import CAMERA_INTRINSICS, REAL_INTRINSICS
 
-        # datamodule: set on the Trainer by Lightning's data connector, not declared by the class
-        root = Path(str(getattr(self.trainer.datamodule, "root", ".")))  # type: ignore[attr-defined]
-        color = root / f"{frame['path']}_color.png"
-        if not color.is_file():
-            log.warning("no colour image %s: validation drawing skipped", color)
+        # the test readers give each frame its colour image and intrinsics: no dataset's layout is known here
+        color, intrinsics = frame.get("color_path"), frame.get("intrinsics")
+        if not color or intrinsics is None or not Path(color).is_file():
+            log.warning("frame %s: no colour image (%s); validation drawing skipped", frame.get("path"), color)
             return
         image = np.asarray(Image.open(color).convert("RGB"))
-        intrinsics = CAMERA_INTRINSICS if int(frame["domain"]) == 0 else REAL_INTRINSICS
         outputs = {k: v.detach().cpu() for k, v in outputs.items()}
         name = Path(str(frame["path"])).as_posix().replace("/", "_")
         out_dir = self.viz_dir / f"epoch_{self.current_epoch:03d}"
-        for kind, drawing in viz.draw_validation_frame(image, frame, outputs, intrinsics).items():
+        drawings = viz.draw_validation_frame(image, frame, outputs, intrinsics, frame.get("category_set", "nocs"))
+        for kind, drawing in drawings.items():
             # JPEG: a PNG of these noisy crops is 230 KB, and wandb keeps a copy of each (the file as it is)
             path = viz.save_image(drawing, out_dir / f"{name}_{kind}.jpg")
             self._val_images.setdefault(kind, []).append((str(path), str(frame["path"])))

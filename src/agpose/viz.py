@@ -35,7 +35,7 @@ import torch
 from PIL import Image, ImageDraw
 
 from agpose.data.preprocess import IMAGENET_MEAN, IMAGENET_STD
-from agpose.geometry import CATEGORIES, MUG_ID, box_corners, canonicalize_symmetric, symmetric_ids
+from agpose.geometry import CATEGORY_SETS, box_corners, canonicalize_symmetric
 
 __all__ = [
     "GT_COLOR",
@@ -115,13 +115,14 @@ def _color(color: Any, name: str = "color") -> tuple[int, int, int]:
     return tuple(int(v) for v in np.clip(c, 0, 255))  # type: ignore[return-value]
 
 
-def _category(category: Any, name: str = "category") -> int:
+def _category(category: Any, name: str = "category", category_set: str = "nocs") -> int:
     arr = _to_numpy(category, name)
     if arr.size != 1 or not np.issubdtype(arr.dtype, np.integer):
         raise ValueError(f"{name} must be one integer 0-based category id, got {category!r}")
     c = int(arr.reshape(-1)[0])
-    if not 0 <= c < len(CATEGORIES):
-        raise ValueError(f"{name} must be a 0-based id in [0, {len(CATEGORIES)}), got {c}")
+    n = len(CATEGORY_SETS[category_set].categories)
+    if not 0 <= c < n:
+        raise ValueError(f"{name} must be a 0-based id in [0, {n}) of {category_set}, got {c}")
     return c
 
 
@@ -154,10 +155,12 @@ def project_points(pts: Any, intrinsics: Any) -> np.ndarray:
     return np.stack([u, v], axis=1)
 
 
-def _canonical(R: np.ndarray, category: int, handle_visible: bool) -> np.ndarray:
-    """``(3, 3)`` float64 ``R`` without the free y rotation of a symmetric object (bottle, bowl, can; a mug
-    whose handle is hidden), by :func:`agpose.geometry.canonicalize_symmetric`; others come back unchanged."""
-    ids = symmetric_ids(handle_visible)
+def _canonical(R: np.ndarray, category: int, handle_visible: bool, category_set: str = "nocs") -> np.ndarray:
+    """``(3, 3)`` float64 ``R`` without the free y rotation of a symmetric object (NOCS: bottle, bowl, can; a mug
+    whose handle is hidden; the symmetric ids of ``category_set``), by
+    :func:`agpose.geometry.canonicalize_symmetric`; others come back unchanged."""
+    cs = CATEGORY_SETS[category_set]
+    ids = cs.symmetric_ids + ((cs.handle_id,) if cs.handle_id is not None and not handle_visible else ())
     return canonicalize_symmetric(torch.from_numpy(R)[None], torch.tensor([category]), symmetric_ids=ids)[0].numpy()
 
 
@@ -302,6 +305,7 @@ def draw_frame_poses(
     width: int = 3,
     axes: bool = True,
     canonicalize_pred: bool = True,
+    category_set: str = "nocs",
 ) -> np.ndarray:
     """GT boxes (green) and predicted boxes (red) of one frame on a copy of ``image``.
 
@@ -321,6 +325,8 @@ def draw_frame_poses(
         width: line width.
         axes: draw the object axes.
         canonicalize_pred: apply the symmetric canonicalisation to predictions too.
+        category_set: the benchmark of the category ids (``nocs``, ``housecat6d``: its symmetric ids, no
+            handle rule).
 
     Returns:
         ``(H, W, 3)`` uint8, a new array.
@@ -333,14 +339,14 @@ def draw_frame_poses(
         if len(g) != 5:
             raise ValueError(f"gt[{i}] must be (R, t, size, category, handle_visible), got {len(g)} items")
         R, t, s = _check_pose(*g[:3])
-        parsed_gt.append((R, t, s, _category(g[3], f"gt[{i}] category"), bool(g[4])))
-    mug_flags = [h for (_, _, _, c, h) in parsed_gt if c == MUG_ID]
+        parsed_gt.append((R, t, s, _category(g[3], f"gt[{i}] category", category_set), bool(g[4])))
+    mug_flags = [h for (_, _, _, c, h) in parsed_gt if c == CATEGORY_SETS[category_set].handle_id]
     parsed_pred = []
     for i, p in enumerate(pred):
         if len(p) not in (4, 5):
             raise ValueError(f"pred[{i}] must be (R, t, size, category[, handle_visible]), got {len(p)} items")
         R, t, s = _check_pose(*p[:3])
-        cat = _category(p[3], f"pred[{i}] category")
+        cat = _category(p[3], f"pred[{i}] category", category_set)
         if len(p) == 5:
             handle = bool(p[4])
         else:
@@ -351,9 +357,9 @@ def draw_frame_poses(
     draw = ImageDraw.Draw(pil)
     wh = (img.shape[1], img.shape[0])
     for R, t, s, cat, handle in parsed_gt:
-        _draw_box(draw, _canonical(R, cat, handle), t, s, K, wh, gcol, int(width), axes)
+        _draw_box(draw, _canonical(R, cat, handle, category_set), t, s, K, wh, gcol, int(width), axes)
     for R, t, s, cat, handle in parsed_pred:
-        Rd = _canonical(R, cat, handle) if canonicalize_pred else R
+        Rd = _canonical(R, cat, handle, category_set) if canonicalize_pred else R
         _draw_box(draw, Rd, t, s, K, wh, pcol, int(width), axes)
     return np.asarray(pil, dtype=np.uint8).copy()
 
@@ -580,7 +586,7 @@ def save_image(image: Any, path: str | Path) -> Path:
 
 
 def draw_validation_frame(
-    image: Any, frame: dict[str, Any], outputs: dict[str, Any], intrinsics: Any
+    image: Any, frame: dict[str, Any], outputs: dict[str, Any], intrinsics: Any, category_set: str = "nocs"
 ) -> dict[str, np.ndarray]:
     """The drawings logged for one validation frame.
 
@@ -590,6 +596,7 @@ def draw_validation_frame(
             (K,4) detection boxes, ``category`` (K,), ``gt_*`` arrays with 0-based ids).
         outputs: the model outputs on the K detections (``rotation``, ``translation``, ``size``, ``keypoints``).
         intrinsics: (fx, fy, cx, cy) of the frame.
+        category_set: the benchmark of its category ids (``nocs``, ``housecat6d``).
 
     Returns ``{"boxes": full image with GT (green) and predicted (red) boxes, "keypoints": the crops of the
     detections side by side with their predicted keypoints}``.
@@ -607,12 +614,12 @@ def draw_validation_frame(
         (R, t, size, int(c))
         for R, t, size, c in zip(outputs["rotation"], outputs["translation"], outputs["size"], frame["category"])
     ]
-    boxes = draw_frame_poses(image, gt, pred, intrinsics)
+    boxes = draw_frame_poses(image, gt, pred, intrinsics, category_set=category_set)
     crops = []
     size = frame["rgb"].shape[-1]
     shown = max(size, 192)  # small training crops are enlarged for display
     for rgb, bbox, kpts in zip(frame["rgb"], frame["pred_bboxes"], outputs["keypoints"]):
-        window = crop_window([int(v) for v in bbox])
+        window = crop_window([int(v) for v in bbox], *np.asarray(image).shape[:2])
         pixels = keypoints_to_crop_pixels(kpts, intrinsics, window, size)
         crop = np.asarray(Image.fromarray(denormalize_rgb(rgb)).resize((shown, shown), Image.Resampling.NEAREST))
         crops.append(draw_keypoints(crop, (pixels + 0.5) * (shown / size) - 0.5))

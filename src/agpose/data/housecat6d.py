@@ -533,6 +533,9 @@ class HouseCat6DTestDataset(Dataset):
             result_path=str(label_path),
             skipped=bool(reason),
             reason=reason,
+            color_path=str(frame_files(self.scenes[scene].path, stem)["rgb"]),
+            intrinsics=tuple(float(v) for v in self.scenes[scene].intrinsics),
+            category_set="housecat6d",
         )
         return item
 

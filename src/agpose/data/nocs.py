@@ -486,8 +486,10 @@ class NOCSTestDataset(Dataset):
     ``gt_class_ids (g,)`` 0-based, ``gt_bboxes (g,4)``, ``gt_RTs (g,4,4)``, ``gt_scales (g,3)``
     (NOCS-normalised extents), ``gt_handle_visibility (g,)`` int64; ``domain ()``; ``index ()``;
     ``path`` (frame) and ``result_path`` (the pkl) str; ``skipped`` bool and ``reason`` str (set when
-    the frame's inputs were bad and ``on_bad_frame="skip"``). Class ids are 0-based here, as in every
-    tensor of agpose (the files hold 1-based ids).
+    the frame's inputs were bad and ``on_bad_frame="skip"``); what drawing the frame needs, so that no
+    consumer knows the file layout: ``color_path`` str (the full colour image), ``intrinsics`` (fx, fy,
+    cx, cy), ``category_set`` (``"nocs"``). Class ids are 0-based here, as in every tensor of agpose (the
+    files hold 1-based ids). The HouseCat6D test reader gives the same keys.
     """
 
     def __init__(
@@ -551,6 +553,9 @@ class NOCSTestDataset(Dataset):
             result_path=str(path),
             skipped=bool(reason),
             reason=reason,
+            color_path=f"{self.root / frame}_color.png" if frame else "",
+            intrinsics=tuple(float(v) for v in self.intrinsics),
+            category_set="nocs",
         )
         return item
 
@@ -640,6 +645,9 @@ class NOCSTestDataset(Dataset):
             result_path=str(path),
             skipped=False,
             reason="",
+            color_path=f"{base}_color.png",
+            intrinsics=tuple(float(v) for v in self.intrinsics),
+            category_set="nocs",
         )
         return item
 
