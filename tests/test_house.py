@@ -59,3 +59,52 @@ def test_presets_are_defined_once_in_conf() -> None:
     """No Python table of presets beside conf/model/ and conf/loss/."""
     for path in [*(SRC / "models").rglob("*.py"), SRC / "losses.py"]:
         assert "PRESETS" not in path.read_text(), path
+
+
+#: the bottom layer (docs/design.md): numpy, torch and Hydra, and each other only
+BOTTOM = ("agpose.geometry", "agpose.errors", "agpose.config", "agpose.weights", "agpose.ops")
+
+
+def _module_name(path: Path) -> str:
+    parts = path.relative_to(SRC.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def test_the_bottom_layer_imports_only_itself() -> None:
+    """``ops/``, ``geometry``, ``errors``, ``config`` and ``weights`` import no other agpose module."""
+    wrong = {
+        f"{_module_name(path)} imports {name}"
+        for path in _modules()
+        if _module_name(path).startswith(BOTTOM)
+        for name in _imports(path)
+        if name.startswith("agpose.") and not name.startswith(BOTTOM) and name != "agpose.__version__"
+    }
+    assert not wrong, sorted(wrong)
+
+
+def test_no_module_uses_another_modules_private_names() -> None:
+    """No ``from agpose.x import _name`` and no ``x._name`` on an imported agpose module: what a module shares
+    is public (named without ``_``)."""
+    wrong = []
+    for path in _modules():
+        tree = ast.parse(path.read_text())
+        modules: set[str] = set()  # local names bound to agpose modules
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("agpose"):
+                for alias in node.names:
+                    if alias.name.startswith("_") and not alias.name.startswith("__"):
+                        wrong.append(f"{_module_name(path)}: from {node.module} import {alias.name}")
+                    if (SRC.parent / node.module.replace(".", "/") / f"{alias.name}.py").is_file():
+                        modules.add(alias.asname or alias.name)
+            elif isinstance(node, ast.Import):
+                modules.update(a.asname or a.name for a in node.names if a.name.startswith("agpose") and a.asname)
+        for node in ast.walk(tree):
+            if (
+                isinstance(node, ast.Attribute)
+                and isinstance(node.value, ast.Name)
+                and node.value.id in modules
+                and node.attr.startswith("_")
+                and not node.attr.startswith("__")
+            ):
+                wrong.append(f"{_module_name(path)}:{node.lineno}: {node.value.id}.{node.attr}")
+    assert not wrong, wrong

@@ -67,12 +67,12 @@ from agpose.data.nocs import (
     DataError,
     NOCSTestDataset,
     OnBadFrame,
-    _rng_for,
-    _SkipCounter,
+    SkipCounter,
     load_color,
     load_depth,
     load_mask,
     load_pickle,
+    rng_for,
     training_inputs,
 )
 from agpose.geometry import HOUSECAT6D_CATEGORIES, HOUSECAT6D_SYMMETRIC_IDS, canonicalize_symmetric
@@ -326,7 +326,7 @@ class HouseCat6DTrainDataset(Dataset):
         self.on_bad_frame: OnBadFrame = on_bad_frame
         self.seed, self.max_skips = int(seed), int(max_skips)
         self.domain = DOMAIN
-        self._skips = _SkipCounter(f"HouseCat6DTrainDataset({root})")
+        self._skips = SkipCounter(f"HouseCat6DTrainDataset({root})")
         self._models: dict[Path, np.ndarray] = {}
 
     @property
@@ -337,7 +337,7 @@ class HouseCat6DTrainDataset(Dataset):
         return len(self.frames)
 
     def __getitem__(self, key: int | tuple[int, int]) -> dict[str, Any]:
-        index, rng = _rng_for(self.seed, key)
+        index, rng = rng_for(self.seed, key)
         return self._skips.draw(
             self.load, index, rng, len(self.frames), self.on_bad_frame, self.max_skips, PREPARE_HINT
         )
@@ -479,7 +479,7 @@ class HouseCat6DTestDataset(Dataset):
         self.fill_holes, self.min_pixels = bool(fill_holes), int(min_pixels)
         self.on_bad_frame: OnBadFrame = on_bad_frame
         self.seed, self.domain = int(seed), DOMAIN
-        self._skips = _SkipCounter("HouseCat6DTestDataset")
+        self._skips = SkipCounter("HouseCat6DTestDataset")
 
     @property
     def skipped(self) -> int:
@@ -489,7 +489,7 @@ class HouseCat6DTestDataset(Dataset):
         return len(self.frames)
 
     def __getitem__(self, key: int | tuple[int, int]) -> dict[str, Any]:
-        index, rng = _rng_for(self.seed, key)
+        index, rng = rng_for(self.seed, key)
         scene = self.scenes[self.frames[index][0]]
         files = frame_files(scene.path, self.frames[index][1])
         gt = None

@@ -209,7 +209,7 @@ def _load_models(path: Path) -> dict[str, np.ndarray]:
     return out
 
 
-class _SkipCounter:
+class SkipCounter:
     """Per-process count of skipped frames; each bad file is logged once, with its reason."""
 
     def __init__(self, name: str):
@@ -251,7 +251,7 @@ class _SkipCounter:
             log.warning("%s: skipped bad frame (%d so far in this process): %s", self.name, self.count, err)
 
 
-def _rng_for(seed: int, key: Any) -> tuple[int, np.random.Generator]:
+def rng_for(seed: int, key: Any) -> tuple[int, np.random.Generator]:
     if isinstance(key, (tuple, list)):
         index, sample_seed = int(key[0]), int(key[1])
         return index, np.random.default_rng(sample_seed)
@@ -383,7 +383,7 @@ class NOCSTrainDataset(Dataset):
         self.color_jitter, self.image_noise = bool(color_jitter), bool(image_noise)
         self.on_bad_frame: OnBadFrame = on_bad_frame
         self.seed, self.max_skips = int(seed), int(max_skips)
-        self._skips = _SkipCounter(f"NOCSTrainDataset({root}/{source})")
+        self._skips = SkipCounter(f"NOCSTrainDataset({root}/{source})")
         self._trees: dict[str, Any] = {}
 
     @property
@@ -395,7 +395,7 @@ class NOCSTrainDataset(Dataset):
         return len(self.frames)
 
     def __getitem__(self, key: int | tuple[int, int]) -> dict[str, Any]:
-        index, rng = _rng_for(self.seed, key)
+        index, rng = rng_for(self.seed, key)
         return self._skips.draw(self.load, index, rng, len(self.frames), self.on_bad_frame, self.max_skips)
 
     def _tree(self, name: str):
@@ -468,7 +468,7 @@ class NOCSTrainDataset(Dataset):
 
 
 # --------------------------------------------------------------------------------------------- test
-def _frame_of(image_path: str) -> str:
+def frame_of(image_path: str) -> str:
     p = str(image_path).replace("\\", "/")
     return p[5:] if p.startswith("data/") else p.lstrip("./")
 
@@ -521,7 +521,7 @@ class NOCSTestDataset(Dataset):
         self.fill_holes, self.min_pixels = bool(fill_holes), int(min_pixels)
         self.on_bad_frame: OnBadFrame = on_bad_frame
         self.seed = int(seed)
-        self._skips = _SkipCounter(f"NOCSTestDataset({split})")
+        self._skips = SkipCounter(f"NOCSTestDataset({split})")
 
     @property
     def skipped(self) -> int:
@@ -533,7 +533,7 @@ class NOCSTestDataset(Dataset):
     def _empty(self, index: int, path: Path, gt: dict | None, reason: str = "") -> dict[str, Any]:
         s, n = self.image_size, self.num_points
         g = gt or {}
-        frame = _frame_of(g["image_path"]) if "image_path" in g else ""
+        frame = frame_of(g["image_path"]) if "image_path" in g else ""
         m = len(g.get("pred_class_ids", ()))
         item: dict[str, Any] = {
             "pts": torch.zeros(0, n, 3),
@@ -581,7 +581,7 @@ class NOCSTestDataset(Dataset):
         }
 
     def __getitem__(self, key: int | tuple[int, int]) -> dict[str, Any]:
-        index, rng = _rng_for(self.seed, key)
+        index, rng = rng_for(self.seed, key)
         path = self.results[index]
         gt = None
         try:
@@ -601,7 +601,7 @@ class NOCSTestDataset(Dataset):
             return self._empty(index, path, gt, reason=str(e))
 
     def load(self, index: int, path: Path, data: dict, rng: np.random.Generator) -> dict[str, Any]:
-        frame = _frame_of(data["image_path"])
+        frame = frame_of(data["image_path"])
         base = self.root / frame
         masks = np.asarray(data["pred_masks"])
         cls = np.asarray(data["pred_class_ids"], dtype=np.int64).reshape(-1)

@@ -27,8 +27,8 @@ from agpose.data.nocs import (
     RESULT_PRED_KEYS,
     BadFrameError,
     DataError,
-    _frame_of,
     depth_file,
+    frame_of,
     load_color,
     load_depth,
     load_mask,
@@ -155,7 +155,7 @@ def _check_results(root: Path, files: list[Path]) -> list[str]:
     for p in files:
         try:
             data = load_pickle(p, "segmentation result", RESULT_GT_KEYS + RESULT_PRED_KEYS)
-            frame = _frame_of(data["image_path"])
+            frame = frame_of(data["image_path"])
             load_color(root / f"{frame}_color.png")
             load_depth(depth_file(root, frame))
         except BadFrameError as e:

@@ -360,12 +360,12 @@ class Shape:
 # ------------------------------------------------------------------------------------------------
 # Category builders. Units are roughly metres but irrelevant: each shape is normalised to NOCS.
 # ------------------------------------------------------------------------------------------------
-def _color(rng: np.random.Generator, s=(0.35, 0.9), v=(0.35, 0.95), h=None) -> np.ndarray:
+def random_color(rng: np.random.Generator, s=(0.35, 0.9), v=(0.35, 0.95), h=None) -> np.ndarray:
     hue = rng.random() if h is None else h
     return np.array(colorsys.hsv_to_rgb(hue, rng.uniform(*s), rng.uniform(*v)))
 
 
-def _grey(rng: np.random.Generator, lo=0.15, hi=0.85) -> np.ndarray:
+def random_grey(rng: np.random.Generator, lo=0.15, hi=0.85) -> np.ndarray:
     return np.full(3, rng.uniform(lo, hi))
 
 
@@ -392,7 +392,7 @@ def make_bottle(rng: np.random.Generator) -> Shape:
     )
     # parts: 0 glass/plastic body, 1 label, 2 cap
     parts = [0, 0, 0, 1, 0] + [0] * len(sh) + [0, 2, 2, 2]
-    colors = np.stack([_color(rng), _color(rng, s=(0.1, 0.9)), _color(rng, v=(0.2, 0.9))])
+    colors = np.stack([random_color(rng), random_color(rng, s=(0.1, 0.9)), random_color(rng, v=(0.2, 0.9))])
     return Shape(0, [Revolution(np.array(prof, float), np.array(parts))], colors)
 
 
@@ -412,8 +412,8 @@ def make_bowl(rng: np.random.Generator) -> Shape:
     prof = [(0, 0), (rf, 0)] + outer + inner + [(0, fh + th)]
     # parts: 0 outside, 1 inside, 2 rim/foot
     parts = [2, 2] + [0] * (len(outer) - 1) + [2] + [1] * (len(inner) - 1) + [1]
-    c = _color(rng)
-    inside = c if rng.random() < 0.5 else _color(rng, s=(0.0, 0.3), v=(0.7, 0.95))
+    c = random_color(rng)
+    inside = c if rng.random() < 0.5 else random_color(rng, s=(0.0, 0.3), v=(0.7, 0.95))
     colors = np.stack([c, inside, 0.8 * c + 0.2])
     return Shape(1, [Revolution(np.array(prof, float), np.array(parts))], colors)
 
@@ -437,7 +437,7 @@ def make_can(rng: np.random.Generator) -> Shape:
     ]
     # parts: 0 metal, 1 label, 2 second label colour
     parts = [0, 0, 1, 2, 1, 0, 0, 0]
-    colors = np.stack([_grey(rng, 0.55, 0.85), _color(rng), _color(rng)])
+    colors = np.stack([random_grey(rng, 0.55, 0.85), random_color(rng), random_color(rng)])
     return Shape(3, [Revolution(np.array(prof, float), np.array(parts))], colors)
 
 
@@ -476,8 +476,8 @@ def make_camera(rng: np.random.Generator) -> Shape:
                 trans=[(w / 2 - gw / 2) * rng.choice([-1, 1]), h / 2, d / 2 + gd / 2 - 1e-3],
             )
         )
-    body_c = _grey(rng, 0.08, 0.75) if rng.random() < 0.6 else _color(rng)
-    colors = np.stack([body_c, _grey(rng, 0.05, 0.2), np.array([0.1, 0.12, 0.25]), 0.8 * body_c])
+    body_c = random_grey(rng, 0.08, 0.75) if rng.random() < 0.6 else random_color(rng)
+    colors = np.stack([body_c, random_grey(rng, 0.05, 0.2), np.array([0.1, 0.12, 0.25]), 0.8 * body_c])
     return Shape(2, prims, colors)
 
 
@@ -492,7 +492,7 @@ def make_laptop(rng: np.random.Generator) -> Shape:
     lid = Box([w / 2, lt / 2, L / 2], 1, rot=Rl, trans=hinge + Rl @ np.array([0, lt / 2, L / 2]))
     screen = Box([w / 2 * 0.9, 0.0008, L / 2 * 0.86], 2, rot=Rl, trans=hinge + Rl @ np.array([0, 0.0, L / 2 * 1.02]))
     keys = Box([w / 2 * 0.85, 0.0008, dp / 2 * 0.4], 3, trans=[0, bt, -dp * 0.08])
-    c = _grey(rng, 0.15, 0.85) if rng.random() < 0.7 else _color(rng, s=(0.2, 0.6))
+    c = random_grey(rng, 0.15, 0.85) if rng.random() < 0.7 else random_color(rng, s=(0.2, 0.6))
     colors = np.stack([c, c, np.array([0.05, 0.06, 0.1]) + rng.uniform(0, 0.15), 0.5 * c])
     return Shape(4, [base, lid, screen, keys], colors)
 
@@ -515,8 +515,8 @@ def make_mug(rng: np.random.Generator) -> Shape:
     ang = np.linspace(0, 2 * np.pi, 9)
     ring = np.stack([rm + rc * np.cos(ang), rc * np.sin(ang) * rng.uniform(0.8, 1.3)], 1)
     handle = Revolution(ring, np.full(8, 2), rot=rot_x(np.pi / 2), trans=np.array([cx, cy, 0.0]), clip_radius=R)
-    c = _color(rng)
-    inside = c if rng.random() < 0.5 else _color(rng, s=(0.0, 0.2), v=(0.75, 0.95))
+    c = random_color(rng)
+    inside = c if rng.random() < 0.5 else random_color(rng, s=(0.0, 0.2), v=(0.75, 0.95))
     return Shape(5, [body, handle], np.stack([c, inside, c]), handle_part=2)
 
 
@@ -527,7 +527,7 @@ def make_distractor(rng: np.random.Generator) -> Shape:
     if rng.random() < 0.4:
         top = ext * rng.uniform([1.0, 0.1, 1.0], [1.08, 0.3, 1.08])
         prims.append(Box(top / 2, 1, trans=[0, ext[1] + top[1] / 2 - 1e-3, 0]))
-    return Shape(-1, prims, np.stack([_color(rng), _color(rng)]))
+    return Shape(-1, prims, np.stack([random_color(rng), random_color(rng)]))
 
 
 BUILDERS = (make_bottle, make_bowl, make_camera, make_can, make_laptop, make_mug)

@@ -19,7 +19,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from agpose.data.shapes import Box, Revolution, Shape, _color, _grey, make_bottle, make_can, make_mug, rot_x
+from agpose.data.shapes import Box, Revolution, Shape, make_bottle, make_can, make_mug, random_color, random_grey, rot_x
 
 __all__ = ["BUILDERS", "build_housecat6d_shape", "shape_mesh", "rot_z"]
 
@@ -42,7 +42,7 @@ def make_box(rng: np.random.Generator) -> Shape:
         prims.append(Box(lid / 2, 1, trans=[0, h + lid[1] / 2 - 1e-3, 0]))
     if rng.random() < 0.5:  # a label band on the front (+z)
         prims.append(Box([w * 0.35, h * 0.25, 0.001], 2, trans=[rng.uniform(-0.2, 0.2) * w, h * 0.5, d / 2 + 5e-4]))
-    colors = np.stack([_color(rng, s=(0.2, 0.8)), _color(rng), _color(rng)])
+    colors = np.stack([random_color(rng, s=(0.2, 0.8)), random_color(rng), random_color(rng)])
     return Shape(0, prims, colors)
 
 
@@ -55,7 +55,7 @@ def make_remote(rng: np.random.Generator) -> Shape:
         bw = w * (0.5 if k == 0 else rng.uniform(0.15, 0.25))
         for x in [0.0] if k == 0 else [-w * 0.25, w * 0.25]:
             prims.append(Box([bw / 2, 0.002, bw / 2], 1 if k else 2, trans=[x, h + 0.0015, z]))
-    return Shape(4, prims, np.stack([_grey(rng, 0.05, 0.4), _grey(rng, 0.4, 0.9), _color(rng)]))
+    return Shape(4, prims, np.stack([random_grey(rng, 0.05, 0.4), random_grey(rng, 0.4, 0.9), random_color(rng)]))
 
 
 def make_teapot(rng: np.random.Generator) -> Shape:
@@ -86,7 +86,7 @@ def make_teapot(rng: np.random.Generator) -> Shape:
         ring, np.full(8, 2), rot=rot_x(np.pi / 2), trans=np.array([-R * 0.95, H * 0.5, 0.0]), clip_radius=R * 0.98
     )
     prims.append(handle)
-    c = _color(rng)
+    c = random_color(rng)
     return Shape(5, prims, np.stack([c, 0.7 * c + 0.2, 0.85 * c]))
 
 
@@ -109,8 +109,8 @@ def make_cutlery(rng: np.random.Generator) -> Shape:
     else:  # knife: a long thin blade
         lb, wb = rng.uniform(0.08, 0.11), rng.uniform(0.014, 0.022)
         prims.append(Box([wb / 2, t * 0.35, lb / 2], 1, trans=[wb * 0.15, t * 0.35, lb / 2]))
-    metal = _grey(rng, 0.6, 0.9)
-    return Shape(6, prims, np.stack([metal if rng.random() < 0.6 else _color(rng), metal]))
+    metal = random_grey(rng, 0.6, 0.9)
+    return Shape(6, prims, np.stack([metal if rng.random() < 0.6 else random_color(rng), metal]))
 
 
 def make_glass(rng: np.random.Generator) -> Shape:
@@ -145,8 +145,8 @@ def make_shoe(rng: np.random.Generator) -> Shape:
     prims.append(Box([w * 0.47, hu / 2, lu / 2], 1, trans=[0, hs + heel + hu / 2 - 2e-3, -length / 2 + lu / 2]))
     toe = length - lu
     prims.append(Box([w * 0.45, hu * 0.22, toe / 2], 2, trans=[0, hs + hu * 0.22 - 1e-3, length / 2 - toe / 2]))
-    c = _color(rng)
-    return Shape(8, prims, np.stack([_grey(rng, 0.1, 0.9), c, 0.8 * c]))
+    c = random_color(rng)
+    return Shape(8, prims, np.stack([random_grey(rng, 0.1, 0.9), c, 0.8 * c]))
 
 
 def make_tube(rng: np.random.Generator) -> Shape:
@@ -162,7 +162,7 @@ def make_tube(rng: np.random.Generator) -> Shape:
         Revolution(np.array(cap, float), np.array([1, 1, 1]), rot=rot_x(-np.pi / 2), trans=np.array([0, r, 0.0]))
     )
     prims.append(Box([r * 1.3, 0.0015, length * 0.04], 0, trans=[0, r, length * 0.97]))
-    return Shape(9, prims, np.stack([_color(rng, s=(0.0, 0.6), v=(0.6, 0.95)), _color(rng)]))
+    return Shape(9, prims, np.stack([random_color(rng, s=(0.0, 0.6), v=(0.6, 0.95)), random_color(rng)]))
 
 
 #: One builder per HouseCat6D category, in its 0-based order.

@@ -158,7 +158,7 @@ class ModelInstance:
         return self.distractor_synset if self.category < 0 else SYNSETS[self.category + 1]
 
 
-def _rng(seed: int, *key: int) -> np.random.Generator:
+def scene_rng(seed: int, *key: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=tuple(int(k) for k in key)))
 
 
@@ -174,7 +174,7 @@ def _model_jobs(n_models_train: int, n_models_test: int) -> list[tuple[str, int,
 def _build_model(seed: int, job: tuple[str, int, int, int, int]) -> ModelInstance:
     _, dom_id, split_id, cat, i = job
     cname = CATEGORIES[cat]
-    rng = _rng(seed, 9, dom_id, split_id, cat, i)
+    rng = scene_rng(seed, 9, dom_id, split_id, cat, i)
     shape = build_shape(cat, rng)
     dense = shape.sample_surface(3 * N_MODEL_POINTS, rng)
     # plain FPS in float64 from index 0 (no kernel skip rule): the generator's model points since version 1
@@ -482,13 +482,15 @@ class FrameTask:
     scene: int  # REAL scene number (1-based), 0 for CAMERA
 
 
-def _bbox(mask: np.ndarray) -> np.ndarray:
+def mask_bbox(mask: np.ndarray) -> np.ndarray:
     rows = np.nonzero(mask.any(1))[0]
     cols = np.nonzero(mask.any(0))[0]
     return np.array([rows[0], cols[0], rows[-1] + 1, cols[-1] + 1], np.int32)
 
 
-def _valid(r: Render, depth_png: np.ndarray, n: int, max_box: tuple[int, int] = (MAX_BOX_ROWS, MAX_BOX_COLS)) -> bool:
+def frame_is_valid(
+    r: Render, depth_png: np.ndarray, n: int, max_box: tuple[int, int] = (MAX_BOX_ROWS, MAX_BOX_COLS)
+) -> bool:
     """Every one of the first ``n`` objects is seen enough, with valid depth, fully inside the image, with a box
     of at most ``max_box`` (rows, columns)."""
     height, width = r.inst.shape
@@ -499,7 +501,7 @@ def _valid(r: Render, depth_png: np.ndarray, n: int, max_box: tuple[int, int] = 
             return False
         if int((m & (depth_png > 0)).sum()) < MIN_VALID_PIXELS:
             return False
-        y1, x1, y2, x2 = _bbox(m)
+        y1, x1, y2, x2 = mask_bbox(m)
         if y2 - y1 > max_box[0] or x2 - x1 > max_box[1]:
             return False
         if y1 == 0 or x1 == 0 or y2 == height or x2 == width:
@@ -507,7 +509,7 @@ def _valid(r: Render, depth_png: np.ndarray, n: int, max_box: tuple[int, int] = 
     return True
 
 
-def _in_view(
+def in_view(
     layout: list[Placed], rot_wc: np.ndarray, centre: np.ndarray, intr, image_shape: tuple[int, int] = NOCS_SHAPE
 ) -> bool:
     fx, fy, cx, cy = intr
@@ -526,22 +528,22 @@ def render_frame(task: FrameTask, models: dict[str, list[ModelInstance]], seed: 
     """Render one frame; returns arrays and annotations (nothing written)."""
     dom_id, split_id, model_key, intr = _SPLITS[(task.domain, task.split)]
     pool = models[model_key]
-    rng = _rng(seed, dom_id, split_id, 0, task.index)
+    rng = scene_rng(seed, dom_id, split_id, 0, task.index)
     layout = None
     if task.domain == "real":
-        layout = sample_layout(_rng(seed, dom_id, split_id, 1, task.scene), pool, "real")
+        layout = sample_layout(scene_rng(seed, dom_id, split_id, 1, task.scene), pool, "real")
     for attempt in range(400):
         if layout is None or (attempt % 10 == 0 and (task.domain == "camera" or attempt >= 40)):
             layout = sample_layout(rng, pool, task.domain)
         rot_wc, centre = sample_camera(rng, layout)
         n = sum(p.inst.category >= 0 for p in layout)  # category objects come first
-        if n == 0 or not _in_view(layout[:n], rot_wc, centre, intr):
+        if n == 0 or not in_view(layout[:n], rot_wc, centre, intr):
             continue
         poses = [(p.inst.shape, p.scale, rot_wc @ p.rot_w, rot_wc @ (p.pos_w - centre)) for p in layout]
         r = render(poses, intr, rot_wc, centre)
         noisy_where = (r.depth > 0) if task.domain == "real" else r.plane
         depth_png = noisy_depth(rng, r, noisy_where)
-        if _valid(r, depth_png, n):
+        if frame_is_valid(r, depth_png, n):
             break
     else:  # pragma: no cover - the sampling ranges make this practically unreachable
         raise RuntimeError(f"could not sample a valid frame for {task}")
@@ -565,7 +567,7 @@ def render_frame(task: FrameTask, models: dict[str, list[ModelInstance]], seed: 
     layout, poses = layout[:n], poses[:n]
     out["class_ids"] = [p.inst.category + 1 for p in layout]
     out["instance_ids"] = list(range(1, n + 1))
-    out["bboxes"] = np.stack([_bbox(r.inst == i) for i in range(n)]).astype(np.int32)
+    out["bboxes"] = np.stack([mask_bbox(r.inst == i) for i in range(n)]).astype(np.int32)
     out["scales"] = np.array([pp[1] for pp in poses], np.float32)
     out["sizes"] = np.stack([p.inst.shape.sizes for p in layout]).astype(np.float32)
     out["rotations"] = np.stack([pp[2] for pp in poses]).astype(np.float32)
@@ -623,7 +625,7 @@ def _detections(rng: np.random.Generator, mask: np.ndarray, class_ids: np.ndarra
     pm = np.stack([masks[j] for j in order], -1)
     return {
         "pred_class_ids": np.array([classes[j] for j in order], np.int32),
-        "pred_bboxes": np.stack([_bbox(masks[j]) for j in order]).astype(np.int32),
+        "pred_bboxes": np.stack([mask_bbox(masks[j]) for j in order]).astype(np.int32),
         "pred_scores": np.array([scores[j] for j in order], np.float32),
         "pred_masks": pm,
     }
@@ -667,7 +669,7 @@ def write_frame(root: Path, task: FrameTask, models: dict[str, list[ModelInstanc
         pickle.dump(label, f, protocol=4)
     if test:
         dom_id, split_id, _, _ = _SPLITS[(task.domain, task.split)]
-        rng = _rng(seed, dom_id, split_id, 2, task.index)
+        rng = scene_rng(seed, dom_id, split_id, 2, task.index)
         res = {
             "image_path": f"data/{task.domain}/{task.rel}",
             "image_id": task.index,
@@ -731,7 +733,7 @@ def _same_run(info: dict | None, args: dict) -> bool:
     )
 
 
-def _check_root(root: Path, args: dict, overwrite: bool) -> bool:
+def check_output_root(root: Path, args: dict, overwrite: bool) -> bool:
     """True if generation should proceed; False to skip (same completed run)."""
     if not root.exists():
         return True
@@ -844,7 +846,7 @@ def _generate_nocs(
         "n_models_train": int(n_models_train),
         "n_models_test": int(n_models_test),
     }
-    if not _check_root(root, args, overwrite):
+    if not check_output_root(root, args, overwrite):
         return root
     root.mkdir(parents=True, exist_ok=True)
     marker = {
@@ -935,9 +937,9 @@ def main(argv: list[str] | None = None) -> int:
     scenes = {f"n_{s}_scenes": getattr(a, f"{s}_scenes") for s in ("train", "val", "test")}
     try:
         if a.layout == "housecat6d":
-            from agpose.data.synthetic_housecat6d import _arguments
+            from agpose.data.synthetic_housecat6d import generator_arguments
 
-            args = _arguments(a.seed, **{k: v for k, v in {**counts, **scenes}.items() if v is not None})
+            args = generator_arguments(a.seed, **{k: v for k, v in {**counts, **scenes}.items() if v is not None})
         else:
             if any(v is not None for v in scenes.values()):
                 raise ValueError("--train-scenes, --val-scenes, --test-scenes are options of --layout housecat6d")

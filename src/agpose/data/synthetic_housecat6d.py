@@ -103,7 +103,7 @@ def build_models(seed: int, n_models_train: int, n_models_test: int) -> dict[str
     for split_id, (pool, n) in enumerate((("train", n_models_train), ("test", n_models_test))):
         for cat, cname in enumerate(HOUSECAT6D_CATEGORIES):
             for i in range(n):
-                rng = syn._rng(seed, 29, split_id, cat, i)
+                rng = syn.scene_rng(seed, 29, split_id, cat, i)
                 shape = build_housecat6d_shape(cat, rng)
                 pts = shape.sample_surface(N_POINTS, rng)
                 scale = float(rng.uniform(*SCALE_RANGE[cname]))
@@ -127,7 +127,7 @@ def make_scenes(seed: int, models: dict[str, list[syn.ModelInstance]], counts: d
     for split, (split_id, pattern) in SPLITS.items():
         pool = models["train" if split == "train" else "test"]
         for k in range(1, counts[split] + 1):
-            rng = syn._rng(seed, 20, split_id, 1, k)
+            rng = syn.scene_rng(seed, 20, split_id, 1, k)
             intr = scene_intrinsics(rng)
             scenes.append(Scene(pattern.format(k), split, k, intr, syn.sample_layout(rng, pool, "real")))
     return scenes
@@ -135,18 +135,18 @@ def make_scenes(seed: int, models: dict[str, list[syn.ModelInstance]], counts: d
 
 def render_frame(scene: Scene, index: int, seed: int) -> dict[str, Any]:
     """Render frame ``index`` of ``scene`` (nothing written): images and the label."""
-    rng = syn._rng(seed, 20, SPLITS[scene.split][0], 0, scene.number, index)
+    rng = syn.scene_rng(seed, 20, SPLITS[scene.split][0], 0, scene.number, index)
     layout, intr = scene.layout, scene.intrinsics
     n = len(layout)
     for _ in range(400):
         rot_wc, centre = syn.sample_camera(rng, layout)
         centre = centre - rng.uniform(0.0, 0.3) * rot_wc[2]  # a step back: these objects fill more pixels
-        if not syn._in_view(layout, rot_wc, centre, intr, IMAGE_SHAPE):
+        if not syn.in_view(layout, rot_wc, centre, intr, IMAGE_SHAPE):
             continue
         poses = [(p.inst.shape, p.scale, rot_wc @ p.rot_w, rot_wc @ (p.pos_w - centre)) for p in layout]
         r = syn.render(poses, intr, rot_wc, centre, IMAGE_SHAPE)
         depth = syn.noisy_depth(rng, r, r.depth > 0)
-        if syn._valid(r, depth, n, MAX_BOX):
+        if syn.frame_is_valid(r, depth, n, MAX_BOX):
             break
     else:  # pragma: no cover - the sampling ranges make this practically unreachable
         raise RuntimeError(f"could not sample a valid view of {scene.name} for frame {index}")
@@ -158,7 +158,7 @@ def render_frame(scene: Scene, index: int, seed: int) -> dict[str, Any]:
     label = {
         "instance_ids": list(range(1, n + 1)),
         "class_ids": [p.inst.category + 1 for p in layout],
-        "bboxes": np.stack([syn._bbox(r.inst == i) for i in range(n)]).astype(np.int32),
+        "bboxes": np.stack([syn.mask_bbox(r.inst == i) for i in range(n)]).astype(np.int32),
         "gt_scales": np.stack([p.scale * p.inst.shape.sizes for p in layout]).astype(np.float32),
         "rotations": np.stack([pp[2] for pp in poses]).astype(np.float32),
         "translations": np.stack([pp[3] for pp in poses]).astype(np.float32),
@@ -211,7 +211,7 @@ def _work(task: tuple[int, int]) -> str:
     return write_frame(_WORKER["root"], _WORKER["scenes"][task[0]], task[1], _WORKER["seed"])
 
 
-def _arguments(seed: int, **counts: int) -> dict[str, Any]:
+def generator_arguments(seed: int, **counts: int) -> dict[str, Any]:
     args: dict[str, Any] = {"layout": LAYOUT, "seed": int(seed)}
     for key, default in DEFAULTS.items():
         value = counts.get(key)
@@ -242,8 +242,8 @@ def generate(
     if unknown:
         raise TypeError(f"unknown argument(s) {sorted(unknown)} of the {LAYOUT} layout; expected {sorted(DEFAULTS)}")
     root = Path(root)
-    args = _arguments(seed, **{k: v for k, v in counts.items() if v is not None})
-    if not syn._check_root(root, args, overwrite):
+    args = generator_arguments(seed, **{k: v for k, v in counts.items() if v is not None})
+    if not syn.check_output_root(root, args, overwrite):
         return root
     root.mkdir(parents=True, exist_ok=True)
     marker = {"generator": "agpose.data.synthetic", "generator_version": syn.GENERATOR_VERSION}
