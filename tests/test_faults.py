@@ -129,7 +129,7 @@ def test_failed_multirun_job_is_reported_and_the_others_finish(tmp_path: Path, s
     assert "job failed: kpt=0: must be >= 1" in (sweep / "0" / "train.log").read_text()
     table = tables.build_table(tables.collect_runs(sweep))
     rows = {r.key: r for r in table.rows}
-    assert rows["16"].status == "ok"
+    assert rows["16"].status == "smoke"  # completed, as a fast_dev_run
     assert rows["0"].status == "failed" and "failed: kpt=0: must be >= 1" in rows["0"].note
     assert "failed: kpt=0" in table.to_markdown()
 
