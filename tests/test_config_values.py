@@ -88,3 +88,11 @@ def test_released_recipes_keep_float32_matmuls_and_validate_cheaply() -> None:
         assert cfg.trainer.check_val_every_n_epoch == every and cfg.data.val_max_frames == 100, experiment
     with pytest.raises(ConfigError, match="matmul_precision='fast': must be one of highest, high, medium"):
         check_config(compose("train", ["matmul_precision=fast"]))
+
+
+def test_eval_logs_where_training_does() -> None:
+    """agpose.eval takes the train config's logger (wandb offline by default), not a logger of its own."""
+    for logger in ("wandb", "csv"):
+        train, evaluate = (compose(name, [f"logger={logger}"]) for name in ("train", "eval"))
+        assert OmegaConf.to_container(evaluate.logger) == OmegaConf.to_container(train.logger), logger
+    assert "wandb" in compose("eval").logger

@@ -174,6 +174,7 @@ def test_imagenet_start_from_the_cache_or_random(tmp_path, monkeypatch, caplog):
     with caplog.at_level(logging.WARNING, logger="agpose.models.psp_resnet"):
         PSPResNet18(pretrained="imagenet", if_missing="random")
     assert "random weights: resnet18-5c106cde.pth is not in" in caplog.text
+    assert "set pretrained_if_missing=error" in caplog.text  # the top-level switch, not the node's key
     src = ResNet18Trunk()
     cached = tmp_path / "torch" / "hub" / "checkpoints" / "resnet18-5c106cde.pth"
     cached.parent.mkdir(parents=True)

@@ -358,8 +358,6 @@ class AGPoseModule(L.LightningModule):
 #: Draws of an epoch before the share of bad frames is checked at every step (it is checked at its end too).
 BAD_FRACTION_MIN_DRAWS = 100
 
-#: The columns of the paper's tables, printed at the end of validation and test.
-
 
 def log_metric_table(values: dict[str, float], title: str) -> None:
     """Log the NOCS metric table (per category and mean, x100, the paper's columns) as text, so that it is
