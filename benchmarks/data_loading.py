@@ -27,7 +27,8 @@ import torch
 
 from agpose.data.datamodule import NOCSDataModule
 from agpose.data.depth import fill_missing
-from agpose.data.nocs import NOCSTestDataset, load_depth
+from agpose.data.nocs import NOCSTestDataset
+from agpose.data.reader import load_depth
 from agpose.losses import LossSet
 from agpose.models import AGPose
 

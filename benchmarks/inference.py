@@ -20,7 +20,7 @@ from PIL import Image
 
 from agpose.config import compose, options
 from agpose.data.constants import REAL_INTRINSICS
-from agpose.data.nocs import load_color, load_depth
+from agpose.data.reader import load_color, load_depth
 from agpose.data.synthetic import generate
 from agpose.models import AGPose
 from agpose.predict import Predictor

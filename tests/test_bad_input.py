@@ -189,7 +189,7 @@ def test_training_skips_a_few_bad_frames_and_stops_on_many(
             "trainer.log_every_n_steps=1",
         ],
     )
-    with caplog.at_level("WARNING", logger="agpose.data.nocs"):
+    with caplog.at_level("WARNING", logger="agpose.data.reader"):
         run(cfg, train)
     record = json.loads((tmp_path / "few" / "run" / "metrics.json").read_text())
     assert record["status"] == "completed"

@@ -13,16 +13,8 @@ from PIL import Image
 
 from agpose.data import prepare
 from agpose.data.datamodule import NOCSDataModule
-from agpose.data.nocs import (
-    BadFrameError,
-    DataError,
-    NOCSTestDataset,
-    NOCSTrainDataset,
-    collate_frames,
-    load_color,
-    load_depth,
-    load_mask,
-)
+from agpose.data.nocs import NOCSTestDataset, NOCSTrainDataset
+from agpose.data.reader import BadFrameError, DataError, collate_frames, load_color, load_depth, load_mask
 from agpose.geometry import SYMMETRIC_IDS
 
 S, N = 64, 128  # small crops and point counts keep the tests fast

@@ -108,3 +108,57 @@ def test_no_module_uses_another_modules_private_names() -> None:
             ):
                 wrong.append(f"{_module_name(path)}:{node.lineno}: {node.value.id}.{node.attr}")
     assert not wrong, wrong
+
+
+def _module_graph() -> dict[str, set[str]]:
+    """agpose module -> the agpose modules it imports (at the top or inside a function: both load it). A
+    package counts as its ``__init__``; ``from package import name`` names the submodule when there is one."""
+    modules = {_module_name(path): path for path in _modules()}
+    return {
+        name: {imp for imp in _imports(path) if imp in modules and imp != name and imp != "agpose"}
+        for name, path in modules.items()
+    }
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The import circles of ``graph``: every strongly connected set of more than one module (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    found: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        for w in sorted(graph[v]):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            part = []
+            while True:
+                w = stack.pop()
+                part.append(w)
+                if w == v:
+                    break
+            if len(part) > 1:
+                found.append(sorted(part))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return found
+
+
+def test_no_import_circle() -> None:
+    """No two modules import each other, directly or through others (a lazy import inside a function counts):
+    the imports form layers, and a module can be read, tested and replaced from the bottom up."""
+    assert not _cycles(_module_graph())
+
+
+def test_the_circle_check_finds_a_circle() -> None:
+    """The check itself: a graph with a circle through three modules is reported, one without is not."""
+    assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+    assert _cycles({"a": {"b"}, "b": {"c"}, "c": set()}) == []

@@ -14,10 +14,11 @@ from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from agpose.data import housecat6d as hc
-from agpose.data import prepare
+from agpose.data import prepare, scenes
 from agpose.data import synthetic as syn
 from agpose.data.datamodule import NOCSDataModule
-from agpose.data.nocs import BadFrameError, DataError, NOCSTestDataset, NOCSTrainDataset
+from agpose.data.nocs import NOCSTestDataset, NOCSTrainDataset
+from agpose.data.reader import BadFrameError, DataError
 from agpose.data.shapes import Revolution
 from agpose.data.shapes_housecat6d import build_housecat6d_shape, shape_mesh
 from agpose.geometry import HOUSECAT6D_CATEGORIES, HOUSECAT6D_SYMMETRIC_IDS, canonicalize_symmetric
@@ -58,7 +59,7 @@ def test_generator_writes_the_layout(hc_root: Path) -> None:
         "val_scene1",
     ]
     assert [p.name for p in hc.scene_dirs(hc_root, "scene*")] == ["scene01", "scene02"]  # no val_/test_ scenes
-    marker = syn.existing_run(hc_root)
+    marker = scenes.existing_run(hc_root)
     assert marker is not None and marker["complete"] and marker["args"]["layout"] == "housecat6d"
     intrinsics = set()
     for scene in hc.scene_dirs(hc_root, "*scene*"):

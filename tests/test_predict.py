@@ -11,7 +11,7 @@ import torch
 from PIL import Image
 
 from agpose.data.constants import REAL_INTRINSICS
-from agpose.data.nocs import load_color, load_depth, load_mask
+from agpose.data.reader import load_color, load_depth, load_mask
 from agpose.predict import Predictor, main
 
 FRAME = "real/test/scene_1/0000"

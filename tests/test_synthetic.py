@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from agpose.data import scenes
 from agpose.data import synthetic as syn
 from agpose.data.constants import CAMERA_INTRINSICS, MASK_BACKGROUND, REAL_INTRINSICS, SYNSETS
 from agpose.data.shapes import build_shape
@@ -84,7 +85,7 @@ def _angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
 # ------------------------------------------------------------------------------------------------
 def test_tree_and_lists(synthetic_root: Path):
     root = synthetic_root
-    marker = json.loads((root / syn.MARKER).read_text())
+    marker = json.loads((root / scenes.MARKER).read_text())
     assert marker["complete"] and marker["args"]["n_train"] == 8 and marker["args"]["seed"] == 0
     counts = {("camera", "train"): 8, ("camera", "val"): 4, ("real", "train"): 8, ("real", "test"): 4}
     for (domain, split), n in counts.items():
@@ -165,7 +166,7 @@ def test_label_meta_and_images(synthetic_root: Path):
         assert [m[-1] for m in meta[:n]] == lab["model_list"]
         if domain == "camera":
             assert all(m[2] == SYNSETS[int(m[1])] for m in meta[:n])
-            assert all(m[2] in syn.DISTRACTOR_SYNSETS for m in meta[n:])
+            assert all(m[2] in scenes.DISTRACTOR_SYNSETS for m in meta[n:])
         # images
         assert fr["color"].shape == (480, 640, 3) and fr["color"].dtype == np.uint8
         assert fr["coord"].shape == (480, 640, 3) and fr["coord"].dtype == np.uint8
@@ -400,7 +401,7 @@ def test_mug_handle_visibility_from_rendering():
     pixels = {}
     for name, R in (("towards", towards), ("away", away)):
         assert np.isclose(np.linalg.det(R), 1)
-        r = syn.render(
+        r = scenes.render(
             [(mug, 0.15, R, np.array([0.0, 0.0, 0.6]))], CAMERA_INTRINSICS, np.eye(3), np.array([0.0, 5.0, 0.0])
         )
         pixels[name] = int(r.handle.sum())
@@ -436,6 +437,6 @@ def test_regenerates_own_folder_with_new_arguments(tmp_path: Path):
     assert (root / "camera" / "train" / "00000" / "0001_color.png").is_file()
     assert (root / "camera" / "train" / "00000" / "0000_color.png").is_file()
     assert (root / "notes.txt").is_file()
-    assert json.loads((root / syn.MARKER).read_text())["args"]["n_train"] == 2
+    assert json.loads((root / scenes.MARKER).read_text())["args"]["n_train"] == 2
     with pytest.raises(ValueError):
         syn.generate(tmp_path / "x", n_train=0, n_test=1)

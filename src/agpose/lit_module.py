@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from agpose.data.nocs import DataError
+from agpose.data.reader import DataError
 from agpose.losses import LossSet
 from agpose.metrics import NOCSPoseMAP, write_result
 from agpose.metrics.functional import TABLE_METRIC_NAMES

@@ -203,7 +203,7 @@ def _instance(text: str) -> tuple[int, int]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from agpose.data.nocs import BadFrameError, load_color, load_depth, load_mask
+    from agpose.data.reader import BadFrameError, load_color, load_depth, load_mask
 
     ap = argparse.ArgumentParser(
         prog="python -m agpose.predict", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter

@@ -140,7 +140,7 @@ def check_config(cfg: DictConfig) -> None:
 def check_synthetic_root(cfg: DictConfig) -> None:
     """The synthetic tree is generated on first use only at its default place (``<data_dir>/synthetic``):
     a ``data.root`` elsewhere must hold a generated tree, so that a typo never fills a new folder."""
-    from agpose.data.synthetic import existing_run
+    from agpose.data.scenes import existing_run
 
     root = Path(str(cfg.data.root)).expanduser()
     default = Path(str(cfg.paths.data_dir)) / "synthetic"

@@ -46,31 +46,14 @@ from torch.utils.data import DataLoader, Dataset, Sampler
 
 from agpose.data.datasets import DATASETS
 from agpose.data.housecat6d import HouseCat6DTestDataset, HouseCat6DTrainDataset
-from agpose.data.nocs import (
-    DataError,
-    NOCSTestDataset,
-    NOCSTrainDataset,
-    OnBadFrame,
-    Source,
-    TestSplit,
-    collate_frames,
-)
+from agpose.data.nocs import NOCSTestDataset, NOCSTrainDataset, Source, TestSplit
+from agpose.data.reader import DataError, OnBadFrame, collate_frames
+from agpose.data.scenes import existing_run
 from agpose.geometry import CATEGORY_SETS
 
 __all__ = ["NOCSDataModule", "EpochBatchSampler", "MixedDataset"]
 
 log = logging.getLogger(__name__)
-
-
-def _synthetic_complete(root: Path) -> bool:
-    """Whether ``root`` holds a completed synthetic tree (the generator's marker says so)."""
-    import json
-
-    marker = root / ".agpose_synthetic.json"
-    try:
-        return bool(json.loads(marker.read_text()).get("complete"))
-    except (OSError, ValueError):
-        return False
 
 
 class MixedDataset(Dataset):
@@ -371,7 +354,7 @@ class NOCSDataModule(L.LightningDataModule):
     # ------------------------------------------------------------------------------------ lifecycle
     def prepare_data(self) -> None:
         """Generate the synthetic tree when ``dataset=synthetic`` and it is missing (rank 0 only)."""
-        if self.dataset == "synthetic" and not _synthetic_complete(self.root):
+        if self.dataset == "synthetic" and not (existing_run(self.root) or {}).get("complete"):
             from agpose.data import synthetic
 
             kwargs = {"n_train": 16, "n_test": 8, "seed": 0, **self.synthetic_kwargs}

@@ -24,8 +24,8 @@ What follows the released reader (AG-Pose ``provider/housecat6d_dataset.py``, ``
   depth > 0 in the crop (with replacement when there are no more); back-projected with the scene's intrinsics;
   the training point noise, colour jitter and image noise of the NOCS reader (the released helpers are the same
   functions); the rotation canonicalised about y for bottle, can and glass (``sym_ids = [1, 2, 7]``); the size
-  label is ``gt_scales`` as it is (metric extents). Shared with the NOCS reader:
-  :func:`agpose.data.nocs.training_inputs`.
+  label is ``gt_scales`` as it is (metric extents). Shared with the NOCS reader: the reader bases of
+  :mod:`agpose.data.reader`.
 * :class:`HouseCat6DTestDataset`: one item per ``test_scene*/rgb/*.png``. The labels are the detections
   (score 1, class and box of the label): an instance is kept when its instance-map pixels with hole-filled
   depth > 0 are more than ``min_pixels`` (16) **in the whole frame** (the NOCS test reader counts inside the
@@ -41,14 +41,13 @@ instance's mesh (``meta.txt`` names it; the released reader reads no mesh), ``pc
 ``object_aware=True`` (the released HouseCat6D training has ``obj_aware: False``: no object-aware mask), and
 ``domain`` is 1 (real).
 
-Randomness and bad inputs as in :mod:`agpose.data.nocs`: an item is a pure function of its key, and a bad file
-raises :class:`~agpose.data.nocs.BadFrameError` naming it and the fix (``on_bad_frame="skip"`` draws another
+Randomness and bad inputs as in every reader (:mod:`agpose.data.reader`): an item is a pure function of its key,
+and a bad file raises :class:`~agpose.data.reader.BadFrameError` naming it and the fix (``on_bad_frame="skip"`` draws another
 training frame, or yields the test frame's ground truth alone).
 """
 
 from __future__ import annotations
 
-import logging
 import os
 import zlib
 from dataclasses import dataclass
@@ -56,26 +55,25 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
-from torch.utils.data import Dataset
 
 from agpose.data import depth as dp
 from agpose.data import preprocess as pp
 from agpose.data.constants import HOUSECAT6D_IMAGE_HEIGHT, HOUSECAT6D_IMAGE_WIDTH, HOUSECAT6D_MODEL_DIR
-from agpose.data.nocs import (
+from agpose.data.reader import (
     BadFrameError,
     DataError,
-    NOCSTestDataset,
+    Detections,
     OnBadFrame,
-    SkipCounter,
+    TestFrame,
+    TestReader,
+    TrainReader,
     load_color,
     load_depth,
     load_mask,
     load_pickle,
-    rng_for,
-    training_inputs,
+    window_of,
 )
-from agpose.geometry import HOUSECAT6D_CATEGORIES, HOUSECAT6D_SYMMETRIC_IDS, canonicalize_symmetric
+from agpose.geometry import HOUSECAT6D_CATEGORIES, HOUSECAT6D_SYMMETRIC_IDS
 
 __all__ = [
     "HouseCat6DTrainDataset",
@@ -91,8 +89,6 @@ __all__ = [
     "mesh_path",
     "scene_dirs",
 ]
-
-log = logging.getLogger(__name__)
 
 PREPARE_HINT = "check the data root with `python -m agpose.data.prepare ROOT --dataset housecat6d`"
 #: Keys of a ``labels/NNNNNN_label.pkl`` that the readers need.
@@ -252,13 +248,6 @@ def _scenes(root: Path, pattern: str, with_meta: bool, max_scenes: int | None = 
     ]
 
 
-def _window(bbox: Any, path: Path) -> tuple[int, int, int, int]:
-    b = np.asarray(bbox)
-    if b.shape != (4,) or not np.issubdtype(b.dtype, np.number):
-        raise BadFrameError(path, f"bbox {b.tolist()} is not [y1, x1, y2, x2]", _FIX)
-    return pp.crop_window(b.astype(np.int64), HOUSECAT6D_IMAGE_HEIGHT, HOUSECAT6D_IMAGE_WIDTH)
-
-
 def _label(path: Path, what: str) -> dict:
     """A label pickle with its keys, arrays of one length ``n``; 1-based class ids in 1..10."""
     label = load_pickle(path, what, LABEL_KEYS, fix=_FIX, keys_fix=_KEYS_FIX)
@@ -273,7 +262,7 @@ def _label(path: Path, what: str) -> dict:
 
 
 # -------------------------------------------------------------------------------------------- train
-class HouseCat6DTrainDataset(Dataset):
+class HouseCat6DTrainDataset(TrainReader):
     """HouseCat6D training frames (``scene*``), one random instance per item (module doc).
 
     Args:
@@ -285,10 +274,14 @@ class HouseCat6DTrainDataset(Dataset):
         max_scenes, max_frames_per_scene: the released ``seq_length`` / ``img_length`` (None: all).
         model_points: points sampled from each mesh (``model_points`` of the sample).
 
-    Item: the keys of the NOCS training sample: ``pts (N,3)``, ``rgb (3,S,S)``, ``choose (N,)``,
-    ``category ()`` 0-based (box 0 ... tube 9), ``rotation (3,3)``, ``translation (3,)``, ``size (3,)`` metres,
-    ``model_points (M,3)``, ``pc_mask (N,)``, ``domain ()`` (1), ``path`` (``<scene>/<frame>``).
+    Item: the keys of :class:`~agpose.data.reader.TrainReader`, ``category`` 0-based (box 0 ... tube 9),
+    ``domain`` 1, ``path`` ``<scene>/<frame>``.
     """
+
+    symmetric_ids = HOUSECAT6D_SYMMETRIC_IDS
+    domain = DOMAIN
+    fix = _FIX
+    hint = PREPARE_HINT
 
     def __init__(
         self,
@@ -308,10 +301,14 @@ class HouseCat6DTrainDataset(Dataset):
         max_frames_per_scene: int | None = None,
         model_points: int = 1024,
     ):
-        if on_bad_frame not in ("raise", "skip"):
-            raise ValueError(f"on_bad_frame must be 'raise' or 'skip', got {on_bad_frame!r}")
-        if image_size < 1 or num_points < 1 or model_points < 1:
-            raise ValueError(f"image_size, num_points, model_points must be positive: {image_size}, {num_points}")
+        if model_points < 1:
+            raise ValueError(f"model_points must be positive, got {model_points}")
+        super().__init__(
+            image_size=image_size, num_points=num_points, outlier_threshold=outlier_threshold,
+            object_aware=object_aware, fill_holes=fill_holes, point_noise=point_noise, color_jitter=color_jitter,
+            image_noise=image_noise, on_bad_frame=on_bad_frame, seed=seed, max_skips=max_skips,
+            name=f"HouseCat6DTrainDataset({root})",
+        )  # fmt: skip
         self.root = _check_root(root)
         self.scenes = _scenes(self.root, TRAIN_SCENES, with_meta=True, max_scenes=max_scenes)
         self.frames = [
@@ -319,28 +316,8 @@ class HouseCat6DTrainDataset(Dataset):
         ]
         if not self.frames:
             raise DataError(f"no frame (rgb/*.png) in the training scenes of {self.root}; {PREPARE_HINT}.")
-        self.image_size, self.num_points, self.n_model_points = int(image_size), int(num_points), int(model_points)
-        self.outlier_threshold, self.object_aware = float(outlier_threshold), bool(object_aware)
-        self.fill_holes, self.point_noise = bool(fill_holes), bool(point_noise)
-        self.color_jitter, self.image_noise = bool(color_jitter), bool(image_noise)
-        self.on_bad_frame: OnBadFrame = on_bad_frame
-        self.seed, self.max_skips = int(seed), int(max_skips)
-        self.domain = DOMAIN
-        self._skips = SkipCounter(f"HouseCat6DTrainDataset({root})")
+        self.n_model_points = int(model_points)
         self._models: dict[Path, np.ndarray] = {}
-
-    @property
-    def skipped(self) -> int:
-        return self._skips.count
-
-    def __len__(self) -> int:
-        return len(self.frames)
-
-    def __getitem__(self, key: int | tuple[int, int]) -> dict[str, Any]:
-        index, rng = rng_for(self.seed, key)
-        return self._skips.draw(
-            self.load, index, rng, len(self.frames), self.on_bad_frame, self.max_skips, PREPARE_HINT
-        )
 
     def frame_path(self, index: int) -> str:
         scene, stem = self.frames[index]
@@ -365,7 +342,6 @@ class HouseCat6DTrainDataset(Dataset):
         return self._models[path]
 
     def load(self, index: int, rng: np.random.Generator) -> dict[str, Any]:
-        """The sample of frame ``index`` with generator ``rng``; raises :class:`BadFrameError`."""
         scene = self.scenes[self.frames[index][0]]
         files = frame_files(scene.path, self.frames[index][1])
         label = _label(files["label"], "training label")
@@ -374,46 +350,16 @@ class HouseCat6DTrainDataset(Dataset):
             raise BadFrameError(files["label"], "label has no instance", _FIX)
         k = int(rng.integers(n_inst))
         class_id, instance_id = int(label["class_ids"][k]), int(label["instance_ids"][k])
-        cat = class_id - 1
-        window = _window(label["bboxes"][k], files["label"])
+        window = window_of(label["bboxes"][k], files["label"], HOUSECAT6D_IMAGE_HEIGHT, HOUSECAT6D_IMAGE_WIDTH, _FIX)
         depth = load_depth(files["depth"], size=SIZE, fix=_FIX)
-        if self.fill_holes:
-            depth = dp.fill_missing(depth, window=window)  # exact inside the window
         mask = load_mask(files["instance"], size=SIZE, fix=_FIX) == instance_id
-        inputs = training_inputs(
-            depth, mask, window, lambda: load_color(files["rgb"], size=SIZE, fix=_FIX), scene.intrinsics, self, rng
-        )
-        if inputs is None:
-            raise BadFrameError(
-                files["instance"], f"instance {instance_id} has no pixel with valid depth in its crop", _FIX
-            )
-        pts, rgb, choose = inputs
-        rotation = torch.as_tensor(np.asarray(label["rotations"][k], dtype=np.float32).reshape(3, 3))
-        if cat in HOUSECAT6D_SYMMETRIC_IDS:
-            rotation = canonicalize_symmetric(rotation[None], torch.tensor([cat]), HOUSECAT6D_SYMMETRIC_IDS)[0]
-        translation = np.asarray(label["translations"][k], dtype=np.float32).reshape(3)
-        size = np.asarray(label["gt_scales"][k], dtype=np.float32).reshape(3)
+        color = lambda: load_color(files["rgb"], size=SIZE, fix=_FIX)
+        inputs = self.instance_inputs(depth, mask, window, color, scene.intrinsics, rng, files["instance"], instance_id)
         model = self.model(scene, instance_id, class_id)
-        if self.object_aware:
-            pc_mask = pp.outlier_mask(
-                pts.astype(np.float64), rotation.numpy().astype(np.float64), translation.astype(np.float64), size,
-                model, self.outlier_threshold,
-            )  # fmt: skip
-        else:
-            pc_mask = np.ones(len(pts), dtype=bool)
-        return {
-            "pts": torch.from_numpy(pts),
-            "rgb": torch.from_numpy(rgb),
-            "choose": torch.from_numpy(choose),
-            "category": torch.tensor(cat, dtype=torch.long),
-            "rotation": rotation,
-            "translation": torch.from_numpy(translation),
-            "size": torch.from_numpy(size),
-            "model_points": torch.from_numpy(model),
-            "pc_mask": torch.from_numpy(pc_mask),
-            "domain": torch.tensor(self.domain, dtype=torch.long),
-            "path": self.frame_path(index),
-        }
+        return self.sample(
+            inputs, class_id - 1, label["rotations"][k], label["translations"][k], label["gt_scales"][k], model,
+            self.frame_path(index),
+        )  # fmt: skip
 
 
 # --------------------------------------------------------------------------------------------- test
@@ -436,23 +382,19 @@ def ground_truth(label: dict) -> dict[str, np.ndarray]:
     }
 
 
-#: Inputs of a test frame's kept instances: ``kept (g,)`` and lists of ``pts``, ``rgb`` and ``choose`` arrays.
-_Inputs = tuple[np.ndarray, list[np.ndarray], list[np.ndarray], list[np.ndarray]]
-
-
-class HouseCat6DTestDataset(Dataset):
+class HouseCat6DTestDataset(TestReader):
     """HouseCat6D test frames (``test_scene*``) with the labels as detections (module doc).
 
     Args: as :class:`agpose.data.nocs.NOCSTestDataset` (``min_pixels``: an instance is kept with more valid
     pixels than this in the whole frame, released 16); ``scenes``: the glob of the scene folders.
 
-    Item: the keys of the NOCS test item (K kept instances, g label instances): ``pts (K,N,3)``,
-    ``rgb (K,3,S,S)``, ``choose (K,N)``, ``category (K,)``, ``pred_class_ids (K,)`` (the label's, 0-based),
-    ``pred_bboxes (K,4)``, ``pred_scores (K,)`` (1), ``kept (g,)``, ``gt_class_ids (g,)`` 0-based,
-    ``gt_bboxes``, ``gt_RTs (g,4,4)``, ``gt_scales (g,3)`` (normalised), ``gt_handle_visibility (g,)`` (1),
-    ``domain`` (1), ``index``, ``path`` (``<scene>/<frame>``), ``result_path`` (the label pickle), ``skipped``,
-    ``reason``.
+    Item: the keys of :class:`~agpose.data.reader.TestReader` (m = g, the label's instances): ``pred_class_ids``
+    and ``pred_bboxes`` the label's, ``pred_scores`` 1, ``gt_handle_visibility`` 1, ``domain`` 1, ``path``
+    ``<scene>/<frame>``, ``result_path`` the label pickle, ``category_set`` ``"housecat6d"``.
     """
+
+    domain = DOMAIN
+    category_set = "housecat6d"
 
     def __init__(
         self,
@@ -466,8 +408,10 @@ class HouseCat6DTestDataset(Dataset):
         max_frames: int | None = None,
         scenes: str = TEST_SCENES,
     ):
-        if on_bad_frame not in ("raise", "skip"):
-            raise ValueError(f"on_bad_frame must be 'raise' or 'skip', got {on_bad_frame!r}")
+        super().__init__(
+            image_size=image_size, num_points=num_points, fill_holes=fill_holes, min_pixels=min_pixels,
+            on_bad_frame=on_bad_frame, seed=seed, name="HouseCat6DTestDataset",
+        )  # fmt: skip
         self.root = _check_root(root)
         self.scenes = _scenes(self.root, scenes, with_meta=False)
         self.frames = [(i, stem) for i, sc in enumerate(self.scenes) for stem in list_frames(sc.path)]
@@ -475,76 +419,25 @@ class HouseCat6DTestDataset(Dataset):
             raise DataError(f"no frame (rgb/*.png) in the {scenes} scenes of {self.root}; {PREPARE_HINT}.")
         if max_frames is not None:
             self.frames = self.frames[: int(max_frames)]
-        self.image_size, self.num_points = int(image_size), int(num_points)
-        self.fill_holes, self.min_pixels = bool(fill_holes), int(min_pixels)
-        self.on_bad_frame: OnBadFrame = on_bad_frame
-        self.seed, self.domain = int(seed), DOMAIN
-        self._skips = SkipCounter("HouseCat6DTestDataset")
 
-    @property
-    def skipped(self) -> int:
-        return self._skips.count
+    def frame(self, index: int) -> TestFrame:
+        scene, stem = self.scenes[self.frames[index][0]], self.frames[index][1]
+        files = frame_files(scene.path, stem)
+        return TestFrame(
+            result_path=files["label"], intrinsics=scene.intrinsics, path=f"{scene.path.name}/{stem}",
+            color_path=str(files["rgb"]),
+        )  # fmt: skip
 
-    def __len__(self) -> int:
-        return len(self.frames)
-
-    def __getitem__(self, key: int | tuple[int, int]) -> dict[str, Any]:
-        index, rng = rng_for(self.seed, key)
+    def read(self, index: int, frame: TestFrame, rng: np.random.Generator) -> Detections:
+        """The detections of one frame: its label's instances with enough valid pixels in the whole frame."""
         scene = self.scenes[self.frames[index][0]]
         files = frame_files(scene.path, self.frames[index][1])
-        gt = None
-        try:
-            label = _label(files["label"], "test label")
-            gt = ground_truth(label)
-            return self.load(index, scene, files, label, gt, rng)
-        except BadFrameError as e:
-            if self.on_bad_frame == "raise":
-                raise
-            self._skips.note(e)
-            return self._item(index, files["label"], gt, None, reason=str(e))
-
-    def _item(
-        self, index: int, label_path: Path, gt: dict | None, inputs: _Inputs | None, reason: str = ""
-    ) -> dict[str, Any]:
-        """The frame's dict: ``inputs = (kept, pts, rgbs, chooses)`` of the kept instances, or None (none kept)."""
-        s, n = self.image_size, self.num_points
-        g = 0 if gt is None else len(gt["gt_class_ids"])
-        kept = np.zeros(g, dtype=bool) if inputs is None else inputs[0]
-        cls = np.zeros(0, np.int64) if gt is None else gt["gt_class_ids"][kept] - 1
-        boxes = np.zeros((0, 4), np.int64) if gt is None else gt["gt_bboxes"][kept]
-        some = inputs is not None and bool(kept.any())
-        pts, rgbs, chooses = inputs[1:] if inputs is not None and some else ([], [], [])
-        item: dict[str, Any] = {
-            "pts": torch.from_numpy(np.stack(pts)) if some else torch.zeros(0, n, 3),
-            "rgb": torch.from_numpy(np.stack(rgbs)) if some else torch.zeros(0, 3, s, s),
-            "choose": torch.from_numpy(np.stack(chooses)) if some else torch.zeros(0, n, dtype=torch.long),
-            "category": torch.from_numpy(cls),
-            "pred_class_ids": torch.from_numpy(cls.copy()),
-            "pred_bboxes": torch.from_numpy(boxes),
-            "pred_scores": torch.ones(len(cls)),
-            "kept": torch.from_numpy(kept),
-        }
-        item.update(NOCSTestDataset._gt_fields(gt))
-        scene, stem = self.frames[index]
-        item.update(
-            domain=torch.tensor(self.domain),
-            index=torch.tensor(index),
-            path=f"{self.scenes[scene].path.name}/{stem}",
-            result_path=str(label_path),
-            skipped=bool(reason),
-            reason=reason,
-            color_path=str(frame_files(self.scenes[scene].path, stem)["rgb"]),
-            intrinsics=tuple(float(v) for v in self.scenes[scene].intrinsics),
-            category_set="housecat6d",
-        )
-        return item
-
-    def load(
-        self, index: int, scene: _Scene, files: dict[str, Path], label: dict, gt: dict, rng: np.random.Generator
-    ) -> dict[str, Any]:
-        """The item of one frame from its label and ground truth; raises :class:`BadFrameError`."""
         label_path = files["label"]
-        windows = [_window(b, label_path) for b in label["bboxes"]]
+        label = _label(label_path, "test label")
+        gt = frame.gt = ground_truth(label)
+        frame.candidates = len(gt["gt_class_ids"])
+        h, w = HOUSECAT6D_IMAGE_HEIGHT, HOUSECAT6D_IMAGE_WIDTH
+        windows = [window_of(b, label_path, h, w, _FIX) for b in label["bboxes"]]
         ids = [int(i) for i in label["instance_ids"]]
         inst = load_mask(files["instance"], size=SIZE, fix=_FIX)
         depth = load_depth(files["depth"], size=SIZE, fix=_FIX)
@@ -560,7 +453,15 @@ class HouseCat6DTestDataset(Dataset):
         )  # fmt: skip
         kept = np.zeros(len(ids), dtype=bool)
         kept[candidates[kept_c]] = True
-        return self._item(index, label_path, gt, (kept, pts, rgbs, chooses))
+        return Detections(
+            kept,
+            pts,
+            rgbs,
+            chooses,
+            gt["gt_class_ids"][kept],
+            gt["gt_bboxes"][kept],
+            np.ones(int(kept.sum()), np.float32),
+        )
 
 
 def _fill_region(windows: list[tuple[int, int, int, int]], any_mask: np.ndarray) -> tuple[int, int, int, int]:

@@ -21,19 +21,8 @@ import numpy as np
 from agpose.data import housecat6d as hc
 from agpose.data.constants import HOUSECAT6D_MODEL_DIR
 from agpose.data.datasets import DATASETS
-from agpose.data.nocs import (
-    LABEL_KEYS,
-    RESULT_GT_KEYS,
-    RESULT_PRED_KEYS,
-    BadFrameError,
-    DataError,
-    depth_file,
-    frame_of,
-    load_color,
-    load_depth,
-    load_mask,
-    load_pickle,
-)
+from agpose.data.nocs import LABEL_KEYS, RESULT_GT_KEYS, RESULT_PRED_KEYS, depth_file, frame_of
+from agpose.data.reader import BadFrameError, DataError, load_color, load_depth, load_mask, load_pickle
 
 __all__ = ["Check", "check_root", "check_housecat6d", "main", "NEEDS", "HOUSECAT6D"]
 

@@ -26,7 +26,7 @@ arrays are indexed by instance id - 1 as the toolbox does), ``class_ids`` (list,
 ``[y1, x1, y2, x2]`` of the rendered instance map (exclusive maxima), ``gt_scales`` float32 (n, 3) metric box
 extents, ``rotations`` float32 (n, 3, 3) object -> camera (OpenCV camera), ``translations`` float32 (n, 3)
 metres: ``x_cam = R x_obj + t`` for a mesh vertex ``x_obj``. Depth carries the REAL-like sensor noise and holes
-of :func:`agpose.data.synthetic.noisy_depth`.
+of :func:`agpose.data.scenes.noisy_depth`.
 
 Randomness: scene ``k`` of a split draws its intrinsics and layout from ``SeedSequence(seed, spawn_key=(20,
 split, 1, k))``, its frame ``j`` from ``(20, split, 0, k, j)``, model ``i`` of a category from ``(29, split,
@@ -47,7 +47,7 @@ import numpy as np
 from PIL import Image
 
 from agpose import __version__
-from agpose.data import synthetic as syn
+from agpose.data import scenes as sim
 from agpose.data.constants import HOUSECAT6D_IMAGE_HEIGHT, HOUSECAT6D_IMAGE_WIDTH, HOUSECAT6D_MODEL_DIR
 from agpose.data.shapes_housecat6d import build_housecat6d_shape, shape_mesh
 from agpose.geometry import HOUSECAT6D_CATEGORIES
@@ -93,21 +93,21 @@ class Scene:
     split: str  # train | val | test
     number: int  # 1-based within the split
     intrinsics: tuple[float, float, float, float]
-    layout: list[syn.Placed]
+    layout: list[sim.Placed]
 
 
-def build_models(seed: int, n_models_train: int, n_models_test: int) -> dict[str, list[syn.ModelInstance]]:
+def build_models(seed: int, n_models_train: int, n_models_test: int) -> dict[str, list[sim.ModelInstance]]:
     """``n_models_*`` procedural instances per category for the training (``train``) and the other scenes
     (``test``); each named ``<class>-syn_<pool><i>`` and of a fixed metric size."""
-    out: dict[str, list[syn.ModelInstance]] = {"train": [], "test": []}
+    out: dict[str, list[sim.ModelInstance]] = {"train": [], "test": []}
     for split_id, (pool, n) in enumerate((("train", n_models_train), ("test", n_models_test))):
         for cat, cname in enumerate(HOUSECAT6D_CATEGORIES):
             for i in range(n):
-                rng = syn.scene_rng(seed, 29, split_id, cat, i)
+                rng = sim.scene_rng(seed, 29, split_id, cat, i)
                 shape = build_housecat6d_shape(cat, rng)
                 pts = shape.sample_surface(N_POINTS, rng)
                 scale = float(rng.uniform(*SCALE_RANGE[cname]))
-                out[pool].append(syn.ModelInstance(f"{cname}-syn_{pool}{i:02d}", cat, shape, pts, scale))
+                out[pool].append(sim.ModelInstance(f"{cname}-syn_{pool}{i:02d}", cat, shape, pts, scale))
     return out
 
 
@@ -121,44 +121,44 @@ def scene_intrinsics(rng: np.random.Generator) -> tuple[float, float, float, flo
     return fx, fy, cx, cy
 
 
-def make_scenes(seed: int, models: dict[str, list[syn.ModelInstance]], counts: dict[str, int]) -> list[Scene]:
+def make_scenes(seed: int, models: dict[str, list[sim.ModelInstance]], counts: dict[str, int]) -> list[Scene]:
     """The scenes of every split (``counts``: split -> number of scenes), with intrinsics and object layout."""
     scenes = []
     for split, (split_id, pattern) in SPLITS.items():
         pool = models["train" if split == "train" else "test"]
         for k in range(1, counts[split] + 1):
-            rng = syn.scene_rng(seed, 20, split_id, 1, k)
+            rng = sim.scene_rng(seed, 20, split_id, 1, k)
             intr = scene_intrinsics(rng)
-            scenes.append(Scene(pattern.format(k), split, k, intr, syn.sample_layout(rng, pool, "real")))
+            scenes.append(Scene(pattern.format(k), split, k, intr, sim.sample_layout(rng, pool, "real")))
     return scenes
 
 
 def render_frame(scene: Scene, index: int, seed: int) -> dict[str, Any]:
     """Render frame ``index`` of ``scene`` (nothing written): images and the label."""
-    rng = syn.scene_rng(seed, 20, SPLITS[scene.split][0], 0, scene.number, index)
+    rng = sim.scene_rng(seed, 20, SPLITS[scene.split][0], 0, scene.number, index)
     layout, intr = scene.layout, scene.intrinsics
     n = len(layout)
     for _ in range(400):
-        rot_wc, centre = syn.sample_camera(rng, layout)
+        rot_wc, centre = sim.sample_camera(rng, layout)
         centre = centre - rng.uniform(0.0, 0.3) * rot_wc[2]  # a step back: these objects fill more pixels
-        if not syn.in_view(layout, rot_wc, centre, intr, IMAGE_SHAPE):
+        if not sim.in_view(layout, rot_wc, centre, intr, IMAGE_SHAPE):
             continue
         poses = [(p.inst.shape, p.scale, rot_wc @ p.rot_w, rot_wc @ (p.pos_w - centre)) for p in layout]
-        r = syn.render(poses, intr, rot_wc, centre, IMAGE_SHAPE)
-        depth = syn.noisy_depth(rng, r, r.depth > 0)
-        if syn.frame_is_valid(r, depth, n, MAX_BOX):
+        r = sim.render(poses, intr, rot_wc, centre, IMAGE_SHAPE)
+        depth = sim.noisy_depth(rng, r, r.depth > 0)
+        if sim.frame_is_valid(r, depth, n, MAX_BOX):
             break
     else:  # pragma: no cover - the sampling ranges make this practically unreachable
         raise RuntimeError(f"could not sample a valid view of {scene.name} for frame {index}")
     light_w = np.array([rng.uniform(-0.6, 0.6), 1.0, rng.uniform(-0.6, 0.6)])
-    color = syn.shade(rng, r, intr, rot_wc @ (light_w / np.linalg.norm(light_w)))
+    color = sim.shade(rng, r, intr, rot_wc @ (light_w / np.linalg.norm(light_w)))
     obj = r.inst >= 0
     instance = np.zeros(r.inst.shape, np.uint8)
     instance[obj] = (r.inst[obj] + 1).astype(np.uint8)
     label = {
         "instance_ids": list(range(1, n + 1)),
         "class_ids": [p.inst.category + 1 for p in layout],
-        "bboxes": np.stack([syn.mask_bbox(r.inst == i) for i in range(n)]).astype(np.int32),
+        "bboxes": np.stack([sim.mask_bbox(r.inst == i) for i in range(n)]).astype(np.int32),
         "gt_scales": np.stack([p.scale * p.inst.shape.sizes for p in layout]).astype(np.float32),
         "rotations": np.stack([pp[2] for pp in poses]).astype(np.float32),
         "translations": np.stack([pp[3] for pp in poses]).astype(np.float32),
@@ -188,7 +188,7 @@ def write_frame(root: Path, scene: Scene, index: int, seed: int) -> str:
     return f"{scene.name}/{stem}"
 
 
-def write_models(root: Path, models: dict[str, list[syn.ModelInstance]]) -> None:
+def write_models(root: Path, models: dict[str, list[sim.ModelInstance]]) -> None:
     """Every instance's metric mesh as ``<model dir>/<class>/<class>-<name>.obj``."""
     for inst in (m for pool in models.values() for m in pool):
         verts, faces = shape_mesh(inst.shape)
@@ -243,12 +243,12 @@ def generate(
         raise TypeError(f"unknown argument(s) {sorted(unknown)} of the {LAYOUT} layout; expected {sorted(DEFAULTS)}")
     root = Path(root)
     args = generator_arguments(seed, **{k: v for k, v in counts.items() if v is not None})
-    if not syn.check_output_root(root, args, overwrite):
+    if not sim.check_output_root(root, args, overwrite):
         return root
     root.mkdir(parents=True, exist_ok=True)
-    marker = {"generator": "agpose.data.synthetic", "generator_version": syn.GENERATOR_VERSION}
+    marker = {"generator": "agpose.data.synthetic", "generator_version": sim.GENERATOR_VERSION}
     marker |= {"agpose_version": __version__, "args": args, "complete": False}
-    (root / syn.MARKER).write_text(json.dumps(marker, indent=2))
+    (root / sim.MARKER).write_text(json.dumps(marker, indent=2))
     t0 = time.time()
     models = build_models(args["seed"], args["n_models_train"], args["n_models_test"])
     write_models(root, models)
@@ -259,7 +259,7 @@ def generate(
         tasks += [(k, j) for j in range(args["n_train"] if scene.split == "train" else args["n_test"])]
     _write_frames(root, scenes, tasks, args["seed"], workers, progress)
     marker |= {"complete": True, "seconds": round(time.time() - t0, 2), "frames": len(tasks)}
-    (root / syn.MARKER).write_text(json.dumps(marker, indent=2))
+    (root / sim.MARKER).write_text(json.dumps(marker, indent=2))
     return root
 
 
