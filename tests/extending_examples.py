@@ -6,7 +6,10 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import torch
+from torch import nn
 
+from agpose.data.datasets import CAMERA_ITEMS, Dataset
+from agpose.models.detectors import KeypointDetector
 from agpose.models.gafa import GAFABlock, global_stage_params, local_stage_params
 from agpose.models.layers import ResidualMLP
 
@@ -33,3 +36,37 @@ def keypoint_spread(outputs: Mapping[str, torch.Tensor], batch: Mapping[str, tor
     spread = (kpts - kpts.mean(dim=1, keepdim=True)).pow(2).sum(-1).mean(-1).sqrt()
     target = batch["size"].norm(dim=-1) / (2 * 3**0.5)
     return (spread - target).abs()
+
+
+class PointScoreDetector(KeypointDetector):
+    """A keypoint detector: one linear layer scores every point for every keypoint; the heatmap is the softmax
+    of the scores over the points, the keypoints and their features its weighted means."""
+
+    def __init__(self, kpt: int, dim: int, temperature: float = 0.1) -> None:
+        super().__init__(kpt, dim)
+        self.score = nn.Linear(dim, kpt)
+        self.temperature = temperature
+
+    def forward(self, features: torch.Tensor, pts: torch.Tensor) -> dict[str, torch.Tensor]:
+        self.check_inputs(features, pts)
+        heatmap = torch.softmax(self.score(features).transpose(1, 2) / self.temperature, dim=-1)  # (B, kpt, N)
+        kpt_features = torch.bmm(heatmap, features)  # (B, kpt, C)
+        return {
+            "heatmap": heatmap,
+            "keypoints": torch.bmm(heatmap, pts),
+            "keypoint_features": kpt_features,
+            "queries": kpt_features,
+        }
+
+
+#: A dataset: the CAMERA training frames alone, tested on REAL275 (the synthetic-to-real gap).
+CAMERA_TO_REAL = Dataset(
+    name="camera_to_real",
+    layout="nocs",
+    category_set="nocs",
+    benchmark="REAL275",
+    default_root="data",
+    sources=("camera",),
+    test_split="REAL275",
+    prepare_items=CAMERA_ITEMS + ("real275_results",),
+)

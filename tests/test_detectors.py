@@ -1,7 +1,13 @@
+"""The keypoint detectors: every option of ``conf/model/detector/`` against the contract of
+:class:`agpose.models.detectors.KeypointDetector`; IAKD and the FPS baseline against their definitions."""
+
 import pytest
 import torch
+from hydra.errors import InstantiationException
+from hydra.utils import instantiate
 
-from agpose.models.detectors import IAKD, FPSDetector
+from agpose.config import compose, options
+from agpose.models.detectors import IAKD, FPSDetector, KeypointDetector
 from agpose.models.layers import count_parameters
 
 B, N = 2, 256
@@ -10,6 +16,21 @@ PRESETS = {
     "official": {},
     "paper": dict(num_blocks=1, norm_first=False, self_attention=False, ffn=False),
 }
+
+
+DETECTORS = options("model/detector")
+
+
+def build(detector: str, kpt: int, dim: int, *overrides: str) -> KeypointDetector:
+    """The detector of ``model/detector=<detector>`` with the top-level ``kpt`` and ``dim``, as a run builds it."""
+    cfg = compose("train", [f"model/detector={detector}", f"kpt={kpt}", f"dim={dim}", *overrides])
+    det = instantiate(cfg.model.net.detector)
+    assert isinstance(det, KeypointDetector), f"{detector}: {type(det).__name__} is not a KeypointDetector"
+    return det
+
+
+def test_the_table3_detectors_are_options() -> None:
+    assert {"iakd", "fps"} <= set(DETECTORS)
 
 
 def _inputs(dim, seed=0):
@@ -31,10 +52,16 @@ def test_fps_matches_iakd_param_count(kpt, dim, preset):
 
 
 @pytest.mark.parametrize("preset", PRESETS)
-@pytest.mark.parametrize("cls", [IAKD, FPSDetector])
-def test_shapes_and_gradients(cls, preset):
+def test_iakd_and_fps_shapes_in_both_presets(preset):
+    for cls in (IAKD, FPSDetector):
+        out = cls(16, 64, **PRESETS[preset])(*_inputs(64))
+        assert out["heatmap"].shape == (B, 16, N) and out["queries"].shape == (B, 16, 64), cls
+
+
+@pytest.mark.parametrize("detector", DETECTORS)
+def test_shapes_and_gradients(detector):
     kpt, dim = 16, 64
-    det = cls(kpt, dim, **PRESETS[preset])
+    det = build(detector, kpt, dim)
     feats, pts = _inputs(dim)
     feats.requires_grad_(True)
     out = det(feats, pts)
@@ -50,9 +77,9 @@ def test_shapes_and_gradients(cls, preset):
     assert torch.isfinite(feats.grad).all()
 
 
-@pytest.mark.parametrize("cls", [IAKD, FPSDetector])
-def test_heatmap_rows_and_convex_keypoints(cls):
-    det = cls(32, 64)
+@pytest.mark.parametrize("detector", DETECTORS)
+def test_heatmap_rows_and_convex_keypoints(detector):
+    det = build(detector, 32, 64)
     feats, pts = _inputs(64, seed=1)
     out = det(feats, pts)
     torch.testing.assert_close(out["heatmap"].sum(-1), torch.ones(B, 32))
@@ -102,13 +129,13 @@ def test_fps_is_farthest_first():
         assert idx[b].tolist() == chosen
 
 
-@pytest.mark.parametrize("cls", [IAKD, FPSDetector])
-def test_bad_inputs(cls):
-    with pytest.raises(ValueError, match="kpt=0"):
-        cls(0, 64)
-    with pytest.raises(ValueError, match="dim=0"):
-        cls(4, 0)
-    det = cls(16, 64)
+@pytest.mark.parametrize("detector", DETECTORS)
+def test_bad_inputs(detector):
+    with pytest.raises(InstantiationException, match="kpt=0"):
+        build(detector, 0, 64)
+    with pytest.raises(InstantiationException, match="dim=0"):
+        build(detector, 4, 0)
+    det = build(detector, 16, 64)
     feats, pts = _inputs(64)
     with pytest.raises(ValueError, match="N=8.*kpt=16"):
         det(feats[:, :8], pts[:, :8])

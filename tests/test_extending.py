@@ -1,9 +1,11 @@
-"""docs/extending.md as a user follows it: its code blocks are ``tests/extending_examples.py``, a GAFA variant
-is one class and one YAML file, a loss term one function switched on from the command line."""
+"""docs/extending.md as a user follows it: its code blocks are ``tests/extending_examples.py``; a GAFA variant
+and a keypoint detector are one class and one YAML file each, a loss term one function switched on from the
+command line, a dataset one registry entry and one YAML file."""
 
 from __future__ import annotations
 
 import inspect
+import json
 import re
 import shlex
 import shutil
@@ -12,6 +14,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 from hydra.utils import instantiate
 
 import extending_examples
@@ -30,10 +33,24 @@ def blocks(kind: str) -> list[str]:
 def test_the_guide_shows_the_examples_code() -> None:
     source = inspect.getsource(extending_examples)
     python = blocks("python")
-    assert len(python) == 2
+    assert len(python) == 4
     for block in python:
         assert block in source, block[:80]
-    assert yaml_files() == ["conf/model/gafa/mean_neighbours.yaml"]
+    assert yaml_files() == [
+        "conf/model/gafa/mean_neighbours.yaml",
+        "conf/model/detector/point_score.yaml",
+        "conf/data/camera_to_real.yaml",
+    ]
+
+
+def conf_with_the_guides_file(tmp_path: Path, name: str) -> Path:
+    """A copy of conf/ with the guide's YAML block for ``name`` added (no other file changed)."""
+    conf = tmp_path / "conf"
+    shutil.copytree(CONFIG_DIR, conf)
+    path = conf / name.removeprefix("conf/")
+    assert not path.exists()
+    path.write_text(dict(zip(yaml_files(), blocks("yaml")))[name])
+    return conf
 
 
 def yaml_files() -> list[str]:
@@ -45,12 +62,7 @@ def yaml_files() -> list[str]:
 def test_a_gafa_variant_is_one_class_and_one_yaml(tmp_path: Path, synthetic_root: Path) -> None:
     """The guide's YAML, added to a copy of conf/ (no other file changed), trains as ``model/gafa=mean_neighbours``
     and builds the guide's class, parameter-matched to ``full`` as Table 6's rows are."""
-    conf = tmp_path / "conf"
-    shutil.copytree(CONFIG_DIR, conf)
-    (yaml_block,), (name,) = blocks("yaml"), yaml_files()
-    path = conf / name.removeprefix("conf/")
-    assert not path.exists()
-    path.write_text(yaml_block)
+    conf = conf_with_the_guides_file(tmp_path, "conf/model/gafa/mean_neighbours.yaml")
     cfg = make_cfg(tmp_path, synthetic_root, ["model/gafa=mean_neighbours", "kpt=16"], config_dir=str(conf))
     gafa = instantiate(cfg.model.net.gafa)
     assert [type(b) for b in gafa.blocks] == [extending_examples.MeanNeighbourBlock]
@@ -79,3 +91,46 @@ def test_a_loss_term_is_one_function_switched_on_from_the_command_line(tmp_path:
     (csv,) = (tmp_path / "logs").rglob("metrics.csv")
     header = csv.read_text().splitlines()[0].split(",")
     assert {"train/loss_spread", "train/loss_cd", "train/loss_div", "train/loss"} <= set(header)
+
+
+@pytest.mark.slow
+def test_a_keypoint_detector_is_one_class_and_one_yaml(tmp_path: Path, synthetic_root: Path) -> None:
+    """The guide's YAML builds the guide's detector, which keeps the detector contract, and trains."""
+    conf = conf_with_the_guides_file(tmp_path, "conf/model/detector/point_score.yaml")
+    cfg = make_cfg(tmp_path, synthetic_root, ["model/detector=point_score", "kpt=16"], config_dir=str(conf))
+    net = instantiate(cfg.model.net)
+    assert type(net.detector) is extending_examples.PointScoreDetector and net.detector.kpt == 16
+    batch = {"pts": torch.randn(2, 512, 3) * 0.05, "rgb": torch.randn(2, 3, 32, 32),
+             "choose": torch.randint(0, 32 * 32, (2, 512)), "category": torch.tensor([0, 4])}  # fmt: skip
+    out = net(batch)
+    torch.testing.assert_close(out["heatmap"].sum(-1), torch.ones(2, 16))
+    assert out["keypoints"].shape == (2, 16, 3)
+    cfg = make_cfg(tmp_path / "run", synthetic_root, ["model/detector=point_score", "kpt=16",
+                   "trainer.fast_dev_run=true"], config_dir=str(conf))  # fmt: skip
+    from agpose.runner import run
+    from agpose.train import train
+
+    assert "mean/5deg2cm" in run(cfg, train)
+
+
+@pytest.mark.slow
+def test_a_dataset_is_one_entry_and_one_yaml(
+    tmp_path: Path, synthetic_root: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The guide's registry entry and YAML: the data module trains on the CAMERA frames alone and tests on
+    REAL275, a run trains on it, and the tables report it as REAL275."""
+    from agpose.data.datasets import DATASETS
+    from agpose.runner import run
+    from agpose.tables import benchmark_of
+    from agpose.train import train
+
+    monkeypatch.setitem(DATASETS, "camera_to_real", extending_examples.CAMERA_TO_REAL)  # the user's edit
+    conf = conf_with_the_guides_file(tmp_path, "conf/data/camera_to_real.yaml")
+    cfg = make_cfg(tmp_path / "run", synthetic_root, ["data=camera_to_real", "kpt=16", "trainer.fast_dev_run=true"],
+                   config_dir=str(conf))  # fmt: skip
+    data = instantiate(cfg.data)
+    data.setup()
+    assert [d.source for d in data.train_set.datasets] == ["camera"] and data.test_set.split == "REAL275"
+    assert "mean/5deg2cm" in run(cfg, train)
+    assert json.loads((tmp_path / "run" / "run" / "metrics.json").read_text())["dataset"] == "camera_to_real"
+    assert benchmark_of("camera_to_real") == "REAL275"

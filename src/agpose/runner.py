@@ -16,6 +16,7 @@ import math
 import re
 import sys
 import traceback
+from collections.abc import Collection
 from pathlib import Path
 from typing import Any, cast
 
@@ -70,8 +71,8 @@ VALUE_CHECKS: tuple[tuple[str, type, float | None, bool, str], ...] = (
     ),
 )
 #: Keys that take one of a few words.
-CHOICE_CHECKS: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("data.dataset", tuple(DATASETS)),
+CHOICE_CHECKS: tuple[tuple[str, Collection[str]], ...] = (
+    ("data.dataset", DATASETS),  # read at the check: an entry added to the registry is a choice
     ("data.on_bad_frame", ("raise", "skip")),
     ("data.on_bad_test_frame", ("raise", "skip")),
     ("model.on_nonfinite_loss", ("raise", "skip")),

@@ -67,8 +67,14 @@ METRIC_LABELS = {
     "10deg2cm": "10°2cm",
     "10deg5cm": "10°5cm",
 }
-#: data.dataset of our runs -> the benchmark it evaluates on (camera_real: trained on CAMERA+REAL, tested on REAL275).
-DATASET_BENCHMARK = {name: d.benchmark for name, d in DATASETS.items()}
+
+
+def benchmark_of(dataset: str) -> str:
+    """The benchmark a run's ``data.dataset`` is reported as (its registry entry: ``camera_real``, trained on
+    CAMERA+REAL, is ``REAL275``), or the name itself for a dataset the registry does not hold."""
+    return DATASETS[dataset].benchmark if dataset in DATASETS else dataset
+
+
 #: the ablation tables' row keys (overrides), used to infer the table of a sweep.
 ABLATION_KEYS = {paper_table(t)["row_key"]: t for t in TABLE_IDS if paper_table(t)["row_key"]}
 OURS_LABEL = "AG-Pose (ours)"
@@ -330,7 +336,7 @@ class Table:
     @property
     def benchmark(self) -> str:
         """The benchmark our runs evaluate on: REAL275, CAMERA25, synthetic, or the raw names."""
-        names = sorted({DATASET_BENCHMARK.get(d, d) for d in self.datasets})
+        names = sorted({benchmark_of(d) for d in self.datasets})
         return ", ".join(names) if names else "unknown"
 
     @property
@@ -499,7 +505,7 @@ def infer_table(runs: Sequence[Run]) -> str:
         return ABLATION_KEYS[varying[0]]
     if len(varying) > 1:
         raise ValueError(f"cannot infer the table: the sweep varies {', '.join(varying)}; pass --table")
-    benches = {DATASET_BENCHMARK.get(r.dataset or "", r.dataset) for r in runs}
+    benches = {benchmark_of(r.dataset) if r.dataset else r.dataset for r in runs}
     if benches == {"REAL275"}:
         return "table1"
     if benches == {"CAMERA25"}:
@@ -565,7 +571,7 @@ def build_table(runs: Sequence[Run], table: str | int | None = None, source: str
             )
 
     datasets = sorted({r.dataset for r in runs if r.dataset})
-    if len({DATASET_BENCHMARK.get(d, d) for d in datasets}) > 1:
+    if len({benchmark_of(d) for d in datasets}) > 1:
         raise ValueError(f"the sweep mixes datasets ({', '.join(datasets)}); tabulate each separately")
 
     rows = []

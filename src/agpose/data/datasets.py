@@ -15,10 +15,12 @@ from typing import Literal
 
 from agpose.data.nocs import Source, TestSplit
 
-__all__ = ["Dataset", "DATASETS"]
+__all__ = ["Dataset", "DATASETS", "CAMERA_ITEMS", "REAL_ITEMS"]
 
-_CAMERA = ("camera_train_list", "camera_frames", "camera_composed", "camera_models")
-_REAL = ("real_train_list", "real_frames", "real_models")
+#: What ``agpose.data.prepare`` checks of a tree that trains on the CAMERA frames, and on the REAL frames.
+#: What ``agpose.data.prepare`` checks of a tree that trains on the CAMERA frames, and on the REAL frames.
+CAMERA_ITEMS = ("camera_train_list", "camera_frames", "camera_composed", "camera_models")
+REAL_ITEMS = ("real_train_list", "real_frames", "real_models")
 
 
 @dataclass(frozen=True)
@@ -40,13 +42,13 @@ DATASETS: dict[str, Dataset] = {
     for d in (
         Dataset(
             "synthetic", "nocs", "nocs", "synthetic", "data/synthetic", ("camera", "real"), "REAL275",
-            _CAMERA + _REAL + ("camera25_results", "real275_results"),
+            CAMERA_ITEMS + REAL_ITEMS + ("camera25_results", "real275_results"),
         ),
-        Dataset("camera25", "nocs", "nocs", "CAMERA25", "data", ("camera",), "CAMERA25", _CAMERA + ("camera25_results",)),
-        Dataset("real275", "nocs", "nocs", "REAL275", "data", ("real",), "REAL275", _REAL + ("real275_results",)),
+        Dataset("camera25", "nocs", "nocs", "CAMERA25", "data", ("camera",), "CAMERA25", CAMERA_ITEMS + ("camera25_results",)),
+        Dataset("real275", "nocs", "nocs", "REAL275", "data", ("real",), "REAL275", REAL_ITEMS + ("real275_results",)),
         Dataset(
             "camera_real", "nocs", "nocs", "REAL275", "data", ("camera", "real"), "REAL275",
-            _CAMERA + _REAL + ("real275_results",),
+            CAMERA_ITEMS + REAL_ITEMS + ("real275_results",),
         ),
         Dataset("housecat6d", "housecat6d", "housecat6d", "HouseCat6D", "data/housecat6d"),
     )

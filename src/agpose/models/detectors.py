@@ -1,8 +1,9 @@
 """Keypoint detectors: IAKD (the paper's) and the FPS baseline of Table 3.
 
-Both take ``features`` (B, N, C) = F_obj and centred ``pts`` (B, N, 3) and return a dict with
-``heatmap`` (B, kpt, N) (rows sum to 1), ``keypoints`` (B, kpt, 3), ``keypoint_features`` (B, kpt, C)
-(what GAFA starts from) and ``queries`` (B, kpt, C) (Q_ins).
+The contract is :class:`KeypointDetector`: built as ``cls(kpt=..., dim=..., **options)`` from a file of
+``conf/model/detector/`` (its ``_target_``), it takes ``features`` (B, N, C) = F_obj and centred ``pts``
+(B, N, 3) and returns a dict with ``heatmap`` (B, kpt, N) (rows sum to 1), ``keypoints`` (B, kpt, 3),
+``keypoint_features`` (B, kpt, C) (what GAFA starts from) and ``queries`` (B, kpt, C) (Q_ins).
 """
 
 from __future__ import annotations
@@ -15,24 +16,39 @@ from agpose.models.layers import AttentionBlock, ResidualMLP, count_parameters
 from agpose.ops.points import farthest_point_sample, gather_points
 
 
-def _check_config(kpt: int, dim: int) -> None:
-    if not isinstance(kpt, int) or isinstance(kpt, bool) or kpt < 1:
-        raise ValueError(f"kpt={kpt!r} must be an int >= 1")
-    if not isinstance(dim, int) or isinstance(dim, bool) or dim < 1:
-        raise ValueError(f"dim={dim!r} must be an int >= 1")
+class KeypointDetector(nn.Module):
+    """The contract of a keypoint detector (module doc): ``kpt`` keypoints from ``dim``-wide point features.
+
+    A subclass calls ``super().__init__(kpt, dim)`` (which checks both) and implements ``forward``, calling
+    :meth:`check_inputs` first. The suite's detector tests read the options of ``conf/model/detector/`` and test
+    every one against this contract (shapes, heatmap rows, gradients), and the model tests run each in AG-Pose.
+    """
+
+    def __init__(self, kpt: int, dim: int) -> None:
+        super().__init__()
+        if not isinstance(kpt, int) or isinstance(kpt, bool) or kpt < 1:
+            raise ValueError(f"kpt={kpt!r} must be an int >= 1")
+        if not isinstance(dim, int) or isinstance(dim, bool) or dim < 1:
+            raise ValueError(f"dim={dim!r} must be an int >= 1")
+        self.kpt, self.dim = kpt, dim
+
+    def check_inputs(self, features: torch.Tensor, pts: torch.Tensor) -> None:
+        """A ``ValueError`` naming the shape, unless ``features`` is (B, N, dim), ``pts`` (B, N, 3), N >= kpt."""
+        if features.dim() != 3 or features.shape[-1] != self.dim:
+            raise ValueError(f"features: expected (B, N, {self.dim}), got {tuple(features.shape)}")
+        B, N, _ = features.shape
+        if pts.shape != (B, N, 3):
+            raise ValueError(f"pts: expected {(B, N, 3)} to match features, got {tuple(pts.shape)}")
+        if N < self.kpt:
+            raise ValueError(f"N={N} points is fewer than kpt={self.kpt} keypoints")
+
+    def forward(self, features: torch.Tensor, pts: torch.Tensor) -> dict[str, torch.Tensor]:
+        """``features`` (B, N, dim), ``pts`` (B, N, 3) -> ``heatmap``, ``keypoints``, ``keypoint_features``,
+        ``queries`` (module doc)."""
+        raise NotImplementedError
 
 
-def _check_inputs(features: torch.Tensor, pts: torch.Tensor, kpt: int, dim: int) -> None:
-    if features.dim() != 3 or features.shape[-1] != dim:
-        raise ValueError(f"features: expected (B, N, {dim}), got {tuple(features.shape)}")
-    B, N, _ = features.shape
-    if pts.shape != (B, N, 3):
-        raise ValueError(f"pts: expected {(B, N, 3)} to match features, got {tuple(pts.shape)}")
-    if N < kpt:
-        raise ValueError(f"N={N} points is fewer than kpt={kpt} keypoints")
-
-
-class IAKD(nn.Module):
+class IAKD(KeypointDetector):
     """Instance-Adaptive Keypoint Detector.
 
     Learnable category-shared queries ``Q_cat`` (kpt, dim), Xavier-normal, repeated over the batch,
@@ -66,13 +82,12 @@ class IAKD(nn.Module):
         self_attention: bool = True,
         ffn: bool = True,
     ) -> None:
-        super().__init__()
-        _check_config(kpt, dim)
+        super().__init__(kpt, dim)
         if num_blocks < 1:
             raise ValueError(f"num_blocks={num_blocks!r} must be >= 1")
         if temperature <= 0:
             raise ValueError(f"temperature={temperature!r} must be > 0")
-        self.kpt, self.dim, self.temperature = kpt, dim, temperature
+        self.temperature = temperature
         self.queries = nn.Parameter(torch.empty(kpt, dim))
         nn.init.xavier_normal_(self.queries)
         self.blocks = nn.ModuleList(
@@ -83,7 +98,7 @@ class IAKD(nn.Module):
         )
 
     def forward(self, features: torch.Tensor, pts: torch.Tensor) -> dict[str, torch.Tensor]:
-        _check_inputs(features, pts, self.kpt, self.dim)
+        self.check_inputs(features, pts)
         q = self.queries.unsqueeze(0).expand(features.shape[0], -1, -1)
         for block in self.blocks:
             q = block(q, features)
@@ -99,7 +114,7 @@ class IAKD(nn.Module):
         }
 
 
-class FPSDetector(nn.Module):
+class FPSDetector(KeypointDetector):
     """Table 3's FPS baseline, with the parameter count of the IAKD it replaces.
 
     The paper: "we use FPS to sample the same number of keypoints and use their corresponding features
@@ -128,19 +143,18 @@ class FPSDetector(nn.Module):
         self_attention: bool = True,
         ffn: bool = True,
     ) -> None:
-        super().__init__()
-        _check_config(kpt, dim)
+        super().__init__(kpt, dim)
         if num_blocks < 1:
             raise ValueError(f"num_blocks={num_blocks!r} must be >= 1")
         with torch.device("meta"):
             budget = count_parameters(
                 IAKD(kpt, dim, num_blocks, heads, ffn_dim, temperature, norm_first, self_attention, ffn)
             )
-        self.kpt, self.dim, self.budget = kpt, dim, budget
+        self.budget = budget
         self.mlp = ResidualMLP.for_budget(dim, budget, layers=num_blocks)
 
     def forward(self, features: torch.Tensor, pts: torch.Tensor) -> dict[str, torch.Tensor]:
-        _check_inputs(features, pts, self.kpt, self.dim)
+        self.check_inputs(features, pts)
         idx = farthest_point_sample(pts, self.kpt)  # (B, kpt), no gradient
         B, N, _ = features.shape
         heatmap = torch.zeros(B, self.kpt, N, dtype=features.dtype, device=features.device)
