@@ -245,6 +245,7 @@ def test_resume_a_run_folder_and_evaluate_it(workdir: Path) -> None:
     drawn = sorted(p.name for p in (run / "viz" / "epoch_000").glob("*_boxes.jpg"))
     assert boxes["val/boxes/count"] == 2 == len(drawn) and len(wandb_history(started, "val/keypoints/")) == 1
     assert sorted(c.replace("/", "_") + "_boxes.jpg" for c in boxes["val/boxes/captions"]) == drawn
+    assert "Images sizes do not match" not in first.stdout + first.stderr  # strips padded to one size
 
     resumed = run_documented(
         f"python -m agpose.train resume={run.relative_to(workdir)}", workdir, "trainer.max_epochs=2"

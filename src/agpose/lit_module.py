@@ -19,6 +19,7 @@ from typing import Any
 import lightning as L
 import numpy as np
 import torch
+from PIL import Image
 from torch import nn
 
 from agpose.data.reader import DataError
@@ -29,6 +30,12 @@ from agpose.metrics.functional import TABLE_METRIC_NAMES
 log = logging.getLogger(__name__)
 
 _MODEL_INPUTS = ("pts", "rgb", "choose", "category")
+
+
+def _padded(images: list[np.ndarray]) -> list[np.ndarray]:
+    """``(H_i, W_i, 3)`` uint8 images padded with white to the largest height and width."""
+    h, w = max(i.shape[0] for i in images), max(i.shape[1] for i in images)
+    return [np.pad(i, ((0, h - i.shape[0]), (0, w - i.shape[1]), (0, 0)), constant_values=255) for i in images]
 
 
 def prediction_to_result(frame: dict[str, Any], outputs: dict[str, torch.Tensor] | None) -> dict[str, np.ndarray]:
@@ -305,14 +312,16 @@ class AGPoseModule(L.LightningModule):
 
     def _log_val_images(self) -> None:
         """Log the drawings of this validation to the image loggers (WandbLogger): one list per kind under
-        ``val/<kind>``, each image captioned with its frame's path."""
+        ``val/<kind>``, each image captioned with its frame's path, padded (white, right and bottom) to the
+        list's largest size: a keypoint strip is as wide as its frame's detections, and wandb wants one size."""
         for kind, drawn in self._val_images.items():
-            for logger in self.loggers:
-                if hasattr(logger, "log_image"):
-                    files, captions = zip(*drawn)
-                    logger.log_image(
-                        key=f"val/{kind}", images=list(files), step=self.global_step, caption=list(captions)
-                    )
+            loggers = [logger for logger in self.loggers if hasattr(logger, "log_image")]
+            if not loggers:
+                continue
+            files, captions = zip(*drawn)
+            images = _padded([np.asarray(Image.open(f).convert("RGB")) for f in files])
+            for logger in loggers:
+                logger.log_image(key=f"val/{kind}", images=images, step=self.global_step, caption=list(captions))
         self._val_images = {}
 
     def on_test_epoch_end(self) -> None:
@@ -322,8 +331,6 @@ class AGPoseModule(L.LightningModule):
     def _draw(self, frame: dict[str, Any], outputs: dict[str, torch.Tensor]) -> None:
         if self.viz_dir is None or self.trainer.sanity_checking or not self.trainer.is_global_zero:
             return
-        from PIL import Image
-
         from agpose import viz
 
         # the test readers give each frame its colour image and intrinsics: no dataset's layout is known here
