@@ -188,3 +188,32 @@ def test_bad_sizes_raise() -> None:
         AGPose.from_preset("cvpr")
     with pytest.raises(ValueError, match="kpts"):
         AGPose.from_preset("agpose", ["kpts=8"])
+
+
+def test_a_bf16_mixed_step_matches_the_float32_step() -> None:
+    """``trainer.precision=bf16-mixed``: Lightning's bf16 autocast around the same weights and batch gives the
+    float32 loss to bfloat16's precision, and the outputs and every loss term stay float32 (what the metric,
+    the written results and the logs read).
+
+    bfloat16 keeps 8 significant bits (a relative rounding of 2^-9 = 0.2% per product); through the network's
+    ~20 matmul layers the total loss moved 0.19% (measured here: kpt 16, B 2); the terms moved 0.07% (div) to
+    14% (nocs: a smooth-L1 of the difference of two matmul outputs, both rounded). Tolerances: 2% on the total,
+    and a term may not move by more than 2% of the total."""
+    from lightning.pytorch.plugins.precision import MixedPrecision
+
+    net = small()
+    net.train()
+    batch = make_batch(b=2, n=512)
+    losses = LossSet.from_preset("div_ocd")
+    torch.manual_seed(1)  # the training augmentation draws from the global generator: the same draws in both
+    ref = losses(net(batch), batch)
+    torch.manual_seed(1)
+    with MixedPrecision("bf16-mixed", "cpu").forward_context():
+        out = net(batch)
+        mixed = losses(out, batch)
+    assert all(v.dtype == torch.float32 for v in out.values()), {k: v.dtype for k, v in out.items()}
+    assert all(v.dtype == torch.float32 for v in mixed.values()), {k: v.dtype for k, v in mixed.items()}
+    rel = {k: abs(float(mixed[k]) - float(ref[k])) / abs(float(ref["loss"])) for k in ref}  # of the total
+    assert rel["loss"] < 0.02, rel
+    assert all(r < 0.02 for r in rel.values()), rel
+    assert any(r > 0 for r in rel.values()), "autocast changed nothing: the step did not run in bfloat16"
