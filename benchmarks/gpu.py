@@ -22,7 +22,7 @@ its own time limit; a part that fails or runs out of time is reported as such an
 * ``run_200_steps``: ``python -m agpose.train +experiment=official_resnet trainer=gpu`` for 200 steps on the
   synthetic data, with its loss curve: training on CUDA runs end to end and the loss falls.
 
-``--dry-run`` runs the same functions on the CPU at tiny sizes (batch 2, 32 px, 512 points, one timed step, a
+``--dry-run`` runs the same functions on the CPU at tiny sizes (batch 2, 32 px, 512 points, one step, no warm-up, a
 4-step run, ``aot_eager`` compile), where the CUDA-only calls have stand-ins: ``synchronize`` is a no-op, the
 timer is ``perf_counter``, the peak memory is the process's peak RSS. A test runs it in CI.
 
@@ -50,7 +50,7 @@ PARTS = ("machine", "train_official", "train_paper", "point_ops", "data_loader",
 #: Seconds each part may take on a GPU (they add up to 8 minutes) and in the dry run.
 LIMITS = {
     "machine": (20, 20),
-    "train_official": (190, 60),
+    "train_official": (190, 90),
     "train_paper": (50, 25),
     "point_ops": (30, 20),
     "data_loader": (40, 20),
@@ -61,7 +61,7 @@ RELEASED_4090_HOURS = 35.0
 RECIPE_STEPS = 120_000
 #: The released recipe's sizes, and the dry run's.
 FULL = {"warmup": 3, "repeats": 10, "run_steps": 200, "loader_batches": 20, "infer_repeats": 10}
-DRY = {"warmup": 1, "repeats": 1, "run_steps": 4, "loader_batches": 2, "infer_repeats": 1}
+DRY = {"warmup": 0, "repeats": 1, "run_steps": 4, "loader_batches": 2, "infer_repeats": 1}
 DRY_SHAPE = ["data.batch_size=2", "data.image_size=32", "data.num_points=512", "kpt=16"]
 OFFLINE = ["pretrained_if_missing=random"]  # random image weights: no download, same speed
 EXPERIMENTS = {

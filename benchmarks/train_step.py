@@ -17,6 +17,8 @@ backward, ``torch.optim.Adam(fused=True)`` step as configured in ``conf/model/ag
 * FLOPs per sample: ``torch.utils.flop_counter.FlopCounterMode`` on the forward in eval mode (conv and
   matmul only, 1 MAC = 2 FLOPs: the counting of the reference sheet, sec. 5), and the training step
   estimated as 3x the forward (backward ~ 2x forward);
+* peak RSS: the process's peak resident memory so far (``getrusage``), a CPU stand-in for the memory the
+  same shapes take on a GPU (run one configuration per process to read it for that configuration);
 * achieved rate: that estimate / the median step time, as a percentage of the float32 matmul rate of
   ``--peak-size`` square matrices measured in the same run (the machine's practical peak at the same
   thread count; median of several products).
@@ -78,6 +80,13 @@ def other_load(a, b, wall: float) -> float:
     return ((b[0] - a[0]) - (b[1] - a[1])) / os.sysconf("SC_CLK_TCK") / wall
 
 
+def peak_rss_gib() -> float:
+    """The process's peak resident memory so far, GiB (``ru_maxrss`` is in KiB on Linux)."""
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+
+
 def matmul_rate(size: int, repeats: int = 7) -> float:
     """Median float32 FLOP/s of a ``size x size @ size x size`` product (2 size^3 FLOPs)."""
     a = torch.randn(size, size)
@@ -115,12 +124,12 @@ BACKBONES = {
 
 
 def run(
-    preset: str, backbone: str, b: int, s: int, n: int, warmup: int, repeats: int, peak: float, profile: bool
+    preset: str, loss: str, backbone: str, b: int, s: int, n: int, warmup: int, repeats: int, peak: float, profile: bool
 ) -> None:
     torch.manual_seed(0)
     model = AGPose.from_preset(preset, BACKBONES[backbone])
     batch = make_batch(b, n, s)
-    losses = LossSet.from_preset("div_ocd")
+    losses = LossSet.from_preset(loss)
     trainable = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.Adam(trainable, lr=1e-4, fused=True)  # as conf/model/agpose.yaml
     flops = forward_flops(model, batch)
@@ -146,7 +155,8 @@ def run(
     print(
         f"{preset} {backbone:6s} B={b:<3d} S={s:<3d} N={n}  step {med:7.3f} s (min {best:.3f})  {b / med:6.2f} samples/s  "
         f"forward {flops / 1e9:6.3f} GFLOP/sample  step ~{train_flops / 1e9:7.1f} GFLOP (3x fwd)  "
-        f"{rate / 1e9:6.1f} GFLOP/s = {100 * rate / peak:5.1f}% of matmul  (other processes: {busy:.1f} cores)"
+        f"{rate / 1e9:6.1f} GFLOP/s = {100 * rate / peak:5.1f}% of matmul  peak RSS {peak_rss_gib():.1f} GiB  "
+        f"(other processes: {busy:.1f} cores)"
     )
     if profile:
         from torch.profiler import ProfilerActivity
@@ -160,6 +170,7 @@ def run(
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--preset", default="agpose", choices=("agpose", "agpose_official"), help="a file of conf/model/")
+    p.add_argument("--loss", default="div_ocd", help="a file of conf/loss/ (official: the released terms)")
     p.add_argument("--backbone", default="both", choices=("resnet", "dino", "both"), help="the image backbone(s)")
     p.add_argument("--batch", type=int, help="batch size (with --crop: one configuration)")
     p.add_argument("--crop", type=int, help="crop side S (multiple of 8)")
@@ -185,7 +196,7 @@ def main() -> None:
     backbones = ["resnet", "dino"] if args.backbone == "both" else [args.backbone]
     for b, s in configs:
         for backbone in backbones:
-            run(args.preset, backbone, b, s, args.points, args.warmup, args.repeats, peak, args.profile)
+            run(args.preset, args.loss, backbone, b, s, args.points, args.warmup, args.repeats, peak, args.profile)
     peak_end = matmul_rate(args.peak_size)
     print(f"matmul again at the end: {peak_end / 1e9:.1f} GFLOP/s (a large change means the machine was busy)")
 

@@ -8,6 +8,15 @@ from pathlib import Path
 
 import pytest
 
+if os.environ.get("PYTEST_XDIST_WORKER"):  # one of several test processes (pytest-xdist, pyproject's addopts)
+    # Share the cores: each worker (and what it starts: training subprocesses inherit the variable) gets its part.
+    # Two processes that each spin up an OpenMP pool for every core stall each other (benchmarks/train_step.py).
+    _workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    os.environ["OMP_NUM_THREADS"] = str(max(1, (os.cpu_count() or 1) // _workers))
+    import torch
+
+    torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
+
 if os.environ.get("AGPOSE_CV2_UNOPTIMIZED") == "1":  # part of the second floating-point setting
     import cv2
 
@@ -105,3 +114,10 @@ def checkpoint(tmp_path_factory: pytest.TempPathFactory):
         path,
     )
     return path
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """The slow tests first (in their order), then the rest: with the tests spread over several processes
+    (pytest-xdist), the long ones start at once and the short ones fill the end, instead of one long test
+    running alone on one core at the end."""
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)

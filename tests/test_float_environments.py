@@ -37,7 +37,7 @@ def second_setting() -> dict[str, str]:
 def test_numeric_tests_pass_under_a_second_floating_point_setting() -> None:
     env = second_setting()
     run = subprocess.run(
-        [sys.executable, "-m", "pytest", "-m", "numeric", "-p", "no:cacheprovider", "tests"],
+        [sys.executable, "-m", "pytest", "-m", "numeric", "-p", "no:cacheprovider", "-n", "0", "tests"],
         env=env,
         capture_output=True,
         text=True,

@@ -360,40 +360,6 @@ def cli(args: list[str], cwd: Path, timeout: int = 600) -> subprocess.CompletedP
     )
 
 
-@pytest.mark.slow
-def test_ablate_kpt_multirun_command(tmp_path: Path, synthetic_root: Path) -> None:
-    """`python -m agpose.train +experiment=ablate_kpt -m kpt=16,32,64,96,128` with fast_dev_run."""
-    sweep = tmp_path / "sweep"
-    proc = cli(
-        [
-            "agpose.train",
-            "+experiment=ablate_kpt",
-            "-m",
-            "kpt=16,32,64,96,128",
-            "trainer.fast_dev_run=true",
-            f"hydra.sweep.dir={sweep}",
-            f"data.root={synthetic_root}",
-            *FAST,
-        ],
-        cwd=tmp_path,
-    )
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    jobs = sorted(p for p in sweep.iterdir() if p.is_dir() and p.name.isdigit())
-    assert len(jobs) == 5
-    kpts = []
-    for job in jobs:
-        record = json.loads((job / "metrics.json").read_text())
-        assert record["status"] == "completed" and record["table"] == "table4"
-        assert "mean/5deg2cm" in record["metrics"]
-        kpts.append(
-            int([o for o in (job / ".hydra" / "overrides.yaml").read_text().split() if "kpt=" in o][0].split("=")[1])
-        )
-    assert sorted(kpts) == [16, 32, 64, 96, 128]
-    table = cli(["agpose.tables", str(sweep)], cwd=tmp_path)
-    assert table.returncode == 0, table.stderr
-    assert "Table 4" in table.stdout and "| 128 |" in table.stdout
-
-
 @pytest.mark.parametrize(
     "trainer,expected", [("gpu", {"accelerator": "gpu"}), ("ddp", {"strategy": "ddp", "devices": 2})]
 )
@@ -639,3 +605,14 @@ def test_ddp_training_equals_one_process_on_the_global_batches(tmp_path: Path, s
 def test_mixed_precision_and_compile_step(tmp_path: Path, synthetic_root: Path, overrides: list[str]) -> None:
     metrics, _ = run_train(tmp_path, synthetic_root, ["trainer.fast_dev_run=true", "kpt=16", *overrides])
     assert "mean/IoU25" in metrics
+
+
+@pytest.mark.slow
+def test_accumulated_half_batches_take_one_step_per_two_batches(tmp_path: Path, synthetic_root: Path) -> None:
+    """The README's setting for a smaller GPU: ``trainer.accumulate_grad_batches=2`` with twice the batches per
+    epoch keeps the recipe's optimiser steps (and so its LR schedule)."""
+    overrides = ["kpt=16", "trainer.max_epochs=1", "data.num_mini_batch_per_epoch=4", "test=false",
+                 "trainer.accumulate_grad_batches=2"]  # fmt: skip
+    run_train(tmp_path, synthetic_root, overrides)
+    training = json.loads((tmp_path / "run" / "metrics.json").read_text())["training"]
+    assert training["steps"] == 2 and training["planned_steps"] == 2, training

@@ -17,3 +17,4 @@ limit_train_batches: null
 limit_val_batches: null
 limit_test_batches: null
 gradient_clip_val: null
+accumulate_grad_batches: 1   # 2 with half of data.batch_size and twice data.num_mini_batch_per_epoch: the same steps

@@ -312,14 +312,18 @@ class AGPoseModule(L.LightningModule):
 
     def _log_val_images(self) -> None:
         """Log the drawings of this validation to the image loggers (WandbLogger): one list per kind under
-        ``val/<kind>``, each image captioned with its frame's path, padded (white, right and bottom) to the
-        list's largest size: a keypoint strip is as wide as its frame's detections, and wandb wants one size."""
+        ``val/<kind>``, each image captioned with its frame's path. Images of one size go as their files; a list
+        of several sizes (a keypoint strip is as wide as its frame's detections) is padded with white, right and
+        bottom, to the largest, since wandb wants one size per list."""
         for kind, drawn in self._val_images.items():
             loggers = [logger for logger in self.loggers if hasattr(logger, "log_image")]
             if not loggers:
                 continue
             files, captions = zip(*drawn)
-            images = _padded([np.asarray(Image.open(f).convert("RGB")) for f in files])
+            opened = [Image.open(f) for f in files]
+            images: list[Any] = list(files)
+            if len({im.size for im in opened}) > 1:
+                images = _padded([np.asarray(im.convert("RGB")) for im in opened])
             for logger in loggers:
                 logger.log_image(key=f"val/{kind}", images=images, step=self.global_step, caption=list(captions))
         self._val_images = {}
