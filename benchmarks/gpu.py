@@ -23,7 +23,7 @@ its own time limit; a part that fails or runs out of time is reported as such an
   synthetic data, with its loss curve: training on CUDA runs end to end and the loss falls.
 
 ``--dry-run`` runs the same functions on the CPU at tiny sizes (batch 2, 32 px, 512 points, one step, no warm-up, a
-4-step run, ``aot_eager`` compile), where the CUDA-only calls have stand-ins: ``synchronize`` is a no-op, the
+4-step run, compile with the ``eager`` backend: dynamo traces, nothing is generated), where the CUDA-only calls have stand-ins: ``synchronize`` is a no-op, the
 timer is ``perf_counter``, the peak memory is the process's peak RSS. A test runs it in CI.
 
 Pretrained weights are not needed: the image backbones start from random weights (speed does not depend on
@@ -203,7 +203,7 @@ def train_steps(cfg: Any, setting: str, ctx: dict[str, Any], hooks: Callable[[],
     torch.manual_seed(0)
     module = instantiate(cfg.model)  # the LightningModule as agpose.train builds it (runner.build)
     if compile_net:
-        module.compile_net, module.compile_backend = True, "inductor" if dev.type == "cuda" else "aot_eager"
+        module.compile_net, module.compile_backend = True, "inductor" if dev.type == "cuda" else "eager"
     batch = fixed_batch(cfg, dev)
     sizes = ctx["sizes"]
     times: list[float] = []

@@ -114,10 +114,3 @@ def checkpoint(tmp_path_factory: pytest.TempPathFactory):
         path,
     )
     return path
-
-
-def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """The slow tests first (in their order), then the rest: with the tests spread over several processes
-    (pytest-xdist), the long ones start at once and the short ones fill the end, instead of one long test
-    running alone on one core at the end."""
-    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
