@@ -42,7 +42,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -153,7 +153,7 @@ def part_machine(ctx: dict[str, Any]) -> dict[str, Any]:
     return {"rows": [row]}
 
 
-def compose_cfg(experiment: str, ctx: dict[str, Any], extra: list[str] = ()) -> Any:  # type: ignore[assignment]
+def compose_cfg(experiment: str, ctx: dict[str, Any], extra: Sequence[str] = ()) -> Any:
     from agpose.config import compose
 
     overrides = [*EXPERIMENTS[experiment], *(DRY_SHAPE if ctx["dry"] else []), *extra]
@@ -161,23 +161,15 @@ def compose_cfg(experiment: str, ctx: dict[str, Any], extra: list[str] = ()) -> 
 
 
 def fixed_batch(cfg: Any, dev: Any) -> dict[str, Any]:
-    """One training batch of the config's shape (B, N, S), object-sized clouds 0.7 m away, on ``dev``."""
+    """One training batch of the config's shape (B, N, S): ``train_step.make_batch`` (object-sized clouds 0.7 m
+    away) with the keys of the released loss's mixed batches (``pc_mask``, ``domain``), on ``dev``."""
     import torch
+    from train_step import make_batch  # benchmarks/ is this script's folder, so it is on sys.path
 
     b, n, s = int(cfg.data.batch_size), int(cfg.data.num_points), int(cfg.data.image_size)
-    g = torch.Generator().manual_seed(0)
-    batch = {
-        "pts": torch.randn(b, n, 3, generator=g) * 0.05 + torch.tensor([0.0, 0.0, 0.7]),
-        "rgb": torch.randn(b, 3, s, s, generator=g),
-        "choose": torch.randint(0, s * s, (b, n), generator=g),
-        "category": torch.arange(b) % int(cfg.data.num_categories),
-        "rotation": torch.eye(3).expand(b, 3, 3).clone(),
-        "translation": torch.tensor([0.0, 0.0, 0.7]).expand(b, 3).clone(),
-        "size": torch.full((b, 3), 0.1),
-        "model_points": torch.rand(b, 1024, 3, generator=g) - 0.5,
-        "pc_mask": torch.ones(b, n, dtype=torch.bool),
-        "domain": torch.arange(b) % 2,
-    }
+    batch = make_batch(b, n, s)
+    batch["category"] = torch.arange(b) % int(cfg.data.num_categories)
+    batch.update(pc_mask=torch.ones(b, n, dtype=torch.bool), domain=torch.arange(b) % 2)
     return {k: v.to(dev) for k, v in batch.items()}
 
 
@@ -309,7 +301,12 @@ def part_point_ops(ctx: dict[str, Any]) -> dict[str, Any]:
                     return out
 
                 setattr(mod, name, timed_op)
-        return lambda: [setattr(m, n, f) for m, n, f in saved] and None
+
+        def undo() -> None:
+            for mod, name, fn in saved:
+                setattr(mod, name, fn)
+
+        return undo
 
     cfg = compose_cfg("official_resnet", ctx)
     base = ctx.get("step_s", {}).get(("official_resnet", "float32")) or train_steps(cfg, "float32", ctx)["step_s"]

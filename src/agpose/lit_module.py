@@ -32,6 +32,16 @@ log = logging.getLogger(__name__)
 _MODEL_INPUTS = ("pts", "rgb", "choose", "category")
 
 
+def _image_size(path: str) -> tuple[int, int]:
+    with Image.open(path) as im:  # reads the header only
+        return im.size
+
+
+def _rgb(path: str) -> np.ndarray:
+    with Image.open(path) as im:
+        return np.asarray(im.convert("RGB"))
+
+
 def _padded(images: list[np.ndarray]) -> list[np.ndarray]:
     """``(H_i, W_i, 3)`` uint8 images padded with white to the largest height and width."""
     h, w = max(i.shape[0] for i in images), max(i.shape[1] for i in images)
@@ -320,10 +330,9 @@ class AGPoseModule(L.LightningModule):
             if not loggers:
                 continue
             files, captions = zip(*drawn)
-            opened = [Image.open(f) for f in files]
             images: list[Any] = list(files)
-            if len({im.size for im in opened}) > 1:
-                images = _padded([np.asarray(im.convert("RGB")) for im in opened])
+            if len({_image_size(f) for f in files}) > 1:
+                images = _padded([_rgb(f) for f in files])
             for logger in loggers:
                 logger.log_image(key=f"val/{kind}", images=images, step=self.global_step, caption=list(captions))
         self._val_images = {}
