@@ -76,11 +76,34 @@ RECONSTRUCTOR = "model.net.reconstructor={_target_:agpose.models.heads.Reconstru
 BINNED_HEAD = "model.net.nocs_head._target_=agpose.models.heads.BinnedNOCSHead"
 
 
+#: NOCS head x reconstructor, in two pairs that differ in both
+HEAD_PAIRS = ((("mlp", False), ("binned", True)), (("mlp", True), ("binned", False)))
+
+
+def variant_cases() -> list[tuple[str, str, str, bool]]:
+    """A pairwise cover of detector x GAFA x NOCS head x reconstructor instead of their full product: every
+    detector x GAFA option of ``conf/`` once, each GAFA option with both heads and both reconstructor settings
+    (the two of a pair in ``HEAD_PAIRS``, the pairs alternating over the GAFA options and their order turning
+    every second option, so that each detector also meets all four combinations)."""
+    cases = []
+    for i, gafa in enumerate(options("model/gafa")):
+        for j, detector in enumerate(options("model/detector")):
+            head, reconstructor = HEAD_PAIRS[i % 2][(j + i // 2) % 2]
+            cases.append((detector, gafa, head, reconstructor))
+    return cases
+
+
+def test_the_variant_cases_cover_every_pair() -> None:
+    cases = variant_cases()
+    detectors, gafas = options("model/detector"), options("model/gafa")
+    assert sorted((d, g) for d, g, _, _ in cases) == sorted(itertools.product(detectors, gafas))
+    for gafa in gafas:
+        assert {(h, r) for _, g, h, r in cases if g == gafa} in ({h for h in pair} for pair in HEAD_PAIRS), gafa
+    assert {(h, r) for *_, h, r in cases} == set(itertools.product(["mlp", "binned"], [False, True]))
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize(
-    "detector,gafa,nocs_head,reconstructor",
-    list(itertools.product(options("model/detector"), options("model/gafa"), ["mlp", "binned"], [False, True])),
-)
+@pytest.mark.parametrize("detector,gafa,nocs_head,reconstructor", variant_cases())
 def test_every_variant_forward_backward(detector: str, gafa: str, nocs_head: str, reconstructor: bool) -> None:
     torch.manual_seed(0)
     overrides = [f"model/detector={detector}", f"model/gafa={gafa}"]

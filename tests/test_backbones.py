@@ -73,7 +73,7 @@ def test_missing_weights_stop_a_real_run_at_start_and_not_a_smoke_run(
     assert key in errors[0] and "trainer.fast_dev_run=true" in errors[0]
     if "recipe=paper" in overrides:  # the ResNet smoke runs: test_commands.py runs the grids with no cache
         return
-    smoke = [*argv, "trainer.fast_dev_run=true", "logger=csv"]
+    smoke = [*argv, "trainer.fast_dev_run=true", "logger=csv", "data.batch_size=2"]
     proc = subprocess.run(smoke, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "random ViT weights: dinov2_vits14_pretrain.pth is not in the cache" in proc.stdout + proc.stderr

@@ -3,7 +3,9 @@
 Every multirun of the README and of ``sweeps/`` used to crash as typed (``hydra.sweep.dir`` could not be
 resolved) while the tests passed, because each test added ``hydra.sweep.dir=...`` and ``data.root=...``.
 Here a command runs as a subprocess in a fresh working directory and gets nothing added but
-``trainer.fast_dev_run=true`` where it is not a smoke test already: no ``hydra.*``, path or data override.
+``trainer.fast_dev_run=true`` where it is not a smoke test already: no ``hydra.*``, path or data override
+(a benchmark experiment's single run also gets a smaller batch, ``BENCHMARK_SMOKE_BATCH``: its full-size step
+is the headline grid's, run as typed).
 The working directory's ``data/`` holds the session's synthetic tree at the default places, as a user's
 would after the first run: ``data/synthetic`` for ``data=synthetic``, and the same tree's NOCS-layout
 folders directly under ``data/`` for ``data=camera25|real275|camera_real`` (the readers read it as NOCS), and a
@@ -151,13 +153,23 @@ def test_documented_grid_runs_as_typed(command: str, workdir: Path) -> None:
     assert "smoke run (trainer.fast_dev_run): 1 step" in table.stdout
 
 
+#: the batch of a benchmark experiment's smoke step (``+experiment=camera25|real275|housecat6d``, batch 24 or 36
+#: at 192 or 224 px as typed: 50-100 s of a CI core for one step). The paper recipe's full-size step runs as typed
+#: in the headline grid (``ablate_kpt -m kpt=16,32``); 4 keeps the CAMERA:REAL split of a mixed batch (3 + 1).
+BENCHMARK_SMOKE_BATCH = 4
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("command", SINGLE_RUNS)
 def test_documented_single_run_executes(command: str, workdir: Path) -> None:
     """Each short README command runs (as a fast_dev_run) and writes a completed metrics.json; a GPU
-    command on a machine without one stops at start with one error line."""
+    command on a machine without one stops at start with one error line. A benchmark experiment
+    (``+experiment=...``) that is not a smoke run already runs its smoke step at ``BENCHMARK_SMOKE_BATCH``."""
     smoke = "debug=default" in command or "fast_dev_run" in command
-    proc = run_documented(command, workdir, *([] if smoke else ["trainer.fast_dev_run=true"]))
+    extra = [] if smoke else ["trainer.fast_dev_run=true"]
+    if not smoke and "+experiment=" in command:
+        extra.append(f"data.batch_size={BENCHMARK_SMOKE_BATCH}")
+    proc = run_documented(command, workdir, *extra)
     if "trainer=gpu" in command and not torch.cuda.is_available():
         assert proc.returncode == 2 and proc.stderr.strip().splitlines() == [
             line for line in proc.stderr.strip().splitlines() if line.startswith("error: trainer.accelerator=gpu")
