@@ -24,7 +24,8 @@ augment:
   points: true        # the network's online point augmentation: rotation (range: model.net.augmentation), scale, shift
   point_noise: true   # data: clipped Gaussian noise on the sampled points
   color_jitter: true  # data: colour jitter of the RGB crop
-  image_noise: true   # data: the official image noise
+  image_noise: true   # data: the official image noise (sized by the released code for its 224-px crops); an integer C:
+                      # the same noise sized for C-px crops and scaled to this crop (blur lengths, sigmas x image_size/C)
 # the ImageNet ResNet start when its file is not in torch.hub's cache: error (download it, or stop at start with
 # one line naming the file) or random (start from random weights and say so in the log: the CPU recipes)
 pretrained_if_missing: error

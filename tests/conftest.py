@@ -61,6 +61,23 @@ def pretrained_cache(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]
             os.environ[key] = value
 
 
+@pytest.fixture
+def ddp_lock(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
+    """Hold the test session's DDP lock for the test: one multi-process run at a time across the xdist workers.
+    Two CPU DDP launches that start together can draw the same free port (Lightning binds port 0 and closes it,
+    and the next bind may get it again); their ranks then join the wrong group and both runs hang."""
+    import fcntl
+
+    root = tmp_path_factory.getbasetemp()
+    shared = root.parent if os.environ.get("PYTEST_XDIST_WORKER") else root  # the workers' common folder
+    with open(shared / "ddp.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
 @pytest.fixture(scope="session")
 def synthetic_root(tmp_path_factory: pytest.TempPathFactory):
     """A small synthetic CAMERA25/REAL275-style tree, generated once per test session.

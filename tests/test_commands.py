@@ -161,10 +161,12 @@ BENCHMARK_SMOKE_BATCH = 4
 
 @pytest.mark.slow
 @pytest.mark.parametrize("command", SINGLE_RUNS)
-def test_documented_single_run_executes(command: str, workdir: Path) -> None:
+def test_documented_single_run_executes(command: str, workdir: Path, request: pytest.FixtureRequest) -> None:
     """Each short README command runs (as a fast_dev_run) and writes a completed metrics.json; a GPU
     command on a machine without one stops at start with one error line. A benchmark experiment
     (``+experiment=...``) that is not a smoke run already runs its smoke step at ``BENCHMARK_SMOKE_BATCH``."""
+    if "trainer=ddp" in command:
+        request.getfixturevalue("ddp_lock")  # one DDP run at a time (conftest.ddp_lock)
     smoke = "debug=default" in command or "fast_dev_run" in command
     extra = [] if smoke else ["trainer.fast_dev_run=true"]
     if not smoke and "+experiment=" in command:

@@ -292,6 +292,25 @@ def test_datamodule_single_source_and_test(data_root):
         NOCSDataModule("nocs")
 
 
+def test_image_noise_setting_reaches_the_training_readers(data_root):
+    """``augment.image_noise`` as composed reaches every training reader: the released recipes keep the released
+    noise (scale 1), an integer sizes it for that crop side (``augment.image_noise=224`` at 32 px: 1/7)."""
+    from hydra.utils import instantiate
+
+    from agpose.config import compose
+
+    def scales(*overrides: str) -> set[float | None]:
+        cfg = compose("train", [f"data.root={data_root}", "data=camera_real", "data.num_workers=0", *overrides])
+        dm = instantiate(cfg.data)
+        dm.setup("fit")
+        return {d.image_noise_scale for d in dm.train_set.datasets}
+
+    assert scales("recipe=paper") == {1.0} and scales("recipe=official") == {1.0}
+    (scale,) = scales("recipe=demo", "augment.image_noise=224")
+    assert scale == pytest.approx(32 / 224)
+    assert scales("augment.image_noise=false") == {None}
+
+
 def test_datamodule_generates_synthetic_on_first_use(tmp_path, monkeypatch, data_root, capsys, caplog):
     """A missing synthetic tree is generated on first use, and said once: in the log (the console and the
     job log), with nothing printed beside it; a second setup finds it."""

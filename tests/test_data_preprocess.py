@@ -4,6 +4,7 @@ Their outputs against the released readers' on the same frames: ``tests/test_rel
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
@@ -177,6 +178,39 @@ def test_colour_augmentations_are_seeded():
     x = pp.normalize_rgb(img)
     assert x.shape == (3, 64, 64) and x.dtype == np.float32
     np.testing.assert_allclose(x[:, 0, 0], (img[0, 0] / 255.0 - pp.IMAGENET_MEAN) / pp.IMAGENET_STD, rtol=1e-5)
+
+
+def test_image_noise_scaled_to_the_crop():
+    """``image_noise=C``: the released noise sized for C-pixel crops. At a 32-pixel crop with C = 224 (scale
+    1/7) the pixel noise is 1/7 as strong and the blurs leave more of the crop, from the same draws."""
+    assert augment.noise_scale(True, 32) == 1.0 and augment.noise_scale(False, 32) is None
+    assert augment.noise_scale(224, 32) == pytest.approx(1 / 7) and augment.noise_scale(224, 224) == 1.0
+    for bad in (0, -224, 22.4, "224"):
+        with pytest.raises(ValueError, match="image_noise must be true, false or the crop side"):
+            augment.noise_scale(bad, 32)  # type: ignore[arg-type]
+    # the pixel noise alone, on a flat grey crop (the gains keep it flat, the blurs and the sharpen leave it)
+    grey = np.full((32, 32, 3), 128, np.uint8)
+    spread = {s: np.mean([augment.official_image_noise(grey, np.random.default_rng(i), s).std() for i in range(40)])
+              for s in (1.0, 1 / 7)}  # fmt: skip
+    assert 0.08 < spread[1 / 7] / spread[1.0] < 0.25, spread
+    # the blurs: on a texture of 4-pixel squares, what is left of it under a 5 x 5 mean (the pixel noise averages
+    # out). Measured: 0.88 of the released noise's change at scale 1/7; 1.02 with the motion blur left unscaled.
+    texture = cv2.resize(np.random.default_rng(7).integers(0, 256, (8, 8, 3), dtype=np.uint8), (32, 32),
+                         interpolation=cv2.INTER_NEAREST)  # fmt: skip
+    smooth = cv2.blur(texture.astype(np.float32), (5, 5))
+    change = {}
+    for scale in (1.0, 1 / 7):
+        outs = [augment.official_image_noise(texture, np.random.default_rng(i), scale) for i in range(100)]
+        change[scale] = np.mean([np.abs(cv2.blur(o.astype(np.float32), (5, 5)) - smooth).mean() for o in outs])
+    assert change[1 / 7] < 0.95 * change[1.0], change
+    # the same draws for every scale: the generator ends in the same state
+    states = []
+    for scale in (1.0, 1 / 7, 0.5):
+        rng = np.random.default_rng(3)
+        for _ in range(20):
+            augment.official_image_noise(texture, rng, scale)
+        states.append(rng.random())
+    assert states[0] == states[1] == states[2]
 
 
 def test_point_noise_is_clipped():

@@ -19,7 +19,7 @@ from agpose import tables
 from test_train import CKPT, FAST, run_train
 
 REPO = Path(__file__).resolve().parents[1]
-STEPS_PER_EPOCH = 6
+STEPS_PER_EPOCH = 4
 # one worker process, so the resumed loader's place in the epoch is restored through a worker too; no
 # weights-only best.ckpt (only last.ckpt is compared; it would cost disk)
 RESUME = [

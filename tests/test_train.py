@@ -420,7 +420,7 @@ def test_nonfinite_loss(tmp_path: Path, synthetic_root: Path, monkeypatch, mode:
 
 
 @pytest.mark.slow
-def test_ddp_two_cpu_processes_match_single_process(tmp_path: Path, synthetic_root: Path) -> None:
+def test_ddp_two_cpu_processes_match_single_process(tmp_path: Path, synthetic_root: Path, ddp_lock: None) -> None:
     """trainer=ddp on 2 CPU processes (gloo): the test metrics over the split frames equal one process's."""
     common = ["train=false", "kpt=16", "logger=csv", f"data.root={synthetic_root}", *FAST, "seed=3"]
     single = cli(["agpose.train", *common, f"hydra.run.dir={tmp_path / 'single'}"], cwd=tmp_path)
@@ -454,7 +454,7 @@ def probe_env() -> dict[str, str]:
 
 
 @pytest.mark.slow
-def test_ddp_try_out_trains_on_two_cpu_processes(tmp_path: Path, synthetic_root: Path) -> None:
+def test_ddp_try_out_trains_on_two_cpu_processes(tmp_path: Path, synthetic_root: Path, ddp_lock: None) -> None:
     """The README's DDP try-out, `python -m agpose.train trainer=ddp trainer.accelerator=cpu trainer.devices=2
     trainer.fast_dev_run=true`, trains on 2 CPU processes (gloo, plain BatchNorm): after its optimiser step both
     ranks hold the same weights, which moved from the initial ones; each rank drew its own point augmentation.
@@ -533,7 +533,9 @@ def test_ddp_other_rank_logs_its_errors_only(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_ddp_training_equals_one_process_on_the_global_batches(tmp_path: Path, synthetic_root: Path) -> None:
+def test_ddp_training_equals_one_process_on_the_global_batches(
+    tmp_path: Path, synthetic_root: Path, ddp_lock: None
+) -> None:
     """Four optimiser steps of trainer=ddp on 2 CPU processes (4 samples each) equal, to float tolerance, four
     steps of one process whose batches are the two ranks' batches joined (``ddp_probe.GlobalBatches``).
 

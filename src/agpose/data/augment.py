@@ -5,7 +5,7 @@ RGB, points ``(N, 3)`` metres.
 
 * :func:`color_jitter`: torchvision ``ColorJitter(0.4, 0.4, 0.4, 0.3)`` with PIL ops.
 * :func:`official_image_noise`: the released ``rgb_add_noise`` (HSV gains, sharpen, blurs, pixel noise), with
-  its OpenCV calls.
+  its OpenCV calls; optionally scaled to the crop (:func:`noise_scale`, not released).
 * :func:`point_noise`: the released clipped Gaussian point noise.
 
 The image noise and point noise draw from the generator in the order, and with the distributions, in which the
@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 from PIL import Image, ImageEnhance
 
-__all__ = ["color_jitter", "official_image_noise", "point_noise"]
+__all__ = ["color_jitter", "noise_scale", "official_image_noise", "point_noise"]
 
 
 def color_jitter(
@@ -79,7 +79,22 @@ def _motion_blur_kernel(angle_deg: int, length: int) -> np.ndarray | None:
     return kern
 
 
-def official_image_noise(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+def noise_scale(image_noise: bool | int, image_size: int) -> float | None:
+    """The scale of :func:`official_image_noise` for an ``image_noise`` setting: None when it is off
+    (``False``), 1 for the released noise (``True``: its lengths and sigmas in pixels of whatever crop), and
+    ``image_size / C`` for an integer ``C``: the noise the released code sizes for its 224-pixel crops, sized
+    for ``C``-pixel crops and scaled to this one (``image_noise=224`` at a 32-pixel crop: x 1/7)."""
+    if isinstance(image_noise, bool):
+        return 1.0 if image_noise else None
+    if not isinstance(image_noise, int) or image_noise < 1:
+        raise ValueError(
+            f"image_noise must be true, false or the crop side (pixels) the noise is sized for, e.g. 224; "
+            f"got {image_noise!r}"
+        )
+    return image_size / image_noise
+
+
+def official_image_noise(img: np.ndarray, rng: np.random.Generator, scale: float = 1.0) -> np.ndarray:
     """The released ``rgb_add_noise`` on ``(H, W, 3)`` uint8, with a NumPy generator.
 
     Always (after one draw the released code compares with 0): HSV saturation x U(1.25, 1.45) and value x
@@ -89,6 +104,13 @@ def official_image_noise(img: np.ndarray, rng: np.random.Generator) -> np.ndarra
     (angle U(0, 360) deg, length 1..15), Gaussian blur (``cv2.GaussianBlur`` 3x3 with p 0.8 else 5x5, sigma
     U(0, 1)). Always Gaussian pixel noise with sigma ``randint(15)`` (p 0.8) or ``randint(25)``, truncated to
     uint8; p = 0.2 extra N(0, 7) noise.
+
+    ``scale`` (not released; 1: the released noise, bit for bit): the motion-blur length (rounded; none below
+    1 pixel), the Gaussian blur's sigma and the pixel noises' sigmas are multiplied by it, and the sharpened
+    image is blended in with weight ``min(scale, 1)`` (3x3 is the smallest kernel there is). With ``scale = S /
+    224`` an ``S``-pixel crop sees what a released 224-pixel one does: at 32 pixels a 15-pixel blur is 2 pixels,
+    not half the crop, and the pixel noise is that of the 7 x 7 pixels one pixel stands for (their mean). The
+    draws from ``rng`` are the same for every scale.
     """
     rng.random()  # the released `if rng.rand() > 0:` around the HSV gains
     hsv = cv2.cvtColor(img, cv2.COLOR_BGR2HSV).astype(np.uint16)
@@ -99,19 +121,25 @@ def official_image_noise(img: np.ndarray, rng: np.random.Generator) -> np.ndarra
     if rng.random() > 0.8:  # sharpen
         kernel = -np.ones((3, 3))
         kernel[1, 1] = rng.random() * 3 + 9
-        out = cv2.filter2D(out, -1, kernel / kernel.sum())
+        sharp = cv2.filter2D(out, -1, kernel / kernel.sum())
+        out = sharp if scale >= 1 else cv2.addWeighted(sharp, scale, out, 1.0 - scale, 0.0)
     if rng.random() > 0.8:  # motion blur
-        kern = _motion_blur_kernel(int(rng.random() * 360), int(rng.random() * 15) + 1)
+        angle, length = int(rng.random() * 360), int(rng.random() * 15) + 1
+        if scale != 1:
+            length = round(length * scale)
+        kern = _motion_blur_kernel(angle, length) if length >= 1 else None
         if kern is not None:
             out = cv2.filter2D(out, -1, kern)
     if rng.random() > 0.8:  # Gaussian blur
         k = 3 if rng.random() > 0.2 else 5
-        out = cv2.GaussianBlur(out, (k, k), rng.random())
+        sigma = rng.random() * scale
+        if scale == 1 or sigma > 0:  # sigma 0 would mean "from the kernel size" to OpenCV
+            out = cv2.GaussianBlur(out, (k, k), sigma)
 
     sigma = rng.integers(15) if rng.random() > 0.2 else rng.integers(25)
-    out = np.clip(out + rng.standard_normal(out.shape) * sigma, 0, 255).astype(np.uint8)
+    out = np.clip(out + rng.standard_normal(out.shape) * sigma * scale, 0, 255).astype(np.uint8)
     if rng.random() > 0.8:
-        out = np.clip(out + rng.normal(0.0, 7.0, out.shape), 0, 255).astype(np.uint8)
+        out = np.clip(out + rng.normal(0.0, 7.0 * scale, out.shape), 0, 255).astype(np.uint8)
     return out
 
 

@@ -267,7 +267,7 @@ class NOCSDataModule(L.LightningDataModule):
         fill_holes: bool = True,
         point_noise: bool = True,
         color_jitter: bool = True,
-        image_noise: bool = True,
+        image_noise: bool | int = True,
         min_pixels: int = 16,
         on_bad_frame: OnBadFrame = "skip",
         on_bad_test_frame: OnBadFrame = "raise",

@@ -293,7 +293,7 @@ class HouseCat6DTrainDataset(TrainReader):
         fill_holes: bool = True,
         point_noise: bool = True,
         color_jitter: bool = True,
-        image_noise: bool = True,
+        image_noise: bool | int = True,
         on_bad_frame: OnBadFrame = "raise",
         seed: int = 0,
         max_skips: int = 100,

@@ -162,7 +162,7 @@ class NOCSTrainDataset(TrainReader):
         fill_holes: bool = True,
         point_noise: bool = True,
         color_jitter: bool = True,
-        image_noise: bool = True,
+        image_noise: bool | int = True,
         on_bad_frame: OnBadFrame = "raise",
         seed: int = 0,
         max_skips: int = 100,

@@ -247,7 +247,7 @@ class TrainingOptions(Protocol):
     num_points: int
     point_noise: bool
     color_jitter: bool
-    image_noise: bool
+    image_noise_scale: float | None
 
 
 def training_inputs(
@@ -278,8 +278,8 @@ def training_inputs(
     rgb = cv2.resize(color()[rmin:rmax, cmin:cmax], (opts.image_size,) * 2, interpolation=cv2.INTER_LINEAR)
     if opts.color_jitter:
         rgb = augment.color_jitter(rgb, rng)
-    if opts.image_noise:
-        rgb = augment.official_image_noise(rgb, rng)
+    if opts.image_noise_scale is not None:
+        rgb = augment.official_image_noise(rgb, rng, opts.image_noise_scale)
     return pts, pp.normalize_rgb(rgb), pp.remap_choose(choose, rmax - rmin, opts.image_size)
 
 
@@ -295,7 +295,8 @@ class TrainReader(Reader):
     Args (keyword, as every training reader's config): ``image_size`` S, ``num_points`` N,
     ``outlier_threshold`` (``pc_mask`` distance in NOCS units, official 0.1), ``object_aware`` (compute
     ``pc_mask``; else every point is kept), ``fill_holes`` (IP-Basic hole filling of the depth inside the
-    crop), ``point_noise``, ``color_jitter``, ``image_noise`` (the official training augmentations),
+    crop), ``point_noise``, ``color_jitter``, ``image_noise`` (the official training augmentations; an integer
+    ``C`` for ``image_noise``: the noise sized for ``C``-pixel crops, :func:`agpose.data.augment.noise_scale`),
     ``on_bad_frame``, ``seed`` (of integer keys), ``max_skips`` (bad frames in a row before an item gives up),
     ``name`` (in the log's skip lines).
 
@@ -320,7 +321,7 @@ class TrainReader(Reader):
         fill_holes: bool,
         point_noise: bool,
         color_jitter: bool,
-        image_noise: bool,
+        image_noise: bool | int,
         on_bad_frame: OnBadFrame,
         seed: int,
         max_skips: int,
@@ -329,7 +330,8 @@ class TrainReader(Reader):
         super().__init__(image_size, num_points, on_bad_frame, seed, name)
         self.outlier_threshold, self.object_aware = float(outlier_threshold), bool(object_aware)
         self.fill_holes, self.point_noise = bool(fill_holes), bool(point_noise)
-        self.color_jitter, self.image_noise = bool(color_jitter), bool(image_noise)
+        self.color_jitter = bool(color_jitter)
+        self.image_noise_scale = augment.noise_scale(image_noise, int(image_size))
         self.max_skips = int(max_skips)
 
     def __getitem__(self, key: int | tuple[int, int]) -> dict[str, Any]:
