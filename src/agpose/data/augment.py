@@ -136,8 +136,8 @@ def official_image_noise(img: np.ndarray, rng: np.random.Generator, scale: float
         if scale == 1 or sigma > 0:  # sigma 0 would mean "from the kernel size" to OpenCV
             out = cv2.GaussianBlur(out, (k, k), sigma)
 
-    sigma = rng.integers(15) if rng.random() > 0.2 else rng.integers(25)
-    out = np.clip(out + rng.standard_normal(out.shape) * sigma * scale, 0, 255).astype(np.uint8)
+    pixel_sigma = rng.integers(15) if rng.random() > 0.2 else rng.integers(25)
+    out = np.clip(out + rng.standard_normal(out.shape) * pixel_sigma * scale, 0, 255).astype(np.uint8)
     if rng.random() > 0.8:
         out = np.clip(out + rng.normal(0.0, 7.0 * scale, out.shape), 0, 255).astype(np.uint8)
     return out
