@@ -1,0 +1,3 @@
+- seed=1
+- logger=csv
+- task_name=n0_demo

@@ -1,0 +1,4 @@
+- seed=1
+- logger=csv
+- augment.image_noise=224
+- task_name=n1_noise224

@@ -1,0 +1,5 @@
+- seed=1
+- logger=csv
+- model=agpose_official
+- loss=official
+- task_name=n2_official
