@@ -15,7 +15,7 @@ from agpose.data import prepare
 from agpose.data.datamodule import NOCSDataModule
 from agpose.data.nocs import NOCSTestDataset, NOCSTrainDataset
 from agpose.data.reader import BadFrameError, DataError, collate_frames, load_color, load_depth, load_mask
-from agpose.geometry import SYMMETRIC_IDS
+from agpose.geometry import CATEGORIES, SYMMETRIC_IDS
 
 S, N = 64, 128  # small crops and point counts keep the tests fast
 _ROOT_KEY = pytest.StashKey[Path]()
@@ -309,6 +309,34 @@ def test_image_noise_setting_reaches_the_training_readers(data_root):
     (scale,) = scales("recipe=demo", "augment.image_noise=224")
     assert scale == pytest.approx(32 / 224)
     assert scales("augment.image_noise=false") == {None}
+
+
+def test_train_categories_restrict_the_training_draws(data_root):
+    """``data.train_categories`` as composed reaches both NOCS training readers: every item is an instance of
+    those categories, each of them is drawn, and the frames without one are dropped; a name outside the
+    category set, or the option on HouseCat6D, is an error naming the option."""
+    from hydra.utils import instantiate
+
+    from agpose.config import compose
+
+    cfg = compose(
+        "train", [f"data.root={data_root}", "data=camera_real", "data.num_workers=0", "recipe=demo",
+                  "data.train_categories=[camera,laptop,mug]"],
+    )  # fmt: skip
+    dm = instantiate(cfg.data)
+    dm.setup("fit")
+    wanted = {CATEGORIES.index(c) for c in ("camera", "laptop", "mug")}
+    for ds in dm.train_set.datasets:
+        everything = _train(data_root, ds.source)
+        assert 0 < len(ds) <= len(everything) and set(ds.frames) <= set(everything.frames)
+        drawn = {int(ds[(i % len(ds), 7 + i)]["category"]) for i in range(3 * len(ds))}
+        assert drawn == wanted  # all three drawn, nothing else
+    one = _train(data_root, "real", categories=["laptop"])
+    assert {int(one[(i % len(one), i)]["category"]) for i in range(2 * len(one))} == {CATEGORIES.index("laptop")}
+    with pytest.raises(ValueError, match="data.train_categories.*'cup'"):
+        _train(data_root, "real", categories=["cup"])
+    with pytest.raises(ValueError, match="train_categories is an option of the NOCS datasets"):
+        NOCSDataModule("housecat6d", train_categories=["camera"])
 
 
 def test_datamodule_generates_synthetic_on_first_use(tmp_path, monkeypatch, data_root, capsys, caplog):

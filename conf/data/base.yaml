@@ -16,6 +16,7 @@ seed: ${seed}
 on_bad_frame: skip         # a bad training frame: another draw, counted (train/bad_frames) and logged once
 on_bad_test_frame: raise   # a bad test frame stops the run (skip: its objects count as misses)
 max_bad_fraction: 0.01     # stop when more than 1% of an epoch's training draws are bad frames
+train_categories: null     # NOCS data: train on these categories alone, e.g. [camera,laptop,mug] (null: all six)
 point_noise: ${augment.point_noise}
 color_jitter: ${augment.color_jitter}
 image_noise: ${augment.image_noise}

@@ -246,6 +246,9 @@ class NOCSDataModule(L.LightningDataModule):
             the attribute ``category_set``.
         object_aware: HouseCat6D only: ``pc_mask`` from the instances' meshes (True) or all points kept
             (False, the released HouseCat6D training); ``None`` is False there. The NOCS readers always make it.
+        train_categories: NOCS datasets only: train on these categories alone (e.g. ``[camera, laptop, mug]``;
+            ``None``: all). The test and validation frames keep every category; the metric reports those
+            with predictions.
     """
 
     def __init__(
@@ -277,9 +280,12 @@ class NOCSDataModule(L.LightningDataModule):
         num_categories: int | None = None,
         category_set: str | None = None,
         object_aware: bool | None = None,
+        train_categories: Sequence[str] | None = None,
     ):
         super().__init__()
         self._check_args(dataset, batch_size, num_categories, object_aware, test_split)
+        if train_categories is not None and DATASETS[dataset].layout == "housecat6d":
+            raise ValueError("train_categories is an option of the NOCS datasets; leave it null for housecat6d")
         spec = DATASETS[dataset]
         if category_set is not None and category_set != spec.category_set:
             raise ValueError(f"category_set={category_set!r}, but dataset {dataset} has {spec.category_set!r}")
@@ -321,6 +327,7 @@ class NOCSDataModule(L.LightningDataModule):
             seed=seed,
         )
         self.synthetic_kwargs = dict(synthetic or {})
+        self.train_categories = None if train_categories is None else [str(c) for c in train_categories]
         self.train_set: MixedDataset | None = None
         self.test_set: NOCSTestDataset | HouseCat6DTestDataset | None = None
         self.val_set: NOCSTestDataset | HouseCat6DTestDataset | None = None
@@ -373,7 +380,10 @@ class NOCSDataModule(L.LightningDataModule):
                     HouseCat6DTrainDataset(self.root, object_aware=self.object_aware, **self.train_kwargs)
                 ]
             else:
-                train = [NOCSTrainDataset(self.root, s, **self.train_kwargs) for s in self.sources]
+                train = [
+                    NOCSTrainDataset(self.root, s, categories=self.train_categories, **self.train_kwargs)
+                    for s in self.sources
+                ]
             self.train_set = MixedDataset(train)
         if stage in (None, "fit", "validate") and self.val_set is None:
             self.val_set = self._test_set(max_frames=self.val_max_frames)

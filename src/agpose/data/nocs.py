@@ -13,8 +13,10 @@ or yields its ground truth alone (test; its objects count as misses).
 
 from __future__ import annotations
 
+import logging
 import os
 import pickle
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Literal
 
@@ -48,6 +50,8 @@ __all__ = [
     "depth_file",
     "frame_of",
 ]
+
+log = logging.getLogger(__name__)
 
 PREPARE_HINT = (
     "check the data root with `python -m agpose.data.prepare ROOT` (README section 'Preparing CAMERA25 / REAL275')"
@@ -143,6 +147,9 @@ class NOCSTrainDataset(TrainReader):
         on_bad_frame: ``"raise"`` or ``"skip"`` (see :mod:`agpose.data.reader`).
         seed: base seed for integer keys.
         max_skips: give up (raise) after this many bad frames in a row for one item.
+        categories: train on these categories alone (names of ``agpose.CATEGORIES``); ``None``: all. The
+            reader then reads every frame's label once at start, keeps the frames with an instance of them
+            and draws among those instances only.
 
     Item (key ``i`` or ``(i, sample_seed)``): the keys of :class:`~agpose.data.reader.TrainReader`, ``domain``
     0 for camera and 1 for real, ``path`` the frame (``camera/train/00000/0000``).
@@ -166,6 +173,7 @@ class NOCSTrainDataset(TrainReader):
         on_bad_frame: OnBadFrame = "raise",
         seed: int = 0,
         max_skips: int = 100,
+        categories: Sequence[str] | None = None,
     ):
         if source not in TRAIN_SOURCES:
             raise ValueError(f"source must be one of {sorted(TRAIN_SOURCES)}, got {source!r}")
@@ -185,6 +193,36 @@ class NOCSTrainDataset(TrainReader):
             raise DataError(f"{list_path} lists no frame; {PREPARE_HINT}.")
         self.models = _load_models(_require(self.root / model_rel, f"{source} model points"))
         self._trees: dict[str, Any] = {}
+        self.category_ids: frozenset[int] | None = None
+        if categories is not None:
+            self._keep_categories(categories, list_path)
+
+    def _keep_categories(self, categories: Sequence[str], list_path: Path) -> None:
+        """Keep the frames with an instance of ``categories`` (``self.category_ids``, 0-based)."""
+        unknown = [c for c in categories if c not in CATEGORIES]
+        if unknown or not categories:
+            raise ValueError(
+                f"train categories (data.train_categories) must be a non-empty list of {list(CATEGORIES)}, got {list(categories)}"
+            )
+        self.category_ids = frozenset(CATEGORIES.index(c) for c in categories)
+        kept = []
+        for frame in self.frames:
+            label_path = Path(f"{self.root / frame}_label.pkl")
+            ids = load_pickle(label_path, "training label", LABEL_KEYS, keys_fix=KEYS_FIX)["class_ids"]
+            if any(int(c) - 1 in self.category_ids for c in ids):
+                kept.append(frame)
+        if not kept:
+            raise DataError(
+                f"{list_path}: no frame has an instance of {list(categories)}; check data.train_categories."
+            )
+        log.info(
+            "%s: %d of %d frames have an instance of %s",
+            self._skips.name,
+            len(kept),
+            len(self.frames),
+            list(categories),
+        )
+        self.frames = kept
 
     def _tree(self, name: str) -> Any:
         tree = self._trees.get(name)
@@ -202,7 +240,13 @@ class NOCSTrainDataset(TrainReader):
         n_inst = len(label["instance_ids"])
         if n_inst == 0:
             raise BadFrameError(label_path, "label has no instance", FRAME_FIX)
-        k = int(rng.integers(n_inst))
+        if self.category_ids is None:
+            k = int(rng.integers(n_inst))
+        else:
+            wanted = [i for i, c in enumerate(label["class_ids"]) if int(c) - 1 in self.category_ids]
+            if not wanted:
+                raise BadFrameError(label_path, f"no instance of the categories {sorted(self.category_ids)}", FRAME_FIX)
+            k = wanted[int(rng.integers(len(wanted)))]
         cat = int(label["class_ids"][k]) - 1
         if not 0 <= cat < len(CATEGORIES):
             raise BadFrameError(label_path, f"class id {cat + 1} outside 1..{len(CATEGORIES)}", FRAME_FIX)
