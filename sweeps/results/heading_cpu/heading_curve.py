@@ -4,7 +4,8 @@
 
 Each RUN_DIR is a run folder whose ``snapshots/step=*.ckpt`` were written during training, e.g. by adding
 ``'+callbacks.snapshots={_target_:lightning.pytorch.callbacks.ModelCheckpoint,dirpath:${paths.output_dir}/snapshots,filename:"{step}",every_n_train_steps:150,save_top_k:-1,save_weights_only:true}'``
-to the training command. For every snapshot it runs
+to the training command (its step count must differ from ``callbacks.last_checkpoint.every_n_train_steps``,
+50 in the recipes: Lightning refuses two checkpoint callbacks of one state key). For every snapshot it runs
 :func:`rotation_errors.errors` (``../rotation_cpu_budget/rotation_errors.py``) on ``--items`` instances of the
 held-out REAL-like test frames (GT box and mask, eval mode) and records per category the median error of the
 regressed rotation (camera, laptop, mug: the full rotation, heading included; bottle, bowl, can: the up axis)
