@@ -80,7 +80,7 @@ def curve(run: Path, n_items: int) -> list[dict]:
                 a = np.array(full[c])
                 rows.append(
                     dict(
-                        run=run.name if run.name not in ("", ".") else str(run),
+                        run=str(cfg.get("task_name") or run.resolve().name),
                         step=step,
                         samples=step * batch,
                         category=name,
