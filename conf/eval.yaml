@@ -8,3 +8,5 @@ defaults:
 
 task_name: eval
 # ckpt_path (null in train.yaml) is required: agpose.eval stops with an error line without it
+# the rotation read out at test: regressed or keypoint_fit (model.net.test_rotation); null: the checkpoint's own
+test_rotation: null

@@ -93,6 +93,37 @@ def variant_cases() -> list[tuple[str, str, str, bool]]:
     return cases
 
 
+def test_test_rotation_keypoint_fit_reads_the_rotation_off_the_keypoint_nocs() -> None:
+    """``test_rotation=keypoint_fit`` changes the eval-mode rotation alone, to the fit of the outputs' keypoint
+    NOCS onto their keypoints; training mode and every other output are the regressed network's."""
+    from agpose.models.rotation import fit_rotation, geodesic_angle_deg
+
+    torch.manual_seed(0)
+    regressed = small()
+    fitted = small("model.net.test_rotation=keypoint_fit")
+    fitted.load_state_dict(regressed.state_dict())
+    batch = make_batch(2, 512, 32)
+    for model in (regressed, fitted):
+        model.eval()
+    with torch.no_grad():
+        a, b = regressed(batch), fitted(batch)
+    assert set(a) == set(b) and all(torch.equal(a[k], b[k]) for k in a if k != "rotation")
+    # the outputs' keypoints are the network's plus the centroid (0.7 m) in float32: the untrained keypoints lie
+    # within about 1e-4 m of each other, so that rounding (4e-8 m) turns the fit by up to about 0.03 degrees
+    refit = fit_rotation(b["keypoints"], b["keypoints_nocs"])
+    assert geodesic_angle_deg(b["rotation"], refit).max() < 0.1
+    assert not torch.allclose(a["rotation"], b["rotation"], atol=1e-2)
+    regressed.train()
+    fitted.train()
+    torch.manual_seed(1)
+    a = regressed(batch)
+    torch.manual_seed(1)
+    b = fitted(batch)
+    assert torch.equal(a["rotation"], b["rotation"])
+    with pytest.raises(ValueError, match="test_rotation='fit'"):
+        small("model.net.test_rotation=fit")
+
+
 def test_the_variant_cases_cover_every_pair() -> None:
     cases = variant_cases()
     detectors, gafas = options("model/detector"), options("model/gafa")

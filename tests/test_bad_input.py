@@ -87,6 +87,11 @@ def damaged(checkpoint: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[
         ("data.num_workers=-1", "data.num_workers=-1: must be >= 0 (e.g. data.num_workers=2)"),
         ("data.image_size=100", "data.image_size=100: the RGB crop must be a multiple of 8"),
         ("data.on_bad_frame=ignore", "data.on_bad_frame='ignore': must be one of raise, skip"),
+        ("model.net.test_rotation=fit", "model.net.test_rotation='fit': must be one of regressed, keypoint_fit"),
+        (
+            "data.train_categories=[cup]",
+            "data: ValueError: train categories (data.train_categories) must be a non-empty list of",
+        ),
         ("model.optimizer.lr=fast", "model.optimizer.lr='fast': must be a number (e.g. model.optimizer.lr=5e-4)"),
         ("model.optimizer.lr=0", "model.optimizer.lr=0: must be > 0 (e.g. model.optimizer.lr=5e-4)"),
         ("trainer.max_epochs=abc", "trainer.max_epochs='abc': must be an integer or null"),

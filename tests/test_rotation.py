@@ -7,6 +7,7 @@ import torch
 from agpose.geometry import SYMMETRIC_IDS, canonicalize_symmetric
 from agpose.models.rotation import (
     euler_xyz_matrix,
+    fit_rotation,
     geodesic_angle_deg,
     ortho6d_to_matrix,
     rotation_about_x,
@@ -164,3 +165,22 @@ def test_ortho6d_is_gram_schmidt_on_the_y_column():
     x /= np.linalg.norm(x, axis=1, keepdims=True)
     z = np.cross(x, y)
     np.testing.assert_allclose(ortho6d_to_matrix(r).numpy(), np.stack([x, y, z], axis=2), atol=1e-10)
+
+
+def test_fit_rotation_recovers_a_similarity():
+    """``fit_rotation`` returns the rotation of ``p = s R q + t`` (up to the noise), a proper rotation also when
+    the best orthogonal fit is a reflection, and the shape error names both shapes."""
+    g = torch.Generator().manual_seed(0)
+    R = ortho6d_to_matrix(torch.randn(5, 6, generator=g, dtype=torch.float64))
+    q = torch.randn(5, 16, 3, generator=g, dtype=torch.float64)
+    p = 0.4 * q @ R.transpose(1, 2) + torch.randn(5, 1, 3, generator=g, dtype=torch.float64)
+    assert torch.allclose(fit_rotation(p, q), R, atol=1e-10)
+    noisy = p + 0.01 * torch.randn(p.shape, generator=g, dtype=torch.float64)
+    assert geodesic_angle_deg(fit_rotation(noisy, q), R).max() < 2.0
+    mirrored = q * torch.tensor([-1.0, 1.0, 1.0], dtype=torch.float64)  # p is q's mirror image
+    fit = fit_rotation(mirrored, q)
+    assert torch.allclose(torch.det(fit), torch.ones(5, dtype=torch.float64), atol=1e-10)
+    _assert_rotation(fit.float())
+    assert fit_rotation(p.float(), q.float()).dtype == torch.float32
+    with pytest.raises(ValueError, match=r"\(5, 16, 3\) and \(5, 16\)"):
+        fit_rotation(p, q[..., 0])

@@ -7,12 +7,14 @@ import io
 import json
 import logging
 import os
+import pickle
 import shutil
 import subprocess
 import sys
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 import torch
 import yaml
@@ -321,6 +323,21 @@ def test_eval_reproduces_end_of_training_metrics(tmp_path: Path, synthetic_root:
     assert eval_metrics.keys() == train_metrics.keys()
     for key, value in train_metrics.items():
         assert value == pytest.approx(eval_metrics[key], nan_ok=True), key
+
+    # test_rotation=keypoint_fit reads the same weights' rotation off the keypoint NOCS: other rotations, the
+    # same translations
+    cfg = make_cfg(tmp_path / "fit", synthetic_root, [f"ckpt_path={ckpt}", "test_rotation=keypoint_fit"], "eval")
+    evaluate(cfg)
+
+    def poses(folder: Path) -> np.ndarray:
+        files = sorted((folder / "run" / "results" / "test").glob("results_*.pkl"))
+        assert files, folder
+        return np.concatenate([pickle.loads(f.read_bytes())["pred_RTs"] for f in files])
+
+    regressed, fitted = poses(tmp_path / "eval"), poses(tmp_path / "fit")
+    assert regressed.shape == fitted.shape and len(regressed) > 0
+    np.testing.assert_allclose(fitted[:, :3, 3], regressed[:, :3, 3], atol=1e-6)
+    assert np.abs(fitted[:, :3, :3] - regressed[:, :3, :3]).max() > 1e-2
 
 
 @pytest.mark.slow

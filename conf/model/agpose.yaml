@@ -27,6 +27,9 @@ net:
     angle_range_deg: [0.0, 20.0]
   gafa_input: keypoint_features
   num_categories: ${data.num_categories}  # the data config's category count (NOCS 6, HouseCat6D 10)
+  # the rotation at test: regressed (the pose estimator's, paper and released code) or keypoint_fit (the fit of
+  # the predicted keypoint NOCS onto the keypoints; training is unchanged: sweeps/results/heading_cpu)
+  test_rotation: regressed
 loss: ${loss}
 optimizer:
   _target_: torch.optim.Adam

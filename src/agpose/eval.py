@@ -3,7 +3,8 @@
 The network is rebuilt from the model config stored in the checkpoint by ``agpose.train`` (so no model
 overrides are needed), with the crop size and point count it was trained with; the configured test split is
 evaluated with the NOCS protocol, the table printed, and ``metrics.json`` plus the per-frame result pickles
-written in the run folder.
+written in the run folder. ``test_rotation=keypoint_fit`` reads the rotation of the same weights from the
+keypoint NOCS instead of the pose regressor (``model.net.test_rotation``).
 """
 
 from __future__ import annotations
@@ -40,6 +41,8 @@ def evaluate(cfg: DictConfig) -> tuple[dict[str, float], dict[str, Any]]:
             cfg.model.net = OmegaConf.create(net_config_for_restore(ckpt["agpose_model_config"]))
         else:
             log.warning("%s has no stored model config: using the configured model", path)
+        if cfg.get("test_rotation") is not None:  # a readout of the same weights, not a different network
+            cfg.model.net.test_rotation = cfg.test_rotation
         for key, value in ckpt.get("agpose_data_shape", {}).items():
             if cfg.data[key] != value:
                 log.info("data.%s=%s from the checkpoint (configured %s)", key, value, cfg.data[key])

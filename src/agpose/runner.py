@@ -37,6 +37,7 @@ from agpose import joblog
 from agpose.data.datasets import DATASETS
 from agpose.errors import ConfigError, InputError
 from agpose.lit_module import AGPoseModule
+from agpose.models.agpose import TEST_ROTATIONS
 
 log = logging.getLogger(__name__)
 
@@ -77,6 +78,7 @@ CHOICE_CHECKS: tuple[tuple[str, Collection[str]], ...] = (
     ("data.on_bad_test_frame", ("raise", "skip")),
     ("model.on_nonfinite_loss", ("raise", "skip")),
     ("model.iou", ("nocs", "catre", "exact")),
+    ("model.net.test_rotation", TEST_ROTATIONS),
     ("matmul_precision", ("highest", "high", "medium")),
 )
 _ABSENT = object()

@@ -286,6 +286,13 @@ class NOCSDataModule(L.LightningDataModule):
         self._check_args(dataset, batch_size, num_categories, object_aware, test_split)
         if train_categories is not None and DATASETS[dataset].layout == "housecat6d":
             raise ValueError("train_categories is an option of the NOCS datasets; leave it null for housecat6d")
+        if train_categories is not None:
+            known = CATEGORY_SETS[DATASETS[dataset].category_set].categories
+            if not train_categories or any(c not in known for c in train_categories):
+                raise ValueError(
+                    f"train categories (data.train_categories) must be a non-empty list of {list(known)}, "
+                    f"got {list(train_categories)}"
+                )
         spec = DATASETS[dataset]
         if category_set is not None and category_set != spec.category_set:
             raise ValueError(f"category_set={category_set!r}, but dataset {dataset} has {spec.category_set!r}")

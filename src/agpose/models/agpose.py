@@ -13,6 +13,11 @@ Data flow (reference sheet sec. 1), B batch, N points, S crop side, k keypoints,
 8. NOCS head(features, category) -> ``P_kpt^nocs`` (B,k,3).
 9. Estimator(``P_kpt``, ``P_kpt^nocs.detach()``, features) -> R, t (residual on ``c``), s (metric extents).
 10. Outputs are mapped back to the camera frame (undoing the augmentation when it was applied).
+
+``test_rotation="keypoint_fit"`` (not in the paper or the released code) replaces, in eval mode only, the
+regressed R by the rotation of the least-squares fit of ``P_kpt^nocs`` onto ``P_kpt``
+(:func:`~agpose.models.rotation.fit_rotation`), the correspondence-based estimate of NOCS-style methods;
+training, the losses and t, s are unchanged (measured for issue 27: ``sweeps/results/heading_cpu``).
 """
 
 from __future__ import annotations
@@ -26,8 +31,10 @@ from torch import nn
 from agpose.config import instantiate_preset
 from agpose.models.augmentation import sample_point_augmentation
 from agpose.models.psp_resnet import gather_pixel_features
+from agpose.models.rotation import fit_rotation
 
 GAFA_INPUTS = ("keypoint_features", "queries")
+TEST_ROTATIONS = ("regressed", "keypoint_fit")
 
 
 class AGPose(nn.Module):
@@ -45,6 +52,8 @@ class AGPose(nn.Module):
         augmentation: keyword arguments of ``sample_point_augmentation`` (its distributions).
         gafa_input: ``"keypoint_features"`` (official) or ``"queries"`` (paper text).
         num_categories: number of object categories (ids 0..num_categories-1).
+        test_rotation: the rotation in eval mode: ``"regressed"`` (the estimator's, as the paper and the
+            released code) or ``"keypoint_fit"`` (the fit of the keypoint NOCS onto the keypoints).
     """
 
     def __init__(
@@ -60,10 +69,13 @@ class AGPose(nn.Module):
         augmentation: dict[str, Any] | None = None,
         gafa_input: str = "keypoint_features",
         num_categories: int = 6,
+        test_rotation: str = "regressed",
     ) -> None:
         super().__init__()
         if gafa_input not in GAFA_INPUTS:
             raise ValueError(f"gafa_input={gafa_input!r}: expected one of {GAFA_INPUTS}")
+        if test_rotation not in TEST_ROTATIONS:
+            raise ValueError(f"test_rotation={test_rotation!r}: expected one of {TEST_ROTATIONS}")
         self.rgb_backbone = rgb_backbone
         self.point_backbone = point_backbone
         self.detector = detector
@@ -75,6 +87,7 @@ class AGPose(nn.Module):
         self.augmentation = dict(augmentation or {})
         self.gafa_input = gafa_input
         self.num_categories = num_categories
+        self.test_rotation = test_rotation
 
     @classmethod
     def from_preset(cls, name: str = "agpose", overrides: Sequence[str] = ()) -> AGPose:
@@ -123,6 +136,8 @@ class AGPose(nn.Module):
             out["reconstruction_offsets"] = offsets
         nocs = self.nocs_head(features, category)
         R, t, s = self.estimator(kpts, nocs.detach(), features)
+        if not self.training and self.test_rotation == "keypoint_fit":
+            R = fit_rotation(kpts.detach(), nocs.detach()).to(R.dtype)
 
         if aug is not None:
             out["keypoints"] = aug.points_to_camera(kpts, centre)

@@ -25,6 +25,7 @@ __all__ = [
     "rotation_about_y",
     "rotation_about_z",
     "geodesic_angle_deg",
+    "fit_rotation",
 ]
 
 _NORM_EPS = 1e-8
@@ -120,3 +121,22 @@ def geodesic_angle_deg(R1: torch.Tensor, R2: torch.Tensor) -> torch.Tensor:
     trace = (R1 * R2).sum(dim=(-2, -1))  # trace(R1^T R2)
     cos = ((trace - 1.0) / 2.0).clamp(-1.0, 1.0)
     return torch.rad2deg(torch.acos(cos))
+
+
+def fit_rotation(p: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
+    """Rotation ``R (B, 3, 3)`` of the least-squares similarity ``p ~ s R q + t`` from ``q (B, k, 3)`` onto
+    ``p (B, k, 3)`` (Umeyama 1991: the SVD of the cross-covariance, a reflection turned into a rotation).
+
+    With ``q`` the keypoint NOCS and ``p`` the keypoints it is the rotation the keypoint correspondences
+    give (``AGPose(test_rotation="keypoint_fit")``). Computed in float64, returned in ``p``'s dtype.
+    """
+    if p.dim() != 3 or p.shape[-1] != 3 or q.shape != p.shape:
+        raise ValueError(f"p and q must both have shape (B, k, 3), got {tuple(p.shape)} and {tuple(q.shape)}")
+    pc = p.double() - p.double().mean(dim=1, keepdim=True)
+    qc = q.double() - q.double().mean(dim=1, keepdim=True)
+    u, _, vh = torch.linalg.svd(pc.transpose(1, 2) @ qc)
+    d = torch.sign(torch.det(u @ vh))
+    d = torch.where(d == 0, torch.ones_like(d), d)
+    fix = torch.diag_embed(torch.stack([torch.ones_like(d), torch.ones_like(d), d], dim=1))
+    rotation: torch.Tensor = (u @ fix @ vh).to(p.dtype)
+    return rotation
