@@ -14,7 +14,7 @@ import hydra
 import pytest
 from omegaconf import OmegaConf
 
-from agpose.config import compose
+from agpose.config import compose, options
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
 PRESETS = sorted(p.stem for p in (CONF / "model").glob("*.yaml"))
@@ -88,6 +88,16 @@ def test_released_recipes_keep_float32_matmuls_and_validate_cheaply() -> None:
         assert cfg.trainer.check_val_every_n_epoch == every and cfg.data.val_max_frames == 100, experiment
     with pytest.raises(ConfigError, match="matmul_precision='fast': must be one of highest, high, medium"):
         check_config(compose("train", ["matmul_precision=fast"]))
+
+
+def test_only_the_cpu_recipes_read_the_rotation_off_the_keypoint_nocs() -> None:
+    """The CPU recipes (demo, converge) test with ``model.net.test_rotation=keypoint_fit``; the paper's and the
+    released recipes, and every experiment of ``conf/experiment/``, keep the regressed rotation."""
+    for recipe in options("recipe"):
+        expected = "keypoint_fit" if recipe in ("demo", "converge") else "regressed"
+        assert compose("train", [f"recipe={recipe}"]).model.net.test_rotation == expected, recipe
+    for experiment in options("experiment"):
+        assert compose("train", [f"+experiment={experiment}"]).model.net.test_rotation == "regressed", experiment
 
 
 def test_eval_logs_where_training_does() -> None:

@@ -314,7 +314,10 @@ class AGPoseModule(L.LightningModule):
         # mean over the processes keeps them (to float rounding)
         self.log_dict({f"{stage}/{k}": v for k, v in values.items()}, sync_dist=True)
         if self.trainer.is_global_zero and not self.trainer.sanity_checking:
-            log_metric_table(values, title=f"{stage} (epoch {self.current_epoch})")
+            title = f"{stage} (epoch {self.current_epoch})"
+            if getattr(self.net, "test_rotation", "regressed") != "regressed":
+                title += f", rotation: {self.net.test_rotation} (model.net.test_rotation)"
+            log_metric_table(values, title=title)
 
     def on_validation_epoch_end(self) -> None:
         self._finish("val")
