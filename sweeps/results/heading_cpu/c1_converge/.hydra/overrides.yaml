@@ -1,0 +1,5 @@
+- recipe=converge
+- seed=1
+- logger=csv
+- task_name=c1_converge
+- +callbacks.snapshots={_target_:lightning.pytorch.callbacks.ModelCheckpoint,dirpath:${paths.output_dir}/snapshots,filename:"{step}",every_n_train_steps:150,save_top_k:-1,save_weights_only:true}

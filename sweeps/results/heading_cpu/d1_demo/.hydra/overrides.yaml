@@ -1,0 +1,4 @@
+- seed=1
+- logger=csv
+- task_name=d1_demo
+- +callbacks.snapshots={_target_:lightning.pytorch.callbacks.ModelCheckpoint,dirpath:${paths.output_dir}/snapshots,filename:"{step}",every_n_train_steps:25,save_top_k:-1,save_weights_only:true}
