@@ -324,9 +324,10 @@ def test_eval_reproduces_end_of_training_metrics(tmp_path: Path, synthetic_root:
     for key, value in train_metrics.items():
         assert value == pytest.approx(eval_metrics[key], nan_ok=True), key
 
-    # test_rotation=keypoint_fit reads the same weights' rotation off the keypoint NOCS: other rotations, the
-    # same translations
-    cfg = make_cfg(tmp_path / "fit", synthetic_root, [f"ckpt_path={ckpt}", "test_rotation=keypoint_fit"], "eval")
+    # the main job's recipe tests with the keypoint-NOCS readout; test_rotation=regressed reads the same weights'
+    # rotation off the pose regressor: other rotations, the same translations
+    assert cfg.model.net.test_rotation == "keypoint_fit"
+    cfg = make_cfg(tmp_path / "fit", synthetic_root, [f"ckpt_path={ckpt}", "test_rotation=regressed"], "eval")
     evaluate(cfg)
 
     def poses(folder: Path) -> np.ndarray:
@@ -580,6 +581,7 @@ def test_ddp_training_equals_one_process_on_the_global_batches(
         "model.scheduler.max_lr=0.05",
         "model.scheduler.step_size_up=2",
         "+callbacks.eval_mode._target_=ddp_probe.EvalModeTraining",
+        "model.net.test_rotation=regressed",  # eval mode while training: the regressor must produce the rotation
         "+callbacks.probe._target_=ddp_probe.RankProbe",
     ]
     runs = {

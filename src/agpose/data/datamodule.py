@@ -283,16 +283,7 @@ class NOCSDataModule(L.LightningDataModule):
         train_categories: Sequence[str] | None = None,
     ):
         super().__init__()
-        self._check_args(dataset, batch_size, num_categories, object_aware, test_split)
-        if train_categories is not None and DATASETS[dataset].layout == "housecat6d":
-            raise ValueError("train_categories is an option of the NOCS datasets; leave it null for housecat6d")
-        if train_categories is not None:
-            known = CATEGORY_SETS[DATASETS[dataset].category_set].categories
-            if not train_categories or any(c not in known for c in train_categories):
-                raise ValueError(
-                    f"train categories (data.train_categories) must be a non-empty list of {list(known)}, "
-                    f"got {list(train_categories)}"
-                )
+        self._check_args(dataset, batch_size, num_categories, object_aware, test_split, train_categories)
         spec = DATASETS[dataset]
         if category_set is not None and category_set != spec.category_set:
             raise ValueError(f"category_set={category_set!r}, but dataset {dataset} has {spec.category_set!r}")
@@ -341,7 +332,12 @@ class NOCSDataModule(L.LightningDataModule):
 
     @staticmethod
     def _check_args(
-        dataset: str, batch_size: int, num_categories: int | None, object_aware: bool | None, test_split: str | None
+        dataset: str,
+        batch_size: int,
+        num_categories: int | None,
+        object_aware: bool | None,
+        test_split: str | None,
+        train_categories: Sequence[str] | None,
     ) -> None:
         if dataset not in DATASETS:
             raise ValueError(f"dataset must be one of {', '.join(DATASETS)}, got {dataset!r}")
@@ -356,6 +352,14 @@ class NOCSDataModule(L.LightningDataModule):
             raise ValueError(f"test_split={test_split!r}: housecat6d tests on its test_scene* folders; leave it null")
         if DATASETS[dataset].layout != "housecat6d" and object_aware is False:
             raise ValueError("object_aware=False is a HouseCat6D option: the NOCS readers always make pc_mask")
+        if train_categories is not None and DATASETS[dataset].layout == "housecat6d":
+            raise ValueError("train_categories is an option of the NOCS datasets; leave it null for housecat6d")
+        known = CATEGORY_SETS[DATASETS[dataset].category_set].categories
+        if train_categories is not None and (not train_categories or any(c not in known for c in train_categories)):
+            raise ValueError(
+                f"train categories (data.train_categories) must be a non-empty list of {list(known)}, "
+                f"got {list(train_categories)}"
+            )
 
     @staticmethod
     def _split_batch(batch_size: int, ratio: Sequence[float]) -> list[int]:

@@ -93,10 +93,15 @@ class AGPose(nn.Module):
     def from_preset(cls, name: str = "agpose", overrides: Sequence[str] = ()) -> AGPose:
         """The network of ``conf/model/<name>.yaml``, built as training builds it (the one definition).
 
+        Its rotation readout is the preset's (``test_rotation="regressed"``), not the default CPU recipe's,
+        unless an override sets ``model.net.test_rotation``.
+
         ``agpose`` is the paper preset, ``agpose_official`` the released code's extended version.
         ``overrides`` are command-line overrides, e.g. ``["kpt=16", "K=8", "model/detector=fps",
         "model/gafa=local", "model.net.reconstructor=null"]``.
         """
+        if not any(o.lstrip("+~").split("=")[0] == "model.net.test_rotation" for o in overrides):
+            overrides = [*overrides, "model.net.test_rotation=regressed"]  # the preset's readout, not recipe=demo's
         model = instantiate_preset("model", name, "model.net", overrides)
         if not isinstance(model, cls):
             raise TypeError(f"conf/model/{name}.yaml builds {type(model).__name__}, not {cls.__name__}")
@@ -137,7 +142,7 @@ class AGPose(nn.Module):
         nocs = self.nocs_head(features, category)
         R, t, s = self.estimator(kpts, nocs.detach(), features)
         if not self.training and self.test_rotation == "keypoint_fit":
-            R = fit_rotation(kpts.detach(), nocs.detach()).to(R.dtype)
+            R = fit_rotation(kpts.detach().float(), nocs.detach().float())  # float32 at least (bf16 autocast)
 
         if aug is not None:
             out["keypoints"] = aug.points_to_camera(kpts, centre)
