@@ -61,6 +61,7 @@ def snapshots(run: Path) -> list[tuple[int, Path]]:
 def curve(run: Path, n_items: int) -> list[dict]:
     cfg = OmegaConf.load(run / ".hydra/config.yaml")
     cfg.paths.output_dir = str(run)
+    cfg.model.net.test_rotation = "regressed"  # the regressed medians; the fit is computed beside them
     module = instantiate(cfg.model)
     batch = int(cfg.data.batch_size)
     nocs.TRAIN_SOURCES["real_test"] = ("real/test_list.txt", "obj_models/real_test.pkl", REAL_INTRINSICS, 1)

@@ -8,7 +8,9 @@ instance cropped as in training (GT box, GT mask, no augmentation); the network 
 each category: the median geodesic error (the y-axis error for the symmetric classes), the median error
 of the y (up) axis alone, the share under 10 degrees and a histogram; and, to tell the NOCS head from the
 pose regressor, the median error of the rotation that a least-squares fit (Umeyama, with scale) of the
-predicted keypoint NOCS to the predicted keypoints gives (``nocs-fit``). Prints markdown-like lines.
+predicted keypoint NOCS to the predicted keypoints gives (``nocs-fit``: ``agpose.models.rotation.fit_rotation``,
+what ``model.net.test_rotation=keypoint_fit`` reads at test). The first column is always the regressed
+rotation, whatever readout the run tested with. Prints markdown-like lines.
 """
 
 import sys
@@ -24,20 +26,13 @@ from agpose.checkpoint import read_checkpoint
 from agpose.data import nocs
 from agpose.data.constants import REAL_INTRINSICS
 from agpose.geometry import CATEGORIES, SYMMETRIC_IDS
+from agpose.models.rotation import fit_rotation
 
 BINS = [0, 10, 20, 45, 90, 135, 180]
 
 
 def angle_deg(cos: torch.Tensor) -> float:
     return float(torch.rad2deg(torch.acos(cos.clamp(-1, 1))))
-
-
-def umeyama_rotation(P: torch.Tensor, Q: torch.Tensor) -> torch.Tensor:
-    """The rotation R of the similarity that best maps Q (k,3) onto P (k,3): P ~ s R Q + t."""
-    Pc, Qc = P - P.mean(0), Q - Q.mean(0)
-    U, _, Vh = torch.linalg.svd(Pc.T @ Qc)
-    d = torch.sign(torch.det(U @ Vh))
-    return U @ torch.diag(torch.stack([torch.ones_like(d), torch.ones_like(d), d])) @ Vh
 
 
 def errors(net, cfg, source: str, n_items: int) -> tuple[dict, dict, dict]:
@@ -51,6 +46,8 @@ def errors(net, cfg, source: str, n_items: int) -> tuple[dict, dict, dict]:
         image_noise=False,
         seed=123,
     )
+    if getattr(net, "test_rotation", "regressed") != "regressed":
+        raise ValueError("errors() needs the network's regressed readout (net.test_rotation='regressed')")
     full, up, fit = ({c: [] for c in range(len(CATEGORIES))} for _ in range(3))
     with torch.no_grad():
         for start in range(0, n_items, 16):
@@ -58,8 +55,9 @@ def errors(net, cfg, source: str, n_items: int) -> tuple[dict, dict, dict]:
             batch = {k: torch.stack([it[k] for it in items]) for k in ("pts", "rgb", "choose", "category", "rotation")}
             out = net(batch)
             R, R_gt = out["rotation"], batch["rotation"]
+            R_fits = fit_rotation(out["keypoints"].float(), out["keypoints_nocs"].float())
             for j, c in enumerate(batch["category"].tolist()):
-                R_fit = umeyama_rotation(out["keypoints"][j].double(), out["keypoints_nocs"][j].double()).float()
+                R_fit = R_fits[j]
                 fit[c].append(
                     angle_deg((R_fit[:, 1] * R_gt[j, :, 1]).sum())
                     if c in SYMMETRIC_IDS
@@ -77,6 +75,7 @@ def main() -> None:
     sources = sys.argv[3].split(",") if len(sys.argv) > 3 else ["camera", "real", "real_test"]
     cfg = OmegaConf.load(run / ".hydra/config.yaml")
     cfg.paths.output_dir = str(run)
+    cfg.model.net.test_rotation = "regressed"  # the regressed column; the fit is computed beside it
     module = instantiate(cfg.model)
     module.load_state_dict(read_checkpoint(run / "checkpoints/last.ckpt")["state_dict"])
     net = module.net.eval()
