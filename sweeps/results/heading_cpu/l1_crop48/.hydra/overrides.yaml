@@ -1,0 +1,6 @@
+- seed=1
+- logger=csv
+- task_name=l1_crop48
+- data.image_size=48
+- data.num_mini_batch_per_epoch=39
+- model.scheduler.step_size_up=136

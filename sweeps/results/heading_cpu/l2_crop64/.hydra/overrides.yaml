@@ -1,0 +1,6 @@
+- seed=1
+- logger=csv
+- task_name=l2_crop64
+- data.image_size=64
+- data.num_mini_batch_per_epoch=36
+- model.scheduler.step_size_up=126

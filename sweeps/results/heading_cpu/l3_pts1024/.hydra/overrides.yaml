@@ -1,0 +1,6 @@
+- seed=1
+- logger=csv
+- task_name=l3_pts1024
+- data.num_points=1024
+- data.num_mini_batch_per_epoch=39
+- model.scheduler.step_size_up=136

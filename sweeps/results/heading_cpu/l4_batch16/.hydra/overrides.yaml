@@ -1,0 +1,7 @@
+- seed=1
+- logger=csv
+- task_name=l4_batch16
+- data.batch_size=16
+- data.num_mini_batch_per_epoch=25
+- trainer.max_epochs=6
+- model.scheduler.step_size_up=75

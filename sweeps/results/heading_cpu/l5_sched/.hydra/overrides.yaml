@@ -1,0 +1,5 @@
+- seed=1
+- logger=csv
+- task_name=l5_sched
+- model.scheduler.step_size_up=35
+- +model.scheduler.step_size_down=315

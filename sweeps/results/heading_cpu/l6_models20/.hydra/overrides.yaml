@@ -1,0 +1,4 @@
+- seed=1
+- logger=csv
+- task_name=l6_models20
+- data.root=/work/exp/data_m20/synthetic

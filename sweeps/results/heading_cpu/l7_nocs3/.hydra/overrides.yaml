@@ -1,0 +1,4 @@
+- seed=1
+- logger=csv
+- task_name=l7_nocs3
+- loss.terms.nocs.weight=3.0

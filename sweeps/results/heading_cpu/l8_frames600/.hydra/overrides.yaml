@@ -1,0 +1,4 @@
+- seed=1
+- logger=csv
+- task_name=l8_frames600
+- data.root=/work/exp/data_f600/synthetic

@@ -1,0 +1,7 @@
+- seed=1
+- logger=csv
+- task_name=l9_combo
+- data.root=/work/exp/data_m20/synthetic
+- model.scheduler.step_size_up=35
+- +model.scheduler.step_size_down=315
+- loss.terms.nocs.weight=3.0

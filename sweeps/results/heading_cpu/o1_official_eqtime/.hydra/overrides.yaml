@@ -1,0 +1,7 @@
+- seed=1
+- logger=csv
+- task_name=o1_official_eqtime
+- model=agpose_official
+- loss=official
+- data.num_mini_batch_per_epoch=28
+- model.scheduler.step_size_up=98

@@ -1,0 +1,3 @@
+- seed=2
+- logger=csv
+- task_name=s2_demo

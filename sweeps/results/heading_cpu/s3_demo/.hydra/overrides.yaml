@@ -1,0 +1,3 @@
+- seed=3
+- logger=csv
+- task_name=s3_demo
