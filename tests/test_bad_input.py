@@ -323,6 +323,15 @@ def test_cli_train_and_eval(tmp_path: Path, synthetic_root: Path, damaged: dict[
     )
     assert proc.returncode == 2
     assert one_error_line(proc.stderr).startswith(f"ckpt_path={damaged['truncated']}: not a readable checkpoint")
+    # a path with "=" (Lightning's names: epoch=3-step=300.ckpt) reaches the reader as typed, not Hydra's grammar
+    named = tmp_path / "snapshots" / "epoch=3-step=300.ckpt"
+    named.parent.mkdir()
+    named.write_bytes(damaged["truncated"].read_bytes())
+    proc = cli(["agpose.eval", f"ckpt_path={named}", f"hydra.run.dir={tmp_path / 'run=c'}"], tmp_path)
+    assert proc.returncode == 2 and one_error_line(proc.stderr).startswith(
+        f"ckpt_path={named}: not a readable checkpoint"
+    )
+    assert (tmp_path / "run=c" / "eval.log").is_file()
     proc = cli(["agpose.train", "model/gafa=lcoal"], tmp_path)  # a group option that does not exist
     assert proc.returncode == 2 and one_error_line(proc.stderr) == (
         f"model/gafa=lcoal: model/gafa has no option 'lcoal'; choose one of {', '.join(options('model/gafa'))} "

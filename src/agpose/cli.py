@@ -6,6 +6,8 @@
 - ``resume=RUN_DIR`` (or ``ckpt_path=RUN_DIR``, a folder) becomes the run's own saved overrides
   (``RUN_DIR/.hydra/overrides.yaml``) plus ``ckpt_path=RUN_DIR/checkpoints/last.ckpt`` and
   ``hydra.run.dir=RUN_DIR``: the run goes on in its folder, and overrides typed after it still apply;
+- a path that Hydra's grammar rejects unquoted (``ckpt_path=.../epoch=3-step=300.ckpt``, Lightning's own
+  checkpoint names) is quoted for it, for the path keys in :data:`PATH_KEYS`;
 - a mistyped config group option (``model/gafa=lcoal``) or config key (``trainer.max_step=20``) is refused
   with one ``error:`` line naming the keys that exist near it (``trainer.max_steps``) and exit status 2,
   instead of Hydra's multi-line report (exit 1) and its advice to add a ``+``.
@@ -32,6 +34,8 @@ from agpose.config import options as group_options
 from agpose.errors import ConfigError
 
 MULTIRUN_FLAGS = ("-m", "--multirun")
+#: The keys whose values are file or folder paths, taken as typed (see :func:`quote_paths`).
+PATH_KEYS = ("ckpt_path", "data.root", "paths.log_dir", "paths.data_dir", "hydra.run.dir", "hydra.sweep.dir")
 
 
 def hoist_multirun_flag(argv: list[str]) -> list[str]:
@@ -77,6 +81,24 @@ def resume_argv(argv: list[str]) -> list[str]:
     kept = [o for o in overrides if not str(o).lstrip("+~").startswith(("ckpt_path=", "resume="))]
     rest = argv[:index] + argv[index + 1 :]
     return [*kept, f"ckpt_path={last}", f"hydra.run.dir={run_dir}", *rest]
+
+
+def quote_paths(argv: list[str]) -> list[str]:
+    """Quote the value of a path key (:data:`PATH_KEYS`) that Hydra's override grammar rejects unquoted: an
+    ``=``, a space or brackets in a path (``ckpt_path=runs/x/epoch=3-step=300.ckpt``). Values that parse,
+    quoted ones and sweeps (``data.root=a,b``) are left as typed."""
+    parser = OverridesParser.create()
+    quoted = []
+    for arg in argv:
+        key, sep, value = arg.partition("=")
+        if sep and key.lstrip("+~") in PATH_KEYS and value[:1] not in ("'", '"'):
+            try:
+                parser.parse_override(arg)
+            except HydraException:
+                quote = "'" if "'" not in value else '"'
+                arg = f"{key}={quote}{value}{quote}" if quote not in value else arg
+        quoted.append(arg)
+    return quoted
 
 
 def check_overrides(argv: list[str], config_name: str, config_dir: str = CONFIG_DIR) -> None:
@@ -182,6 +204,7 @@ def prepare_argv(argv: list[str], config_name: str) -> list[str]:
         argv = hoist_multirun_flag(argv)
         if config_name == "train":
             argv = resume_argv(argv)
+        argv = quote_paths(argv)
         check_overrides(argv, config_name)
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
