@@ -134,6 +134,42 @@ def test_failed_multirun_job_is_reported_and_the_others_finish(tmp_path: Path, s
     assert "failed: kpt=0" in table.to_markdown()
 
 
+def test_sweep_exit_status_tells_bad_input_from_a_bug(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A job that failed on bad input is recorded as such in its metrics.json; the sweep exits with status 2 when
+    all its failed jobs failed on bad input, and 1 when one failed on anything else (a bug, a killed job)."""
+    from omegaconf import OmegaConf
+
+    from agpose.errors import InputError
+    from agpose.runner import SweepReport, run
+
+    def raises(err: Exception):
+        def job(cfg):
+            raise err
+
+        return job
+
+    sweep = tmp_path / "sweep"
+    sweep.mkdir()
+    (sweep / "multirun.yaml").write_text("{}\n")
+    for job, err in (("0", InputError("kpt=0: must be >= 1")), ("1", RuntimeError("a bug"))):
+        (sweep / job / ".hydra").mkdir(parents=True)
+        (sweep / job / ".hydra" / "overrides.yaml").write_text("[]\n")
+        cfg = OmegaConf.create({"paths": {"output_dir": str(sweep / job)}, "data": {"dataset": "synthetic"}})
+        with pytest.raises(SystemExit if job == "0" else RuntimeError):
+            run(cfg, raises(err))
+    kinds = [json.loads((sweep / job / "metrics.json").read_text())["error_kind"] for job in ("0", "1")]
+    assert kinds == ["input", "exception"]
+    config = OmegaConf.create({"hydra": {"sweep": {"dir": str(sweep)}, "job": {"name": "train"}}})
+    with pytest.raises(SystemExit) as exited:
+        SweepReport().on_multirun_end(config)
+    assert exited.value.code == 1
+    assert "error: job 1 (" in capsys.readouterr().err
+    shutil.rmtree(sweep / "1")
+    with pytest.raises(SystemExit) as exited:
+        SweepReport().on_multirun_end(config)
+    assert exited.value.code == 2
+
+
 def test_sampler_resume_leaves_out_the_trained_batches() -> None:
     from agpose.data.datamodule import EpochBatchSampler, ResumableDataLoader
 

@@ -434,7 +434,8 @@ def run(cfg: DictConfig, job: Any) -> dict[str, float]:
     Bad input (:class:`InputError`) prints one ``error:`` line and exits with status 2, and the job log
     holds it too. Inside a multirun a failed job (bad input or any other exception) is logged, recorded in
     its metrics.json and returns no metrics, so the other jobs run; :class:`SweepReport` lists the failed
-    jobs at the end of the sweep and exits with status 2.
+    jobs at the end of the sweep and exits with status 2 when they all failed on bad input, else 1 (a bug, a
+    crash or a killed job: not the user's input). ``metrics.json`` records which (``error_kind``).
     """
     out = Path(str(cfg.paths.output_dir)) / "metrics.json"
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -443,7 +444,7 @@ def run(cfg: DictConfig, job: Any) -> dict[str, float]:
     except InputError as err:
         # an error re-raised from a DataLoader worker carries the worker's traceback: keep its last line
         message = re.sub(r"^[\w.]+Error: ", "", str(err).strip().splitlines()[-1])
-        write_metrics(out, cfg, "failed", None, error=message)
+        write_metrics(out, cfg, "failed", None, error=message, extra={"error_kind": "input"})
         if _in_multirun():
             log.error("job failed: %s", message)
             return {}
@@ -451,7 +452,7 @@ def run(cfg: DictConfig, job: Any) -> dict[str, float]:
         print(f"error: {message}", file=sys.stderr)
         raise SystemExit(2) from None
     except Exception as err:
-        write_metrics(out, cfg, "failed", None, error=f"{type(err).__name__}: {err}")
+        write_metrics(out, cfg, "failed", None, error=f"{type(err).__name__}: {err}", extra={"error_kind": "exception"})
         log.error("job failed: %s\n%s", err, traceback.format_exc())
         if _in_multirun():
             return {}
@@ -469,7 +470,8 @@ def _in_multirun() -> bool:
 class SweepReport(Callback):
     """Hydra callback of a multirun (``conf/hydra/default.yaml``), run by the process that launched it:
     prints the sweep folder at start and at end, then one ``error:`` line per failed job (its folder and
-    the error of its metrics.json) and exits with status 2. It reads the job folders, whatever the launcher."""
+    the error of its metrics.json) and exits with status 2 if every failed job failed on bad input, else 1 (as
+    a single run would). It reads the job folders, whatever the launcher."""
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
         print(f"sweep folder: {config.hydra.sweep.dir}", flush=True)
@@ -483,10 +485,10 @@ class SweepReport(Callback):
             f"its table: python -m agpose.tables {sweep})",
             flush=True,
         )
-        for folder, error in failed:
+        for folder, error, _ in failed:
             print(f"error: job {folder.name} ({folder}): {error}", file=sys.stderr, flush=True)
         if failed:
-            raise SystemExit(2)
+            raise SystemExit(2 if all(kind == "input" for _, _, kind in failed) else 1)
 
 
 def sweep_jobs(sweep: Path) -> list[tuple[Path, float]]:
@@ -504,20 +506,23 @@ def _mtime(path: Path) -> float:
     return path.stat().st_mtime if path.is_file() else -1.0
 
 
-def failed_jobs(sweep: Path, log_name: str) -> list[tuple[Path, str]]:
-    """The failed jobs of a sweep folder and their errors: status failed in metrics.json, or no metrics.json
-    written by this sweep."""
+def failed_jobs(sweep: Path, log_name: str) -> list[tuple[Path, str, str]]:
+    """The failed jobs of a sweep folder, their errors and the kind (``input``: bad input; ``exception``: any
+    other): status failed in metrics.json, or no metrics.json written by this sweep (an ``exception``)."""
     failed = []
     for folder, start in sweep_jobs(sweep):
         path = folder / "metrics.json"
         if _mtime(path) < start:
-            failed.append((folder, f"no metrics.json: the job stopped before its end (see {folder / log_name})"))
+            failed.append(
+                (folder, f"no metrics.json: the job stopped before its end (see {folder / log_name})", "exception")
+            )
             continue
         try:
             record = json.loads(path.read_text())
         except (OSError, ValueError) as err:
-            failed.append((folder, f"{path} is not readable ({err})"))
+            failed.append((folder, f"{path} is not readable ({err})", "exception"))
             continue
         if record.get("status") != "completed":
-            failed.append((folder, str(record.get("error") or f"status {record.get('status')}")))
+            error = str(record.get("error") or f"status {record.get('status')}")
+            failed.append((folder, error, str(record.get("error_kind", "exception"))))
     return failed
