@@ -221,6 +221,50 @@ def test_training_skips_a_few_bad_frames_and_stops_on_many(
     ), message
 
 
+@pytest.mark.parametrize("world_size", [1, 2])
+def test_bad_frame_limit_under_ddp_is_checked_at_epoch_end_over_every_process(world_size: int) -> None:
+    """One process stops at the step its draws pass data.max_bad_fraction; under DDP none stops alone in the
+    middle of an epoch (the others would wait in the next gradient all-reduce): at the epoch's end the bad and
+    the drawn frames of every process are summed (one all-reduce) and all processes stop or go on together."""
+    import functools
+    from types import SimpleNamespace
+
+    from agpose.data.reader import DataError
+    from agpose.lit_module import AGPoseModule
+
+    other_rank = torch.tensor([0.0, 240.0])  # the other process drew 240 good frames this epoch
+    reduced = []
+
+    def reduce(counts: torch.Tensor, reduce_op: str) -> torch.Tensor:
+        assert reduce_op == "sum"
+        reduced.append(counts.tolist())
+        return counts + other_rank
+
+    module = AGPoseModule(net=torch.nn.Identity(), loss=None, optimizer=functools.partial(torch.optim.SGD, lr=0.1))
+    module.log = lambda *args, **kwargs: None
+    module._trainer = SimpleNamespace(
+        world_size=world_size,
+        current_epoch=0,
+        strategy=SimpleNamespace(reduce=reduce),
+        datamodule=SimpleNamespace(max_bad_fraction=0.01),
+    )
+    # 15 batches of 8 frames, 2 bad draws in the first: 2 of 122 (1.6%) on this process, 2 of 362 (0.55%) on both
+    if world_size == 1:
+        with pytest.raises(DataError, match=r"^2 of the 106 training frames drawn in epoch 0 were bad files"):
+            for step in range(15):
+                module._count_bad_frames(2 if step == 0 else 0, 8)
+        return
+    for step in range(15):
+        module._count_bad_frames(2 if step == 0 else 0, 8)
+    assert reduced == []  # no collective per step
+    module._check_bad_fraction()  # the epoch's end (on_train_epoch_end): under the limit over both processes
+    assert reduced == [[2.0, 122.0]]
+    other_rank[0] = 3.0  # the other process drew 3 bad ones: 5 of 362 (1.4%)
+    with pytest.raises(DataError, match=r"^5 of the 362 training frames drawn \(all processes\) in epoch 0"):
+        module._check_bad_fraction()
+    assert module.bad_frames == 2  # the per-process count train/bad_frames logs
+
+
 def test_train_resume_from_a_bad_checkpoint(
     capsys, tmp_path: Path, synthetic_root: Path, checkpoint: Path, damaged: dict[str, Path]
 ) -> None:

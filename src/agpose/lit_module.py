@@ -221,16 +221,24 @@ class AGPoseModule(L.LightningModule):
         self.bad_frames += bad
         epoch_bad, epoch_all = self._epoch_draws
         self._epoch_draws = (epoch_bad + bad, epoch_all + bad + kept)
-        self.log("train/bad_frames", float(self.bad_frames), batch_size=kept)
-        if self._epoch_draws[1] >= BAD_FRACTION_MIN_DRAWS:
+        self.log("train/bad_frames", float(self.bad_frames), batch_size=kept)  # rank 0's count under DDP
+        # Under DDP the check waits for the epoch's end, where every process takes part: a process that raised
+        # alone in the middle of an epoch would leave the others waiting in the next gradient all-reduce.
+        if self._epoch_draws[1] >= BAD_FRACTION_MIN_DRAWS and self.trainer.world_size == 1:
             self._check_bad_fraction()
 
     def _check_bad_fraction(self) -> None:
+        """Raise :class:`DataError` when more than ``data.max_bad_fraction`` of this epoch's draws were bad; under
+        DDP over the draws of every process (one all-reduce, so that all processes stop together)."""
         bad, drawn = self._epoch_draws
+        if self.trainer.world_size > 1:
+            counts = torch.tensor([bad, drawn], dtype=torch.float64, device=self.device)  # exact to 2**53
+            bad, drawn = (int(v) for v in self.trainer.strategy.reduce(counts, reduce_op="sum"))
         limit = float(getattr(self._datamodule(), "max_bad_fraction", 0.01))
         if bad and bad > limit * drawn:
+            where = " (all processes)" if self.trainer.world_size > 1 else ""
             raise DataError(
-                f"{bad} of the {drawn} training frames drawn in epoch {self.current_epoch} were bad files "
+                f"{bad} of the {drawn} training frames drawn{where} in epoch {self.current_epoch} were bad files "
                 f"({100 * bad / drawn:.1f}%, more than data.max_bad_fraction={limit:g}): the job log names each "
                 "file and its fault; check the data root with `python -m agpose.data.prepare ROOT`, or raise "
                 "data.max_bad_fraction"

@@ -236,7 +236,8 @@ class NOCSDataModule(L.LightningDataModule):
         on_bad_test_frame: test/val frames: ``raise`` (default: a bad test frame stops the run) or ``skip`` (its
             objects count as misses, logged).
         max_bad_fraction: the training loop stops with an error when more than this share of an epoch's
-            draws were bad frames (0.01).
+            draws were bad frames (0.01); one process checks from 100 draws on, DDP at the epoch's end over
+            every process's draws.
         test_split: override the test split (``CAMERA25`` or ``REAL275``).
         synthetic: keyword arguments of :func:`agpose.data.synthetic.generate` (``n_train``, ``n_test``,
             ``seed``) used when the synthetic tree is generated.
