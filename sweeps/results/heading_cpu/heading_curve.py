@@ -1,6 +1,7 @@
 """Held-out rotation error per category against the optimiser step, from a run's weight snapshots.
 
     python sweeps/results/heading_cpu/heading_curve.py RUN_DIR [RUN_DIR ...] [--items 192] [-o heading_curve]
+        [--keep OLD.csv]
 
 Each RUN_DIR is a run folder whose ``snapshots/step=*.ckpt`` were written during training, e.g. by adding
 ``'+callbacks.snapshots={_target_:lightning.pytorch.callbacks.ModelCheckpoint,dirpath:${paths.output_dir}/snapshots,filename:"{step}",every_n_train_steps:150,save_top_k:-1,save_weights_only:true}'``
@@ -12,7 +13,9 @@ regressed rotation (camera, laptop, mug: the full rotation, heading included; bo
 and of the keypoint-NOCS fit. Writes ``<out>.csv`` (run, step, samples seen, category, both medians, share of
 the regressed errors under 10 degrees) and ``<out>.png`` (one panel per run: the regressed medians solid, the
 fit dashed, against the samples seen), and prints the table as markdown. The errors of each snapshot are
-kept beside it (``step=N.heading<items>.json``), so a later call evaluates only the new snapshots. Run it from a folder whose
+kept beside it (``step=N.heading<items>.json``), so a later call evaluates only the new snapshots; ``--keep`` takes
+the rows of the runs of an earlier ``<out>.csv`` that are not among RUN_DIR (their snapshots may be gone) into the
+new table and figure, first. Run it from a folder whose
 ``data/synthetic`` is the run's data tree (the run's config names ``data/synthetic`` relative to it).
 """
 
@@ -133,8 +136,20 @@ def main() -> None:
     ap.add_argument("runs", nargs="+", type=Path)
     ap.add_argument("--items", type=int, default=192)
     ap.add_argument("-o", "--out", type=Path, default=Path("heading_curve"))
+    ap.add_argument("--keep", type=Path, help="an earlier <out>.csv whose other runs are kept")
     args = ap.parse_args()
     rows = [row for run in args.runs for row in curve(run, args.items)]
+    if args.keep:
+        new = {r["run"] for r in rows}
+        with open(args.keep, newline="") as f:
+            kept = [r for r in csv.DictReader(f) if r["run"] not in new]
+        rows = [
+            {
+                k: v if k in ("run", "category") else int(v) if k in ("step", "samples", "n") else float(v)
+                for k, v in r.items()
+            }
+            for r in kept
+        ] + rows
     with open(args.out.with_suffix(".csv"), "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()
