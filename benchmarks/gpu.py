@@ -1,7 +1,7 @@
 """The whole GPU story in one command: step times, memory, point operations, data loading, inference, a short run.
 
     python benchmarks/gpu.py --out benchmarks/results/<date>_<gpu>    # on a GPU: at most about 8 minutes
-    python benchmarks/gpu.py --dry-run --out /tmp/gpu_dry             # CPU, tiny sizes, under 2 minutes
+    python benchmarks/gpu.py --dry-run --out /tmp/gpu_dry             # CPU, tiny sizes, a few minutes
 
 It prints one row per measurement and writes ``report.json`` and ``report.md`` to ``--out``. Parts, each with
 its own time limit; a part that fails or runs out of time is reported as such and the others go on:
@@ -47,15 +47,18 @@ from pathlib import Path
 from typing import Any
 
 PARTS = ("machine", "train_official", "train_paper", "point_ops", "data_loader", "inference", "run_200_steps")
-#: Seconds each part may take on a GPU (they add up to 8 minutes) and in the dry run.
+#: Seconds each part may take on a GPU (they add up to 8 minutes, to fit a device lent for a few minutes) and in
+#: the dry run. The dry run's limits only stop a hang: they leave a slow or busy CPU several times what the parts
+#: take on an idle 2-core machine (the CPU's speed is not what the dry run checks: a 90 s limit on train_official
+#: once failed its test on a loaded 2-core machine).
 LIMITS = {
-    "machine": (20, 20),
-    "train_official": (190, 90),
-    "train_paper": (50, 25),
-    "point_ops": (30, 20),
-    "data_loader": (40, 20),
-    "inference": (20, 15),
-    "run_200_steps": (130, 50),
+    "machine": (20, 60),
+    "train_official": (190, 600),
+    "train_paper": (50, 200),
+    "point_ops": (30, 120),
+    "data_loader": (40, 120),
+    "inference": (20, 120),
+    "run_200_steps": (130, 300),
 }
 RELEASED_4090_HOURS = 35.0
 RECIPE_STEPS = 120_000
@@ -403,7 +406,9 @@ def part_run_200_steps(ctx: dict[str, Any]) -> dict[str, Any]:
     if ctx["dry"]:
         args += [*DRY_SHAPE, "data.num_workers=0"]
     t0 = time.perf_counter()
-    proc = subprocess.run(args, capture_output=True, text=True, cwd=ctx["work"], timeout=LIMITS["run_200_steps"][0])
+    proc = subprocess.run(
+        args, capture_output=True, text=True, cwd=ctx["work"], timeout=LIMITS["run_200_steps"][1 if ctx["dry"] else 0]
+    )
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
         raise RuntimeError(f"agpose.train exited {proc.returncode}: {proc.stderr.strip().splitlines()[-1:]}")
@@ -569,7 +574,7 @@ def cuda_visible() -> bool:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", help="folder for report.json and report.md (new or empty)")
-    p.add_argument("--dry-run", action="store_true", help="the same code on the CPU at tiny sizes (under 2 min)")
+    p.add_argument("--dry-run", action="store_true", help="the same code on the CPU at tiny sizes (a few minutes)")
     p.add_argument("--parts", help=f"comma-separated subset of {','.join(PARTS)}")
     p.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--work", help=argparse.SUPPRESS)
