@@ -1,0 +1,7 @@
+- recipe=converge
+- seed=1
+- logger=csv
+- trainer.max_epochs=22
+- model.scheduler.step_size_up=1650
+- task_name=c2_converge2x
+- +callbacks.snapshots={_target_:lightning.pytorch.callbacks.ModelCheckpoint,dirpath:${paths.output_dir}/snapshots,filename:"{step}",every_n_train_steps:300,save_top_k:-1,save_weights_only:true}
