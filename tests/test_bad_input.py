@@ -225,7 +225,8 @@ def test_training_skips_a_few_bad_frames_and_stops_on_many(
 def test_bad_frame_limit_under_ddp_is_checked_at_epoch_end_over_every_process(world_size: int) -> None:
     """One process stops at the step its draws pass data.max_bad_fraction; under DDP none stops alone in the
     middle of an epoch (the others would wait in the next gradient all-reduce): at the epoch's end the bad and
-    the drawn frames of every process are summed (one all-reduce) and all processes stop or go on together."""
+    the drawn frames of every process are summed (one all-reduce) and all processes stop or go on together;
+    train/bad_frames is then logged there, counting every process's bad frames since the start."""
     import functools
     from types import SimpleNamespace
 
@@ -241,10 +242,12 @@ def test_bad_frame_limit_under_ddp_is_checked_at_epoch_end_over_every_process(wo
         return counts + other_rank
 
     module = AGPoseModule(net=torch.nn.Identity(), loss=None, optimizer=functools.partial(torch.optim.SGD, lr=0.1))
-    module.log = lambda *args, **kwargs: None
+    logged: list[float] = []
+    module.log = lambda name, value, **kwargs: logged.append(value) if name == "train/bad_frames" else None
     module._trainer = SimpleNamespace(
         world_size=world_size,
         current_epoch=0,
+        train_dataloader=None,
         strategy=SimpleNamespace(reduce=reduce),
         datamodule=SimpleNamespace(max_bad_fraction=0.01),
     )
@@ -253,16 +256,26 @@ def test_bad_frame_limit_under_ddp_is_checked_at_epoch_end_over_every_process(wo
         with pytest.raises(DataError, match=r"^2 of the 106 training frames drawn in epoch 0 were bad files"):
             for step in range(15):
                 module._count_bad_frames(2 if step == 0 else 0, 8)
+        assert logged == [2.0] * 13  # train/bad_frames at every step, up to the one that stopped (106 draws)
         return
     for step in range(15):
         module._count_bad_frames(2 if step == 0 else 0, 8)
-    assert reduced == []  # no collective per step
+    assert reduced == [] and logged == []  # no collective and no count of this process alone per step
     module._check_bad_fraction()  # the epoch's end (on_train_epoch_end): under the limit over both processes
     assert reduced == [[2.0, 122.0]]
-    other_rank[0] = 3.0  # the other process drew 3 bad ones: 5 of 362 (1.4%)
-    with pytest.raises(DataError, match=r"^5 of the 362 training frames drawn \(all processes\) in epoch 0"):
+    other_rank[0] = 1.0  # the other process drew 1 bad one: train/bad_frames counts both processes' 3
+    module._check_bad_fraction()
+    assert logged == [2.0, 3.0] and module.bad_frames == 2  # every process's count; this process's own
+    module._trainer.current_epoch = 1
+    module.on_train_epoch_start()  # the next epoch
+    for _ in range(15):
+        module._count_bad_frames(0, 8)
+    other_rank[0] = 3.0  # the other process drew 3 bad ones this epoch: 3 of 360 (0.8%), 6 since the start
+    module._check_bad_fraction()
+    assert logged[-1] == 6.0
+    other_rank[0] = 4.0  # 4 of 360 (1.1%)
+    with pytest.raises(DataError, match=r"^4 of the 360 training frames drawn \(all processes\) in epoch 1"):
         module._check_bad_fraction()
-    assert module.bad_frames == 2  # the per-process count train/bad_frames logs
 
 
 def test_train_resume_from_a_bad_checkpoint(

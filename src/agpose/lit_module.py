@@ -150,7 +150,9 @@ class AGPoseModule(L.LightningModule):
         self._val_images: dict[str, list[tuple[str, str]]] = {}  # kind -> (file, frame path) of this validation
         self._epoch_loss: tuple[torch.Tensor | float, int] = (0.0, 0)  # sum (on the device) and count
         self.bad_frames = 0  # training frames skipped as bad (data.on_bad_frame=skip), this process, whole run
-        self._epoch_draws = (0, 0)  # bad frames and all frames drawn in this epoch
+        self._epoch_draws = (0, 0)  # bad frames and all frames drawn in this epoch, this process
+        # under DDP: every process's bad frames since the run's start, and up to this epoch's start
+        self._bad_frames_all, self._bad_frames_all_before = 0, 0
         self._epoch_start = 0.0
 
     def setup(self, stage: str) -> None:
@@ -173,6 +175,7 @@ class AGPoseModule(L.LightningModule):
     def on_train_epoch_start(self) -> None:
         self._epoch_loss, self._epoch_start = (0.0, 0), time.monotonic()
         self._epoch_draws = (0, 0)
+        self._bad_frames_all_before = self._bad_frames_all
         # Lightning sets the epoch only on samplers it knows (DistributedSampler-like); the data module's
         # batch sampler draws each epoch's frames from (seed, epoch), so tell it the epoch explicitly (a
         # resumed run then draws what the uninterrupted run drew).
@@ -217,23 +220,30 @@ class AGPoseModule(L.LightningModule):
 
     def _count_bad_frames(self, bad: int, kept: int) -> None:
         """Count the bad frames skipped to draw this batch (``train/bad_frames``, cumulative), and stop when
-        more than ``data.max_bad_fraction`` of the epoch's draws were bad (checked from 100 draws on)."""
+        more than ``data.max_bad_fraction`` of the epoch's draws were bad (checked from 100 draws on). Under
+        DDP both wait for the epoch's end (:meth:`_check_bad_fraction`), where every process takes part: a
+        process that raised alone in the middle of an epoch would leave the others waiting in the next
+        gradient all-reduce, and a count logged per step would be rank 0's alone."""
         self.bad_frames += bad
         epoch_bad, epoch_all = self._epoch_draws
         self._epoch_draws = (epoch_bad + bad, epoch_all + bad + kept)
-        self.log("train/bad_frames", float(self.bad_frames), batch_size=kept)  # rank 0's count under DDP
-        # Under DDP the check waits for the epoch's end, where every process takes part: a process that raised
-        # alone in the middle of an epoch would leave the others waiting in the next gradient all-reduce.
-        if self._epoch_draws[1] >= BAD_FRACTION_MIN_DRAWS and self.trainer.world_size == 1:
-            self._check_bad_fraction()
+        if self.trainer.world_size == 1:
+            self.log("train/bad_frames", float(self.bad_frames), batch_size=kept)
+            if self._epoch_draws[1] >= BAD_FRACTION_MIN_DRAWS:
+                self._check_bad_fraction()
 
     def _check_bad_fraction(self) -> None:
         """Raise :class:`DataError` when more than ``data.max_bad_fraction`` of this epoch's draws were bad; under
-        DDP over the draws of every process (one all-reduce, so that all processes stop together)."""
+        DDP over the draws of every process (one all-reduce, so that all processes stop together), and
+        ``train/bad_frames`` is logged here, the count of every process since the run's start."""
         bad, drawn = self._epoch_draws
         if self.trainer.world_size > 1:
             counts = torch.tensor([bad, drawn], dtype=torch.float64, device=self.device)  # exact to 2**53
             bad, drawn = (int(v) for v in self.trainer.strategy.reduce(counts, reduce_op="sum"))
+            if drawn:  # the batches counted their draws (data.on_bad_frame=skip)
+                self._bad_frames_all = self._bad_frames_all_before + bad
+                # the same on every process: sync_dist's mean keeps it, and Lightning asks for it at epoch level
+                self.log("train/bad_frames", float(self._bad_frames_all), sync_dist=True)
         limit = float(getattr(self._datamodule(), "max_bad_fraction", 0.01))
         if bad and bad > limit * drawn:
             where = " (all processes)" if self.trainer.world_size > 1 else ""
