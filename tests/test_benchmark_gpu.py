@@ -63,3 +63,47 @@ def test_a_report_is_never_written_over(tmp_path: Path) -> None:
     )
     assert proc.returncode == 2 and "is not empty" in proc.stderr
     assert (tmp_path / "kept.txt").read_text() == "a user's file"
+
+
+def load_gpu_benchmark():
+    """``benchmarks/gpu.py`` as a module (it is a script, not part of the package)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("agpose_benchmark_gpu", SCRIPT)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_a_part_that_hangs_is_stopped_at_its_limit_and_the_next_part_runs(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The timeout path of the benchmark's child: a part past its limit is interrupted (SIGALRM), reported as
+    timed out with the rows it had finished, and the parts after it run."""
+    import time
+
+    gpu = load_gpu_benchmark()
+
+    def part_hang(ctx: dict) -> dict:
+        ctx["rows"].append({"setting": "first", "step_s": 0.1})  # a row finished before the hang
+        time.sleep(60)
+        raise AssertionError("not interrupted")
+
+    def part_quick(ctx: dict) -> dict:
+        return {"rows": [{"value": 1}]}
+
+    monkeypatch.setattr(gpu, "part_hang", part_hang, raising=False)
+    monkeypatch.setattr(gpu, "part_quick", part_quick, raising=False)
+    monkeypatch.setitem(gpu.LIMITS, "hang", (60, 1))
+    monkeypatch.setitem(gpu.LIMITS, "quick", (60, 5))
+    results = tmp_path / "results.jsonl"
+    start = time.perf_counter()
+    gpu.run_parts(["hang", "quick"], {"dry": True}, results)
+    assert time.perf_counter() - start < 20
+    records = [json.loads(line) for line in results.read_text().splitlines()]
+    assert [r["part"] for r in records] == ["hang", "hang", "quick", "quick"]  # started, result; started, result
+    hang, quick = records[1], records[3]
+    assert hang["status"] == "timed out after 1 s (1 rows done)"
+    assert hang["rows"] == [{"setting": "first", "step_s": 0.1}]
+    assert quick["status"] == "ok" and quick["rows"] == [{"value": 1}]
