@@ -1,0 +1,4 @@
+- seed=1
+- logger=csv
+- model.scheduler.max_lr=2e-4
+- task_name=n4_lr2e-4

@@ -1,0 +1,4 @@
+- seed=1
+- logger=csv
+- model.scheduler.max_lr=1e-3
+- task_name=n5_lr1e-3

@@ -1,0 +1,4 @@
+- seed=1
+- logger=csv
+- model.scheduler.max_lr=2e-3
+- task_name=n5_lr2e-3

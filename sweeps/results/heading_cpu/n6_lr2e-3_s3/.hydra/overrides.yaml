@@ -1,0 +1,4 @@
+- seed=3
+- logger=csv
+- model.scheduler.max_lr=2e-3
+- task_name=n6_lr2e-3_s3
