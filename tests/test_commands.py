@@ -116,10 +116,10 @@ def sweep_grid_size(command: str, sweep: Path) -> int:
 
 
 def test_the_docs_have_the_commands() -> None:
-    """The headline command and a smoke test of every ablation grid are documented (and so run below)."""
+    """The headline command and a smoke test of a whole grid at the CPU budget are documented (and so run below;
+    every job of every grid runs in-process: tests/test_train.py::test_fast_dev_run_every_experiment_job)."""
     assert "python -m agpose.train +experiment=ablate_kpt -m kpt=16,32 trainer.fast_dev_run=true" in GRID_SMOKE
-    experiments = {re.search(r"\+experiment=(\w+)", c).group(1) for c in GRID_SMOKE}
-    assert {"ablate_detector", "ablate_kpt", "ablate_loss", "ablate_gafa", "ablate_k"} <= experiments
+    assert any("-m recipe=demo trainer.fast_dev_run=true" in c for c in GRID_SMOKE), GRID_SMOKE
     assert "python -m agpose.train" in SINGLE_RUNS and len(SINGLE_RUNS) >= 5
 
 

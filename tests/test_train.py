@@ -4,6 +4,7 @@ ablation command, eval == end-of-training test, exact resume (bad input: tests/t
 from __future__ import annotations
 
 import io
+import itertools
 import json
 import logging
 import os
@@ -121,8 +122,8 @@ PARTNERS = {"model=agpose_official": ["loss=official"], "loss=official": ["model
 ELSEWHERE = {
     "trainer=gpu": "needs a CUDA device: test_device_trainer_options_compose checks what it configures",
     "trainer=ddp": "two processes: the DDP tests below",
-    "data=housecat6d": "its own tree: +experiment=housecat6d in test_fast_dev_run_every_experiment",
-    "recipe=housecat6d": "its data: +experiment=housecat6d in test_fast_dev_run_every_experiment",
+    "data=housecat6d": "its own tree: +experiment=housecat6d in test_fast_dev_run_every_experiment_job",
+    "recipe=housecat6d": "its data: +experiment=housecat6d in test_fast_dev_run_every_experiment_job",
 }
 
 
@@ -185,17 +186,42 @@ EXPERIMENTS = sorted(
 )
 
 
+def experiment_jobs() -> list[tuple[str, ...]]:
+    """``+experiment=NAME`` and the overrides of one job of its grid (the product of the values of its
+    ``hydra.sweeper.params``), for every job of every experiment file; one job for a file without a grid."""
+    jobs = []
+    for name in EXPERIMENTS:
+        sweeper = (yaml.safe_load((Path(CONFIG_DIR) / "experiment" / f"{name}.yaml").read_text()).get("hydra") or {})
+        params = (sweeper.get("sweeper") or {}).get("params") or {}
+        grid = [[f"{key}={value}" for value in str(values).split(",")] for key, values in params.items()]
+        jobs += [(f"+experiment={name}", *job) for job in itertools.product(*grid)]
+    return jobs
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("experiment", EXPERIMENTS)
-def test_fast_dev_run_every_experiment(
-    tmp_path: Path, synthetic_root: Path, housecat6d_root: Path, experiment: str
+@pytest.mark.parametrize("job", experiment_jobs(), ids=" ".join)
+def test_fast_dev_run_every_experiment_job(
+    tmp_path: Path, synthetic_root: Path, housecat6d_root: Path, job: tuple[str, ...]
 ) -> None:
+    """Every job of every experiment's grid, read from its file (a new experiment or grid value is run unasked):
+    a fast_dev_run with the experiment's recipe at the tests' small sizes. The README's whole-grid smoke command
+    runs one grid as typed (tests/test_commands.py), this every job of all of them."""
+    experiment = job[0].removeprefix("+experiment=")
     root = housecat6d_root if experiment == "housecat6d" else synthetic_root  # its own layout
-    metrics, cfg = run_train(
-        tmp_path, root, [f"+experiment={experiment}", "trainer.fast_dev_run=true", "kpt=16", *FAST]
-    )
+    kpt = [] if any(o.startswith("kpt=") for o in job) else ["kpt=16"]
+    metrics, cfg = run_train(tmp_path, root, [*job, "trainer.fast_dev_run=true", *kpt, *FAST])
     assert cfg.task_name == experiment
+    for override in job[1:]:  # the job's value reached the config
+        key, value = override.split("=")
+        chosen = cfg.hydra.runtime.choices.get(key) if "/" in key or key == "loss" else cfg.get(key)
+        assert str(chosen) == value, (override, chosen)
     assert "mean/5deg2cm" in metrics
+
+
+def test_every_grid_has_its_jobs() -> None:
+    jobs = experiment_jobs()
+    assert sum(job[0] == "+experiment=ablate_gafa" for job in jobs) == 5
+    assert ("+experiment=ablate_kpt", "kpt=128") in jobs and ("+experiment=real275",) in jobs
 
 
 def test_every_paper_experiment_has_a_file() -> None:
