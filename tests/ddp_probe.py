@@ -1,7 +1,7 @@
 """A callback for the DDP test: every process writes its weights and the rotations its augmentation drew.
 
 Used as ``+callbacks.probe._target_=ddp_probe.RankProbe +callbacks.probe.out=DIR`` with ``tests/`` on
-PYTHONPATH (tests/test_train.py).
+PYTHONPATH (tests/test_train.py, tests/test_commands.py).
 """
 
 from __future__ import annotations

@@ -64,8 +64,10 @@ SINGLE_RUNS = [
     if c.split()[2] == "agpose.train"
     and not is_multirun(c)
     and "<" not in c
-    and ("trainer=ddp" not in c or "trainer.accelerator=cpu trainer.devices=2" in c)
+    and "trainer=ddp" not in c  # the CPU try-out: test_documented_ddp_try_out_trains_on_two_cpu_processes
 ]
+#: the README's DDP try-out on two CPU processes
+DDP_TRY_OUT = "python -m agpose.train trainer=ddp trainer.accelerator=cpu trainer.devices=2 trainer.fast_dev_run=true"
 
 
 @pytest.fixture
@@ -83,15 +85,23 @@ def workdir(tmp_path: Path, synthetic_root: Path, housecat6d_root: Path) -> Path
 
 
 def run_documented(
-    command: str, cwd: Path, *extra: str, timeout: int = 900, torch_home: Path | None = None
+    command: str,
+    cwd: Path,
+    *extra: str,
+    timeout: int = 900,
+    torch_home: Path | None = None,
+    python_path: Path | None = None,
 ) -> subprocess.CompletedProcess:
     """Run ``command`` as typed (``python`` is this interpreter), with ``extra`` arguments appended;
-    ``torch_home``: torch.hub's cache there instead of the session's (which holds the pretrained files)."""
+    ``torch_home``: torch.hub's cache there instead of the session's (which holds the pretrained files);
+    ``python_path``: a folder to import from (the callbacks of ``tests/ddp_probe.py``)."""
     argv = shlex.split(command)
     assert argv[0] == "python", command
     env = {k: v for k, v in os.environ.items() if not k.startswith(("HYDRA_", "WANDB_"))}
     if torch_home is not None:
         env["TORCH_HOME"] = str(torch_home)
+    if python_path is not None:
+        env["PYTHONPATH"] = os.pathsep.join([str(python_path), os.environ.get("PYTHONPATH", "")])
     return subprocess.run(
         [sys.executable, *argv[1:], *extra], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout
     )
@@ -161,12 +171,10 @@ BENCHMARK_SMOKE_BATCH = 4
 
 @pytest.mark.slow
 @pytest.mark.parametrize("command", SINGLE_RUNS)
-def test_documented_single_run_executes(command: str, workdir: Path, request: pytest.FixtureRequest) -> None:
+def test_documented_single_run_executes(command: str, workdir: Path) -> None:
     """Each short README command runs (as a fast_dev_run) and writes a completed metrics.json; a GPU
     command on a machine without one stops at start with one error line. A benchmark experiment
     (``+experiment=...``) that is not a smoke run already runs its smoke step at ``BENCHMARK_SMOKE_BATCH``."""
-    if "trainer=ddp" in command:
-        request.getfixturevalue("ddp_lock")  # one DDP run at a time (conftest.ddp_lock)
     smoke = "debug=default" in command or "fast_dev_run" in command
     extra = [] if smoke else ["trainer.fast_dev_run=true"]
     if not smoke and "+experiment=" in command:
@@ -184,6 +192,51 @@ def test_documented_single_run_executes(command: str, workdir: Path, request: py
     records = list((workdir / "logs").rglob("metrics.json"))
     assert len(records) == 1 and json.loads(records[0].read_text())["status"] == "completed"
     assert not list((workdir / "logs").rglob("*.ckpt"))
+
+
+@pytest.mark.slow
+def test_documented_ddp_try_out_trains_on_two_cpu_processes(workdir: Path, ddp_lock: None) -> None:
+    """The README's DDP try-out as typed, with a probe callback (``tests/ddp_probe.py``) and the point
+    augmentation that ``recipe=demo`` switches off: it trains on 2 CPU processes (gloo, plain BatchNorm); after
+    its optimiser step both ranks hold the same weights, which moved from the initial ones; each rank drew its
+    own point augmentation. Rank 0 alone writes the run folder and says so: one job log, no sync_dist warning
+    (the epoch-level values are reduced across the processes), "metrics written" once."""
+    assert DDP_TRY_OUT in COMMANDS
+    probe = workdir / "probe"
+    proc = run_documented(
+        DDP_TRY_OUT,
+        workdir,
+        "augment.points=true",
+        "+callbacks.probe._target_=ddp_probe.RankProbe",
+        f"+callbacks.probe.out={probe}",
+        python_path=REPO / "tests",
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    console = proc.stdout + proc.stderr
+    assert not re.findall(r"Tip:|LeafSpec|'pin_memory' argument", console), console[-2000:]
+    (run,) = (workdir / "logs" / "train" / "runs").iterdir()
+    log = (run / "train.log").read_text()
+    assert "trainer.sync_batchnorm=false" in log
+    assert all(part in log for part in ("val (epoch 0)", "epoch 1/1: step 1", "test (epoch"))  # every stage ran
+    assert sorted(p.name for p in run.glob("*.log")) == ["train.log"]  # rank 1 did not fail: no log of its own
+    for text in (log, proc.stdout, proc.stderr):
+        assert "sync_dist" not in text
+    assert proc.stdout.count("metrics written to") == 1
+    assert json.loads((run / "metrics.json").read_text())["status"] == "completed"
+    assert not list((workdir / "logs").rglob("*.ckpt"))
+    ranks = [torch.load(probe / f"rank{r}.pt", weights_only=False) for r in (0, 1)]
+    assert [(r["world_size"], r["step"]) for r in ranks] == [(2, 1), (2, 1)]
+    a, b = ranks[0]["final"], ranks[1]["final"]
+    assert a.keys() == b.keys() == ranks[0]["initial"].keys()
+    for key in a:  # DDP averaged the gradients: every parameter is the same on both ranks
+        assert torch.equal(a[key], b[key]), key
+    for key in a:  # and both started from the same weights (seed=1)
+        assert torch.equal(ranks[0]["initial"][key], ranks[1]["initial"][key]), key
+    moved = sum(not torch.equal(ranks[0]["initial"][k], a[k]) for k in a)
+    assert moved > 0.9 * len(a), f"only {moved} of {len(a)} parameters changed in training"
+    assert len(ranks[0]["rotations"]) == len(ranks[1]["rotations"]) == 1
+    for r0, r1 in zip(ranks[0]["rotations"], ranks[1]["rotations"]):
+        assert r0.shape == (4, 3, 3) and not torch.allclose(r0, r1)  # each rank drew its own augmentation
 
 
 def wandb_run_files(run: Path) -> list[Path]:

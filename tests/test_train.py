@@ -121,7 +121,7 @@ PARTNERS = {"model=agpose_official": ["loss=official"], "loss=official": ["model
 #: options run elsewhere, and why
 ELSEWHERE = {
     "trainer=gpu": "needs a CUDA device: test_device_trainer_options_compose checks what it configures",
-    "trainer=ddp": "two processes: the DDP tests below",
+    "trainer=ddp": "two processes: the DDP tests below and tests/test_commands.py",
     "data=housecat6d": "its own tree: +experiment=housecat6d in test_fast_dev_run_every_experiment_job",
     "recipe=housecat6d": "its data: +experiment=housecat6d in test_fast_dev_run_every_experiment_job",
 }
@@ -495,56 +495,6 @@ def probe_env() -> dict[str, str]:
         "HYDRA_FULL_ERROR": "0",
         "PYTHONPATH": os.pathsep.join([str(REPO / "tests"), os.environ.get("PYTHONPATH", "")]),
     }
-
-
-@pytest.mark.slow
-def test_ddp_try_out_trains_on_two_cpu_processes(tmp_path: Path, synthetic_root: Path, ddp_lock: None) -> None:
-    """The README's DDP try-out, `python -m agpose.train trainer=ddp trainer.accelerator=cpu trainer.devices=2
-    trainer.fast_dev_run=true`, trains on 2 CPU processes (gloo, plain BatchNorm): after its optimiser step both
-    ranks hold the same weights, which moved from the initial ones; each rank drew its own point augmentation.
-    Rank 0 alone writes the run folder and says so: one job log, no sync_dist warning (the epoch-level values are
-    reduced across the processes), "metrics written" once."""
-    probe = tmp_path / "probe"
-    args = [
-        "agpose.train",
-        "trainer=ddp",
-        "trainer.accelerator=cpu",
-        "trainer.devices=2",
-        "trainer.fast_dev_run=true",
-        f"data.root={synthetic_root}",
-        *FAST,
-        "kpt=16",
-        "data.batch_size=8",
-        "augment.points=true",  # off in recipe=demo
-        "+callbacks.probe._target_=ddp_probe.RankProbe",
-        f"+callbacks.probe.out={probe}",
-    ]
-    proc = subprocess.run(
-        [sys.executable, "-m", *args], cwd=tmp_path, env=probe_env(), capture_output=True, text=True, timeout=600
-    )
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    (run,) = (tmp_path / "logs" / "train" / "runs").iterdir()
-    log = (run / "train.log").read_text()
-    assert "trainer.sync_batchnorm=false" in log
-    assert all(part in log for part in ("val (epoch 0)", "epoch 1/1: step 1", "test (epoch"))  # every stage ran
-    assert sorted(p.name for p in run.glob("*.log")) == ["train.log"]  # rank 1 did not fail: no log of its own
-    for text in (log, proc.stdout, proc.stderr):
-        assert "sync_dist" not in text
-    assert proc.stdout.count("metrics written to") == 1
-    assert json.loads((run / "metrics.json").read_text())["status"] == "completed"
-    ranks = [torch.load(probe / f"rank{r}.pt", weights_only=False) for r in (0, 1)]
-    assert [(r["world_size"], r["step"]) for r in ranks] == [(2, 1), (2, 1)]
-    a, b = ranks[0]["final"], ranks[1]["final"]
-    assert a.keys() == b.keys() == ranks[0]["initial"].keys()
-    for key in a:  # DDP averaged the gradients: every parameter is the same on both ranks
-        assert torch.equal(a[key], b[key]), key
-    for key in a:  # and both started from the same weights (seed=1)
-        assert torch.equal(ranks[0]["initial"][key], ranks[1]["initial"][key]), key
-    moved = sum(not torch.equal(ranks[0]["initial"][k], a[k]) for k in a)
-    assert moved > 0.9 * len(a), f"only {moved} of {len(a)} parameters changed in training"
-    assert len(ranks[0]["rotations"]) == len(ranks[1]["rotations"]) == 1
-    for r0, r1 in zip(ranks[0]["rotations"], ranks[1]["rotations"]):
-        assert r0.shape == (4, 3, 3) and not torch.allclose(r0, r1)  # each rank drew its own augmentation
 
 
 def test_ddp_other_rank_logs_its_errors_only(tmp_path: Path) -> None:
