@@ -191,7 +191,7 @@ def experiment_jobs() -> list[tuple[str, ...]]:
     ``hydra.sweeper.params``), for every job of every experiment file; one job for a file without a grid."""
     jobs = []
     for name in EXPERIMENTS:
-        sweeper = (yaml.safe_load((Path(CONFIG_DIR) / "experiment" / f"{name}.yaml").read_text()).get("hydra") or {})
+        sweeper = yaml.safe_load((Path(CONFIG_DIR) / "experiment" / f"{name}.yaml").read_text()).get("hydra") or {}
         params = (sweeper.get("sweeper") or {}).get("params") or {}
         grid = [[f"{key}={value}" for value in str(values).split(",")] for key, values in params.items()]
         jobs += [(f"+experiment={name}", *job) for job in itertools.product(*grid)]
