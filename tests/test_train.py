@@ -191,8 +191,8 @@ def experiment_jobs() -> list[tuple[str, ...]]:
     ``hydra.sweeper.params``), for every job of every experiment file; one job for a file without a grid."""
     jobs = []
     for name in EXPERIMENTS:
-        sweeper = yaml.safe_load((Path(CONFIG_DIR) / "experiment" / f"{name}.yaml").read_text()).get("hydra") or {}
-        params = (sweeper.get("sweeper") or {}).get("params") or {}
+        hydra_keys = yaml.safe_load((Path(CONFIG_DIR) / "experiment" / f"{name}.yaml").read_text()).get("hydra") or {}
+        params = (hydra_keys.get("sweeper") or {}).get("params") or {}
         grid = [[f"{key}={value}" for value in str(values).split(",")] for key, values in params.items()]
         jobs += [(f"+experiment={name}", *job) for job in itertools.product(*grid)]
     return jobs
