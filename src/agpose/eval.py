@@ -15,14 +15,13 @@ from pathlib import Path
 from typing import Any
 
 import hydra
-import lightning as L
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from agpose import joblog
-from agpose.checkpoint import net_config_for_restore, read_ckpt_path
 from agpose.cli import CONFIG_DIR, prepare_argv
 from agpose.errors import ConfigError
-from agpose.runner import build, check_config, finish_loggers, log_config, run
+
+# Lightning and torch are imported inside the functions, as in agpose.train: a mistyped command line is refused
+# before they load.
 
 log = logging.getLogger("agpose.eval")
 
@@ -30,6 +29,11 @@ log = logging.getLogger("agpose.eval")
 def evaluate(cfg: DictConfig) -> tuple[dict[str, float], dict[str, Any]]:
     """Test the checkpoint ``cfg.ckpt_path`` on the configured test split; returns the metrics and, for
     ``metrics.json``, the checkpoint and its optimiser step."""
+    import lightning as L
+
+    from agpose.checkpoint import net_config_for_restore, read_ckpt_path
+    from agpose.runner import build, check_config, finish_loggers, log_config
+
     if OmegaConf.is_missing(cfg, "ckpt_path") or cfg.get("ckpt_path") is None:
         raise ConfigError(
             "ckpt_path is required, e.g. python -m agpose.eval ckpt_path=logs/train/runs/<time>/checkpoints/last.ckpt"
@@ -66,6 +70,9 @@ def evaluate(cfg: DictConfig) -> tuple[dict[str, float], dict[str, Any]]:
 
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="eval")
 def main(cfg: DictConfig) -> float | None:
+    from agpose import joblog
+    from agpose.runner import run
+
     joblog.setup()
     metrics = run(cfg, evaluate)
     return metrics.get("mean/5deg2cm")

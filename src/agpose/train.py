@@ -13,16 +13,13 @@ from pathlib import Path
 from typing import Any
 
 import hydra
-import lightning as L
-import torch
 from omegaconf import DictConfig, OmegaConf
 
-from agpose import joblog
-from agpose.checkpoint import read_ckpt_path
 from agpose.cli import CONFIG_DIR, prepare_argv
 from agpose.errors import CheckpointError, ConfigError
-from agpose.runner import build, check_config, finish_loggers, log_config, log_run_folder, run, training_record
 
+# Lightning and torch (about 5 s to import) are imported inside the functions, so that a mistyped command line
+# is refused (agpose.cli.prepare_argv) before they load.
 log = logging.getLogger("agpose.train")
 
 
@@ -30,6 +27,8 @@ def check_resume(cfg: DictConfig) -> None:
     """Refuse a ``ckpt_path`` that is missing, damaged, weights only, or of another model than the configured
     one; warn when the crop, the point count, the batch size or the CAMERA:REAL mix differs from the run that
     wrote it (allowed, but not exact)."""
+    from agpose.checkpoint import read_ckpt_path
+
     ckpt = read_ckpt_path(cfg)
     if "optimizer_states" not in ckpt:
         raise CheckpointError(
@@ -75,6 +74,11 @@ def _config_diff(a: Any, b: Any, prefix: str = "model.net") -> list[str]:
 def train(cfg: DictConfig) -> tuple[dict[str, float], dict[str, Any]]:
     """Fit, then test on the configured test split; returns the test metrics and, for ``metrics.json``, what
     the training ran (:func:`agpose.runner.training_record`)."""
+    import lightning as L
+    import torch
+
+    from agpose.runner import build, check_config, finish_loggers, log_config, log_run_folder, training_record
+
     check_config(cfg)
     # float32 matmuls: "high" lets Ampere and later GPUs use TF32 (conf/train.yaml says what it trades)
     torch.set_float32_matmul_precision(str(cfg.get("matmul_precision", "high")))
@@ -101,6 +105,9 @@ def train(cfg: DictConfig) -> tuple[dict[str, float], dict[str, Any]]:
 
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="train")
 def main(cfg: DictConfig) -> float | None:
+    from agpose import joblog
+    from agpose.runner import run
+
     joblog.setup()
     metrics = run(cfg, train)
     return metrics.get("mean/5deg2cm")
