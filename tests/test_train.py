@@ -127,57 +127,6 @@ ELSEWHERE = {
 }
 
 
-def group_options() -> list[tuple[str, ...]]:
-    """One run per option of :data:`GROUPS` (with its partners); the tests' default config (:data:`FAST`) once,
-    for the options it chooses already (``model/gafa=full``, ``loss=div_ocd``, ...)."""
-    GlobalHydra.instance().clear()
-    with initialize_config_dir(version_base="1.3", config_dir=CONFIG_DIR):
-        chosen = compose(config_name="train", overrides=FAST, return_hydra_config=True).hydra.runtime.choices
-    runs: dict[tuple[str, ...], None] = {(): None}
-    for group in GROUPS:
-        for value in options(group):
-            option = f"{group}={value}"
-            if value != "base" and option not in ELSEWHERE and chosen.get(group) != value:
-                runs[tuple(sorted([option, *PARTNERS.get(option, [])]))] = None
-    GlobalHydra.instance().clear()
-    return list(runs)
-
-
-GROUP_OPTIONS = group_options()
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("overrides", GROUP_OPTIONS, ids=lambda o: ",".join(o) or "default")
-def test_fast_dev_run_every_group_option(
-    tmp_path: Path, synthetic_root: Path, overrides: tuple[str, ...], monkeypatch: pytest.MonkeyPatch
-) -> None:
-    step = watch_training_step(monkeypatch)
-    metrics, cfg = run_train(tmp_path, synthetic_root, ["trainer.fast_dev_run=true", "kpt=16", *overrides])
-    assert "mean/IoU25" in metrics and all(isinstance(v, float) for v in metrics.values())
-    # the step trained the configured network: a finite loss, and every trainable tensor got a finite
-    # gradient and moved (a stub, a detached head or a module the option leaves out of the graph fails)
-    assert torch.isfinite(step["loss"])
-    assert step["after"] and set(step["grads"]) == set(step["after"])
-    no_grad = [n for n, g in step["grads"].items() if g is None or not torch.isfinite(g).all() or not g.any()]
-    assert not no_grad, no_grad[:5]
-    still = [n for n, value in step["after"].items() if torch.equal(value, step["before"][n])]
-    assert not still, still[:5]
-    # the per-frame results of the test run are NOCS pickles in the run folder
-    assert list((tmp_path / "run" / "results" / "test").glob("results_*.pkl"))
-
-
-@pytest.mark.parametrize("smoke", [True, 2, False])
-def test_smoke_run_reads_only_the_batches_it_runs(tmp_path: Path, synthetic_root: Path, smoke: bool | int) -> None:
-    """Each loader worker prefetches two batches: a fast_dev_run of n batches keeps at most n workers (the
-    recipes' 8 would read 16 batches a stage to run one); pinned memory only with a GPU."""
-    from agpose.runner import build
-
-    cfg = make_cfg(tmp_path, synthetic_root, [f"trainer.fast_dev_run={smoke}", "data.num_workers=8"])
-    datamodule, _, trainer = build(cfg)
-    assert datamodule.num_workers == {True: 1, 2: 2, False: 8}[smoke]
-    assert datamodule.persistent_workers and not datamodule.pin_memory
-
-
 #: the experiments of conf/experiment/, less the aliases (a file that only includes another, e.g. ``official``)
 EXPERIMENTS = sorted(
     p.stem
@@ -198,24 +147,83 @@ def experiment_jobs() -> list[tuple[str, ...]]:
     return jobs
 
 
+def group_options() -> list[tuple[str, ...]]:
+    """One run per option of :data:`GROUPS` (with its partners) that no experiment's grid sweeps (those run in
+    test_fast_dev_run_every_experiment_job); the tests' default config (:data:`FAST`) once, for the options it
+    chooses already (``model/gafa=full``, ``loss=div_ocd``, ...)."""
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(version_base="1.3", config_dir=CONFIG_DIR):
+        chosen = compose(config_name="train", overrides=FAST, return_hydra_config=True).hydra.runtime.choices
+    swept = {override for job in experiment_jobs() for override in job[1:]}  # run by the experiments' grids
+    runs: dict[tuple[str, ...], None] = {(): None}
+    for group in GROUPS:
+        for value in options(group):
+            option = f"{group}={value}"
+            if value != "base" and option not in ELSEWHERE and option not in swept and chosen.get(group) != value:
+                runs[tuple(sorted([option, *PARTNERS.get(option, [])]))] = None
+    GlobalHydra.instance().clear()
+    return list(runs)
+
+
+GROUP_OPTIONS = group_options()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("overrides", GROUP_OPTIONS, ids=lambda o: ",".join(o) or "default")
+def test_fast_dev_run_every_group_option(
+    tmp_path: Path, synthetic_root: Path, overrides: tuple[str, ...], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    step = watch_training_step(monkeypatch)
+    metrics, cfg = run_train(tmp_path, synthetic_root, ["trainer.fast_dev_run=true", "kpt=16", *overrides])
+    assert_trained_and_tested(step, metrics, tmp_path / "run")
+
+
+def assert_trained_and_tested(step: dict[str, Any], metrics: dict[str, float], run: Path) -> None:
+    """The step trained the configured network: a finite loss, and every trainable tensor got a finite gradient
+    and moved (a stub, a detached head or a module the option leaves out of the graph fails); the test wrote
+    float metrics and the per-frame results as NOCS pickles in the run folder."""
+    assert "mean/IoU25" in metrics and all(isinstance(v, float) for v in metrics.values())
+    assert torch.isfinite(step["loss"])
+    assert step["after"] and set(step["grads"]) == set(step["after"])
+    no_grad = [n for n, g in step["grads"].items() if g is None or not torch.isfinite(g).all() or not g.any()]
+    assert not no_grad, no_grad[:5]
+    still = [n for n, value in step["after"].items() if torch.equal(value, step["before"][n])]
+    assert not still, still[:5]
+    assert list((run / "results" / "test").glob("results_*.pkl"))
+
+
+@pytest.mark.parametrize("smoke", [True, 2, False])
+def test_smoke_run_reads_only_the_batches_it_runs(tmp_path: Path, synthetic_root: Path, smoke: bool | int) -> None:
+    """Each loader worker prefetches two batches: a fast_dev_run of n batches keeps at most n workers (the
+    recipes' 8 would read 16 batches a stage to run one); pinned memory only with a GPU."""
+    from agpose.runner import build
+
+    cfg = make_cfg(tmp_path, synthetic_root, [f"trainer.fast_dev_run={smoke}", "data.num_workers=8"])
+    datamodule, _, trainer = build(cfg)
+    assert datamodule.num_workers == {True: 1, 2: 2, False: 8}[smoke]
+    assert datamodule.persistent_workers and not datamodule.pin_memory
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("job", experiment_jobs(), ids=" ".join)
 def test_fast_dev_run_every_experiment_job(
-    tmp_path: Path, synthetic_root: Path, housecat6d_root: Path, job: tuple[str, ...]
+    tmp_path: Path, synthetic_root: Path, housecat6d_root: Path, job: tuple[str, ...], monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """Every job of every experiment's grid, read from its file (a new experiment or grid value is run unasked):
-    a fast_dev_run with the experiment's recipe at the tests' small sizes. The README's whole-grid smoke command
-    runs one grid as typed (tests/test_commands.py), this every job of all of them."""
+    a fast_dev_run with the experiment's recipe at the tests' small sizes, which trains every tensor of the
+    job's network (the grids' group options run here, not in test_fast_dev_run_every_group_option). The
+    README's whole-grid smoke command runs one grid as typed (tests/test_commands.py), this every job of all."""
     experiment = job[0].removeprefix("+experiment=")
     root = housecat6d_root if experiment == "housecat6d" else synthetic_root  # its own layout
     kpt = [] if any(o.startswith("kpt=") for o in job) else ["kpt=16"]
+    step = watch_training_step(monkeypatch)
     metrics, cfg = run_train(tmp_path, root, [*job, "trainer.fast_dev_run=true", *kpt, *FAST])
+    assert_trained_and_tested(step, metrics, tmp_path / "run")
     assert cfg.task_name == experiment
     for override in job[1:]:  # the job's value reached the config
         key, value = override.split("=")
         chosen = cfg.hydra.runtime.choices.get(key) if "/" in key or key == "loss" else cfg.get(key)
         assert str(chosen) == value, (override, chosen)
-    assert "mean/5deg2cm" in metrics
 
 
 def test_every_grid_has_its_jobs() -> None:
@@ -600,8 +608,15 @@ def test_ddp_training_equals_one_process_on_the_global_batches(
     ids=["bf16-mixed", "compile"],
 )
 def test_mixed_precision_and_compile_step(tmp_path: Path, synthetic_root: Path, overrides: list[str]) -> None:
-    metrics, _ = run_train(tmp_path, synthetic_root, ["trainer.fast_dev_run=true", "kpt=16", *overrides])
-    assert "mean/IoU25" in metrics
+    """A fast_dev_run in bf16-mixed (training, validation and test), and a compiled one (its training and
+    validation graphs; the test stage would compile the eval graph again for the test batch's shape)."""
+    compiled = "model.compile=true" in overrides
+    metrics, _ = run_train(
+        tmp_path, synthetic_root, ["trainer.fast_dev_run=true", "kpt=16", *overrides, *(["test=false"] * compiled)]
+    )
+    assert json.loads((tmp_path / "run" / "metrics.json").read_text())["training"]["steps"] == 1
+    if not compiled:
+        assert "mean/IoU25" in metrics
 
 
 @pytest.mark.slow
