@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
-from collections.abc import Iterator
+import shutil
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -66,16 +68,39 @@ def ddp_lock(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
     """Hold the test session's DDP lock for the test: one multi-process run at a time across the xdist workers.
     Two CPU DDP launches that start together can draw the same free port (Lightning binds port 0 and closes it,
     and the next bind may get it again); their ranks then join the wrong group and both runs hang."""
+    with _locked(_workers_folder(tmp_path_factory) / "ddp.lock"):
+        yield
+
+
+def _workers_folder(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The folder every xdist worker of this session shares (the basetemp's parent), or the basetemp alone."""
+    root = tmp_path_factory.getbasetemp()
+    return root.parent if os.environ.get("PYTEST_XDIST_WORKER") else root
+
+
+@contextlib.contextmanager
+def _locked(path: Path) -> Iterator[None]:
     import fcntl
 
-    root = tmp_path_factory.getbasetemp()
-    shared = root.parent if os.environ.get("PYTEST_XDIST_WORKER") else root  # the workers' common folder
-    with open(shared / "ddp.lock", "w") as lock:
+    with open(path, "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         try:
             yield
         finally:
             fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+def _made_once(tmp_path_factory: pytest.TempPathFactory, name: str, make: Callable[[Path], Path]) -> Path:
+    """``make(folder)`` run once per test session, by the first xdist worker that asks, under a lock; the others
+    wait for it and get the same path (a read-only tree the tests share). ``done`` marks a finished one."""
+    folder = _workers_folder(tmp_path_factory) / f"shared_{name}"
+    with _locked(_workers_folder(tmp_path_factory) / f"{name}.lock"):
+        done = folder / "done"
+        if not done.exists():
+            shutil.rmtree(folder, ignore_errors=True)  # a worker that died half-way
+            folder.mkdir()
+            done.write_text(str(make(folder)))
+        return Path(done.read_text())
 
 
 @pytest.fixture(scope="session")
@@ -89,8 +114,10 @@ def synthetic_root(tmp_path_factory: pytest.TempPathFactory):
     """
     from agpose.data.synthetic import generate
 
-    root = tmp_path_factory.mktemp("synthetic") / "data"
-    return generate(root, n_train=8, n_test=4, seed=0, n_models_train=2, n_models_test=2, progress=False)
+    def make(folder: Path) -> Path:
+        return generate(folder / "data", n_train=8, n_test=4, seed=0, n_models_train=2, n_models_test=2, progress=False)
+
+    return _made_once(tmp_path_factory, "synthetic", make)
 
 
 @pytest.fixture(scope="session")
@@ -98,9 +125,12 @@ def housecat6d_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A small synthetic HouseCat6D tree (2 training, 1 validation, 2 test scenes of 2 frames), once per session."""
     from agpose.data.synthetic import generate
 
-    root = tmp_path_factory.mktemp("housecat6d") / "housecat6d"
     counts = dict(n_train=2, n_test=2, n_train_scenes=2, n_val_scenes=1, n_test_scenes=2)
-    return generate(root, seed=0, layout="housecat6d", progress=False, **counts)
+
+    def make(folder: Path) -> Path:
+        return generate(folder / "housecat6d", seed=0, layout="housecat6d", progress=False, **counts)
+
+    return _made_once(tmp_path_factory, "housecat6d", make)
 
 
 @pytest.fixture(scope="session")
