@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import os
 import platform
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -36,8 +37,11 @@ def second_setting() -> dict[str, str]:
 @pytest.mark.slow
 def test_numeric_tests_pass_under_a_second_floating_point_setting() -> None:
     env = second_setting()
+    # the files that mark tests numeric (collecting the whole suite would import every test module: ~10 s)
+    files = [str(f) for f in sorted((ROOT / "tests").glob("test_*.py")) if "pytest.mark.numeric" in f.read_text()]
+    assert len(files) >= 10, files
     run = subprocess.run(
-        [sys.executable, "-m", "pytest", "-m", "numeric", "-p", "no:cacheprovider", "-n", "0", "tests"],
+        [sys.executable, "-m", "pytest", "-m", "numeric", "-p", "no:cacheprovider", "-n", "0", *files],
         env=env,
         capture_output=True,
         text=True,
@@ -48,4 +52,5 @@ def test_numeric_tests_pass_under_a_second_floating_point_setting() -> None:
     tail = "\n".join(lines[-40:])
     assert run.returncode == 0, f"numeric tests failed under {setting}:\n{tail}\n{run.stderr[-2000:]}"
     assert "torch DEFAULT" in setting and "cv2 optimised False" in setting, setting  # the setting took
-    assert " passed" in lines[-1] and "skipped" not in lines[-1] and "deselected" in lines[-1], lines[-1]
+    passed = re.search(r"(\d+) passed", lines[-1])
+    assert passed and int(passed.group(1)) >= 100 and "skipped" not in lines[-1], lines[-1]  # 116 on 2026-12-22
