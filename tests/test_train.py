@@ -475,8 +475,7 @@ def test_nonfinite_loss(tmp_path: Path, synthetic_root: Path, monkeypatch, mode:
 def test_ddp_two_cpu_processes_match_single_process(tmp_path: Path, synthetic_root: Path, ddp_lock: None) -> None:
     """trainer=ddp on 2 CPU processes (gloo): the test metrics over the split frames equal one process's."""
     common = ["train=false", "kpt=16", "logger=csv", f"data.root={synthetic_root}", *FAST, "seed=3"]
-    single = cli(["agpose.train", *common, f"hydra.run.dir={tmp_path / 'single'}"], cwd=tmp_path)
-    assert single.returncode == 0, single.stderr[-3000:]
+    run_train(tmp_path / "single", synthetic_root, common)  # in this process: the same run, without a start-up
     ddp = cli(
         [
             "agpose.train",
@@ -489,7 +488,7 @@ def test_ddp_two_cpu_processes_match_single_process(tmp_path: Path, synthetic_ro
         cwd=tmp_path,
     )
     assert ddp.returncode == 0, ddp.stderr[-3000:]
-    a = json.loads((tmp_path / "single" / "metrics.json").read_text())["metrics"]
+    a = json.loads((tmp_path / "single" / "run" / "metrics.json").read_text())["metrics"]
     b = json.loads((tmp_path / "ddp" / "metrics.json").read_text())["metrics"]
     assert a == b
     # each rank evaluated its own block of frames, every frame once
