@@ -38,7 +38,8 @@ def second_setting() -> dict[str, str]:
 def test_numeric_tests_pass_under_a_second_floating_point_setting() -> None:
     env = second_setting()
     # the files that mark tests numeric (collecting the whole suite would import every test module: ~10 s)
-    files = [str(f) for f in sorted((ROOT / "tests").glob("test_*.py")) if "pytest.mark.numeric" in f.read_text()]
+    tests = sorted(f for f in (ROOT / "tests").glob("test_*.py") if f.name != Path(__file__).name)
+    files = [str(f) for f in tests if "pytest.mark.numeric" in f.read_text()]
     assert len(files) >= 10, files
     run = subprocess.run(
         [sys.executable, "-m", "pytest", "-m", "numeric", "-p", "no:cacheprovider", "-n", "0", *files],

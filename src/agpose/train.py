@@ -20,6 +20,7 @@ from agpose.errors import CheckpointError, ConfigError
 
 # Lightning and torch (about 5 s to import) are imported inside the functions, so that a mistyped command line
 # is refused (agpose.cli.prepare_argv) before they load.
+
 log = logging.getLogger("agpose.train")
 
 
