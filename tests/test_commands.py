@@ -66,6 +66,8 @@ SINGLE_RUNS = [
     and "<" not in c
     and "trainer=ddp" not in c  # the CPU try-out: test_documented_ddp_try_out_trains_on_two_cpu_processes
 ]
+#: third-party console lines a user cannot act on, which a documented command must not print
+NOISE = re.compile(r"Tip:|LeafSpec|'pin_memory' argument")
 #: the README's DDP try-out on two CPU processes
 DDP_TRY_OUT = "python -m agpose.train trainer=ddp trainer.accelerator=cpu trainer.devices=2 trainer.fast_dev_run=true"
 
@@ -187,8 +189,7 @@ def test_documented_single_run_executes(command: str, workdir: Path) -> None:
         return
     assert proc.returncode == 0, proc.stderr[-3000:]
     console = proc.stdout + proc.stderr
-    noise = re.findall(r"Tip:|LeafSpec|'pin_memory' argument", console)  # third-party lines a user cannot act on
-    assert not noise, console[-2000:]
+    assert not NOISE.findall(console), console[-2000:]
     records = list((workdir / "logs").rglob("metrics.json"))
     assert len(records) == 1 and json.loads(records[0].read_text())["status"] == "completed"
     assert not list((workdir / "logs").rglob("*.ckpt"))
@@ -213,7 +214,7 @@ def test_documented_ddp_try_out_trains_on_two_cpu_processes(workdir: Path, ddp_l
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     console = proc.stdout + proc.stderr
-    assert not re.findall(r"Tip:|LeafSpec|'pin_memory' argument", console), console[-2000:]
+    assert not NOISE.findall(console), console[-2000:]
     (run,) = (workdir / "logs" / "train" / "runs").iterdir()
     log = (run / "train.log").read_text()
     assert "trainer.sync_batchnorm=false" in log
