@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from script_modules import load_script
+
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "benchmarks" / "gpu.py"
 
@@ -65,17 +67,6 @@ def test_a_report_is_never_written_over(tmp_path: Path) -> None:
     assert (tmp_path / "kept.txt").read_text() == "a user's file"
 
 
-def load_gpu_benchmark():
-    """``benchmarks/gpu.py`` as a module (it is a script, not part of the package)."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("agpose_benchmark_gpu", SCRIPT)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_a_part_that_hangs_is_stopped_at_its_limit_and_the_next_part_runs(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -83,7 +74,7 @@ def test_a_part_that_hangs_is_stopped_at_its_limit_and_the_next_part_runs(
     timed out with the rows it had finished, and the parts after it run."""
     import time
 
-    gpu = load_gpu_benchmark()
+    gpu = load_script(SCRIPT, "agpose_benchmark_gpu")
 
     def part_hang(ctx: dict) -> dict:
         ctx["rows"].append({"setting": "first", "step_s": 0.1})  # a row finished before the hang

@@ -18,9 +18,7 @@ Here ``+experiment=official_resnet`` / ``official_dino`` builds our module, the 
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import hydra
@@ -34,16 +32,14 @@ from agpose.lit_module import AGPoseModule
 from agpose.models import agpose as agpose_net
 from agpose.models.augmentation import PointAugmentation
 from agpose.models.official import official_to_ours
+from script_modules import load_script
 
 pytestmark = pytest.mark.slow  # float64 on both sides: not rerun under the second floating-point setting
 
 HERE = Path(__file__).parent / "data" / "official_training"
 RECORD = HERE / "official_training.npz"
-_spec = importlib.util.spec_from_file_location("make_official_training", HERE / "make_official_training.py")
-assert _spec is not None and _spec.loader is not None
-make = importlib.util.module_from_spec(_spec)
-sys.modules[_spec.name] = make
-_spec.loader.exec_module(make)  # its sample_index and dropout_off, the same on both sides
+# its sample_index and dropout_off, the same on both sides
+make = load_script(HERE / "make_official_training.py", "make_official_training")
 EXPERIMENTS = {"resnet": "official_resnet", "dino": "official_dino"}
 #: the released ``Loss`` entries (weighted) and our unweighted terms
 LOSS_KEYS = ("loss_all", "loss_pose", "loss_nocs", "loss_cd", "loss_diversity", "loss_recon", "loss_delta")

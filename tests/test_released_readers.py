@@ -9,9 +9,7 @@ largest differences are printed.
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import cv2
@@ -22,13 +20,10 @@ import torch
 from agpose.data import augment
 from agpose.data.housecat6d import HouseCat6DTestDataset, HouseCat6DTrainDataset
 from agpose.data.nocs import NOCSTestDataset, NOCSTrainDataset
+from script_modules import load_script
 
 HERE = Path(__file__).parent / "data" / "released_readers"
-_spec = importlib.util.spec_from_file_location("make_released_readers", HERE / "make_released_readers.py")
-assert _spec is not None and _spec.loader is not None
-make = importlib.util.module_from_spec(_spec)
-sys.modules[_spec.name] = make
-_spec.loader.exec_module(make)
+make = load_script(HERE / "make_released_readers.py", "make_released_readers")
 
 #: Floats: float32 arithmetic (back-projection, point noise, normalisation) in other orders and SIMD widths moves
 #: values by a few ulps (measured: 7.5e-7 on points 1-2 m away under ATEN_CPU_CAPABILITY=default, ~6 ulps), so
