@@ -10,7 +10,7 @@ defaults:
   - callbacks: default
   - paths: default
   - hydra: default
-  - recipe: demo        # the training budget: demo (CPU, ~10 min), paper, official
+  - recipe: demo        # the training budget: demo (CPU, 11-15 min), paper, official
   # +experiment=NAME adds one of conf/experiment/ (a paper table or a main run)
   - debug: null
 

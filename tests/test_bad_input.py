@@ -342,7 +342,7 @@ def test_eval_bad_checkpoints(capsys, tmp_path: Path, synthetic_root: Path, dama
     cfg = make_cfg(tmp_path / "none", synthetic_root, ["logger=csv"], "eval")
     with pytest.raises(SystemExit):
         run(cfg, evaluate)
-    assert one_error_line(capsys.readouterr().err).startswith("ckpt_path is required, e.g. python -m agpose.eval")
+    assert one_error_line(capsys.readouterr().err).startswith("ckpt_path is not given and no training run under")
     cases = {
         "truncated": "not a readable checkpoint",
         "text": "not a readable checkpoint",

@@ -219,7 +219,9 @@ def test_documented_ddp_try_out_trains_on_two_cpu_processes(workdir: Path, ddp_l
     (run,) = (workdir / "logs" / "train" / "runs").iterdir()
     log = (run / "train.log").read_text()
     assert "trainer.sync_batchnorm=false" in log
-    assert all(part in log for part in ("val (epoch 0)", "epoch 1/1: step 1", "test (epoch"))  # every stage ran
+    assert all(
+        part in log for part in ("val (epoch 0, 1 frame on process 0 in", "epoch 1/1: step 1", "test (epoch")
+    )  # every stage ran
     assert sorted(p.name for p in run.glob("*.log")) == ["train.log"]  # rank 1 did not fail: no log of its own
     for text in (log, proc.stdout, proc.stderr):
         assert "sync_dist" not in text
@@ -332,10 +334,23 @@ def test_resume_a_run_folder_and_evaluate_it(workdir: Path) -> None:
     assert log.count("test (epoch") == 2 and "Restored all states" in log
     assert json.loads((run / "metrics.json").read_text())["status"] == "completed"
 
-    evaluated = run_documented(f"python -m agpose.eval ckpt_path={run}/checkpoints/last.ckpt", workdir)
+    # eval with no checkpoint named: the newest run's last weights, said on the console and kept in metrics.json
+    evaluated = run_documented("python -m agpose.eval", workdir)
     assert evaluated.returncode == 0, evaluated.stderr[-3000:]
     (eval_run,) = (workdir / "logs" / "eval" / "runs").iterdir()
     assert (eval_run / "eval.log").is_file() and list((eval_run / "results" / "test").glob("results_*.pkl"))
+    last_ckpt = (run / "checkpoints" / "last.ckpt").resolve()
+    said = f"scoring {last_ckpt} on synthetic REAL275: the last weights of training (step 4, the end of epoch 1)"
+    assert said in evaluated.stdout + evaluated.stderr and said in (eval_run / "eval.log").read_text()
+    weights = json.loads((eval_run / "metrics.json").read_text())["weights"]
+    assert (weights["checkpoint"], weights["selection"], weights["step"]) == (str(last_ckpt), "last", 4)
+    # best.ckpt was chosen on the synthetic CAMERA25 frames: scoring it on them is refused with one line
+    refused = run_documented(
+        f"python -m agpose.eval ckpt_path={run}/checkpoints/best.ckpt data.test_split=CAMERA25", workdir
+    )
+    assert refused.returncode == 2 and "Traceback" not in refused.stderr, refused.stderr[-3000:]
+    (line,) = [ln for ln in refused.stderr.splitlines() if ln.startswith("error:")]
+    assert "chosen by their val/mean/5deg2cm on CAMERA25" in line and "allow_test_selected=true" in line
 
 
 @pytest.mark.slow

@@ -100,6 +100,10 @@ def test_predict_cli(negative_size_checkpoint: Path, synthetic_root: Path, tmp_p
     assert "no detector" in payload["units"]["score"]
     assert payload["intrinsics"] == dict(zip(("fx", "fy", "cx", "cy"), REAL_INTRINSICS))
     assert payload["checkpoint"] == str(negative_size_checkpoint)
+    # a file without a record of how its weights were chosen (not written by agpose.train) says so
+    assert payload["weights"] == {
+        "checkpoint": str(negative_size_checkpoint), "selection": "unrecorded", "step": None, "epoch": None,
+    }  # fmt: skip
     records = payload["instances"]
     assert [r["instance"] for r in records] == inst + [200]
     assert [r["class_id"] for r in records] == [c + 1 for c in cls] + [6]

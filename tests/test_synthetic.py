@@ -440,3 +440,36 @@ def test_regenerates_own_folder_with_new_arguments(tmp_path: Path):
     assert json.loads((root / scenes.MARKER).read_text())["args"]["n_train"] == 2
     with pytest.raises(ValueError):
         syn.generate(tmp_path / "x", n_train=0, n_test=1)
+
+
+def test_the_main_jobs_validation_shares_no_frame_and_no_instance_with_its_test(synthetic_root: Path) -> None:
+    """``data=synthetic`` (the main job) validates on the tree's CAMERA25 split: no frame, no instance name and
+    no model shape of its test frames (REAL275) are among them, so best.ckpt is chosen on frames of its own."""
+    from hydra.utils import instantiate
+
+    from agpose.config import compose
+    from agpose.data.nocs import frame_of
+
+    cfg = compose("train", [f"data.root={synthetic_root}"])
+    data = instantiate(cfg.data)
+    assert (data.validation_split, data.test_split_name, data.validation_overlaps_test) == (
+        "CAMERA25",
+        "REAL275",
+        False,
+    )
+    data.setup("fit"), data.setup("test")
+
+    def frames_and_models(ds) -> tuple[set[str], set[str]]:
+        frames = {frame_of(pickle.loads(p.read_bytes())["image_path"]) for p in ds.results}
+        labels = [pickle.loads((synthetic_root / f"{f}_label.pkl").read_bytes()) for f in frames]
+        return frames, {m for label in labels for m in label["model_list"]}
+
+    val_frames, val_models = frames_and_models(data.val_set)
+    test_frames, test_models = frames_and_models(data.test_set)
+    assert val_frames and test_frames and val_models and test_models
+    assert not val_frames & test_frames and not val_models & test_models
+    camera_val = pickle.loads((synthetic_root / "obj_models" / "camera_val.pkl").read_bytes())
+    real_test = pickle.loads((synthetic_root / "obj_models" / "real_test.pkl").read_bytes())
+    assert val_models <= set(camera_val) and test_models <= set(real_test)
+    for a in (camera_val[m] for m in val_models):  # no validation shape is a test shape under another name
+        assert all(a.shape != b.shape or not np.allclose(a, b, atol=1e-3) for b in (real_test[m] for m in test_models))

@@ -30,6 +30,7 @@ def write_job(
     log: str | None = None,
     experiment_table: str | None = None,
     training: dict | None = None,
+    weights: dict | None = None,
 ) -> Path:
     job = root / str(num)
     (job / ".hydra").mkdir(parents=True)
@@ -57,8 +58,14 @@ def write_job(
         }
         if training is not None:
             doc["training"] = training
+        if not error:
+            doc["weights"] = LAST if weights is None else weights
         (job / "metrics.json").write_text(json.dumps(doc))
     return job
+
+
+#: metrics.json's ``weights`` of a training run's test (agpose.train.tested_weights): its final weights.
+LAST = {"checkpoint": "checkpoints/last.ckpt", "selection": "last", "step": 120000, "epoch": 29, "epoch_complete": True}
 
 
 def m4(a: float, b: float, c: float, d: float) -> dict[str, float]:
@@ -91,24 +98,24 @@ EXPECTED_MD = """### Table 4: Ablation studies on the number of keypoints (REAL2
 
 Sweep `{src}`: 5 jobs on REAL275. Values in %; ours = mean ± std over seeds; Δ = ours − paper.
 
-| N_kpt | runs | 5°2cm ours | paper | Δ | 5°5cm ours | paper | Δ | 10°2cm ours | paper | Δ | 10°5cm ours | paper | Δ | note |
-| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |
-| 16 | 2 | 49.0 ± 1.4 | 47.9 | +1.1 | 55.5 ± 0.7 | 55.1 | +0.4 | 69.0 ± 1.4 | 68.8 | +0.2 | 80.5 ± 0.7 | 79.8 | +0.7 |  |
-| 32 | 0/1 | — | 48.8 | — | — | 55.7 | — | — | 73.1 | — | — | 82.9 | — | failed: CUDA out of memory |
-| 64 | 0/1 | — | 51.0 | — | — | 57.2 | — | — | 72.8 | — | — | 82.0 | — | no metrics.json; train.log: RuntimeError: NaN loss at step 12 |
-| 96 | 1 | 54.7 | 54.7 | +0.0 | 61.7 | 61.7 | +0.0 | 75.0 | 74.7 | +0.3 | 83.0 | 83.1 | -0.1 |  |
-| 128 | 0 | not run | 52.8 | — | not run | 59.9 | — | not run | 74.3 | — | not run | 83.7 | — | not run |
+| N_kpt | runs | weights | 5°2cm ours | paper | Δ | 5°5cm ours | paper | Δ | 10°2cm ours | paper | Δ | 10°5cm ours | paper | Δ | note |
+| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |
+| 16 | 2 | last, step 120000 | 49.0 ± 1.4 | 47.9 | +1.1 | 55.5 ± 0.7 | 55.1 | +0.4 | 69.0 ± 1.4 | 68.8 | +0.2 | 80.5 ± 0.7 | 79.8 | +0.7 |  |
+| 32 | 0/1 | — | — | 48.8 | — | — | 55.7 | — | — | 73.1 | — | — | 82.9 | — | failed: CUDA out of memory |
+| 64 | 0/1 | — | — | 51.0 | — | — | 57.2 | — | — | 72.8 | — | — | 82.0 | — | no metrics.json; train.log: RuntimeError: NaN loss at step 12 |
+| 96 | 1 | last, step 120000 | 54.7 | 54.7 | +0.0 | 61.7 | 61.7 | +0.0 | 75.0 | 74.7 | +0.3 | 83.0 | 83.1 | -0.1 |  |
+| 128 | 0 | — | not run | 52.8 | — | not run | 59.9 | — | not run | 74.3 | — | not run | 83.7 | — | not run |
 """
 
-EXPECTED_CSV = """table,dataset,paper_dataset,comparable,kpt,row,runs,completed,\
+EXPECTED_CSV = """table,dataset,paper_dataset,comparable,kpt,row,runs,completed,weights,\
 5deg2cm,5deg2cm_std,5deg2cm_n,5deg2cm_paper,5deg2cm_diff,5deg5cm,5deg5cm_std,5deg5cm_n,5deg5cm_paper,5deg5cm_diff,\
 10deg2cm,10deg2cm_std,10deg2cm_n,10deg2cm_paper,10deg2cm_diff,10deg5cm,10deg5cm_std,10deg5cm_n,10deg5cm_paper,10deg5cm_diff,\
 status,note
-table4,REAL275,REAL275,true,16,16,2,2,49.00,1.41,2,47.90,1.10,55.50,0.71,2,55.10,0.40,69.00,1.41,2,68.80,0.20,80.50,0.71,2,79.80,0.70,ok,
-table4,REAL275,REAL275,true,32,32,1,0,,,0,48.80,,,,0,55.70,,,,0,73.10,,,,0,82.90,,failed,failed: CUDA out of memory
-table4,REAL275,REAL275,true,64,64,1,0,,,0,51.00,,,,0,57.20,,,,0,72.80,,,,0,82.00,,failed,no metrics.json; train.log: RuntimeError: NaN loss at step 12
-table4,REAL275,REAL275,true,96,96,1,1,54.70,,1,54.70,0.00,61.70,,1,61.70,0.00,75.00,,1,74.70,0.30,83.00,,1,83.10,-0.10,ok,
-table4,REAL275,REAL275,true,128,128,0,0,,,0,52.80,,,,0,59.90,,,,0,74.30,,,,0,83.70,,not run,not run
+table4,REAL275,REAL275,true,16,16,2,2,"last, step 120000",49.00,1.41,2,47.90,1.10,55.50,0.71,2,55.10,0.40,69.00,1.41,2,68.80,0.20,80.50,0.71,2,79.80,0.70,ok,
+table4,REAL275,REAL275,true,32,32,1,0,,,,0,48.80,,,,0,55.70,,,,0,73.10,,,,0,82.90,,failed,failed: CUDA out of memory
+table4,REAL275,REAL275,true,64,64,1,0,,,,0,51.00,,,,0,57.20,,,,0,72.80,,,,0,82.00,,failed,no metrics.json; train.log: RuntimeError: NaN loss at step 12
+table4,REAL275,REAL275,true,96,96,1,1,"last, step 120000",54.70,,1,54.70,0.00,61.70,,1,61.70,0.00,75.00,,1,74.70,0.30,83.00,,1,83.10,-0.10,ok,
+table4,REAL275,REAL275,true,128,128,0,0,,,,0,52.80,,,,0,59.90,,,,0,74.30,,,,0,83.70,,not run,not run
 """
 
 
@@ -121,22 +128,22 @@ EXPECTED_TABLE6_SYNTHETIC_MD = """### Table 6 on synthetic data: Ablation study 
 
 Sweep `{src}`: 3 jobs on synthetic. Values in %; ours = mean ± std over seeds; Δ = ours − paper.
 
-| Setting | runs | 5°2cm ours | paper | Δ | 5°5cm ours | paper | Δ | 10°2cm ours | paper | Δ | 10°5cm ours | paper | Δ | note |
-| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |
-| Full | 1 | 30.0 | 54.7 | -24.7 | 30.0 | 61.7 | -31.7 | 30.0 | 74.7 | -44.7 | 30.0 | 83.1 | -53.1 |  |
-| w/o GAFA | 1 | 20.0 | 47.1 | -27.1 | 20.0 | 55.3 | -35.3 | 20.0 | 70.2 | -50.2 | 20.0 | 80.9 | -60.9 |  |
-| w/o Local | 0 | not run | 49.0 | — | not run | 57.8 | — | not run | 71.2 | — | not run | 82.2 | — | not run |
-| w/o Global | 0 | not run | 50.1 | — | not run | 55.8 | — | not run | 74.5 | — | not run | 82.7 | — | not run |
-| w/ vanilla attn | 1 | 25.0 | 53.0 | -28.0 | 25.0 | 61.0 | -36.0 | 25.0 | 72.2 | -47.2 | 25.0 | 82.1 | -57.1 |  |
+| Setting | runs | weights | 5°2cm ours | paper | Δ | 5°5cm ours | paper | Δ | 10°2cm ours | paper | Δ | 10°5cm ours | paper | Δ | note |
+| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |
+| Full | 1 | last, step 120000 | 30.0 | 54.7 | -24.7 | 30.0 | 61.7 | -31.7 | 30.0 | 74.7 | -44.7 | 30.0 | 83.1 | -53.1 |  |
+| w/o GAFA | 1 | last, step 120000 | 20.0 | 47.1 | -27.1 | 20.0 | 55.3 | -35.3 | 20.0 | 70.2 | -50.2 | 20.0 | 80.9 | -60.9 |  |
+| w/o Local | 0 | — | not run | 49.0 | — | not run | 57.8 | — | not run | 71.2 | — | not run | 82.2 | — | not run |
+| w/o Global | 0 | — | not run | 50.1 | — | not run | 55.8 | — | not run | 74.5 | — | not run | 82.7 | — | not run |
+| w/ vanilla attn | 1 | last, step 120000 | 25.0 | 53.0 | -28.0 | 25.0 | 61.0 | -36.0 | 25.0 | 72.2 | -47.2 | 25.0 | 82.1 | -57.1 |  |
 """
 
 EXPECTED_TABLE2_MD = """### Table 2: Quantitative comparisons with state-of-the-art methods on the CAMERA25 dataset (CAMERA25)
 
 Sweep `{src}`: 2 jobs on CAMERA25. Values in %; ours = mean ± std over seeds; Δ = ours − paper.
 
-| Method | runs | IoU50 ours | paper | Δ | IoU75 ours | paper | Δ | 5°2cm ours | paper | Δ | 5°5cm ours | paper | Δ | 10°2cm ours | paper | Δ | 10°5cm ours | paper | Δ | note |
-| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |
-| AG-Pose (ours) | 2 | 93.5 ± 0.7 | 93.8 | -0.3 | 90.5 ± 0.7 | 91.3 | -0.8 | 77.5 ± 0.7 | 77.8 | -0.3 | 82.5 ± 0.7 | 82.8 | -0.3 | 85.5 ± 0.7 | 85.5 | +0.0 | 91.5 ± 0.7 | 91.6 | -0.1 |  |
+| Method | runs | weights | IoU50 ours | paper | Δ | IoU75 ours | paper | Δ | 5°2cm ours | paper | Δ | 5°5cm ours | paper | Δ | 10°2cm ours | paper | Δ | 10°5cm ours | paper | Δ | note |
+| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |
+| AG-Pose (ours) | 2 | last, step 120000 | 93.5 ± 0.7 | 93.8 | -0.3 | 90.5 ± 0.7 | 91.3 | -0.8 | 77.5 ± 0.7 | 77.8 | -0.3 | 82.5 ± 0.7 | 82.8 | -0.3 | 85.5 ± 0.7 | 85.5 | +0.0 | 91.5 ± 0.7 | 91.6 | -0.1 |  |
 
 The paper's Table 2 (its numbers, %):
 
@@ -164,9 +171,9 @@ EXPECTED_HOUSECAT6D_MD = """### HouseCat6D: the released code's results on House
 
 Sweep `{src}`: 1 job on HouseCat6D. Values in %; ours = mean ± std over seeds; Δ = ours − paper.
 
-| Method | runs | IoU25 ours | paper | Δ | IoU50 ours | paper | Δ | IoU75 ours | paper | Δ | 5°2cm ours | paper | Δ | 5°5cm ours | paper | Δ | 10°2cm ours | paper | Δ | 10°5cm ours | paper | Δ | note |
-| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |
-| AG-Pose (ours) | 1 | 90.0 | 88.1 | +1.9 | 80.0 | 76.9 | +3.1 | 50.0 | 53.0 | -3.0 | 20.0 | 21.3 | -1.3 | 25.0 | 22.1 | +2.9 | 50.0 | 51.3 | -1.3 | 55.0 | 54.3 | +0.7 |  |
+| Method | runs | weights | IoU25 ours | paper | Δ | IoU50 ours | paper | Δ | IoU75 ours | paper | Δ | 5°2cm ours | paper | Δ | 5°5cm ours | paper | Δ | 10°2cm ours | paper | Δ | 10°5cm ours | paper | Δ | note |
+| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |
+| AG-Pose (ours) | 1 | last, step 120000 | 90.0 | 88.1 | +1.9 | 80.0 | 76.9 | +3.1 | 50.0 | 53.0 | -3.0 | 20.0 | 21.3 | -1.3 | 25.0 | 22.1 | +2.9 | 50.0 | 51.3 | -1.3 | 55.0 | 54.3 | +0.7 |  |
 
 The released code's README (its numbers, %):
 
@@ -208,7 +215,7 @@ def test_partial_seeds_keep_the_completed_ones_and_name_the_failed(tmp_path: Pat
         None,
     )
     assert row.note == "job 1 (seed=1) failed: Killed (out of memory)"
-    assert "| K=8 | 1/2 | 50.0 | 49.9 | +0.1 |" in table.to_markdown()
+    assert "| K=8 | 1/2 | last, step 120000 | 50.0 | 49.9 | +0.1 |" in table.to_markdown()
     assert [r.status for r in table.rows[1:]] == ["not run"] * 3
 
 
@@ -257,7 +264,11 @@ def test_synthetic_label(tmp_path: Path) -> None:
     table = build_table(collect_runs(tmp_path))
     assert table.synthetic and not table.comparable
     assert table.to_markdown() == EXPECTED_TABLE6_SYNTHETIC_MD.format(src=tmp_path)
-    assert table.to_csv().splitlines()[1].startswith("table6,synthetic,REAL275,false,full,Full,1,1,30.00,")
+    assert (
+        table.to_csv()
+        .splitlines()[1]
+        .startswith('table6,synthetic,REAL275,false,full,Full,1,1,"last, step 120000",30.00,')
+    )
 
 
 def test_table_inference(tmp_path: Path) -> None:
@@ -415,3 +426,40 @@ def test_housecat6d_run_beside_the_released_readme(tmp_path: Path) -> None:
         "HouseCat6D: the released code's results on HouseCat6D (its README; not in the CVPR paper)"
     )
     assert table.to_markdown() == EXPECTED_HOUSECAT6D_MD.format(src=tmp_path)
+
+
+def test_every_row_names_its_weights_and_mixed_selections_are_flagged(tmp_path: Path) -> None:
+    """The weights column names each row's weights (metrics.json ``weights``); a table whose jobs scored weights
+    chosen in different ways says so above the table, and weights chosen on the scored frames are starred."""
+    best = {"checkpoint": "checkpoints/best.ckpt", "selection": "best", "step": 300, "epoch": 5,
+            "monitor": "val/mean/5deg2cm", "val_split": "CAMERA25"}  # fmt: skip
+    write_job(tmp_path, 0, ["kpt=16"], metrics=m4(0.1, 0.1, 0.1, 0.1))
+    write_job(tmp_path, 1, ["kpt=32"], metrics=m4(0.2, 0.2, 0.2, 0.2), weights=best)
+    write_job(tmp_path, 2, ["kpt=64"], metrics=m4(0.3, 0.3, 0.3, 0.3), weights={"selection": "released"})
+    table = build_table(collect_runs(tmp_path), "4")
+    rows = {r.key: r for r in table.rows}
+    assert [rows[k].weights for k in ("16", "32", "64")] == [
+        "last, step 120000", "best val/mean/5deg2cm on CAMERA25, step 300", "released",
+    ]  # fmt: skip
+    md = table.to_markdown()
+    assert "> **the jobs' weights were chosen in different ways (best: 1, last: 1, released: 1 jobs" in md
+    assert "| 32 | 1 | best val/mean/5deg2cm on CAMERA25, step 300 | 20.0 |" in md
+    assert ',"best val/mean/5deg2cm on CAMERA25, step 300",20.00,' in table.to_csv()
+
+    same = tmp_path / "same"
+    write_job(same, 0, ["kpt=16"], metrics=m4(0.1, 0.1, 0.1, 0.1))
+    write_job(same, 1, ["kpt=32"], metrics=m4(0.2, 0.2, 0.2, 0.2))
+    assert build_table(collect_runs(same), "4").weights_warning() is None
+
+    starred = tmp_path / "starred"
+    write_job(starred, 0, ["kpt=16"], metrics=m4(0.1, 0.1, 0.1, 0.1), weights={**best, "selected_on_scored": True})
+    table = build_table(collect_runs(starred), "4")
+    assert table.rows[0].weights.endswith(" *")
+    assert "1 of 1 jobs scored weights chosen on the frames they were scored on" in table.to_markdown()
+
+    older = tmp_path / "older"  # a metrics.json from before the record
+    write_job(older, 0, ["kpt=16"], metrics=m4(0.1, 0.1, 0.1, 0.1))
+    doc = json.loads((older / "0" / "metrics.json").read_text())
+    del doc["weights"]
+    (older / "0" / "metrics.json").write_text(json.dumps(doc))
+    assert build_table(collect_runs(older), "4").rows[0].weights == "not recorded"

@@ -26,6 +26,7 @@ from omegaconf import DictConfig, open_dict
 
 from agpose import joblog
 from agpose.config import options
+from agpose.errors import CheckpointError, ConfigError
 from agpose.train import CONFIG_DIR, train
 
 REPO = Path(__file__).resolve().parents[1]
@@ -342,21 +343,61 @@ def test_default_checkpoints_are_the_last_and_the_best(tmp_path: Path, synthetic
     assert files == ["best.ckpt", "last.ckpt"]
 
 
+def test_validation_on_the_test_split_only_monitors(
+    tmp_path: Path, synthetic_root: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """``data.val_split=test`` validates on the test split's first frames: no best.ckpt, and the log says so once;
+    every file written records its selection, step and epoch."""
+    with caplog.at_level(logging.INFO, logger="agpose.runner"):
+        run_train(
+            tmp_path,
+            synthetic_root,
+            [*CKPT, "data.val_split=test", "trainer.max_epochs=2", "data.num_mini_batch_per_epoch=1", "kpt=16",
+             "logger=csv", "test=false"],
+        )  # fmt: skip
+    checkpoints = tmp_path / "run" / "checkpoints"
+    assert sorted(p.name for p in checkpoints.iterdir()) == ["last.ckpt"]
+    said = [r.getMessage() for r in caplog.records if "only monitors" in r.getMessage()]
+    assert said == [
+        "validation on REAL275, its first 2 frames: frames of the test split, so it only monitors: no checkpoint "
+        "is chosen by it (best.ckpt not written); data.val_split=CAMERA25 validates on frames of their own"
+    ]
+    last = torch.load(checkpoints / "last.ckpt", weights_only=False, mmap=True)
+    assert last["agpose_weights"] == {"selection": "last", "step": 2, "epoch": 1, "epoch_complete": True}
+
+
 @pytest.mark.slow
 def test_eval_reproduces_end_of_training_metrics(tmp_path: Path, synthetic_root: Path) -> None:
     from agpose.eval import evaluate
 
     short = [*CKPT, "trainer.max_epochs=1", "data.num_mini_batch_per_epoch=2", "kpt=16", "logger=csv"]
     train_metrics, _ = run_train(tmp_path / "train", synthetic_root, short)
-    # best.ckpt (weights only) of the one epoch holds the final weights
-    ckpt = tmp_path / "train" / "run" / "checkpoints" / "best.ckpt"
+    # a run folder: eval scores its last.ckpt, the weights the training run tested, and records them alike
+    run_dir, ckpt = tmp_path / "train" / "run", tmp_path / "train" / "run" / "checkpoints" / "last.ckpt"
+    tested = json.loads((run_dir / "metrics.json").read_text())["weights"]
+    last = {"checkpoint": str(ckpt), "selection": "last", "step": 2, "epoch": 0, "epoch_complete": True}
+    assert tested == last
     # a different model config on the command line: eval rebuilds the network stored in the checkpoint
-    cfg = make_cfg(tmp_path / "eval", synthetic_root, [f"ckpt_path={ckpt}", "kpt=32", "data.image_size=64"], "eval")
+    cfg = make_cfg(tmp_path / "eval", synthetic_root, [f"ckpt_path={run_dir}", "kpt=32", "data.image_size=64"], "eval")
     eval_metrics, record = evaluate(cfg)
-    assert record == {"checkpoint": str(ckpt), "checkpoint_step": 2}
+    assert record == {"weights": last}
     assert eval_metrics.keys() == train_metrics.keys()
     for key, value in train_metrics.items():
         assert value == pytest.approx(eval_metrics[key], nan_ok=True), key
+
+    # best.ckpt was chosen on the synthetic CAMERA25 frames: scoring it there is refused, unless allowed (then marked)
+    best = run_dir / "checkpoints" / "best.ckpt"
+    on_val = [f"ckpt_path={best}", "data.test_split=CAMERA25", "trainer.limit_test_batches=1"]
+    with pytest.raises(CheckpointError, match=r"chosen by their val/mean/5deg2cm on CAMERA25 .*allow_test_selected"):
+        evaluate(make_cfg(tmp_path / "refused", synthetic_root, on_val, "eval"))
+    _, allowed = evaluate(make_cfg(tmp_path / "allowed", synthetic_root, [*on_val, "allow_test_selected=true"], "eval"))
+    assert allowed["weights"]["selection"] == "best" and allowed["weights"]["selected_on_scored"] is True
+    _, other = evaluate(
+        make_cfg(tmp_path / "other", synthetic_root, [f"ckpt_path={best}", "trainer.limit_test_batches=1"], "eval")
+    )
+    assert (
+        other["weights"]["val_split"] == "CAMERA25" and "selected_on_scored" not in other["weights"]
+    )  # REAL275: held out
 
     # the main job's recipe tests with the keypoint-NOCS readout; test_rotation=regressed reads the same weights'
     # rotation off the pose regressor: other rotations, the same translations
@@ -627,3 +668,28 @@ def test_accumulated_half_batches_take_one_step_per_two_batches(tmp_path: Path, 
     run_train(tmp_path, synthetic_root, overrides)
     training = json.loads((tmp_path / "run" / "metrics.json").read_text())["training"]
     assert training["steps"] == 2 and training["planned_steps"] == 2, training
+
+
+def test_eval_finds_the_weights_to_score(tmp_path: Path, synthetic_root: Path) -> None:
+    """``agpose.eval`` with no ``ckpt_path``: the newest run under logs/train/runs that has a last.ckpt (a newer smoke
+    run without one is passed over); a run folder: its last.ckpt; a folder without one: one error line."""
+    from agpose.eval import find_checkpoint
+
+    runs = tmp_path / "logs" / "train" / "runs"
+    for name in ("2026-01-01_10-00-00", "2026-01-02_09-00-00"):
+        (runs / name / "checkpoints").mkdir(parents=True)
+        (runs / name / "checkpoints" / "last.ckpt").write_bytes(b"")
+    (runs / "2026-01-03_08-00-00").mkdir()  # a smoke run: no checkpoints
+    newest = runs / "2026-01-02_09-00-00" / "checkpoints" / "last.ckpt"
+    assert find_checkpoint(make_cfg(tmp_path, synthetic_root, [], "eval")) == newest
+    older = runs / "2026-01-01_10-00-00"
+    assert find_checkpoint(make_cfg(tmp_path, synthetic_root, [f"ckpt_path={older}"], "eval")) == (
+        older / "checkpoints" / "last.ckpt"
+    )
+    file = older / "checkpoints" / "last.ckpt"
+    assert find_checkpoint(make_cfg(tmp_path, synthetic_root, [f"ckpt_path={file}"], "eval")) == file
+    with pytest.raises(CheckpointError, match="a folder without checkpoints/last.ckpt"):
+        find_checkpoint(make_cfg(tmp_path, synthetic_root, [f"ckpt_path={runs / '2026-01-03_08-00-00'}"], "eval"))
+    empty = tmp_path / "empty"
+    with pytest.raises(ConfigError, match="no training run under .* has checkpoints/last.ckpt"):
+        find_checkpoint(make_cfg(empty, synthetic_root, [], "eval"))

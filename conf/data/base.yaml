@@ -5,11 +5,16 @@ dataset: ???               # synthetic, camera25, real275, camera_real or housec
 num_categories: 6         # the dataset's categories (NOCS 6, HouseCat6D 10); the network reads it (conf/model/)
 category_set: nocs        # its category set (agpose.geometry.CATEGORY_SETS): nocs or housecat6d
 root: ${paths.data_dir}
+test_split: null           # NOCS: CAMERA25 or REAL275 to test on that split (null: the dataset's own)
 image_size: 192
 num_points: 1024
 batch_size: 24
 num_mini_batch_per_epoch: 4000
-val_max_frames: 500
+# the frames that validate: test (the test split's own frames: monitoring only, so no best.ckpt, and the log says
+# so), or a split disjoint from the test: CAMERA25 / REAL275 (the one the run does not test on, e.g.
+# data.val_split=CAMERA25 for a REAL275 run: needs camera_val25K.zip and its segmentation results), HouseCat6D val
+val_split: test
+val_max_frames: 500        # validate on the first frames of the validation split only (null: all)
 num_workers: 8
 pin_memory: true
 seed: ${seed}

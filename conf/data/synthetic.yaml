@@ -1,5 +1,6 @@
 # The synthetic NOCS-layout dataset (agpose.data.synthetic), generated under data/synthetic on first use.
-# Trains on its CAMERA-like + REAL-like frames (3:1 per batch) and tests on REAL-like held-out instances.
+# Trains on its CAMERA-like + REAL-like frames (3:1 per batch) and tests on REAL-like held-out instances; validates
+# on its CAMERA25-like split (frames and instances of their own: none of the test's), which selects best.ckpt.
 defaults:
   - base
   - _self_
@@ -8,6 +9,7 @@ dataset: synthetic
 root: ${paths.data_dir}/synthetic
 mix_ratio: [3, 1]
 num_mini_batch_per_epoch: null
+val_split: CAMERA25
 val_max_frames: null
 num_workers: 2
 pin_memory: false

@@ -4,6 +4,9 @@
 * :func:`read_ckpt_path`: the same for the ``ckpt_path`` of a run config, the error naming the key.
 * :func:`net_config_for_restore`: the stored network config, built without reading pretrained files (the
   checkpoint holds every weight, the frozen ViT's included).
+* :class:`WeightsCheckpoint`: Lightning's ``ModelCheckpoint`` that writes into each file how its weights were
+  chosen (``agpose_weights``); :func:`weights_of` reads that record back (any checkpoint), :func:`describe`
+  puts it in words, :func:`check_not_selected_on` refuses weights chosen on the frames about to be scored.
 """
 
 from __future__ import annotations
@@ -11,7 +14,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import lightning as L
 import torch
+from lightning.pytorch.callbacks import ModelCheckpoint
 from omegaconf import DictConfig, OmegaConf
 
 from agpose.errors import CheckpointError
@@ -139,3 +144,133 @@ def net_config_for_restore(net_config: dict[str, Any]) -> dict[str, Any]:
     if backbone:
         config["rgb_backbone"] = backbone
     return config
+
+
+# ------------------------------------------------------------------------------- how weights were chosen
+#: ``selection`` of a checkpoint: ``last`` (training's newest weights when it was written: the end of an epoch,
+#: a step checkpoint, the end of training), ``best`` (the best validation score so far), ``epoch`` (a periodic
+#: snapshot); read from other files: ``released`` (the released AG-Pose code's), ``unrecorded`` (agpose.train
+#: before the record existed).
+SELECTIONS = ("last", "best", "epoch")
+
+
+class WeightsCheckpoint(ModelCheckpoint):
+    """``ModelCheckpoint`` (every argument of Lightning's) plus ``selection`` (:data:`SELECTIONS`): each file it
+    writes holds ``agpose_weights``, the record of its weights: ``selection``, ``step``, ``epoch`` and
+    ``epoch_complete`` (:func:`training_position`) and, for ``best``, ``monitor``, ``mode``, ``score``,
+    ``dataset``, ``val_split`` (the split the score was computed on), ``val_frames`` (its first frames; null:
+    all) and ``val_root`` (the data root, resolved)."""
+
+    def __init__(self, *args: Any, selection: str = "last", **kwargs: Any) -> None:
+        if selection not in SELECTIONS:
+            raise ValueError(f"selection={selection!r}: must be one of {', '.join(SELECTIONS)}")
+        super().__init__(*args, **kwargs)
+        self.selection = selection
+
+    def record(self, trainer: L.Trainer) -> dict[str, Any]:
+        """The ``agpose_weights`` of a file written now."""
+        record: dict[str, Any] = {"selection": self.selection, **training_position(trainer)}
+        if self.selection == "best":
+            data: Any = getattr(trainer, "datamodule", None)
+            score = self.current_score
+            record.update(
+                monitor=self.monitor,
+                mode=self.mode,
+                score=None if score is None else float(score),
+                dataset=getattr(data, "dataset", None),
+                val_split=getattr(data, "validation_split", None),
+                val_frames=getattr(data, "val_max_frames", None),
+                val_root=str(Path(data.root).resolve()) if hasattr(data, "root") else None,
+            )
+        return record
+
+    def _save_checkpoint(self, trainer: L.Trainer, filepath: str) -> None:
+        # every file a ModelCheckpoint writes (top-k, last, periodic) is written here (Lightning 2.x); the module's
+        # on_save_checkpoint stores the record (tests/test_train.py reads it back from each kind of file)
+        module: Any = trainer.lightning_module  # an AGPoseModule
+        module.weights_record = self.record(trainer)
+        try:
+            super()._save_checkpoint(trainer, filepath)
+        finally:
+            module.weights_record = None
+
+
+def training_position(trainer: L.Trainer) -> dict[str, Any]:
+    """Where training is: ``step`` (optimiser steps taken), ``epoch`` (0-based, as Lightning's progress bar and
+    the ``epoch_XXX.ckpt`` names count: the epoch of the newest step) and ``epoch_complete`` (whether that epoch's
+    training batches all ran)."""
+    progress: Any = trainer.fit_loop.epoch_progress.current  # a _ProcessedTracker while fitting
+    return {
+        "step": trainer.global_step,
+        "epoch": max(progress.started - 1, 0),
+        "epoch_complete": progress.started > 0 and progress.processed == progress.started,
+    }
+
+
+def weights_of(ckpt: dict[str, Any], path: str | Path) -> dict[str, Any]:
+    """The record of a checkpoint's weights (as :class:`WeightsCheckpoint` wrote it), with ``checkpoint`` (its
+    path); ``selection`` ``released`` for the released code's files, ``unrecorded`` for agpose files without
+    a record (then ``step`` and ``epoch`` from Lightning's own keys)."""
+    if ckpt.get("agpose_official"):
+        return {"checkpoint": str(path), "selection": "released", "step": None, "epoch": None}
+    stored = ckpt.get("agpose_weights")
+    if isinstance(stored, dict):
+        return {"checkpoint": str(path), **stored}
+    return {
+        "checkpoint": str(path),
+        "selection": "unrecorded",
+        "step": ckpt.get("global_step"),
+        "epoch": ckpt.get("epoch"),
+    }
+
+
+def describe(record: dict[str, Any]) -> str:
+    """A weights record in words, e.g. ``the last weights of training (step 350, epoch 6)``."""
+    at = "the end of epoch" if record.get("epoch_complete") else "epoch"
+    where = f"step {record.get('step')}, {at} {record.get('epoch')}"
+    selection = record.get("selection")
+    if selection == "last":
+        return f"the last weights of training ({where})"
+    if selection == "epoch":
+        return f"a periodic snapshot ({where})"
+    if selection == "best":
+        score = record.get("score")
+        value = "" if score is None else f" = {score:.4f}"
+        return (
+            f"the best validation {record.get('monitor')}{value} ({record.get('mode')}) on {record.get('dataset')} "
+            f"{record.get('val_split')}, {_frames(record)} ({where})"
+        )
+    if selection == "released":
+        return "the released AG-Pose code's weights"
+    return f"weights whose selection is not recorded (an agpose checkpoint from before the record; {where})"
+
+
+#: The key of ``conf/eval.yaml`` that lets ``agpose.eval`` score weights chosen on the frames it scores.
+ALLOW_KEY = "allow_test_selected"
+
+
+def check_not_selected_on(record: dict[str, Any], split: str, root: str | Path) -> None:
+    """Refuse (:class:`CheckpointError`) weights chosen by a score on frames of ``split`` under ``root``: a
+    ``best`` record of that split and root, or a ``best.ckpt`` without a record (agpose.train then validated on
+    the test split's first frames)."""
+    path = record["checkpoint"]
+    escape = f"score {Path(path).with_name('last.ckpt')} (the run's last weights), or add {ALLOW_KEY}=true to score these anyway"
+    if record.get("selection") == "unrecorded" and Path(path).name == "best.ckpt":
+        raise CheckpointError(
+            f"ckpt_path={path}: a best.ckpt without a selection record, chosen by agpose.train of that time on "
+            f"its test split's first frames: it cannot be scored fairly on a test split; {escape}"
+        )
+    if record.get("selection") != "best" or record.get("val_split") != split:
+        return
+    stored_root = record.get("val_root")
+    if stored_root is not None and Path(stored_root) != Path(root).resolve():
+        return
+    raise CheckpointError(
+        f"ckpt_path={path}: these weights were chosen by their {record.get('monitor')} on {split} ({_frames(record)}), "
+        f"the split this evaluation scores; {escape}"
+    )
+
+
+def _frames(record: dict[str, Any]) -> str:
+    frames = record.get("val_frames")
+    return "all its frames" if frames is None else f"its first {frames} frames"

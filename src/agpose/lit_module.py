@@ -146,6 +146,8 @@ class AGPoseModule(L.LightningModule):
         self.compile_net, self.compile_backend = compile, compile_backend
         self.skipped_steps = 0
         self.last_metrics: dict[str, dict[str, float]] = {}
+        # how the weights of the checkpoint being written were chosen (agpose.checkpoint.WeightsCheckpoint)
+        self.weights_record: dict[str, Any] | None = None
         self._frames_seen = 0
         self._val_images: dict[str, list[tuple[str, str]]] = {}  # kind -> (file, frame path) of this validation
         self._epoch_loss: tuple[torch.Tensor | float, int] = (0.0, 0)  # sum (on the device) and count
@@ -154,6 +156,7 @@ class AGPoseModule(L.LightningModule):
         # under DDP: every process's bad frames since the run's start, and up to this epoch's start
         self._bad_frames_all, self._bad_frames_all_before = 0, 0
         self._epoch_start = 0.0
+        self._eval_start = 0.0  # when this validation or test began (time.monotonic)
 
     def setup(self, stage: str) -> None:
         if self.compile_net and not getattr(self, "_compiled", False):
@@ -319,8 +322,11 @@ class AGPoseModule(L.LightningModule):
         self._eval_step(frames, "test")
 
     def on_validation_epoch_start(self) -> None:
-        self._frames_seen = 0
+        self._frames_seen, self._eval_start = 0, time.monotonic()
         self._val_images = {}
+
+    def on_test_epoch_start(self) -> None:
+        self._frames_seen, self._eval_start = 0, time.monotonic()
 
     def _finish(self, stage: str) -> None:
         metric = self.val_metric if stage == "val" else self.test_metric
@@ -332,7 +338,10 @@ class AGPoseModule(L.LightningModule):
         # mean over the processes keeps them (to float rounding)
         self.log_dict({f"{stage}/{k}": v for k, v in values.items()}, sync_dist=True)
         if self.trainer.is_global_zero and not self.trainer.sanity_checking:
-            title = f"{stage} (epoch {self.current_epoch})"
+            seconds = time.monotonic() - self._eval_start
+            where = "" if self.trainer.world_size == 1 else " on process 0"
+            frames = f"{self._frames_seen} frame{'s' if self._frames_seen != 1 else ''}{where}"
+            title = f"{stage} (epoch {self.current_epoch}, {frames} in {seconds:.0f} s)"
             if getattr(self.net, "test_rotation", "regressed") != "regressed":
                 title += f", rotation: {self.net.test_rotation} (model.net.test_rotation)"
             log_metric_table(values, title=title)
@@ -384,8 +393,10 @@ class AGPoseModule(L.LightningModule):
 
     # ----------------------------------------------------------------------------- checkpoints
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
-        """Store the network config and the crop/point sizes, so ``agpose.eval`` rebuilds the same model."""
+        """Store the network config and the crop/point sizes, so ``agpose.eval`` rebuilds the same model, and
+        how the file's weights were chosen (``agpose_weights``: :func:`agpose.checkpoint.weights_of`)."""
         stored = (
+            ("weights_record", "agpose_weights"),
             ("model_config", "agpose_model_config"),
             ("data_shape", "agpose_data_shape"),  # what eval and predict rebuild the inputs with
             ("batch_shape", "agpose_batch_shape"),  # what a resume compares (training batches only)

@@ -15,7 +15,8 @@ Command line (masks from a NOCS-style instance PNG)::
 
 ``--instance ID=CLASS``: ID is the mask value, CLASS a category name or its 1-based NOCS id, as in NOCS meta
 files: 1 bottle, 2 bowl, 3 camera, 4 can, 5 laptop, 6 mug (``2=1`` is a bottle). The JSON has ``units``,
-``intrinsics``, ``checkpoint`` and one entry per instance with ``category``, ``class_id`` (1-based),
+``intrinsics``, ``checkpoint``, ``weights`` (how they were chosen: :func:`agpose.checkpoint.weights_of`) and one
+entry per instance with ``category``, ``class_id`` (1-based),
 ``score`` (1.0: the masks are given, there is no detector), ``status`` and the camera-frame pose
 ``rotation`` (3x3), ``translation`` (m), ``size`` (m, positive extents); an instance with too few valid depth
 pixels has a ``status`` that says so and null pose fields.
@@ -37,7 +38,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from agpose.checkpoint import net_config_for_restore, read_checkpoint
+from agpose.checkpoint import net_config_for_restore, read_checkpoint, weights_of
 from agpose.data import preprocess as pp
 from agpose.data.constants import CAMERA_INTRINSICS, REAL_INTRINSICS
 from agpose.data.depth import fill_missing
@@ -72,6 +73,8 @@ class Predictor:
         self.device = torch.device(device)
         self.fill_holes, self.min_pixels = fill_holes, int(min_pixels)
         self.rng = np.random.default_rng(seed)
+        # how the weights were chosen (agpose.checkpoint.weights_of), when loaded from a checkpoint
+        self.weights: dict[str, Any] | None = None
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu", **kwargs: Any) -> Predictor:
@@ -86,7 +89,9 @@ class Predictor:
         net.load_state_dict(state)
         shape = ckpt.get("agpose_data_shape", {})
         kwargs = {**shape, **kwargs}
-        return cls(net, device=device, **kwargs)
+        predictor = cls(net, device=device, **kwargs)
+        predictor.weights = weights_of(ckpt, path)
+        return predictor
 
     @torch.no_grad()
     def __call__(
@@ -259,6 +264,7 @@ def main(argv: list[str] | None = None) -> int:
         "units": UNITS,
         "intrinsics": {"fx": fx, "fy": fy, "cx": cx, "cy": cy},
         "checkpoint": str(args.checkpoint),
+        "weights": predictor.weights,
         "instances": records,
     }
     text = json.dumps(payload, indent=2)

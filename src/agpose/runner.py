@@ -302,6 +302,7 @@ def _build(cfg: DictConfig, with_callbacks: bool) -> tuple[L.LightningDataModule
     mix = cfg.data.get("mix_ratio")
     module.batch_shape = {"batch_size": int(cfg.data.batch_size), "mix_ratio": None if mix is None else list(mix)}
     callbacks = instantiate_dict(cfg.get("callbacks")) if with_callbacks else []
+    callbacks = monitoring_only(datamodule, callbacks, cfg.trainer)
     if cfg.trainer.get("fast_dev_run") and any(isinstance(c, ModelCheckpoint) for c in callbacks):
         # Lightning suppresses them, except save_last at the end of training (a 290 MB last.ckpt)
         callbacks = [c for c in callbacks if not isinstance(c, ModelCheckpoint)]
@@ -328,6 +329,33 @@ def _build(cfg: DictConfig, with_callbacks: bool) -> tuple[L.LightningDataModule
         )
     trainer = instantiate(trainer_cfg, logger=instantiate_loggers(cfg) or False, callbacks=callbacks)
     return datamodule, module, trainer
+
+
+#: The override that validates on frames of a run's own, per test split.
+OWN_VALIDATION = {
+    "REAL275": "data.val_split=CAMERA25",
+    "CAMERA25": "data.val_split=REAL275",
+    "test": "data.val_split=val",
+}
+
+
+def monitoring_only(datamodule: Any, callbacks: list[Any], trainer_cfg: DictConfig) -> list[Any]:
+    """When the validation frames are the test split's (``data.val_split=test``), validation only monitors:
+    the checkpoint callbacks that select by a validation score (``monitor: val/...``) are left out, and the
+    log says so once. Returns the callbacks kept."""
+    if not getattr(datamodule, "validation_overlaps_test", False) or trainer_cfg.get("limit_val_batches") == 0:
+        return callbacks
+    selecting = [c for c in callbacks if isinstance(c, ModelCheckpoint) and str(c.monitor or "").startswith("val/")]
+    log.info(
+        "validation on %s: frames of the test split, so it only monitors: no checkpoint is chosen by it%s; "
+        "%s validates on frames of their own",
+        datamodule.describe_validation(),
+        f" ({', '.join(sorted({Path(c.filename or 'best').name + '.ckpt' for c in selecting}))} not written)"
+        if selecting
+        else "",
+        OWN_VALIDATION.get(datamodule.validation_split, "data.val_split"),
+    )
+    return [c for c in callbacks if c not in selecting]
 
 
 def _uses_cuda(trainer_cfg: DictConfig) -> bool:

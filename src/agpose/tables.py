@@ -4,8 +4,8 @@
 
 ``SWEEP_DIR`` is a Hydra multirun folder: one subfolder per job (``0/``, ``1/``, ...) holding
 ``.hydra/overrides.yaml``, ``.hydra/config.yaml`` and, once the job has finished, ``metrics.json``
-(``{"status", "error", "dataset", "table", "metrics": {"mean/5deg2cm": 0.547, ...}, "training": {...}}``,
-fractions).
+(``{"status", "error", "dataset", "table", "metrics": {"mean/5deg2cm": 0.547, ...}, "training": {...},
+"weights": {...}}``, fractions).
 A single run folder (``.hydra/`` directly inside) is read as a one-job sweep.
 
 * The table comes from ``--table``, else from ``table`` in metrics.json / ``experiment_table`` in the config,
@@ -24,6 +24,10 @@ A single run folder (``.hydra/`` directly inside) is read as a one-job sweep.
 * Smoke runs (``trainer.fast_dev_run``) and runs of fewer steps than their recipe (a budget key such as
   ``trainer.max_epochs`` on the command line, or stopped early: metrics.json's ``training``) get the status
   ``smoke`` / ``short`` instead of ``ok``, a note saying what ran, and a banner above the table.
+* Every row names the weights its jobs scored (metrics.json's ``weights``: ``last, step 350``, ``best
+  val/mean/5deg2cm on CAMERA25, step 300``, ``released``); a banner says when the jobs' weights were chosen in
+  different ways, or when some were chosen on the frames they were scored on (``agpose.eval
+  allow_test_selected=true``, marked ``*``).
 
 Outputs: Markdown or CSV on stdout (``--format``); ``<out>/<table>.csv`` and ``<out>/<table>.md`` always,
 ``<out>/<table>.png`` with ``--plot`` (``--out`` defaults to SWEEP_DIR). Values are percent.
@@ -97,6 +101,7 @@ class Run:
     table: str | None = None  # "table4" from metrics.json or experiment_table
     metrics: dict[str, float] = field(default_factory=dict)  # fractions, "{name}/{metric}"
     training: dict[str, Any] | None = None  # metrics.json "training": what ran (None: not recorded)
+    weights: dict[str, Any] | None = None  # metrics.json "weights": the weights scored (None: not recorded)
 
     @property
     def ok(self) -> bool:
@@ -148,6 +153,25 @@ class Run:
     def describe(self) -> str:
         seed = f" (seed={self.seed})" if self.seed is not None else ""
         return f"job {self.job}{seed}"
+
+    @property
+    def selection(self) -> str:
+        """How the scored weights were chosen: ``last``, ``best``, ``epoch``, ``released``, or ``unrecorded``."""
+        return str((self.weights or {}).get("selection") or "unrecorded")
+
+    @property
+    def weights_text(self) -> str:
+        """The scored weights in a few words, e.g. ``last, step 350`` or ``best val/mean/5deg2cm on CAMERA25,
+        step 300``; ``*`` marks weights chosen on the frames they were scored on (``allow_test_selected``)."""
+        w = self.weights or {}
+        step = f", step {w['step']}" if w.get("step") is not None else ""
+        if self.selection == "best":
+            text = f"best {w.get('monitor')} on {w.get('val_split')}{step}"
+        elif self.selection == "unrecorded":
+            text = f"not recorded{step}"
+        else:
+            text = f"{self.selection}{step}"
+        return text + (" *" if w.get("selected_on_scored") else "")
 
 
 def _read_yaml(path: Path) -> Any:
@@ -222,6 +246,7 @@ def _read_run(folder: Path) -> Run:
     run.dataset = doc.get("dataset") or run.dataset
     run.table = doc.get("table") or run.table
     run.training = doc.get("training") if isinstance(doc.get("training"), dict) else None
+    run.weights = doc.get("weights") if isinstance(doc.get("weights"), dict) else None
     run.metrics = {
         k: float(v)
         for k, v in (doc.get("metrics") or {}).items()
@@ -296,6 +321,11 @@ class Row:
         return "smoke" if "smoke" in budgets else ("short" if "short" in budgets else "ok")
 
     @property
+    def weights(self) -> str:
+        """The weights its completed jobs scored (:attr:`Run.weights_text`), each once."""
+        return "; ".join(dict.fromkeys(r.weights_text for r in self.completed))
+
+    @property
     def note(self) -> str:
         if not self.runs:
             return "not run"
@@ -364,6 +394,22 @@ class Table:
             return f"{short} of {len(runs)} jobs trained fewer steps than their recipe (see the note column)"
         return None
 
+    def weights_warning(self) -> str | None:
+        """A banner when the jobs scored weights chosen in different ways, or weights chosen on the frames they
+        were scored on."""
+        runs = [r for row in self.rows for r in row.completed]
+        selected_on_scored = sum(bool((r.weights or {}).get("selected_on_scored")) for r in runs)
+        if selected_on_scored:
+            return (
+                f"{selected_on_scored} of {len(runs)} jobs scored weights chosen on the frames they were scored on "
+                "(allow_test_selected; marked *): not held-out numbers"
+            )
+        kinds = sorted({r.selection for r in runs})
+        if len(kinds) > 1:
+            counts = ", ".join(f"{k}: {sum(r.selection == k for r in runs)}" for k in kinds)
+            return f"the jobs' weights were chosen in different ways ({counts} jobs; see the weights column)"
+        return None
+
     def warning(self) -> str | None:
         if self.synthetic:
             return (
@@ -384,7 +430,7 @@ class Table:
         ``context``: for Tables 1 and 2, append the paper's rows of every method.
         """
         lines = [f"### {self.title}", ""]
-        for w in (self.budget_warning(), self.warning()):
+        for w in (self.budget_warning(), self.weights_warning(), self.warning()):
             if w is not None:
                 lines += [f"> **{w}**", ""]
         n_jobs = sum(len(r.runs) for r in self.rows)
@@ -393,14 +439,14 @@ class Table:
             f"Values in %; ours = mean ± std over seeds; Δ = ours − paper.",
             "",
         ]
-        header = [self.row_header, "runs"]
+        header = [self.row_header, "runs", "weights"]
         for m in self.metrics:
             header += [f"{METRIC_LABELS.get(m, m)} ours", "paper", "Δ"]
         header.append("note")
         lines.append(_md_row(header))
         lines.append(_md_row(["---"] * len(header)))
         for row in self.rows:
-            out = [row.label, _runs_text(row)]
+            out = [row.label, _runs_text(row), _md_escape(row.weights) or "—"]
             for m in self.metrics:
                 c = row.cells[m]
                 out += [_ours_text(c, row), _num(c.paper), _diff(c.diff)]
@@ -429,7 +475,10 @@ class Table:
         (percent, 2 decimals; empty where missing), plus the status and the full note."""
         buf = io.StringIO()
         writer = csv.writer(buf, lineterminator="\n")
-        head = ["table", "dataset", "paper_dataset", "comparable", self.row_key or "method", "row", "runs", "completed"]
+        head = [
+            "table", "dataset", "paper_dataset", "comparable", self.row_key or "method", "row", "runs", "completed",
+            "weights",
+        ]  # fmt: skip
         for m in self.metrics:
             head += [m, f"{m}_std", f"{m}_n", f"{m}_paper", f"{m}_diff"]
         head += ["status", "note"]
@@ -444,6 +493,7 @@ class Table:
                 row.label,
                 len(row.runs),
                 len(row.completed),
+                row.weights,
             ]
             for m in self.metrics:
                 c = row.cells[m]

@@ -78,6 +78,7 @@ def train(cfg: DictConfig) -> tuple[dict[str, float], dict[str, Any]]:
     import lightning as L
     import torch
 
+    from agpose.checkpoint import describe
     from agpose.runner import build, check_config, finish_loggers, log_config, log_run_folder, training_record
 
     check_config(cfg)
@@ -95,6 +96,8 @@ def train(cfg: DictConfig) -> tuple[dict[str, float], dict[str, Any]]:
             trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
             extra["training"] = training_record(cfg, trainer)
         if cfg.get("test", True):
+            extra["weights"] = tested_weights(cfg, trainer)
+            log.info("testing %s", describe(extra["weights"]))
             trainer.test(module, datamodule=datamodule, verbose=False)
             metrics = module.last_metrics.get("test", {})
     finally:
@@ -102,6 +105,21 @@ def train(cfg: DictConfig) -> tuple[dict[str, float], dict[str, Any]]:
     if trainer.is_global_zero:
         log_run_folder(Path(str(cfg.paths.output_dir)))
     return metrics, extra
+
+
+def tested_weights(cfg: DictConfig, trainer: Any) -> dict[str, Any]:
+    """The record of the weights a training run tests, its final ones: those of ``checkpoints/last.ckpt`` when
+    that file holds them (``checkpoint`` its path, else null: a smoke run, or ``train=false``)."""
+    import torch
+
+    from agpose.checkpoint import training_position, weights_of
+
+    last = Path(str(cfg.paths.output_dir)) / "checkpoints" / "last.ckpt"
+    if cfg.get("train", True) and last.is_file():
+        record = weights_of(torch.load(last, map_location="cpu", weights_only=False, mmap=True), last)
+        if record.get("step") == trainer.global_step:
+            return record
+    return {"checkpoint": None, "selection": "last", **training_position(trainer)}
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="train")

@@ -45,15 +45,18 @@ import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
 from agpose.data.datasets import DATASETS
-from agpose.data.housecat6d import HouseCat6DTestDataset, HouseCat6DTrainDataset
-from agpose.data.nocs import NOCSTestDataset, NOCSTrainDataset, Source, TestSplit
+from agpose.data.housecat6d import TEST_SCENES, VAL_SCENES, HouseCat6DTestDataset, HouseCat6DTrainDataset
+from agpose.data.nocs import TEST_SPLITS, NOCSTestDataset, NOCSTrainDataset, Source, TestSplit
 from agpose.data.reader import DataError, OnBadFrame, collate_frames
 from agpose.data.scenes import existing_run
 from agpose.geometry import CATEGORY_SETS
 
-__all__ = ["NOCSDataModule", "EpochBatchSampler", "MixedDataset"]
+__all__ = ["NOCSDataModule", "EpochBatchSampler", "MixedDataset", "VAL_SPLITS"]
 
 log = logging.getLogger(__name__)
+
+#: The values of ``val_split`` per layout: ``test`` (the test split itself: monitoring only) or a split of its own.
+VAL_SPLITS: dict[str, tuple[str, ...]] = {"nocs": ("test", *TEST_SPLITS), "housecat6d": ("test", "val")}
 
 
 class MixedDataset(Dataset):
@@ -225,7 +228,11 @@ class NOCSDataModule(L.LightningDataModule):
         num_mini_batch_per_epoch: training batches per epoch (official 4000); ``None`` for one pass over the
             frames.
         test_batch_size: frames per test/val batch (each a separate dict; see :func:`collate_frames`).
-        val_max_frames: use only the first frames of the test split for validation (``None``: all of them).
+        val_split: the frames that validate: ``test`` (the test split's own frames: monitoring only, no
+            checkpoint may be selected by it, :attr:`validation_overlaps_test`), or a split disjoint from the
+            test: NOCS ``CAMERA25`` / ``REAL275`` (the one the run does not test on, e.g. CAMERA25 for a REAL275
+            run; the synthetic tree's default), HouseCat6D ``val`` (its ``val_scene*`` folders).
+        val_max_frames: validate on the first frames of the validation split only (``None``: all of them).
         num_workers, pin_memory, persistent_workers: DataLoader settings (persistent only with workers).
         seed: seed of all data randomness.
         outlier_threshold: ``pc_mask`` threshold (official 0.1).
@@ -262,6 +269,7 @@ class NOCSDataModule(L.LightningDataModule):
         mix_ratio: Sequence[float] = (3, 1),
         num_mini_batch_per_epoch: int | None = None,
         test_batch_size: int = 1,
+        val_split: str = "test",
         val_max_frames: int | None = None,
         num_workers: int = 0,
         pin_memory: bool = False,
@@ -284,7 +292,7 @@ class NOCSDataModule(L.LightningDataModule):
         train_categories: Sequence[str] | None = None,
     ):
         super().__init__()
-        self._check_args(dataset, batch_size, num_categories, object_aware, test_split, train_categories)
+        self._check_args(dataset, batch_size, num_categories, object_aware, test_split, train_categories, val_split)
         spec = DATASETS[dataset]
         if category_set is not None and category_set != spec.category_set:
             raise ValueError(f"category_set={category_set!r}, but dataset {dataset} has {spec.category_set!r}")
@@ -300,6 +308,7 @@ class NOCSDataModule(L.LightningDataModule):
         self.batch_size = int(batch_size)
         self.num_mini_batch_per_epoch = num_mini_batch_per_epoch
         self.test_batch_size, self.val_max_frames = int(test_batch_size), val_max_frames
+        self.val_split = str(val_split)
         self.num_workers, self.pin_memory = int(num_workers), bool(pin_memory)
         self.persistent_workers = bool(persistent_workers) and self.num_workers > 0
         self.seed = int(seed)
@@ -339,9 +348,13 @@ class NOCSDataModule(L.LightningDataModule):
         object_aware: bool | None,
         test_split: str | None,
         train_categories: Sequence[str] | None,
+        val_split: str,
     ) -> None:
         if dataset not in DATASETS:
             raise ValueError(f"dataset must be one of {', '.join(DATASETS)}, got {dataset!r}")
+        if val_split not in VAL_SPLITS[DATASETS[dataset].layout]:
+            choices = ", ".join(VAL_SPLITS[DATASETS[dataset].layout])
+            raise ValueError(f"val_split={val_split!r}: dataset {dataset} validates on one of {choices}")
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
         n = len(CATEGORY_SETS[DATASETS[dataset].category_set].categories)
@@ -369,6 +382,27 @@ class NOCSDataModule(L.LightningDataModule):
             raise ValueError(f"mix_ratio must be two non-negative numbers, got {list(ratio)}")
         n_cam = int(round(batch_size * a / (a + b)))
         return [n_cam, batch_size - n_cam]
+
+    @property
+    def test_split_name(self) -> str:
+        """The split the test frames come from: ``CAMERA25`` or ``REAL275``, HouseCat6D ``test``."""
+        return "test" if self.layout == "housecat6d" else str(self.test_split)
+
+    @property
+    def validation_split(self) -> str:
+        """The split the validation frames come from: ``CAMERA25``, ``REAL275``, HouseCat6D ``test`` or ``val``
+        (``val_split=test`` resolved to the test split's name)."""
+        return self.test_split_name if self.val_split == "test" else self.val_split
+
+    @property
+    def validation_overlaps_test(self) -> bool:
+        """Whether the validation frames are frames of the test split (then validation is monitoring only)."""
+        return self.validation_split == self.test_split_name
+
+    def describe_validation(self) -> str:
+        """The validation frames in words, e.g. ``CAMERA25, its first 12 frames``."""
+        frames = "all its frames" if self.val_max_frames is None else f"its first {self.val_max_frames} frames"
+        return f"{self.validation_split}, {frames}"
 
     # ------------------------------------------------------------------------------------ lifecycle
     def prepare_data(self) -> None:
@@ -398,15 +432,16 @@ class NOCSDataModule(L.LightningDataModule):
                 ]
             self.train_set = MixedDataset(train)
         if stage in (None, "fit", "validate") and self.val_set is None:
-            self.val_set = self._test_set(max_frames=self.val_max_frames)
+            self.val_set = self._test_set(self.validation_split, max_frames=self.val_max_frames)
         if stage in (None, "test", "predict") and self.test_set is None:
-            self.test_set = self._test_set()
+            self.test_set = self._test_set(self.test_split_name)
 
-    def _test_set(self, max_frames: int | None = None) -> NOCSTestDataset | HouseCat6DTestDataset:
+    def _test_set(self, split: str, max_frames: int | None = None) -> NOCSTestDataset | HouseCat6DTestDataset:
+        """The frames of ``split``: a NOCS test split, or HouseCat6D ``test`` / ``val`` (scene folders)."""
         if self.layout == "housecat6d":
-            return HouseCat6DTestDataset(self.root, max_frames=max_frames, **self.test_kwargs)
-        assert self.test_split is not None
-        return NOCSTestDataset(self.root, self.test_split, max_frames=max_frames, **self.test_kwargs)
+            scenes = VAL_SCENES if split == "val" else TEST_SCENES
+            return HouseCat6DTestDataset(self.root, max_frames=max_frames, scenes=scenes, **self.test_kwargs)
+        return NOCSTestDataset(self.root, cast(TestSplit, split), max_frames=max_frames, **self.test_kwargs)
 
     # ---------------------------------------------------------------------------------- dataloaders
     def _loader_kwargs(self) -> dict[str, Any]:

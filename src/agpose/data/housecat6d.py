@@ -3,7 +3,7 @@
 Layout under the data root (``docs/nocs-data-format.md`` section 7)::
 
     scene01/ scene02/ ...             training scenes (glob ``scene*``)
-    val_scene1/ ...                   validation scenes (not read by AG-Pose, nor here)
+    val_scene1/ ...                   validation scenes (not read by AG-Pose; here data.val_split=val)
     test_scene1/ ... test_scene5/     test scenes (glob ``test_scene*``)
         rgb/NNNNNN.png                8-bit colour, 852 rows x 1096 columns
         depth/NNNNNN.png              uint16 millimetres (the 3-channel encoding of NOCS is accepted too)
@@ -81,6 +81,9 @@ __all__ = [
     "LABEL_KEYS",
     "PREPARE_HINT",
     "SIZE",
+    "TEST_SCENES",
+    "TRAIN_SCENES",
+    "VAL_SCENES",
     "frame_files",
     "list_frames",
     "load_intrinsics",
@@ -95,7 +98,7 @@ PREPARE_HINT = "check the data root with `python -m agpose.data.prepare ROOT --d
 LABEL_KEYS = ("instance_ids", "class_ids", "bboxes", "gt_scales", "rotations", "translations")
 #: ``(width, height)`` of every HouseCat6D image.
 SIZE = (HOUSECAT6D_IMAGE_WIDTH, HOUSECAT6D_IMAGE_HEIGHT)
-TRAIN_SCENES, TEST_SCENES = "scene*", "test_scene*"
+TRAIN_SCENES, VAL_SCENES, TEST_SCENES = "scene*", "val_scene*", "test_scene*"
 #: HouseCat6D is a real-sensor set: the ``domain`` id of the NOCS readers' ``real``.
 DOMAIN = 1
 
