@@ -1,6 +1,8 @@
 """The keypoint detectors: every option of ``conf/model/detector/`` against the contract of
 :class:`agpose.models.detectors.KeypointDetector`; IAKD and the FPS baseline against their definitions."""
 
+from functools import partial
+
 import pytest
 import torch
 from hydra.errors import InstantiationException
@@ -47,15 +49,16 @@ def test_iakd_param_count():
 def test_fps_matches_iakd_param_count(kpt, dim, preset):
     kw = dict(PRESETS[preset], heads=4 if dim % 4 == 0 else 1)
     iakd = count_parameters(IAKD(kpt, dim, **kw))
-    fps = count_parameters(FPSDetector(kpt, dim, **kw))
+    fps = count_parameters(FPSDetector(kpt, dim, kw.get("num_blocks", 4), partial(IAKD, **kw)))
     assert abs(fps - iakd) / iakd < 0.01
 
 
 @pytest.mark.parametrize("preset", PRESETS)
 def test_iakd_and_fps_shapes_in_both_presets(preset):
-    for cls in (IAKD, FPSDetector):
-        out = cls(16, 64, **PRESETS[preset])(*_inputs(64))
-        assert out["heatmap"].shape == (B, 16, N) and out["queries"].shape == (B, 16, 64), cls
+    kw = PRESETS[preset]
+    for det in (IAKD(16, 64, **kw), FPSDetector(16, 64, kw.get("num_blocks", 4), partial(IAKD, **kw))):
+        out = det(*_inputs(64))
+        assert out["heatmap"].shape == (B, 16, N) and out["queries"].shape == (B, 16, 64), det
 
 
 @pytest.mark.parametrize("detector", DETECTORS)
@@ -117,7 +120,7 @@ def test_fps_keypoints_are_cloud_points():
 
 def test_fps_is_farthest_first():
     # brute force: each new index maximises the distance to the already chosen set
-    det = FPSDetector(10, 8, heads=1)
+    det = FPSDetector(10, 8, matches=partial(IAKD, heads=1))
     feats, pts = _inputs(8, seed=4)
     idx = det(feats, pts)["heatmap"].argmax(-1)
     for b in range(B):
@@ -147,3 +150,22 @@ def test_bad_inputs(detector):
         det(feats, pts[:, :100])
     with pytest.raises(ValueError, match="^pts:"):
         det(feats, pts[..., :2])
+
+
+def test_fps_configs_of_earlier_checkpoints_are_upgraded() -> None:
+    """A checkpoint written while FPS took IAKD's options itself stored ``detector: {heads, ffn_dim, ...}``; reading
+    it gives the config that ``model/detector=fps`` composes today, which builds an FPS of the same size."""
+    from omegaconf import OmegaConf
+
+    from agpose.checkpoint import upgrade_net_config
+
+    today = OmegaConf.to_container(compose("train", ["model/detector=fps", "kpt=16", "dim=64"]).model.net, resolve=True)
+    old_detector = {"_target_": "agpose.models.detectors.FPSDetector", "kpt": 16, "dim": 64, "num_blocks": 4,
+                    "heads": 4, "ffn_dim": 256}  # fmt: skip
+    upgraded = upgrade_net_config({**today, "detector": old_detector})["detector"]
+    assert upgraded == {
+        "_target_": "agpose.models.detectors.FPSDetector", "kpt": 16, "dim": 64, "num_blocks": 4,
+        "matches": {"_target_": "agpose.models.detectors.IAKD", "_partial_": True, "num_blocks": 4, "heads": 4,
+                    "ffn_dim": 256},
+    }  # fmt: skip
+    assert count_parameters(instantiate(upgraded)) == count_parameters(instantiate(today["detector"]))

@@ -153,7 +153,7 @@ def test_knn_ordering():
     g = torch.Generator().manual_seed(3)
     pts = torch.randn(2, 50, 3, generator=g)
     q = torch.randn(2, 7, 3, generator=g)
-    idx = knn(q, pts, 10)[1]
+    idx = knn(q, pts, 10).idx
     assert idx.shape == (2, 7, 10)
     for b in range(2):
         for i in range(7):

@@ -24,7 +24,10 @@ def test_box_corners_reference_order():
 def test_ids_one_convention_and_its_nocs_view():
     assert geometry.CATEGORIES[geometry.MUG_ID] == "mug"
     assert [geometry.CATEGORIES[i] for i in geometry.SYMMETRIC_IDS] == ["bottle", "bowl", "can"]
-    assert geometry.NOCS_SYMMETRIC_IDS == (1, 2, 4) and geometry.NOCS_MUG_ID == 6
+    assert (
+        tuple(geometry.nocs_id(c) for c in geometry.SYMMETRIC_IDS) == (1, 2, 4)
+        and geometry.nocs_id(geometry.MUG_ID) == 6
+    )
     assert symmetric_ids(True) == (0, 1, 3) and symmetric_ids(False) == (0, 1, 3, 5)
 
 

@@ -68,7 +68,7 @@ def test_chamfer_hand_case():
     pts = torch.tensor([[[0.0, 0, 1], [3.0, 0, 0]]])
     expected = 0.5 * (1.0 + math.sqrt(2.0))
     assert L.chamfer_keypoints_to_points(kpts, pts).item() == pytest.approx(expected)
-    assert L.ucd_loss(kpts, pts).item() == pytest.approx(expected)
+    assert L.chamfer_keypoints_to_points(kpts, pts, None).item() == pytest.approx(expected)
 
 
 def test_ocd_ignores_outliers_that_ucd_counts():
@@ -76,8 +76,8 @@ def test_ocd_ignores_outliers_that_ucd_counts():
     # two object points 0.5 away from each keypoint, one outlier exactly on keypoint 0
     pts = torch.tensor([[[0.0, 0.5, 0], [1.0, 0.5, 0], [0.0, 0, 0]]])
     mask = torch.tensor([[True, True, False]])
-    assert L.ucd_loss(kpts, pts).item() == pytest.approx(0.25)
-    assert L.ocd_loss(kpts, pts, mask).item() == pytest.approx(0.5)
+    assert L.chamfer_keypoints_to_points(kpts, pts, None).item() == pytest.approx(0.25)
+    assert L.chamfer_keypoints_to_points(kpts, pts, mask).item() == pytest.approx(0.5)
 
 
 def test_chamfer_empty_mask_row_is_excluded():
@@ -318,8 +318,8 @@ def test_lossset_terms_match_functions():
     ocd = L.LossSet.from_preset("div_ocd")(outputs, batch)
     ucd = L.LossSet.from_preset("div_ucd")(outputs, batch)
     kp, pts = outputs["keypoints"], batch["pts"]
-    assert ocd["loss_cd"].item() == pytest.approx(L.ocd_loss(kp, pts, mask).item())
-    assert ucd["loss_cd"].item() == pytest.approx(L.ucd_loss(kp, pts).item())
+    assert ocd["loss_cd"].item() == pytest.approx(L.chamfer_keypoints_to_points(kp, pts, mask).item())
+    assert ucd["loss_cd"].item() == pytest.approx(L.chamfer_keypoints_to_points(kp, pts, None).item())
     assert ocd["loss_cd"].item() > ucd["loss_cd"].item()  # keypoints 0-4 sit on the outliers
     # Table 5 sets: the released diversity term with weight 10; the paper's literal sum is a switch
     assert ocd["loss_div"].item() == pytest.approx(L.diversity_loss(kp, 0.01, "official").item())

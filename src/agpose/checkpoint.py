@@ -76,9 +76,28 @@ _GAFA_VARIANT_BLOCKS = {
 }
 
 
+#: The IAKD options an FPS detector of earlier checkpoints took itself (today: under ``matches``).
+_FPS_IAKD_KEYS = ("heads", "ffn_dim", "temperature", "norm_first", "self_attention", "ffn")
+
+
 def upgrade_net_config(net_config: dict[str, Any]) -> dict[str, Any]:
     """A stored network config in today's form: the GAFA of earlier checkpoints named its Table 6 variant
-    (``variant: local``, ``heads``, ``tau``), today's names its block class (``block: {_target_, ...}``)."""
+    (``variant: local``, ``heads``, ``tau``), today's names its block class (``block: {_target_, ...}``); their
+    FPS detector took IAKD's options, today's names the IAKD it matches (``matches: {_target_, _partial_, ...}``)."""
+    detector = net_config.get("detector")
+    if (
+        isinstance(detector, dict)
+        and str(detector.get("_target_", "")).endswith("FPSDetector")
+        and "matches" not in detector
+    ):
+        kept = {k: v for k, v in detector.items() if k not in _FPS_IAKD_KEYS}
+        iakd = {k: detector[k] for k in _FPS_IAKD_KEYS if k in detector}
+        matches = {
+            "_target_": "agpose.models.detectors.IAKD",
+            "_partial_": True,
+            "num_blocks": detector.get("num_blocks", 4),
+        }
+        net_config = {**net_config, "detector": {**kept, "matches": {**matches, **iakd}}}
     gafa = net_config.get("gafa")
     if not isinstance(gafa, dict) or "variant" not in gafa:
         return net_config

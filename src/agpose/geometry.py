@@ -22,8 +22,6 @@ __all__ = [
     "CategorySet",
     "CORNER_SIGNS",
     "MUG_ID",
-    "NOCS_MUG_ID",
-    "NOCS_SYMMETRIC_IDS",
     "SYMMETRIC_IDS",
     "box_corners",
     "canonicalize_symmetric",
@@ -75,11 +73,6 @@ CATEGORY_SETS: dict[str, CategorySet] = {
 def nocs_id(category: int) -> int:
     """The 1-based id that NOCS files store for the 0-based ``category``."""
     return category + 1
-
-
-#: The same ids as NOCS files write them (1-based).
-NOCS_SYMMETRIC_IDS: tuple[int, ...] = tuple(nocs_id(c) for c in SYMMETRIC_IDS)
-NOCS_MUG_ID: int = nocs_id(MUG_ID)
 
 
 def symmetric_ids(handle_visible: bool = True) -> tuple[int, ...]:

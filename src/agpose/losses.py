@@ -40,8 +40,6 @@ __all__ = [
     "diversity_loss",
     "chamfer_keypoints_to_points",
     "object_aware_mask",
-    "ocd_loss",
-    "ucd_loss",
     "nocs_targets",
     "smooth_l1",
     "nocs_loss",
@@ -213,18 +211,6 @@ def object_aware_mask(
     q = (pts - t.unsqueeze(1)) / scale @ R
     d = torch.cdist(q, model_points.to(q.dtype), compute_mode="donot_use_mm_for_euclid_dist")
     return d.min(dim=2).values < th2
-
-
-def ocd_loss(
-    kpts: torch.Tensor, pts: torch.Tensor, pc_mask: torch.Tensor, reduction: Reduction = "mean"
-) -> torch.Tensor:
-    """``L_ocd``: :func:`chamfer_keypoints_to_points` to the object-aware filtered points."""
-    return chamfer_keypoints_to_points(kpts, pts, pc_mask, reduction=reduction)
-
-
-def ucd_loss(kpts: torch.Tensor, pts: torch.Tensor, reduction: Reduction = "mean") -> torch.Tensor:
-    """``L_ucd``: :func:`chamfer_keypoints_to_points` to all observed points (the official loss)."""
-    return chamfer_keypoints_to_points(kpts, pts, None, reduction=reduction)
 
 
 # ----------------------------------------------------------------------------------------------------

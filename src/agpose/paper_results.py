@@ -29,7 +29,6 @@ from agpose.metrics.functional import TABLE_METRIC_NAMES
 
 __all__ = [
     "TABLE_IDS",
-    "load_paper_results",
     "normalize_table_id",
     "paper_table",
     "paper_value",
@@ -45,11 +44,6 @@ RELEASED_TABLE_IDS = ("housecat6d",)
 def _load() -> dict[str, Any]:
     text = resources.files("agpose").joinpath("paper_results.json").read_text(encoding="utf-8")
     return json.loads(text)
-
-
-def load_paper_results() -> dict[str, Any]:
-    """The whole ``paper_results.json`` (a deep copy: callers may modify it)."""
-    return copy.deepcopy(_load())
 
 
 def normalize_table_id(table: str | int) -> str:

@@ -26,8 +26,6 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
-_EPS = 1e-9
-
 
 def rot_x(a: float) -> np.ndarray:
     c, s = np.cos(a), np.sin(a)

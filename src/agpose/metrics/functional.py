@@ -29,7 +29,7 @@ from typing import TypeVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from agpose.geometry import CATEGORIES, CATEGORY_SETS, CategorySet
+from agpose.geometry import CATEGORY_SETS, CategorySet
 from agpose.metrics.boxes import IouMethod, check_iou_method, is_symmetric_pair, pair_iou_by_index
 from agpose.metrics.categories import (
     CategorySetLike,
@@ -42,13 +42,11 @@ from agpose.metrics.pose_errors import rotation_error_deg, translation_error_cm
 __all__ = [
     "IOU_THRESHOLDS",
     "DEGREE_THRESHOLDS",
-    "SHIFT_THRESHOLDS",
     "METRIC_NAMES",
     "ALL_METRIC_NAMES",
     "TEN_CM_METRIC_NAMES",
     "IOU_METRIC_NAMES",
     "POSE_METRIC_NAMES",
-    "NUM_CLASSES",
     "NOCSEvaluation",
     "greedy_match_by_iou",
     "greedy_match_by_pose",
@@ -61,7 +59,6 @@ __all__ = [
 #: ``evaluate_housecat`` passes the same but shifts ``(2, 5, 10)`` (:func:`default_shift_thresholds`).
 IOU_THRESHOLDS: tuple[float, ...] = (0.10, 0.25, 0.50, 0.75)
 DEGREE_THRESHOLDS: tuple[float, ...] = (5, 10)
-SHIFT_THRESHOLDS: tuple[float, ...] = (2, 5)
 NO_DEGREE_LIMIT = 360
 NO_SHIFT_LIMIT = 100
 POSE_IOU_THRESHOLD = 0.1
@@ -113,7 +110,6 @@ _POSE_METRIC_THRESHOLDS = {
 }
 
 #: Number of NOCS classes; AP rows are 0 background, 1..n the classes, n + 1 the mean (n = 10 for HouseCat6D).
-NUM_CLASSES = len(CATEGORIES)
 
 _Index = NDArray[np.intp]
 _ScalarT = TypeVar("_ScalarT", bound=np.generic)

@@ -36,7 +36,7 @@ import torch
 from numpy.typing import NDArray
 from torchmetrics import Metric
 
-from agpose.geometry import CATEGORIES, CategorySet
+from agpose.geometry import CategorySet
 from agpose.metrics.boxes import IouMethod, check_iou_method
 from agpose.metrics.categories import CategorySetLike, resolve_category_set
 from agpose.metrics.functional import (
@@ -53,7 +53,6 @@ __all__ = [
     "evaluate_results_full",
     "flatten_results",
     "FlatResults",
-    "CURVE_ROWS",
     "curve_rows",
     "GT_KEYS",
     "PRED_KEYS",
@@ -704,7 +703,3 @@ class NOCSPoseMAP(Metric):
 def curve_rows(category_set: CategorySetLike = "nocs") -> tuple[str, ...]:
     """Row names of :meth:`NOCSPoseMAP.compute_curves` outputs: the set's categories, then ``mean``."""
     return tuple(resolve_category_set(category_set).categories) + ("mean",)
-
-
-#: Row names of :meth:`NOCSPoseMAP.compute_curves` outputs for NOCS (:func:`curve_rows` for another set).
-CURVE_ROWS: tuple[str, ...] = tuple(CATEGORIES) + ("mean",)

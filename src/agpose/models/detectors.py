@@ -8,6 +8,8 @@ The contract is :class:`KeypointDetector`: built as ``cls(kpt=..., dim=..., **op
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -124,7 +126,7 @@ class FPSDetector(KeypointDetector):
     Chosen here: ``kpt`` keypoints by farthest point sampling on ``pts`` (PointNet++ CUDA semantics),
     ``heatmap`` the one-hot (B, kpt, N) selection, and the selected F_obj rows passed through a
     :class:`ResidualMLP` with ``num_blocks`` residual layers (``x <- x + W2 ReLU(W1 x)``) whose hidden
-    width is computed from the parameter count of ``IAKD`` built with the same arguments (for any
+    width is computed from the parameter count of the detector it replaces (``matches``: IAKD, for any
     kpt/dim); the counts differ by at most ``num_blocks * (dim + 0.5)`` parameters, well under 1% for
     dim >= 32 (68 of 2,662,400 at the defaults). Both ``queries`` and
     ``keypoint_features`` are the MLP output, so the MLP is trained through GAFA and the heads.
@@ -132,24 +134,16 @@ class FPSDetector(KeypointDetector):
     """
 
     def __init__(
-        self,
-        kpt: int = 96,
-        dim: int = 256,
-        num_blocks: int = 4,
-        heads: int = 4,
-        ffn_dim: int = 256,
-        temperature: float = 0.1,
-        norm_first: bool = True,
-        self_attention: bool = True,
-        ffn: bool = True,
+        self, kpt: int = 96, dim: int = 256, num_blocks: int = 4, matches: Callable[..., nn.Module] = IAKD
     ) -> None:
+        """``num_blocks``: the MLP's residual layers; ``matches``: the detector whose parameter count the MLP
+        matches, built as ``matches(kpt=kpt, dim=dim)`` (a class or a partial; Table 3: the IAKD it replaces,
+        ``conf/model/detector/fps.yaml`` gives ``iakd.yaml``'s)."""
         super().__init__(kpt, dim)
         if num_blocks < 1:
             raise ValueError(f"num_blocks={num_blocks!r} must be >= 1")
         with torch.device("meta"):
-            budget = count_parameters(
-                IAKD(kpt, dim, num_blocks, heads, ffn_dim, temperature, norm_first, self_attention, ffn)
-            )
+            budget = count_parameters(matches(kpt=kpt, dim=dim))
         self.budget = budget
         self.mlp = ResidualMLP.for_budget(dim, budget, layers=num_blocks)
 

@@ -49,7 +49,7 @@ from torch import nn
 from agpose.errors import InputError
 from agpose.weights import CHECKPOINT, REGISTRY, cached_path, find_weights
 
-__all__ = ["DinoV2ViT", "DinoV2Backbone", "dinov2_vit_from_file", "load_dinov2_weights", "read_dinov2_state"]
+__all__ = ["DinoV2ViT", "DinoV2Backbone", "dinov2_vit_from_file", "read_dinov2_state"]
 
 log = logging.getLogger(__name__)
 
@@ -255,17 +255,6 @@ def _check_state(vit: DinoV2ViT, state: Mapping[str, torch.Tensor], path: str | 
             f"{os.fspath(path)} is not a DINOv2 ViT-S/14 state dict: missing keys {missing[:5]}, unexpected keys "
             f"{unexpected[:5]}, shape mismatches {bad[:5]} (file vs model)"
         )
-
-
-def load_dinov2_weights(vit: DinoV2ViT, path: str | os.PathLike[str]) -> None:
-    """Load a DINOv2 release state dict (e.g. ``dinov2_vits14_pretrain.pth``) into ``vit``, strictly.
-
-    Raises :class:`~agpose.errors.InputError` naming the file for a missing file, a file that is not a state
-    dict, or one whose keys or shapes differ from the model's.
-    """
-    state = read_dinov2_state(path)
-    _check_state(vit, state, path)
-    vit.load_state_dict(state, strict=True)
 
 
 def dinov2_vit_from_file(path: str | os.PathLike[str]) -> DinoV2ViT:

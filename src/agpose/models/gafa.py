@@ -170,7 +170,7 @@ class GAFABlock(nn.Module):
 
     def neighbours(self, p: torch.Tensor, F_obj: torch.Tensor, pts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The ``K`` nearest points of each keypoint: their xyz (B, k, K, 3) and features (B, k, K, C)."""
-        idx = knn(p, pts, self.K)[1]  # (B,k,K)
+        idx = knn(p, pts, self.K).idx  # (B,k,K)
         return gather_points(pts, idx), gather_points(F_obj, idx)
 
 

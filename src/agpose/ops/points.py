@@ -32,6 +32,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from functools import lru_cache
+from typing import NamedTuple
 
 import torch
 from torch import Tensor
@@ -42,6 +43,7 @@ __all__ = [
     "ball_query_multi",
     "gather_points",
     "knn",
+    "Neighbours",
     "three_nn",
     "three_interpolate",
 ]
@@ -296,7 +298,15 @@ def gather_points(x: Tensor, idx: Tensor) -> Tensor:
 
 
 # ------------------------------------------------------------------------------------------------- kNN
-def knn(query: Tensor, ref: Tensor, k: int) -> tuple[Tensor, Tensor]:
+class Neighbours(NamedTuple):
+    """What :func:`knn` returns: ``dist`` ``(B, M, k)`` Euclidean distances, ascending, and ``idx`` ``(B, M, k)``
+    int64 indices into the reference points."""
+
+    dist: Tensor
+    idx: Tensor
+
+
+def knn(query: Tensor, ref: Tensor, k: int) -> Neighbours:
     """``k`` nearest neighbours of each query point in ``ref``, as GAFA selects them.
 
     Args:
@@ -305,8 +315,8 @@ def knn(query: Tensor, ref: Tensor, k: int) -> tuple[Tensor, Tensor]:
         k: number of neighbours, ``1 <= k <= N``.
 
     Returns:
-        ``dist`` ``(B, M, k)`` Euclidean distances, ascending, and ``idx`` ``(B, M, k)`` int64 indices
-        into ``N``; both detached.
+        :class:`Neighbours`: ``dist`` ``(B, M, k)`` Euclidean distances, ascending, and ``idx`` ``(B, M, k)``
+        int64 indices into ``N``; both detached.
 
     The official GAFA builds the full Euclidean matrix ``torch.norm(q[:, :, None] - r[:, None], dim=3)``
     and keeps ``argsort()[..., :k]``. This function computes the same matrix with the same op
@@ -322,7 +332,7 @@ def knn(query: Tensor, ref: Tensor, k: int) -> tuple[Tensor, Tensor]:
     with torch.no_grad():
         dist = torch.linalg.vector_norm(query.detach()[:, :, None, :] - ref.detach()[:, None, :, :], dim=3)
         dist, idx = torch.sort(dist, dim=-1, stable=True)
-        return dist[..., :k].contiguous(), idx[..., :k].contiguous()
+        return Neighbours(dist[..., :k].contiguous(), idx[..., :k].contiguous())
 
 
 # ------------------------------------------------------------------------------------ 3-NN interpolation
