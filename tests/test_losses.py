@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from agpose import losses as L
+from agpose.config import options
 from agpose.geometry import canonicalize_symmetric
 from agpose.models.rotation import rotation_about_y, rotation_about_z
 
@@ -284,20 +285,26 @@ def _fake(B=3, k=6, N=50, M=30, g=None, recon=True):
     return outputs, batch
 
 
-@pytest.mark.parametrize(
-    "name, active",
-    [
-        ("div_ocd", {"cd", "div", "nocs", "pose"}),
-        ("div_ucd", {"cd", "div", "nocs", "pose"}),
-        ("div", {"div", "nocs", "pose"}),
-        ("ocd", {"cd", "nocs", "pose"}),
-        ("none", {"nocs", "pose"}),
-        ("official", {"cd", "div", "nocs", "pose", "recon", "delta"}),
-    ],
-)
-def test_presets_total_and_terms(name, active):
+#: The active terms of the paper's and the released loss sets (Table 5; a set not listed here: its terms of
+#: non-zero weight in conf/loss/).
+ACTIVE_TERMS = {
+    "div_ocd": {"cd", "div", "nocs", "pose"},
+    "div_ucd": {"cd", "div", "nocs", "pose"},
+    "div": {"div", "nocs", "pose"},
+    "ocd": {"cd", "nocs", "pose"},
+    "none": {"nocs", "pose"},
+    "official": {"cd", "div", "nocs", "pose", "recon", "delta"},
+}
+
+
+@pytest.mark.parametrize("name", [n for n in options("loss") if n != "base"])
+def test_presets_total_and_terms(name):
+    """Every loss set of conf/loss/ (a new one is tested unasked): the total is the weighted sum of its terms,
+    whose gradients are finite; the paper's sets have their Table 5 terms."""
     outputs, batch = _fake()
     ls = L.LossSet.from_preset(name)
+    active = ACTIVE_TERMS.get(name, set(ls.weights))
+    assert set(ls.weights) == active
     out = ls(outputs, batch)
     assert set(out) == {"loss"} | {f"loss_{a}" for a in active}
     total = sum(ls.weights[a] * out[f"loss_{a}"] for a in active)
@@ -368,10 +375,10 @@ def test_loss_configs_are_deltas_on_one_base():
     """conf/loss/base.yaml holds every term with its weight and options; each loss set changes a few of them."""
     import yaml
 
-    from agpose.config import CONFIG_DIR, options
+    from agpose.config import CONFIG_DIR
 
     base = yaml.safe_load((Path(CONFIG_DIR) / "loss" / "base.yaml").read_text())
-    assert set(base["terms"]) == {"cd", "div", "nocs", "pose", "recon", "delta"}
+    assert set(base["terms"]) >= {"cd", "div", "nocs", "pose", "recon", "delta"}  # the paper's and the released
     for name in options("loss"):
         if name != "base":
             delta = yaml.safe_load((Path(CONFIG_DIR) / "loss" / f"{name}.yaml").read_text())

@@ -99,3 +99,17 @@ def test_readme_stays_a_users_page() -> None:
     )
     assert "sweeps/results/" in text and "benchmarks/README.md" in text
     assert "Why `+experiment=`" in text
+
+
+def test_readme_options_exist() -> None:
+    """Every option the README's config table names is a file of its group: the listing can fall behind a new
+    option (the files of ``conf/<group>/`` are the full list), never name one that is not there."""
+    from agpose.config import options
+
+    text = README.read_text()
+    section = text[text.index("## How the configs compose") : text.index("**Why `+experiment=`.**")]
+    rows = re.findall(r"^\| `([\w/]+)` \| (.*) \|$", section, flags=re.M)
+    assert len(rows) >= 10, rows
+    for group, listed in rows:
+        names = re.findall(r"`([\w/]+)`", listed)
+        assert names and set(names) <= set(options(group)), (group, set(names) - set(options(group)))

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -16,11 +17,12 @@ import yaml
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from hydra.core.hydra_config import HydraConfig
-from hydra.core.override_parser.overrides_parser import OverridesParser
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from agpose.cli import CONFIG_DIR
+from agpose.paper_results import paper_table
 from agpose.runner import check_config
+from agpose.wandb_sweep import sweep_grid, wandb_sweep
 
 REPO = Path(__file__).resolve().parents[1]
 SWEEPS = REPO / "sweeps"
@@ -65,22 +67,8 @@ def compose_cfg(overrides: list[str], tmp_path: Path | None = None) -> DictConfi
     return cfg
 
 
-def parse_grid(params: Any) -> dict[str, list[Any]]:
-    """``hydra.sweeper.params`` ({key: "a,b,c"}) as {key: [a, b, c]}, values typed as Hydra types them."""
-    parser = OverridesParser.create()
-    grid: dict[str, list[Any]] = {}
-    for key, value in (params or {}).items():
-        override = parser.parse_override(f"{key}={value}")
-        grid[key] = list(override.sweep_iterator()) if override.is_sweep_override() else [override.value()]
-    return grid
-
-
 def experiment_grid(experiment: str) -> dict[str, list[Any]]:
-    return parse_grid(compose_cfg([f"+experiment={experiment}"]).hydra.sweeper.params)
-
-
-def wandb_sweep(name: str) -> dict[str, Any]:
-    return yaml.safe_load((SWEEPS / "wandb" / f"{name}.yaml").read_text())
+    return sweep_grid(compose_cfg([f"+experiment={experiment}"]).hydra.sweeper.params)
 
 
 def wandb_grid(doc: dict[str, Any]) -> dict[str, list[Any]]:
@@ -110,8 +98,7 @@ def need(launcher: str) -> None:
 # ------------------------------------------------------------------------------------------ the entries
 def test_one_entry_per_table() -> None:
     pages = {p.stem for p in SWEEPS.glob("table*.md")}
-    files = {p.stem for p in (SWEEPS / "wandb").glob("*.yaml")}
-    assert pages == set(TABLES) and files == set(TABLES)
+    assert pages == set(TABLES)
     index = (SWEEPS / "README.md").read_text()
     for name, (experiment, table) in TABLES.items():
         page = (SWEEPS / f"{name}.md").read_text()
@@ -120,16 +107,32 @@ def test_one_entry_per_table() -> None:
             f"python -m agpose.train +experiment={experiment}",
             "hydra/launcher=joblib hydra.launcher.n_jobs=",
             "hydra/launcher=slurm",
+            f"python -m agpose.wandb_sweep {experiment}",
+            f"--out sweeps/wandb/{name}.yaml",
             f"wandb sweep sweeps/wandb/{name}.yaml",
             "wandb agent",
             f"python -m agpose.tables logs/{experiment}/",
         ):
             assert needle in page, (name, needle)
-        assert f"({name}.md)" in index and f"(wandb/{name}.yaml)" in index
+        assert f"({name}.md)" in index and f"`python -m agpose.wandb_sweep {experiment}`" in index
+        # the grids the prose names (the paper's rows) are in the experiment file's grid, which may hold more
+        grid = {k: {str(v) for v in values} for k, values in experiment_grid(experiment).items()}
+        for text in (page, next(line for line in index.splitlines() if f"({name}.md)" in line)):
+            for key, values in re.findall(r"`([\w/]+): ([\w,]+)`", text):
+                assert set(values.split(",")) <= grid[key], (name, key, values)
 
 
 def test_cells_cover_every_grid() -> None:
-    assert len(CELLS) == 2 + 2 + 5 + 5 + 5 + 4
+    """One cell per value of every grid (read from the experiment files), and every row of the paper's ablation
+    tables is a value of its grid (a value added to a grid is a cell more, tested unasked)."""
+    grids = {name: experiment_grid(experiment) for name, (experiment, _) in TABLES.items()}
+    assert len(CELLS) == sum(max(1, sum(len(v) for v in grid.values())) for grid in grids.values())
+    for name, (_, table) in TABLES.items():
+        if not grids[name]:  # tables 1 and 2: one run, no grid
+            continue
+        (values,) = grids[name].values()
+        paper_rows = [row.get("key") for row in paper_table(table)["rows"] if row.get("key") is not None]
+        assert {str(v) for v in paper_rows} <= {str(v) for v in values}, (name, paper_rows, values)
 
 
 # ------------------------------------------------------------------------------------------ composing
@@ -177,9 +180,17 @@ def test_slurm_partition_from_the_environment(tmp_path: Path, monkeypatch) -> No
 # ------------------------------------------------------------------------------------------ wandb files
 @pytest.mark.parametrize("name", list(TABLES))
 def test_wandb_sweep_matches_the_experiment(tmp_path: Path, monkeypatch, name: str) -> None:
-    experiment, _ = TABLES[name]
-    doc = wandb_sweep(name)
-    assert doc["method"] == "grid" and doc["project"] == "agpose" and doc["name"] == name
+    """The page's command makes the sweep file from the experiment's grid, as typed; one agent's run composes."""
+    experiment, table = TABLES[name]
+    page = (SWEEPS / f"{name}.md").read_text()
+    typed = next(c for c in page.split("`") if c.startswith(f"python -m agpose.wandb_sweep {experiment}"))
+    out = tmp_path / "sweeps" / "wandb" / f"{name}.yaml"
+    proc = subprocess.run([sys.executable, *typed.split()[1:]], cwd=tmp_path, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    doc = yaml.safe_load(out.read_text())
+    overrides = typed.split()[4:-2]
+    assert doc == wandb_sweep(experiment, overrides)
+    assert doc["method"] == "grid" and doc["project"] == "agpose" and doc["name"] == f"{table}_{experiment}"
     grid = wandb_grid(doc)
     expected = experiment_grid(experiment)
     if expected:
@@ -250,3 +261,11 @@ def test_ablate_detector_through_submitit_local(tmp_path: Path, synthetic_root: 
     rows = [line for line in table.stdout.splitlines() if line.startswith(("| IAKD |", "| FPS |"))]
     assert len(rows) == 2 and all(row.split("|")[2].strip() == "1" for row in rows)  # one completed run each
     assert (sweep / "table3.md").is_file() and (sweep / "table3.csv").is_file()
+
+
+def test_wandb_sweep_refuses_an_unknown_experiment(tmp_path: Path) -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "agpose.wandb_sweep", "ablate_nope"], cwd=tmp_path, capture_output=True, text=True
+    )
+    assert proc.returncode == 2 and proc.stderr.startswith("error: no experiment 'ablate_nope'; choose one of")
+    assert len(proc.stderr.splitlines()) == 1 and not proc.stdout

@@ -228,8 +228,16 @@ def test_fast_dev_run_every_experiment_job(
 
 
 def test_every_grid_has_its_jobs() -> None:
+    """One job per cell of every experiment file's grid, as Hydra's sweep parser reads the grid (a value added to
+    a grid is a job more, run unasked); one job for a file without a grid."""
+    from agpose.config import compose as compose_config
+    from agpose.wandb_sweep import sweep_grid
+
     jobs = experiment_jobs()
-    assert sum(job[0] == "+experiment=ablate_gafa" for job in jobs) == 5
+    for name in EXPERIMENTS:
+        params = compose_config("train", [f"+experiment={name}"], hydra_node=True).hydra.sweeper.get("params")
+        cells = [[f"{key}={v}" for v in values] for key, values in sweep_grid(params).items()]
+        assert [job[1:] for job in jobs if job[0] == f"+experiment={name}"] == list(itertools.product(*cells)), name
     assert ("+experiment=ablate_kpt", "kpt=128") in jobs and ("+experiment=real275",) in jobs
 
 

@@ -23,16 +23,22 @@ from omegaconf.errors import OmegaConfBaseException
 CONFIG_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 
 
-def compose(config_name: str = "train", overrides: Sequence[str] = ()) -> DictConfig:
-    """The composed config ``config_name`` (``train`` or ``eval``) with command-line style ``overrides``.
+def compose(config_name: str = "train", overrides: Sequence[str] = (), hydra_node: bool = False) -> DictConfig:
+    """The composed config ``config_name`` (``train`` or ``eval``) with command-line style ``overrides``;
+    ``hydra_node``: with its ``hydra`` node (e.g. an experiment's ``hydra.sweeper.params``).
 
     Inside a running Hydra app (``agpose.train``) its own initialised search path is used, so this never
     clears the app's state.
     """
+    kwargs: dict[str, Any] = {
+        "config_name": config_name,
+        "overrides": list(overrides),
+        "return_hydra_config": hydra_node,
+    }
     if GlobalHydra.instance().is_initialized():
-        return hydra.compose(config_name=config_name, overrides=list(overrides))
+        return hydra.compose(**kwargs)
     with initialize_config_dir(version_base="1.3", config_dir=CONFIG_DIR):
-        return hydra.compose(config_name=config_name, overrides=list(overrides))
+        return hydra.compose(**kwargs)
 
 
 def options(group: str, config_dir: str = CONFIG_DIR) -> list[str]:
