@@ -230,6 +230,7 @@ def test_bad_frame_limit_under_ddp_is_checked_at_epoch_end_over_every_process(wo
     import functools
     from types import SimpleNamespace
 
+    from agpose.data.bad_frames import BadFrameBudget
     from agpose.data.reader import DataError
     from agpose.lit_module import AGPoseModule
 
@@ -244,38 +245,37 @@ def test_bad_frame_limit_under_ddp_is_checked_at_epoch_end_over_every_process(wo
     module = AGPoseModule(net=torch.nn.Identity(), loss=None, optimizer=functools.partial(torch.optim.SGD, lr=0.1))
     logged: list[float] = []
     module.log = lambda name, value, **kwargs: logged.append(value) if name == "train/bad_frames" else None
-    module._trainer = SimpleNamespace(
-        world_size=world_size,
-        current_epoch=0,
-        train_dataloader=None,
-        strategy=SimpleNamespace(reduce=reduce),
-        datamodule=SimpleNamespace(max_bad_fraction=0.01),
-    )
+    trainer = SimpleNamespace(world_size=world_size, current_epoch=0, strategy=SimpleNamespace(reduce=reduce))
+    budget = BadFrameBudget(max_bad_fraction=0.01)
+
+    def batch(bad: int) -> dict[str, torch.Tensor]:  # 8 samples, ``bad`` skipped draws in the first
+        return {"pts": torch.zeros(8, 1, 3), "bad_draws": torch.tensor([bad] + [0] * 7)}
+
     # 15 batches of 8 frames, 2 bad draws in the first: 2 of 122 (1.6%) on this process, 2 of 362 (0.55%) on both
     if world_size == 1:
         with pytest.raises(DataError, match=r"^2 of the 106 training frames drawn in epoch 0 were bad files"):
             for step in range(15):
-                module._count_bad_frames(2 if step == 0 else 0, 8)
+                budget.on_train_batch_start(trainer, module, batch(2 if step == 0 else 0), step)
         assert logged == [2.0] * 13  # train/bad_frames at every step, up to the one that stopped (106 draws)
         return
     for step in range(15):
-        module._count_bad_frames(2 if step == 0 else 0, 8)
+        budget.on_train_batch_start(trainer, module, batch(2 if step == 0 else 0), step)
     assert reduced == [] and logged == []  # no collective and no count of this process alone per step
-    module._check_bad_fraction()  # the epoch's end (on_train_epoch_end): under the limit over both processes
+    budget.on_train_epoch_end(trainer, module)  # the epoch's end: under the limit over both processes
     assert reduced == [[2.0, 122.0]]
     other_rank[0] = 1.0  # the other process drew 1 bad one: train/bad_frames counts both processes' 3
-    module._check_bad_fraction()
-    assert logged == [2.0, 3.0] and module.bad_frames == 2  # every process's count; this process's own
-    module._trainer.current_epoch = 1
-    module.on_train_epoch_start()  # the next epoch
-    for _ in range(15):
-        module._count_bad_frames(0, 8)
+    budget.check(trainer, module)
+    assert logged == [2.0, 3.0] and budget.bad_frames == 2  # every process's count; this process's own
+    trainer.current_epoch = 1
+    budget.on_train_epoch_start(trainer, module)  # the next epoch
+    for step in range(15):
+        budget.on_train_batch_start(trainer, module, batch(0), step)
     other_rank[0] = 3.0  # the other process drew 3 bad ones this epoch: 3 of 360 (0.8%), 6 since the start
-    module._check_bad_fraction()
+    budget.check(trainer, module)
     assert logged[-1] == 6.0
     other_rank[0] = 4.0  # 4 of 360 (1.1%)
     with pytest.raises(DataError, match=r"^4 of the 360 training frames drawn \(all processes\) in epoch 1"):
-        module._check_bad_fraction()
+        budget.on_train_epoch_end(trainer, module)
 
 
 def test_train_resume_from_a_bad_checkpoint(

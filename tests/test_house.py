@@ -51,6 +51,12 @@ def test_readers_and_metric_know_no_network(package: str) -> None:
     assert not wrong, sorted(wrong)
 
 
+def test_the_lightning_module_knows_no_reader() -> None:
+    """The LightningModule takes batches and frames; what the readers decide (bad frames, their budget) stays on
+    the data side (``data/bad_frames.py``, a callback)."""
+    assert not {name for name in _imports(SRC / "lit_module.py") if name.startswith("agpose.data")}
+
+
 def test_geometry_is_below_everything() -> None:
     assert not {name for name in _imports(SRC / "geometry.py") if name.startswith("agpose")}
 

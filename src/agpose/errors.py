@@ -9,6 +9,13 @@ with one ``error:`` line per failed job and exit status 2 (``runner.SweepReport`
 
 from __future__ import annotations
 
+from typing import Literal, get_args
+
+#: What to do with bad input met while running (a bad frame, a non-finite loss): stop with the error, or skip
+#: it and count it; ``data.on_bad_frame``, ``data.on_bad_test_frame``, ``model.on_nonfinite_loss``.
+OnBad = Literal["raise", "skip"]
+ON_BAD: tuple[str, ...] = get_args(OnBad)
+
 
 class InputError(ValueError):
     """Bad input: a file, a folder, a config value. The message names it and says how to fix it."""

@@ -22,7 +22,7 @@ import torch
 from PIL import Image
 from torch import nn
 
-from agpose.data.reader import DataError
+from agpose.errors import ON_BAD
 from agpose.losses import LossSet
 from agpose.metrics import NOCSPoseMAP, write_result
 from agpose.metrics.functional import TABLE_METRIC_NAMES
@@ -140,8 +140,8 @@ class AGPoseModule(L.LightningModule):
         # the benchmark's evaluation: its classes, symmetric ids and grids (NOCS, or HouseCat6D's)
         self.val_metric = NOCSPoseMAP(iou=iou, category_set=category_set)
         self.test_metric = NOCSPoseMAP(iou=iou, category_set=category_set)
-        if on_nonfinite_loss not in ("raise", "skip"):
-            raise ValueError(f"on_nonfinite_loss={on_nonfinite_loss!r}: expected 'raise' or 'skip'")
+        if on_nonfinite_loss not in ON_BAD:
+            raise ValueError(f"on_nonfinite_loss={on_nonfinite_loss!r}: expected one of {', '.join(ON_BAD)}")
         self.on_nonfinite_loss = on_nonfinite_loss
         self.compile_net, self.compile_backend = compile, compile_backend
         self.skipped_steps = 0
@@ -151,10 +151,6 @@ class AGPoseModule(L.LightningModule):
         self._frames_seen = 0
         self._val_images: dict[str, list[tuple[str, str]]] = {}  # kind -> (file, frame path) of this validation
         self._epoch_loss: tuple[torch.Tensor | float, int] = (0.0, 0)  # sum (on the device) and count
-        self.bad_frames = 0  # training frames skipped as bad (data.on_bad_frame=skip), this process, whole run
-        self._epoch_draws = (0, 0)  # bad frames and all frames drawn in this epoch, this process
-        # under DDP: every process's bad frames since the run's start, and up to this epoch's start
-        self._bad_frames_all, self._bad_frames_all_before = 0, 0
         self._epoch_start = 0.0
         self._eval_start = 0.0  # when this validation or test began (time.monotonic)
 
@@ -177,8 +173,6 @@ class AGPoseModule(L.LightningModule):
 
     def on_train_epoch_start(self) -> None:
         self._epoch_loss, self._epoch_start = (0.0, 0), time.monotonic()
-        self._epoch_draws = (0, 0)
-        self._bad_frames_all_before = self._bad_frames_all
         # Lightning sets the epoch only on samplers it knows (DistributedSampler-like); the data module's
         # batch sampler draws each epoch's frames from (seed, epoch), so tell it the epoch explicitly (a
         # resumed run then draws what the uninterrupted run drew).
@@ -195,8 +189,6 @@ class AGPoseModule(L.LightningModule):
         outputs = self.net(batch)
         losses = self.loss(outputs, batch)
         b = batch["pts"].shape[0]
-        if "bad_draws" in batch:
-            self._count_bad_frames(int(batch["bad_draws"].sum()), b)
         if not torch.isfinite(losses["loss"]):
             terms = {k: float(v) for k, v in losses.items()}
             if self.on_nonfinite_loss == "skip":
@@ -221,48 +213,8 @@ class AGPoseModule(L.LightningModule):
         self._epoch_loss = (total + losses["loss"].detach(), count + 1)  # read once per epoch: no sync per step
         return losses["loss"]
 
-    def _count_bad_frames(self, bad: int, kept: int) -> None:
-        """Count the bad frames skipped to draw this batch (``train/bad_frames``, cumulative), and stop when
-        more than ``data.max_bad_fraction`` of the epoch's draws were bad (checked from 100 draws on). Under
-        DDP both wait for the epoch's end (:meth:`_check_bad_fraction`), where every process takes part: a
-        process that raised alone in the middle of an epoch would leave the others waiting in the next
-        gradient all-reduce, and a count logged per step would be rank 0's alone."""
-        self.bad_frames += bad
-        epoch_bad, epoch_all = self._epoch_draws
-        self._epoch_draws = (epoch_bad + bad, epoch_all + bad + kept)
-        if self.trainer.world_size == 1:
-            self.log("train/bad_frames", float(self.bad_frames), batch_size=kept)
-            if self._epoch_draws[1] >= BAD_FRACTION_MIN_DRAWS:
-                self._check_bad_fraction()
-
-    def _check_bad_fraction(self) -> None:
-        """Raise :class:`DataError` when more than ``data.max_bad_fraction`` of this epoch's draws were bad; under
-        DDP over the draws of every process (one all-reduce, so that all processes stop together), and
-        ``train/bad_frames`` is logged here, the count of every process since the run's start."""
-        bad, drawn = self._epoch_draws
-        if self.trainer.world_size > 1:
-            counts = torch.tensor([bad, drawn], dtype=torch.float64, device=self.device)  # exact to 2**53
-            bad, drawn = (int(v) for v in self.trainer.strategy.reduce(counts, reduce_op="sum"))
-            if drawn:  # the batches counted their draws (data.on_bad_frame=skip)
-                self._bad_frames_all = self._bad_frames_all_before + bad
-                # the same on every process: sync_dist's mean keeps it, and Lightning asks for it at epoch level
-                self.log("train/bad_frames", float(self._bad_frames_all), sync_dist=True)
-        limit = float(getattr(self._datamodule(), "max_bad_fraction", 0.01))
-        if bad and bad > limit * drawn:
-            where = " (all processes)" if self.trainer.world_size > 1 else ""
-            raise DataError(
-                f"{bad} of the {drawn} training frames drawn{where} in epoch {self.current_epoch} were bad files "
-                f"({100 * bad / drawn:.1f}%, more than data.max_bad_fraction={limit:g}): the job log names each "
-                "file and its fault; check the data root with `python -m agpose.data.prepare ROOT`, or raise "
-                "data.max_bad_fraction"
-            )
-
-    def _datamodule(self) -> Any:
-        return getattr(self._trainer, "datamodule", None) if self._trainer is not None else None
-
     def on_train_epoch_end(self) -> None:
         """Log the epoch's mean loss (``train/loss_epoch``) and one summary line for the job log."""
-        self._check_bad_fraction()
         total, count = self._epoch_loss
         # the sum and the count over every process's batches: one all-reduce (none on one process)
         local = torch.as_tensor(total, device=self.device)
@@ -405,10 +357,6 @@ class AGPoseModule(L.LightningModule):
             value = getattr(self, attr, None)
             if value is not None:
                 checkpoint[key] = value
-
-
-#: Draws of an epoch before the share of bad frames is checked at every step (it is checked at its end too).
-BAD_FRACTION_MIN_DRAWS = 100
 
 
 def log_metric_table(values: dict[str, float], title: str) -> None:

@@ -34,9 +34,11 @@ from lightning.pytorch.utilities import rank_zero_only
 from omegaconf import DictConfig, OmegaConf
 
 from agpose import joblog
+from agpose.data.bad_frames import BadFrameBudget
 from agpose.data.datasets import DATASETS
-from agpose.errors import ConfigError, InputError
+from agpose.errors import ON_BAD, ConfigError, InputError
 from agpose.lit_module import AGPoseModule
+from agpose.metrics.boxes import IOU_METHODS
 from agpose.models.agpose import TEST_ROTATIONS
 
 log = logging.getLogger(__name__)
@@ -74,10 +76,10 @@ VALUE_CHECKS: tuple[tuple[str, type, float | None, bool, str], ...] = (
 #: Keys that take one of a few words.
 CHOICE_CHECKS: tuple[tuple[str, Collection[str]], ...] = (
     ("data.dataset", DATASETS),  # read at the check: an entry added to the registry is a choice
-    ("data.on_bad_frame", ("raise", "skip")),
-    ("data.on_bad_test_frame", ("raise", "skip")),
-    ("model.on_nonfinite_loss", ("raise", "skip")),
-    ("model.iou", ("nocs", "catre", "exact")),
+    ("data.on_bad_frame", ON_BAD),
+    ("data.on_bad_test_frame", ON_BAD),
+    ("model.on_nonfinite_loss", ON_BAD),
+    ("model.iou", IOU_METHODS),
     ("model.net.test_rotation", TEST_ROTATIONS),
     ("matmul_precision", ("highest", "high", "medium")),
 )
@@ -303,6 +305,8 @@ def _build(cfg: DictConfig, with_callbacks: bool) -> tuple[L.LightningDataModule
     module.batch_shape = {"batch_size": int(cfg.data.batch_size), "mix_ratio": None if mix is None else list(mix)}
     callbacks = instantiate_dict(cfg.get("callbacks")) if with_callbacks else []
     callbacks = monitoring_only(datamodule, callbacks, cfg.trainer)
+    if with_callbacks:  # part of the training loop, whatever the callbacks config (callbacks=none included)
+        callbacks.append(BadFrameBudget(getattr(datamodule, "max_bad_fraction", 0.01)))
     if cfg.trainer.get("fast_dev_run") and any(isinstance(c, ModelCheckpoint) for c in callbacks):
         # Lightning suppresses them, except save_last at the end of training (a 290 MB last.ckpt)
         callbacks = [c for c in callbacks if not isinstance(c, ModelCheckpoint)]

@@ -24,7 +24,7 @@ from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, Protocol
+from typing import Any, Protocol
 
 import cv2
 import numpy as np
@@ -35,7 +35,7 @@ from agpose.data import augment
 from agpose.data import depth as dp
 from agpose.data import preprocess as pp
 from agpose.data.constants import IMAGE_HEIGHT, IMAGE_WIDTH
-from agpose.errors import InputError
+from agpose.errors import InputError, OnBad
 from agpose.geometry import canonicalize_symmetric
 
 __all__ = [
@@ -60,7 +60,7 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-OnBadFrame = Literal["raise", "skip"]
+OnBadFrame = OnBad  # the bad-frame policy (agpose.errors.OnBad)
 
 #: ``(width, height)`` of a NOCS frame, the default size of the loaders below.
 NOCS_SIZE = (IMAGE_WIDTH, IMAGE_HEIGHT)

@@ -14,7 +14,7 @@ GT arrays).
 from __future__ import annotations
 
 import math
-from typing import Literal, TypeGuard, TypeVar
+from typing import Literal, TypeGuard, TypeVar, get_args
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -41,7 +41,7 @@ __all__ = [
 IouMethod = Literal["nocs", "catre", "exact"]
 #: ``nocs``: the legacy NOCS/AG-Pose IoU (paper tables); ``catre``: CATRE's axis-aligned fix;
 #: ``exact``: true intersection volume of the two oriented boxes.
-IOU_METHODS: tuple[IouMethod, ...] = ("nocs", "catre", "exact")
+IOU_METHODS: tuple[IouMethod, ...] = get_args(IouMethod)
 
 #: Rotations about y tried for a symmetric pair.
 _NUM_YAW_STEPS = 20
