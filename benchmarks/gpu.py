@@ -196,7 +196,7 @@ def train_steps(cfg: Any, setting: str, ctx: dict[str, Any], hooks: Callable[[],
     precision, matmul, compile_net = SETTINGS[setting]
     torch.set_float32_matmul_precision(matmul)
     torch.manual_seed(0)
-    module = instantiate(cfg.model)  # the LightningModule as agpose.train builds it (runner.build)
+    module = instantiate(cfg.model)  # the LightningModule as agpose.train builds it (agpose.build.build)
     if compile_net:
         module.compile_net, module.compile_backend = True, "inductor" if dev.type == "cuda" else "eager"
     batch = fixed_batch(cfg, dev)

@@ -10,9 +10,9 @@ from pathlib import Path
 import pytest
 import torch
 
+from agpose.build import build
 from agpose.models.dinov2 import DinoV2Backbone
 from agpose.models.psp_resnet import PSPResNet18
-from agpose.runner import build
 from test_train import make_cfg
 
 REPO = Path(__file__).resolve().parents[1]

@@ -78,8 +78,8 @@ def test_released_recipes_keep_float32_matmuls_and_validate_cheaply() -> None:
     """TF32 is a named setting (``matmul_precision``): ``high`` by default, ``highest`` (plain float32, as the
     released code trains) under the released experiments; their recipes validate on 100 frames every 5 or 10
     epochs (the released code never validates while training)."""
+    from agpose.checks import check_config
     from agpose.errors import ConfigError
-    from agpose.runner import check_config
 
     assert compose("train").matmul_precision == "high"
     for experiment, every in (("official_resnet", 5), ("official_dino", 5), ("housecat6d", 10)):

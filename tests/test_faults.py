@@ -140,7 +140,8 @@ def test_sweep_exit_status_tells_bad_input_from_a_bug(tmp_path: Path, capsys: py
     from omegaconf import OmegaConf
 
     from agpose.errors import InputError
-    from agpose.runner import SweepReport, run
+    from agpose.runner import run
+    from agpose.sweep_report import SweepReport
 
     def raises(err: Exception):
         def job(cfg):

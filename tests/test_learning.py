@@ -1,7 +1,7 @@
 """Training learns: the paper network overfits a few training samples through the configured training step.
 
 The batch, the network, the loss set and the optimiser come from ``conf/train.yaml`` as ``agpose.train``
-builds them (``agpose.runner.build``), and each step is the LightningModule's own ``training_step`` with its
+builds them (``agpose.build.build``), and each step is the LightningModule's own ``training_step`` with its
 optimiser. A stub network, a head cut off from the loss (detached), or a wrong sign in the loss or in the
 rotation parameterisation does not get the rotation error down, and fails here.
 """
@@ -16,9 +16,9 @@ from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from omegaconf import open_dict
 
+from agpose.build import build
 from agpose.cli import CONFIG_DIR
 from agpose.models.rotation import geodesic_angle_deg
-from agpose.runner import build
 
 STEPS = 60
 #: bars for 60 steps on the 4 samples below; measured on this CPU: the loss falls from 10.5 to 0.06

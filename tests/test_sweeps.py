@@ -19,9 +19,9 @@ from hydra.core.global_hydra import GlobalHydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf, open_dict
 
+from agpose.checks import check_config
 from agpose.cli import CONFIG_DIR
 from agpose.paper_results import paper_table
-from agpose.runner import check_config
 from agpose.wandb_sweep import sweep_grid, wandb_sweep
 
 REPO = Path(__file__).resolve().parents[1]

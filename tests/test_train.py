@@ -197,7 +197,7 @@ def assert_trained_and_tested(step: dict[str, Any], metrics: dict[str, float], r
 def test_smoke_run_reads_only_the_batches_it_runs(tmp_path: Path, synthetic_root: Path, smoke: bool | int) -> None:
     """Each loader worker prefetches two batches: a fast_dev_run of n batches keeps at most n workers (the
     recipes' 8 would read 16 batches a stage to run one); pinned memory only with a GPU."""
-    from agpose.runner import build
+    from agpose.build import build
 
     cfg = make_cfg(tmp_path, synthetic_root, [f"trainer.fast_dev_run={smoke}", "data.num_workers=8"])
     datamodule, _, trainer = build(cfg)
@@ -356,7 +356,7 @@ def test_validation_on_the_test_split_only_monitors(
 ) -> None:
     """``data.val_split=test`` validates on the test split's first frames: no best.ckpt, and the log says so once;
     every file written records its selection, step and epoch."""
-    with caplog.at_level(logging.INFO, logger="agpose.runner"):
+    with caplog.at_level(logging.INFO, logger="agpose.build"):
         run_train(
             tmp_path,
             synthetic_root,

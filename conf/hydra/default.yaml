@@ -13,4 +13,4 @@ job_logging:
 # the sweep folder at start and end of a multirun, one error line per failed job, exit status 2 if any failed
 callbacks:
   sweep_report:
-    _target_: agpose.runner.SweepReport
+    _target_: agpose.sweep_report.SweepReport

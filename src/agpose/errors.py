@@ -4,7 +4,7 @@ Every entry point (``agpose.train``, ``agpose.eval``, ``agpose.predict``, ``agpo
 ``agpose.data.prepare``, ``agpose.data.synthetic``, ``agpose.tables``, ``agpose.curves``) prints ``error: <message>`` and exits
 with status 2 on an :class:`InputError`, without a traceback; any other exception is a bug and keeps its
 traceback. Inside a Hydra multirun the job is marked failed (``metrics.json``) and the sweep goes on; it ends
-with one ``error:`` line per failed job and exit status 2 (``runner.SweepReport``).
+with one ``error:`` line per failed job and exit status 2 (``sweep_report.SweepReport``).
 """
 
 from __future__ import annotations

@@ -83,8 +83,10 @@ def evaluate(cfg: DictConfig) -> tuple[dict[str, float], dict[str, Any]]:
     and, for ``metrics.json``, its weights record (``weights``: file, selection, step, epoch)."""
     import lightning as L
 
+    from agpose.build import build
     from agpose.checkpoint import net_config_for_restore, read_ckpt_path
-    from agpose.runner import build, check_config, finish_loggers, log_config
+    from agpose.checks import check_config
+    from agpose.loggers import finish_loggers, log_config
 
     path = find_checkpoint(cfg)
     with open_dict(cfg):

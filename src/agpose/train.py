@@ -78,8 +78,11 @@ def train(cfg: DictConfig) -> tuple[dict[str, float], dict[str, Any]]:
     import lightning as L
     import torch
 
+    from agpose.build import build
     from agpose.checkpoint import describe
-    from agpose.runner import build, check_config, finish_loggers, log_config, log_run_folder, training_record
+    from agpose.checks import check_config
+    from agpose.loggers import finish_loggers, log_config
+    from agpose.runner import log_run_folder, training_record
 
     check_config(cfg)
     # float32 matmuls: "high" lets Ampere and later GPUs use TF32 (conf/train.yaml says what it trades)

@@ -64,8 +64,10 @@ class BadFrameBudget(L.Callback):
             bad, drawn = (int(v) for v in trainer.strategy.reduce(counts, reduce_op="sum"))
             if drawn:  # the batches counted their draws (data.on_bad_frame=skip)
                 self._all = self._all_before + bad
-                # the same on every process: sync_dist's mean keeps it, and Lightning asks for it at epoch level
-                pl_module.log("train/bad_frames", float(self._all), sync_dist=True)
+                # the same on every process already: no second collective (rank_zero_only: Lightning's lazy sync of
+                # an epoch-level value would run inside rank-dependent callbacks, the progress bar's, and hang),
+                # and sync_dist=True tells Lightning it is a value of all processes
+                pl_module.log("train/bad_frames", float(self._all), sync_dist=True, rank_zero_only=True)
         if bad and bad > self.max_bad_fraction * drawn:
             where = " (all processes)" if trainer.world_size > 1 else ""
             raise DataError(
