@@ -8,7 +8,6 @@ from collections.abc import Mapping
 import torch
 from torch import nn
 
-from agpose.data.datasets import CAMERA_ITEMS, Dataset
 from agpose.models.detectors import KeypointDetector
 from agpose.models.gafa import GAFABlock, global_stage_params, local_stage_params
 from agpose.models.layers import ResidualMLP
@@ -57,16 +56,3 @@ class PointScoreDetector(KeypointDetector):
             "keypoint_features": kpt_features,
             "queries": kpt_features,
         }
-
-
-#: A dataset: the CAMERA training frames alone, tested on REAL275 (the synthetic-to-real gap).
-CAMERA_TO_REAL = Dataset(
-    name="camera_to_real",
-    layout="nocs",
-    category_set="nocs",
-    benchmark="REAL275",
-    default_root="data",
-    sources=("camera",),
-    test_split="REAL275",
-    prepare_items=CAMERA_ITEMS + ("real275_results",),
-)

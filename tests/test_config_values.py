@@ -106,3 +106,32 @@ def test_eval_logs_where_training_does() -> None:
         train, evaluate = (compose(name, [f"logger={logger}"]) for name in ("train", "eval"))
         assert OmegaConf.to_container(evaluate.logger) == OmegaConf.to_container(train.logger), logger
     assert "wandb" in compose("eval").logger
+
+
+@pytest.mark.parametrize("name", [n for n in options("data") if n != "base"])
+def test_every_data_file_reaches_the_data_module_as_written(name: str, tmp_path: Path) -> None:
+    """Each file of conf/data/ (a new one is tested unasked) is the whole definition of its dataset: what it says
+    reaches the data module and the readers' arguments, and agpose.data.datasets.DATASETS reads the same."""
+    from hydra.utils import instantiate
+
+    from agpose.data.datasets import DATASETS
+
+    data = compose("train", [f"data={name}", f"data.root={tmp_path}"]).data
+    module = instantiate(data)
+    assert (module.dataset, module.layout, module.benchmark, module.category_set) == (
+        data.dataset, data.layout, data.benchmark, data.category_set,
+    )  # fmt: skip
+    assert (list(module.sources), module.test_split, list(module.prepare_items)) == (
+        list(data.sources), data.test_split, list(data.prepare_items),
+    )  # fmt: skip
+    assert (module.batch_size, module.val_split, module.val_max_frames, module.num_workers) == (
+        data.batch_size, data.val_split, data.val_max_frames, data.num_workers,
+    )  # fmt: skip
+    for kwargs in (module.train_kwargs, module.test_kwargs):
+        assert {k: kwargs[k] for k in ("image_size", "num_points", "seed")} == {
+            "image_size": data.image_size, "num_points": data.num_points, "seed": data.seed,
+        }  # fmt: skip
+    spec = DATASETS[data.dataset]
+    assert (spec.layout, spec.benchmark, list(spec.sources), spec.test_split) == (
+        data.layout, data.benchmark, list(data.sources), data.test_split,
+    )  # fmt: skip

@@ -1,6 +1,6 @@
 """docs/extending.md as a user follows it: its code blocks are ``tests/extending_examples.py``; a GAFA variant
 and a keypoint detector are one class and one YAML file each, a loss term one function switched on from the
-command line, a dataset one registry entry and one YAML file."""
+command line, a dataset one YAML file."""
 
 from __future__ import annotations
 
@@ -33,7 +33,7 @@ def blocks(kind: str) -> list[str]:
 def test_the_guide_shows_the_examples_code() -> None:
     source = inspect.getsource(extending_examples)
     python = blocks("python")
-    assert len(python) == 4
+    assert len(python) == 3
     for block in python:
         assert block in source, block[:80]
     assert yaml_files() == [
@@ -114,17 +114,12 @@ def test_a_keypoint_detector_is_one_class_and_one_yaml(tmp_path: Path, synthetic
 
 
 @pytest.mark.slow
-def test_a_dataset_is_one_entry_and_one_yaml(
-    tmp_path: Path, synthetic_root: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    """The guide's registry entry and YAML: the data module trains on the CAMERA frames alone and tests on
-    REAL275, a run trains on it, and the tables report it as REAL275."""
-    from agpose.data.datasets import DATASETS
+def test_a_dataset_is_one_yaml(tmp_path: Path, synthetic_root: Path) -> None:
+    """The guide's YAML, added to a copy of conf/ (no other file changed): the data module trains on the CAMERA
+    frames alone and tests on REAL275, a run trains on it, and the tables report it as REAL275."""
     from agpose.runner import run
-    from agpose.tables import benchmark_of
     from agpose.train import train
 
-    monkeypatch.setitem(DATASETS, "camera_to_real", extending_examples.CAMERA_TO_REAL)  # the user's edit
     conf = conf_with_the_guides_file(tmp_path, "conf/data/camera_to_real.yaml")
     cfg = make_cfg(tmp_path / "run", synthetic_root, ["data=camera_to_real", "kpt=16", "trainer.fast_dev_run=true"],
                    config_dir=str(conf))  # fmt: skip
@@ -132,5 +127,5 @@ def test_a_dataset_is_one_entry_and_one_yaml(
     data.setup()
     assert [d.source for d in data.train_set.datasets] == ["camera"] and data.test_set.split == "REAL275"
     assert "mean/5deg2cm" in run(cfg, train)
-    assert json.loads((tmp_path / "run" / "run" / "metrics.json").read_text())["dataset"] == "camera_to_real"
-    assert benchmark_of("camera_to_real") == "REAL275"
+    record = json.loads((tmp_path / "run" / "run" / "metrics.json").read_text())
+    assert (record["dataset"], record["benchmark"]) == ("camera_to_real", "REAL275")  # what agpose.tables reads

@@ -31,6 +31,7 @@ def write_job(
     experiment_table: str | None = None,
     training: dict | None = None,
     weights: dict | None = None,
+    benchmark: str | None = None,
 ) -> Path:
     job = root / str(num)
     (job / ".hydra").mkdir(parents=True)
@@ -60,6 +61,8 @@ def write_job(
             doc["training"] = training
         if not error:
             doc["weights"] = LAST if weights is None else weights
+        if benchmark is not None:
+            doc["benchmark"] = benchmark
         (job / "metrics.json").write_text(json.dumps(doc))
     return job
 
@@ -463,3 +466,14 @@ def test_every_row_names_its_weights_and_mixed_selections_are_flagged(tmp_path: 
     del doc["weights"]
     (older / "0" / "metrics.json").write_text(json.dumps(doc))
     assert build_table(collect_runs(older), "4").rows[0].weights == "not recorded"
+
+
+def test_a_dataset_of_its_own_is_reported_as_its_benchmark(tmp_path: Path) -> None:
+    """A run of a dataset that conf/data/ of this checkout does not hold is reported as the benchmark its
+    metrics.json records (a user's conf/data/camera_to_real.yaml: REAL275), and compared with the paper."""
+    write_job(tmp_path, 0, ["kpt=16"], dataset="camera_to_real", benchmark="REAL275", metrics=m4(0.1, 0.1, 0.1, 0.1))
+    table = build_table(collect_runs(tmp_path), "4")
+    assert table.benchmark == "REAL275" and table.comparable and not table.synthetic
+    older = tmp_path / "older"  # no record: the name itself
+    write_job(older, 0, ["kpt=16"], dataset="camera_to_real", metrics=m4(0.1, 0.1, 0.1, 0.1))
+    assert build_table(collect_runs(older), "4").benchmark == "camera_to_real"

@@ -1,7 +1,15 @@
 # What every dataset of conf/data/ shares: the NOCS reader's settings at the paper's values (recipes change
 # the budget: crop, points, batch, batches per epoch). The other files of conf/data/ are deltas on this one.
 _target_: agpose.data.datamodule.NOCSDataModule
-dataset: ???               # synthetic, camera25, real275, camera_real or housecat6d: set by each file
+dataset: ???               # its name (metrics.json, agpose.tables): each file of conf/data/ sets it
+# What a dataset is, here and nowhere else (agpose.data.datasets reads it from these files): its on-disk layout
+# (nocs: docs/nocs-data-format.md; housecat6d), the benchmark its test split is reported as (agpose.tables),
+# its training sources (NOCS: camera, real, mixed by mix_ratio), and the items `python -m agpose.data.prepare
+# --dataset NAME` checks. A new dataset of a known layout is one file of conf/data/ (docs/extending.md).
+layout: nocs
+benchmark: ???
+sources: []
+prepare_items: []
 num_categories: 6         # the dataset's categories (NOCS 6, HouseCat6D 10); the network reads it (conf/model/)
 category_set: nocs        # its category set (agpose.geometry.CATEGORY_SETS): nocs or housecat6d
 root: ${paths.data_dir}

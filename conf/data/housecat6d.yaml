@@ -7,6 +7,8 @@ defaults:
   - _self_
 
 dataset: housecat6d
+layout: housecat6d
+benchmark: HouseCat6D
 root: ${paths.data_dir}/housecat6d
 num_categories: 10
 category_set: housecat6d

@@ -5,3 +5,7 @@ defaults:
   - _self_
 
 dataset: real275
+benchmark: REAL275
+sources: [real]
+test_split: REAL275
+prepare_items: [real_train_list, real_frames, real_models, real275_results]

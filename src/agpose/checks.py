@@ -10,7 +10,6 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from agpose.data.datasets import DATASETS
 from agpose.errors import ON_BAD, ConfigError
 from agpose.metrics.boxes import IOU_METHODS
 from agpose.models.agpose import TEST_ROTATIONS
@@ -46,7 +45,6 @@ VALUE_CHECKS: tuple[tuple[str, type, float | None, bool, str], ...] = (
 )
 #: Keys that take one of a few words.
 CHOICE_CHECKS: tuple[tuple[str, Collection[str]], ...] = (
-    ("data.dataset", DATASETS),  # read at the check: an entry added to the registry is a choice
     ("data.on_bad_frame", ON_BAD),
     ("data.on_bad_test_frame", ON_BAD),
     ("model.on_nonfinite_loss", ON_BAD),
@@ -100,7 +98,7 @@ def check_config(cfg: DictConfig) -> None:
         check_synthetic_root(cfg)
     else:
         root = Path(str(cfg.data.root))
-        if not root.is_dir() and DATASETS[cfg.data.dataset].layout == "housecat6d":
+        if not root.is_dir() and cfg.data.get("layout") == "housecat6d":
             raise ConfigError(
                 f"data.root={root}: the folder does not exist; point data.root at your HouseCat6D root (check it "
                 "with `python -m agpose.data.prepare ROOT --dataset housecat6d`; a synthetic stand-in: "

@@ -41,6 +41,7 @@ def write_metrics(
         "status": status,
         "error": error,
         "dataset": str(cfg.data.dataset),
+        "benchmark": cfg.data.get("benchmark"),
         "table": cfg.get("experiment_table"),
         "metrics": clean,
         **(extra or {}),

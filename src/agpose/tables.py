@@ -74,8 +74,8 @@ METRIC_LABELS = {
 
 
 def benchmark_of(dataset: str) -> str:
-    """The benchmark a run's ``data.dataset`` is reported as (its registry entry: ``camera_real``, trained on
-    CAMERA+REAL, is ``REAL275``), or the name itself for a dataset the registry does not hold."""
+    """The benchmark a run's ``data.dataset`` is reported as (its file of ``conf/data/``: ``camera_real``, trained on
+    CAMERA+REAL, is ``REAL275``), or the name itself for a dataset ``conf/data/`` does not hold."""
     return DATASETS[dataset].benchmark if dataset in DATASETS else dataset
 
 
@@ -98,6 +98,7 @@ class Run:
     status: str = "missing"  # "completed" | "failed" | "missing" (no metrics.json)
     error: str | None = None  # why it failed / is missing
     dataset: str | None = None  # synthetic, camera25, real275, camera_real
+    benchmark: str | None = None  # what its test split is reported as (metrics.json, or the config's data node)
     table: str | None = None  # "table4" from metrics.json or experiment_table
     metrics: dict[str, float] = field(default_factory=dict)  # fractions, "{name}/{metric}"
     training: dict[str, Any] | None = None  # metrics.json "training": what ran (None: not recorded)
@@ -153,6 +154,11 @@ class Run:
     def describe(self) -> str:
         seed = f" (seed={self.seed})" if self.seed is not None else ""
         return f"job {self.job}{seed}"
+
+    @property
+    def reported_as(self) -> str | None:
+        """The benchmark its test split is reported as: recorded by the run, else :func:`benchmark_of` its dataset."""
+        return self.benchmark or (benchmark_of(self.dataset) if self.dataset else None)
 
     @property
     def selection(self) -> str:
@@ -229,6 +235,7 @@ def _read_run(folder: Path) -> Run:
     )
     data = run.config.get("data")
     run.dataset = data.get("dataset") if isinstance(data, dict) else None
+    run.benchmark = data.get("benchmark") if isinstance(data, dict) else None
     run.table = run.config.get("experiment_table")
     mfile = folder / "metrics.json"
     if not mfile.is_file():
@@ -244,6 +251,7 @@ def _read_run(folder: Path) -> Run:
         run.status = "failed"
         run.error = " ".join(str(doc.get("error") or "no error message").split())
     run.dataset = doc.get("dataset") or run.dataset
+    run.benchmark = doc.get("benchmark") or run.benchmark
     run.table = doc.get("table") or run.table
     run.training = doc.get("training") if isinstance(doc.get("training"), dict) else None
     run.weights = doc.get("weights") if isinstance(doc.get("weights"), dict) else None
@@ -351,6 +359,7 @@ class Table:
     metrics: list[str]
     rows: list[Row]
     datasets: list[str]  # data.dataset of our runs (sorted, unique)
+    benchmarks: list[str] = field(default_factory=list)  # what their test splits are reported as (sorted, unique)
     context: list[dict[str, Any]] = field(default_factory=list)  # tables 1/2: every paper row
     source: str = ""  # the sweep folder
 
@@ -366,7 +375,7 @@ class Table:
     @property
     def benchmark(self) -> str:
         """The benchmark our runs evaluate on: REAL275, CAMERA25, synthetic, or the raw names."""
-        names = sorted({benchmark_of(d) for d in self.datasets})
+        names = self.benchmarks or sorted({benchmark_of(d) for d in self.datasets})
         return ", ".join(names) if names else "unknown"
 
     @property
@@ -555,7 +564,7 @@ def infer_table(runs: Sequence[Run]) -> str:
         return ABLATION_KEYS[varying[0]]
     if len(varying) > 1:
         raise ValueError(f"cannot infer the table: the sweep varies {', '.join(varying)}; pass --table")
-    benches = {benchmark_of(r.dataset) if r.dataset else r.dataset for r in runs}
+    benches = {r.reported_as for r in runs}
     if benches == {"REAL275"}:
         return "table1"
     if benches == {"CAMERA25"}:
@@ -621,7 +630,8 @@ def build_table(runs: Sequence[Run], table: str | int | None = None, source: str
             )
 
     datasets = sorted({r.dataset for r in runs if r.dataset})
-    if len({benchmark_of(d) for d in datasets}) > 1:
+    benchmarks = sorted({str(r.reported_as) for r in runs if r.dataset})
+    if len(benchmarks) > 1:
         raise ValueError(f"the sweep mixes datasets ({', '.join(datasets)}); tabulate each separately")
 
     rows = []
@@ -645,6 +655,7 @@ def build_table(runs: Sequence[Run], table: str | int | None = None, source: str
         metrics=list(spec["metrics"]),
         rows=rows,
         datasets=datasets,
+        benchmarks=benchmarks,
         context=spec["rows"] if row_key is None else [],
         source=str(source),
     )

@@ -36,6 +36,7 @@ from __future__ import annotations
 import logging
 import os
 from collections.abc import Iterator, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, cast
 
@@ -45,6 +46,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
 from agpose.data.datasets import DATASETS
+from agpose.data.datasets import Dataset as DatasetSpec
 from agpose.data.housecat6d import TEST_SCENES, VAL_SCENES, HouseCat6DTestDataset, HouseCat6DTrainDataset
 from agpose.data.nocs import TEST_SPLITS, NOCSTestDataset, NOCSTrainDataset, Source, TestSplit
 from agpose.data.reader import DataError, OnBadFrame, collate_frames
@@ -77,6 +79,29 @@ def _rank_and_world() -> tuple[int, int]:
     if torch.distributed.is_available() and torch.distributed.is_initialized():
         return torch.distributed.get_rank(), torch.distributed.get_world_size()
     return 0, 1
+
+
+def dataset_spec(
+    name: str,
+    layout: str | None,
+    category_set: str | None,
+    benchmark: str | None,
+    sources: Sequence[Source] | None,
+    test_split: TestSplit | None,
+) -> DatasetSpec:
+    """The dataset a data config describes (its keys: ``layout`` given), or with no ``layout`` the file of
+    ``conf/data/`` called ``name`` (:data:`agpose.data.datasets.DATASETS`; a Python caller), ``test_split`` then
+    overriding its own."""
+    if layout is not None:
+        return DatasetSpec(
+            name, layout, category_set or "nocs", benchmark or name, "data", tuple(sources or ()), test_split
+        )
+    if name not in DATASETS:
+        raise ValueError(f"dataset must be one of {', '.join(DATASETS)} (the files of conf/data/), got {name!r}")
+    known = DATASETS[name]
+    if category_set is not None and category_set != known.category_set:
+        raise ValueError(f"category_set={category_set!r}, but dataset {name} has {known.category_set!r}")
+    return replace(known, test_split=test_split or known.test_split)
 
 
 class RankBlockSampler(Sampler[int]):
@@ -216,7 +241,9 @@ class NOCSDataModule(L.LightningDataModule):
     """NOCS or HouseCat6D data for training (one instance per sample) and testing (one frame per item).
 
     Args:
-        dataset: a name of :data:`agpose.data.datasets.DATASETS` (``synthetic``, ``camera_real``, ``housecat6d``, ...).
+        dataset: its name; with ``layout``, ``benchmark``, ``sources``, ``test_split`` and ``prepare_items`` (the keys
+            of its file of ``conf/data/``, which the config passes) the dataset; without ``layout``, the file
+            of ``conf/data/`` of that name (``synthetic``, ``camera_real``, ``housecat6d``, ...).
         root: data root in the NOCS layout (``docs/nocs-data-format.md``), or the HouseCat6D layout for
             ``housecat6d``. Default ``data`` for the real NOCS sets, ``data/housecat6d`` for ``housecat6d`` and
             ``data/synthetic`` for ``synthetic``, which is generated there on first use when missing.
@@ -245,7 +272,7 @@ class NOCSDataModule(L.LightningDataModule):
         max_bad_fraction: the training loop stops with an error when more than this share of an epoch's
             draws were bad frames (0.01); one process checks from 100 draws on, DDP at the epoch's end over
             every process's draws.
-        test_split: override the test split (``CAMERA25`` or ``REAL275``).
+        test_split: the test split (``CAMERA25`` or ``REAL275``; without ``layout``: overrides the dataset's).
         synthetic: keyword arguments of :func:`agpose.data.synthetic.generate` (``n_train``, ``n_test``,
             ``seed``) used when the synthetic tree is generated.
         num_categories: the dataset's number of categories (6 NOCS, 10 HouseCat6D), ``None`` for no check; the
@@ -290,19 +317,20 @@ class NOCSDataModule(L.LightningDataModule):
         category_set: str | None = None,
         object_aware: bool | None = None,
         train_categories: Sequence[str] | None = None,
+        layout: str | None = None,
+        benchmark: str | None = None,
+        sources: Sequence[Source] | None = None,
+        prepare_items: Sequence[str] = (),
     ):
         super().__init__()
-        self._check_args(dataset, batch_size, num_categories, object_aware, test_split, train_categories, val_split)
-        spec = DATASETS[dataset]
-        if category_set is not None and category_set != spec.category_set:
-            raise ValueError(f"category_set={category_set!r}, but dataset {dataset} has {spec.category_set!r}")
-        self.dataset, self.layout = dataset, spec.layout
+        spec = dataset_spec(dataset, layout, category_set, benchmark, sources, test_split)
+        self._check_args(spec, batch_size, num_categories, object_aware, train_categories, val_split)
+        self.dataset, self.layout, self.benchmark = dataset, spec.layout, spec.benchmark
         self.root = Path(root if root is not None else spec.default_root)
         self.category_set = spec.category_set
         self.sources: tuple[Source, ...] = spec.sources
         self.test_split: TestSplit | None = spec.test_split
-        if test_split is not None:
-            self.test_split = test_split
+        self.prepare_items = tuple(prepare_items) or spec.prepare_items
         self.object_aware = bool(object_aware)
         self.per_batch = self._split_batch(batch_size, mix_ratio) if len(self.sources) == 2 else [batch_size]
         self.batch_size = int(batch_size)
@@ -327,13 +355,9 @@ class NOCSDataModule(L.LightningDataModule):
             seed=seed,
         )
         self.test_kwargs: dict[str, Any] = dict(
-            image_size=image_size,
-            num_points=num_points,
-            fill_holes=fill_holes,
-            min_pixels=min_pixels,
-            on_bad_frame=on_bad_test_frame,
-            seed=seed,
-        )
+            image_size=image_size, num_points=num_points, fill_holes=fill_holes, min_pixels=min_pixels,
+            on_bad_frame=on_bad_test_frame, seed=seed,
+        )  # fmt: skip
         self.synthetic_kwargs = dict(synthetic or {})
         self.train_categories = None if train_categories is None else [str(c) for c in train_categories]
         self.train_set: MixedDataset | None = None
@@ -342,33 +366,34 @@ class NOCSDataModule(L.LightningDataModule):
 
     @staticmethod
     def _check_args(
-        dataset: str,
+        spec: DatasetSpec,
         batch_size: int,
         num_categories: int | None,
         object_aware: bool | None,
-        test_split: str | None,
         train_categories: Sequence[str] | None,
         val_split: str,
     ) -> None:
-        if dataset not in DATASETS:
-            raise ValueError(f"dataset must be one of {', '.join(DATASETS)}, got {dataset!r}")
-        if val_split not in VAL_SPLITS[DATASETS[dataset].layout]:
-            choices = ", ".join(VAL_SPLITS[DATASETS[dataset].layout])
-            raise ValueError(f"val_split={val_split!r}: dataset {dataset} validates on one of {choices}")
+        if spec.layout not in VAL_SPLITS:
+            raise ValueError(f"layout={spec.layout!r} (dataset {spec.name}): must be one of {', '.join(VAL_SPLITS)}")
+        if val_split not in VAL_SPLITS[spec.layout]:
+            choices = ", ".join(VAL_SPLITS[spec.layout])
+            raise ValueError(f"val_split={val_split!r}: dataset {spec.name} validates on one of {choices}")
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-        n = len(CATEGORY_SETS[DATASETS[dataset].category_set].categories)
+        n = len(CATEGORY_SETS[spec.category_set].categories)
         if num_categories is not None and num_categories != n:
             raise ValueError(
-                f"num_categories={num_categories}, but dataset {dataset} has {n} categories: set it to {n}"
+                f"num_categories={num_categories}, but dataset {spec.name} has {n} categories: set it to {n}"
             )
-        if DATASETS[dataset].layout == "housecat6d" and test_split is not None:
-            raise ValueError(f"test_split={test_split!r}: housecat6d tests on its test_scene* folders; leave it null")
-        if DATASETS[dataset].layout != "housecat6d" and object_aware is False:
+        if spec.layout == "housecat6d" and spec.test_split is not None:
+            raise ValueError(
+                f"test_split={spec.test_split!r}: housecat6d tests on its test_scene* folders; leave it null"
+            )
+        if spec.layout != "housecat6d" and object_aware is False:
             raise ValueError("object_aware=False is a HouseCat6D option: the NOCS readers always make pc_mask")
-        if train_categories is not None and DATASETS[dataset].layout == "housecat6d":
+        if train_categories is not None and spec.layout == "housecat6d":
             raise ValueError("train_categories is an option of the NOCS datasets; leave it null for housecat6d")
-        known = CATEGORY_SETS[DATASETS[dataset].category_set].categories
+        known = CATEGORY_SETS[spec.category_set].categories
         if train_categories is not None and (not train_categories or any(c not in known for c in train_categories)):
             raise ValueError(
                 f"train categories (data.train_categories) must be a non-empty list of {list(known)}, "

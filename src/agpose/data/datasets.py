@@ -1,34 +1,35 @@
-"""The datasets agpose trains and tests on, in one place: :data:`DATASETS` (``data.dataset`` of a run).
+"""The datasets agpose trains and tests on, as ``conf/data/`` defines them: :data:`DATASETS` (``data.dataset``).
 
-Each entry says which readers and on-disk layout it has (``nocs``: :mod:`agpose.data.nocs`, the tree of
-``docs/nocs-data-format.md``; ``housecat6d``: :mod:`agpose.data.housecat6d`), its category set
-(:data:`agpose.geometry.CATEGORY_SETS`), the benchmark its test split is reported as (``agpose.tables``), its
-default root, and for the NOCS layout its training sources, test split and the items
-``python -m agpose.data.prepare`` checks for it. The run's value check, the data module, the tables and
-``prepare`` read it.
+A dataset is one file of ``conf/data/`` (a delta on ``base.yaml``), and nothing in Python: its ``dataset``
+(name), ``layout`` (the readers: ``nocs``, :mod:`agpose.data.nocs`, the tree of ``docs/nocs-data-format.md``;
+``housecat6d``, :mod:`agpose.data.housecat6d`), ``category_set`` (:data:`agpose.geometry.CATEGORY_SETS`),
+``benchmark`` (what ``agpose.tables`` reports its test split as), ``root`` (its default place), and for the NOCS
+layout its training ``sources``, ``test_split`` and the ``prepare_items`` that ``python -m agpose.data.prepare``
+checks. The data module gets these keys from the run's config; :data:`DATASETS` reads the same files (without
+composing Hydra) for the commands that take a dataset by name (``prepare --dataset``) and for older runs'
+``metrics.json`` (``agpose.tables``).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from pathlib import Path
+from typing import Any
 
+import yaml
+
+from agpose.config import CONFIG_DIR
 from agpose.data.nocs import Source, TestSplit
 
-__all__ = ["Dataset", "DATASETS", "CAMERA_ITEMS", "REAL_ITEMS"]
-
-#: What ``agpose.data.prepare`` checks of a tree that trains on the CAMERA frames, and on the REAL frames.
-#: What ``agpose.data.prepare`` checks of a tree that trains on the CAMERA frames, and on the REAL frames.
-CAMERA_ITEMS = ("camera_train_list", "camera_frames", "camera_composed", "camera_models")
-REAL_ITEMS = ("real_train_list", "real_frames", "real_models")
+__all__ = ["Dataset", "DATASETS", "read_datasets"]
 
 
 @dataclass(frozen=True)
 class Dataset:
-    """One value of ``data.dataset``; see the module docstring."""
+    """One file of ``conf/data/``; see the module docstring."""
 
     name: str
-    layout: Literal["nocs", "housecat6d"]
+    layout: str
     category_set: str
     benchmark: str
     default_root: str
@@ -37,19 +38,27 @@ class Dataset:
     prepare_items: tuple[str, ...] = ()
 
 
-DATASETS: dict[str, Dataset] = {
-    d.name: d
-    for d in (
-        Dataset(
-            "synthetic", "nocs", "nocs", "synthetic", "data/synthetic", ("camera", "real"), "REAL275",
-            CAMERA_ITEMS + REAL_ITEMS + ("camera25_results", "real275_results"),
-        ),
-        Dataset("camera25", "nocs", "nocs", "CAMERA25", "data", ("camera",), "CAMERA25", CAMERA_ITEMS + ("camera25_results",)),
-        Dataset("real275", "nocs", "nocs", "REAL275", "data", ("real",), "REAL275", REAL_ITEMS + ("real275_results",)),
-        Dataset(
-            "camera_real", "nocs", "nocs", "REAL275", "data", ("camera", "real"), "REAL275",
-            CAMERA_ITEMS + REAL_ITEMS + ("real275_results",),
-        ),
-        Dataset("housecat6d", "housecat6d", "housecat6d", "HouseCat6D", "data/housecat6d"),
-    )
-}  # fmt: skip
+def read_datasets(config_dir: str | Path = CONFIG_DIR) -> dict[str, Dataset]:
+    """Every file of ``<config_dir>/data/`` but ``base.yaml``, over ``base.yaml``'s keys, as a :class:`Dataset`
+    (``root``'s ``${paths.data_dir}`` read as ``data``, the default of ``conf/paths/``)."""
+    folder = Path(config_dir) / "data"
+    base: dict[str, Any] = yaml.safe_load((folder / "base.yaml").read_text())
+    out = {}
+    for path in sorted(folder.glob("*.yaml")):
+        if path.stem == "base":
+            continue
+        node = {**base, **(yaml.safe_load(path.read_text()) or {})}
+        out[str(node["dataset"])] = Dataset(
+            name=str(node["dataset"]),
+            layout=str(node["layout"]),
+            category_set=str(node["category_set"]),
+            benchmark=str(node["benchmark"]),
+            default_root=str(node["root"]).replace("${paths.data_dir}", "data"),
+            sources=tuple(node.get("sources") or ()),
+            test_split=node.get("test_split"),
+            prepare_items=tuple(node.get("prepare_items") or ()),
+        )
+    return out
+
+
+DATASETS: dict[str, Dataset] = read_datasets()
