@@ -1,5 +1,7 @@
-"""The worked examples of ``docs/extending.md``: the guide shows this code, ``tests/test_extending.py`` checks
-that the guide's blocks are this file's and runs them through ``agpose.train``."""
+"""The worked examples of ``docs/extending.md``, as the user's ``my_ablations.py`` (a file in the folder they run
+``python -m agpose.train`` from): the guide shows this code, each block with its imports;
+``tests/test_extending.py`` checks that the guide's blocks are this file's and runs them through ``agpose.train``,
+in-process and, pasted into a fresh folder, as typed."""
 
 from __future__ import annotations
 
