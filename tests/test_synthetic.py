@@ -330,9 +330,9 @@ def test_segmentation_results(synthetic_root: Path):
 def test_oracle_predictions_score_full_marks(synthetic_root: Path):
     """Result pkls whose predictions equal the GT score 100 % in the NOCS evaluator."""
     try:
-        from agpose.metrics.nocs import evaluate_results
+        from agpose.metrics.evaluate import evaluate_results
     except ImportError:  # pragma: no cover - evaluator not there yet
-        pytest.skip("agpose.metrics.nocs.evaluate_results not available")
+        pytest.skip("agpose.metrics.evaluate.evaluate_results not available")
     results = []
     for path in sorted((synthetic_root / "segmentation_results").glob("*/results_*.pkl")):
         with open(path, "rb") as f:

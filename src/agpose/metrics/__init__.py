@@ -5,7 +5,8 @@
 ``results_*.pkl`` form; ``python -m agpose.metrics DIR`` scores a folder of them.
 """
 
-from agpose.metrics.nocs import NOCSPoseMAP, evaluate_results, evaluate_results_full, flatten_results
+from agpose.metrics.evaluate import evaluate_results, evaluate_results_full, flatten_results
+from agpose.metrics.nocs import NOCSPoseMAP
 from agpose.metrics.results import load_results, read_result, save_results, write_result
 
 __all__ = [

@@ -27,7 +27,7 @@ from rich.console import Console
 from agpose.errors import InputError
 from agpose.geometry import CATEGORY_SETS
 from agpose.metrics.boxes import IOU_METHODS
-from agpose.metrics.nocs import evaluate_results
+from agpose.metrics.evaluate import evaluate_results
 from agpose.metrics.results import housecat6d_result_files, load_results
 from agpose.metrics.table import render
 

@@ -529,7 +529,7 @@ def nocs_evaluate(
     ``category_set`` (``"nocs"``, default, ``"housecat6d"`` or a :class:`agpose.geometry.CategorySet`: classes,
     symmetric ones, handle rule, see :mod:`agpose.metrics.categories`); RTs ``(N, 4, 4)``, scales ``(N, 3)``.
     ``shift_thresholds`` None is the benchmark's grid (NOCS 2, 5 cm; HouseCat6D 2, 5, 10 cm). Inputs are
-    assumed valid (see :func:`agpose.metrics.nocs.flatten_results`). ``iou="catre"`` and ``"exact"`` compute no
+    assumed valid (see :func:`agpose.metrics.evaluate.flatten_results`). ``iou="catre"`` and ``"exact"`` compute no
     pose metrics (``pose_aps`` is None), as the CATRE reference.
     """
     iou = check_iou_method(iou)

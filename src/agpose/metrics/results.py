@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from agpose.metrics.nocs import GT_KEYS, PRED_KEYS
+from agpose.metrics.evaluate import GT_KEYS, PRED_KEYS
 
 #: The keys the evaluation needs in every per-image result (``gt_handle_visibility`` defaults to ones).
 REQUIRED_KEYS = GT_KEYS + PRED_KEYS
