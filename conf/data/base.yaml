@@ -13,7 +13,7 @@ prepare_items: []
 num_categories: 6         # the dataset's categories (NOCS 6, HouseCat6D 10); the network reads it (conf/model/)
 category_set: nocs        # its category set (agpose.geometry.CATEGORY_SETS): nocs or housecat6d
 root: ${paths.data_dir}
-test_split: null           # NOCS: CAMERA25 or REAL275 to test on that split (null: the dataset's own)
+test_split: null           # NOCS: the test split, CAMERA25 or REAL275 (each NOCS file sets its own; override to test another)
 image_size: 192
 num_points: 1024
 batch_size: 24
