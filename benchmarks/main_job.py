@@ -44,12 +44,16 @@ def stamped(log: Path) -> list[tuple[float, str]]:
     return out
 
 
-def run(command: str, cwd: Path) -> tuple[float, float, subprocess.CompletedProcess]:
-    """Run a documented command as typed; returns its start time, its wall seconds and the finished process."""
+def run(command: str, cwd: Path, task: str) -> tuple[float, float, Path]:
+    """Run a documented command as typed; returns its start time, its wall seconds and its run folder
+    (``logs/<task>/runs/<time>``). A failed command stops the benchmark with its error output."""
     env = {k: v for k, v in os.environ.items() if not k.startswith(("HYDRA_", "WANDB_"))}
     start = time.time()
     proc = subprocess.run([sys.executable, *command.split()[1:]], cwd=cwd, env=env, capture_output=True, text=True)
-    return start, time.time() - start, proc
+    if proc.returncode != 0:
+        sys.exit(f"{command} failed:\n{proc.stderr[-3000:]}")
+    (folder,) = (cwd / "logs" / task / "runs").iterdir()
+    return start, time.time() - start, folder
 
 
 def phases(log: Path, start: float) -> list[tuple[str, float]]:
@@ -102,21 +106,13 @@ def main(argv: list[str] | None = None) -> int:
     work = a.keep or Path(tempfile.mkdtemp(prefix="agpose_main_job_"))
     work.mkdir(parents=True, exist_ok=True)
     try:
-        start, wall, proc = run("python -m agpose.train", work)
-        if proc.returncode != 0:
-            print(proc.stderr[-3000:], file=sys.stderr)
-            return 1
-        (folder,) = (work / "logs" / "train" / "runs").iterdir()
+        start, wall, folder = run("python -m agpose.train", work, "train")
         print(f"\npython -m agpose.train: {wall / 60:.1f} min ({wall:.0f} s) in {work}")
         for name, seconds in phases(folder / "train.log", start):
             print(f"  {name:45s} {seconds:6.0f} s")
         print(f"  mean 10°5cm (the recipe's readout, keypoint fit): {mean_10deg5cm(folder):.1f}")
         if not a.no_eval:
-            _, wall_eval, proc = run("python -m agpose.eval test_rotation=regressed", work)
-            if proc.returncode != 0:
-                print(proc.stderr[-3000:], file=sys.stderr)
-                return 1
-            (evaluated,) = (work / "logs" / "eval" / "runs").iterdir()
+            _, wall_eval, evaluated = run("python -m agpose.eval test_rotation=regressed", work, "eval")
             print(f"\npython -m agpose.eval test_rotation=regressed: {wall_eval:.0f} s")
             print(f"  mean 10°5cm (regressed rotation, the same weights): {mean_10deg5cm(evaluated):.1f}")
         print(f"\nafter the run: {load()}")

@@ -55,8 +55,10 @@ def conf_with_the_guides_file(tmp_path: Path, name: str) -> Path:
     conf = tmp_path / "conf"
     shutil.copytree(CONFIG_DIR, conf)
     path = conf / name.removeprefix("conf/")
-    assert not path.exists()
-    path.write_text(dict(zip(yaml_files(), blocks("yaml")))[name])
+    block = dict(zip(yaml_files(), blocks("yaml")))[name]
+    # absent, or the guide's own file (a user who followed the guide has it): the test adds nothing else
+    assert not path.exists() or path.read_text() == block, f"{name} exists and is not the guide's"
+    path.write_text(block)
     return conf
 
 
