@@ -474,6 +474,8 @@ def test_a_dataset_of_its_own_is_reported_as_its_benchmark(tmp_path: Path) -> No
     write_job(tmp_path, 0, ["kpt=16"], dataset="camera_to_real", benchmark="REAL275", metrics=m4(0.1, 0.1, 0.1, 0.1))
     table = build_table(collect_runs(tmp_path), "4")
     assert table.benchmark == "REAL275" and table.comparable and not table.synthetic
-    older = tmp_path / "older"  # no record: the name itself
-    write_job(older, 0, ["kpt=16"], dataset="camera_to_real", metrics=m4(0.1, 0.1, 0.1, 0.1))
-    assert build_table(collect_runs(older), "4").benchmark == "camera_to_real"
+    older = (
+        tmp_path / "older"
+    )  # no record, and no file of conf/data/ of that name (the guide adds camera_to_real): the name
+    write_job(older, 0, ["kpt=16"], dataset="lab_scenes_2019", metrics=m4(0.1, 0.1, 0.1, 0.1))
+    assert build_table(collect_runs(older), "4").benchmark == "lab_scenes_2019"
