@@ -67,11 +67,11 @@ def mini_root(src: Path, dst: Path, source: str = "real", frames: int = 2, resul
 
 
 def _train(root, source="real", **kw):
-    return NOCSTrainDataset(root, source, image_size=S, num_points=N, **kw)
+    return NOCSTrainDataset(root, source, **{"image_size": S, "num_points": N, "on_bad_frame": "raise", **kw})
 
 
 def _test(root, split="REAL275", **kw):
-    return NOCSTestDataset(root, split, image_size=S, num_points=N, **kw)
+    return NOCSTestDataset(root, split, **{"image_size": S, "num_points": N, "on_bad_frame": "raise", **kw})
 
 
 # -------------------------------------------------------------------------------------- readers
@@ -282,9 +282,11 @@ def test_datamodule_camera_real_batches(data_root):
 
 
 def test_datamodule_single_source_and_test(data_root):
-    dm = NOCSDataModule("camera25", root=data_root, image_size=S, num_points=N, batch_size=2)
+    dm = NOCSDataModule(
+        "camera25", root=data_root, image_size=S, num_points=N, batch_size=2, num_mini_batch_per_epoch=None
+    )
     dm.setup("fit")
-    assert len(dm.train_dataloader()) == max(1, len(dm.train_set.datasets[0]) // 2)  # one pass by default
+    assert len(dm.train_dataloader()) == max(1, len(dm.train_set.datasets[0]) // 2)  # None: one pass
     assert next(iter(dm.train_dataloader()))["domain"].tolist() == [0, 0]
     dm.setup("test")
     assert dm.test_set.split == "CAMERA25" and len(list(dm.test_dataloader())) == len(dm.test_set)
@@ -361,7 +363,7 @@ def test_datamodule_generates_synthetic_on_first_use(tmp_path, monkeypatch, data
         num_points=N,
         batch_size=4,
         num_mini_batch_per_epoch=1,
-        synthetic={"n_train": 3},
+        synthetic={"n_train": 3, "n_test": 8, "seed": 0},
     )
     with caplog.at_level(logging.INFO, logger="agpose.data"):
         dm.setup("fit")

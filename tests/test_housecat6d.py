@@ -351,7 +351,7 @@ def test_test_reader_keeps_instances_with_more_than_16_valid_pixels(hc_root: Pat
 # --------------------------------------------------------------------------------------- bad files
 def test_bad_files_name_the_file_and_the_fix(hc_root: Path, tmp_path: Path) -> None:
     root = copy_tree(hc_root, tmp_path / "hc")
-    kw = dict(image_size=S, num_points=N)
+    kw = dict(image_size=S, num_points=N, on_bad_frame="raise")
     (root / "scene01" / "depth" / "000000.png").unlink()
     with pytest.raises(BadFrameError, match=r"missing depth image: .*scene01/depth/000000.png\. Fix: re-create"):
         hc.HouseCat6DTrainDataset(root, **kw)[0]
@@ -364,13 +364,13 @@ def test_bad_files_name_the_file_and_the_fix(hc_root: Path, tmp_path: Path) -> N
         pickle.dump(label, f)
     with pytest.raises(BadFrameError, match=r"test label lacks key\(s\) \['gt_scales'\]: .*000000_label.pkl. Fix"):
         hc.HouseCat6DTestDataset(root, **kw)[0]
-    skipped = hc.HouseCat6DTestDataset(root, on_bad_frame="skip", **kw)[0]
+    skipped = hc.HouseCat6DTestDataset(root, **{**kw, "on_bad_frame": "skip"})[0]
     assert skipped["skipped"] and "gt_scales" in skipped["reason"] and skipped["pts"].shape == (0, N, 3)
     (root / "scene02" / "labels" / "000000_label.pkl").write_bytes(b"not a pickle")
     with pytest.raises(BadFrameError, match=r"unreadable training label .*scene02/labels/000000_label.pkl"):
         hc.HouseCat6DTrainDataset(root, **kw)[2]
     # skip: another frame of the item's own stream, counted
-    ds = hc.HouseCat6DTrainDataset(root, on_bad_frame="skip", **kw)
+    ds = hc.HouseCat6DTrainDataset(root, **{**kw, "on_bad_frame": "skip"})
     assert ds[0]["path"] == "scene02/000001" and ds.skipped >= 1  # the one good frame left
     for mesh in (root / "obj_models_small_size_final").glob("*/*-syn_train00.obj"):
         mesh.unlink()
@@ -411,7 +411,7 @@ def test_datamodule_housecat6d(hc_root: Path) -> None:
     assert len(dm.val_dataloader()) == 1
     frames_ = next(iter(dm.test_dataloader()))
     assert isinstance(frames_, list) and frames_[0]["path"] == "test_scene1/000000"
-    assert NOCSDataModule("housecat6d").root == Path("data/housecat6d")
+    assert NOCSDataModule("housecat6d").root == Path.cwd() / "data" / "housecat6d"  # conf/data/housecat6d.yaml
     with pytest.raises(ValueError, match="num_categories=6, but dataset housecat6d has 10 categories"):
         NOCSDataModule("housecat6d", hc_root, num_categories=6)
     with pytest.raises(ValueError, match="num_categories=10, but dataset real275 has 6"):

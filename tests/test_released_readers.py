@@ -118,9 +118,13 @@ class Diffs:
 def _test_item(case, root: Path, cfg: dict):
     name, reader, where, index, seed = case
     if reader == "nocs_test":
-        ds = NOCSTestDataset(root, where, image_size=cfg["test_size"], num_points=cfg["test_points"])
+        ds = NOCSTestDataset(
+            root, where, image_size=cfg["test_size"], num_points=cfg["test_points"], on_bad_frame="raise"
+        )
     else:
-        ds = HouseCat6DTestDataset(root, image_size=cfg["hc_test_size"], num_points=cfg["hc_test_points"])
+        ds = HouseCat6DTestDataset(
+            root, image_size=cfg["hc_test_size"], num_points=cfg["hc_test_points"], on_bad_frame="raise"
+        )
     return ds[(index, seed)]
 
 
@@ -128,10 +132,14 @@ def _train_item(case, root: Path, cfg: dict):
     name, reader, where, index, seed = case
     if reader == "nocs_train":
         ds = NOCSTrainDataset(
-            root, where, cfg["train_size"], cfg["train_points"], cfg["outlier_th"], color_jitter=False
-        )
+            root, where, image_size=cfg["train_size"], num_points=cfg["train_points"],
+            outlier_threshold=cfg["outlier_th"], color_jitter=False, on_bad_frame="raise",
+        )  # fmt: skip
     else:
-        ds = HouseCat6DTrainDataset(root, cfg["hc_train_size"], cfg["hc_train_points"], color_jitter=False)
+        ds = HouseCat6DTrainDataset(
+            root, image_size=cfg["hc_train_size"], num_points=cfg["hc_train_points"], color_jitter=False,
+            on_bad_frame="raise",
+        )  # fmt: skip
     return ds[(index, seed)]
 
 

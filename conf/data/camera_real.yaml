@@ -9,4 +9,3 @@ sources: [camera, real]
 test_split: REAL275
 prepare_items: [camera_train_list, camera_frames, camera_composed, camera_models, real_train_list, real_frames, real_models,
   real275_results]
-mix_ratio: [3, 1]

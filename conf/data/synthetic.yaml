@@ -12,7 +12,6 @@ test_split: REAL275
 prepare_items: [camera_train_list, camera_frames, camera_composed, camera_models, real_train_list, real_frames, real_models,
   camera25_results, real275_results]
 root: ${paths.data_dir}/synthetic
-mix_ratio: [3, 1]
 num_mini_batch_per_epoch: null
 val_split: CAMERA25
 val_max_frames: null

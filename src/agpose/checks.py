@@ -10,6 +10,7 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from agpose.data.layout import layout_of
 from agpose.errors import ON_BAD, ConfigError
 from agpose.metrics.boxes import IOU_METHODS
 from agpose.models.agpose import TEST_ROTATIONS
@@ -94,21 +95,14 @@ def check_config(cfg: DictConfig) -> None:
             f"trainer.accelerator={accelerator}: this machine has no usable CUDA GPU (torch.cuda.is_available() "
             "is False); leave trainer=default (any device) or use trainer=cpu"
         )
+    try:
+        layout = layout_of(str(cfg.data.layout))
+    except ValueError as err:
+        raise ConfigError(f"data.{err}") from None
     if cfg.data.dataset == "synthetic":
         check_synthetic_root(cfg)
-    else:
-        root = Path(str(cfg.data.root))
-        if not root.is_dir() and cfg.data.get("layout") == "housecat6d":
-            raise ConfigError(
-                f"data.root={root}: the folder does not exist; point data.root at your HouseCat6D root (check it "
-                "with `python -m agpose.data.prepare ROOT --dataset housecat6d`; a synthetic stand-in: "
-                "`python -m agpose.data.synthetic ROOT --layout housecat6d`)"
-            )
-        if not root.is_dir():
-            raise ConfigError(
-                f"data.root={root}: the folder does not exist; point data.root at your NOCS data root "
-                "(README, 'Preparing CAMERA25 / REAL275'; check it with `python -m agpose.data.prepare ROOT`)"
-            )
+    elif not Path(str(cfg.data.root)).is_dir():
+        raise ConfigError(f"data.root={cfg.data.root}: the folder does not exist; {layout.root_fix}")
 
 
 def check_synthetic_root(cfg: DictConfig) -> None:

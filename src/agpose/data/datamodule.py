@@ -12,14 +12,18 @@ camera_real    CAMERA + REAL in every batch (3:1 by default)     REAL275
 housecat6d     HouseCat6D scene*/ (agpose.data.housecat6d)       test_scene*/
 =============  ==============================================  ====================
 
+The readers are the dataset's layout's (``layout:`` of its file, :func:`agpose.data.layout.layout_of`: the NOCS
+tree, HouseCat6D's scenes, or a layout of your own); every setting is a key of ``conf/data/base.yaml``, taken
+as one :class:`~agpose.data.datasets.DataConfig`.
+
 ``num_categories`` (6 for the NOCS sets, 10 for HouseCat6D) and ``category_set`` (``nocs``, ``housecat6d``: a key
 of ``agpose.geometry.CATEGORY_SETS``) say which categories the dataset has; both are checked here, and the
 network and metric configs read them from the data config (``data.num_categories``, ``data.category_set``).
 
 Training epochs are ``num_mini_batch_per_epoch`` batches drawn afresh each epoch, as the official code
 does: per source, ``num_batches * per-batch count`` frames drawn at random (NOCS: with replacement when the
-source has no more frames than that, otherwise without, as the released readers; HouseCat6D: permutations,
-every frame once before any repeats, as the released HouseCat6D reader), one random instance per frame. A mixed batch
+source has no more frames than that, otherwise without, as the released readers; a layout with ``permute``
+(HouseCat6D): permutations, every frame once before any repeats, as the released HouseCat6D reader), one random instance per frame. A mixed batch
 holds ``round(batch_size * a / (a + b))`` CAMERA samples then the REAL ones (``mix_ratio=(a, b)``); each
 sample's ``domain`` (0 camera, 1 real) lets the module weight losses per domain.
 
@@ -36,8 +40,6 @@ from __future__ import annotations
 import logging
 import os
 from collections.abc import Iterator, Sequence
-from dataclasses import replace
-from pathlib import Path
 from typing import Any, cast
 
 import lightning as L
@@ -45,26 +47,21 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
-from agpose.data.datasets import DATASETS
-from agpose.data.datasets import Dataset as DatasetSpec
-from agpose.data.housecat6d import TEST_SCENES, VAL_SCENES, HouseCat6DTestDataset, HouseCat6DTrainDataset
-from agpose.data.nocs import TEST_SPLITS, NOCSTestDataset, NOCSTrainDataset, Source, TestSplit
-from agpose.data.reader import DataError, OnBadFrame, collate_frames
+from agpose.data.datasets import DataConfig
+from agpose.data.layout import layout_of
+from agpose.data.reader import DataError, TestReader, TrainReader, collate_frames
 from agpose.data.scenes import existing_run
 from agpose.geometry import CATEGORY_SETS
 
-__all__ = ["NOCSDataModule", "EpochBatchSampler", "MixedDataset", "VAL_SPLITS"]
+__all__ = ["NOCSDataModule", "EpochBatchSampler", "MixedDataset"]
 
 log = logging.getLogger(__name__)
-
-#: The values of ``val_split`` per layout: ``test`` (the test split itself: monitoring only) or a split of its own.
-VAL_SPLITS: dict[str, tuple[str, ...]] = {"nocs": ("test", *TEST_SPLITS), "housecat6d": ("test", "val")}
 
 
 class MixedDataset(Dataset):
     """Several datasets behind one index space: key ``(source, index, sample_seed)``."""
 
-    def __init__(self, datasets: Sequence[NOCSTrainDataset | HouseCat6DTrainDataset]):
+    def __init__(self, datasets: Sequence[TrainReader]):
         self.datasets = list(datasets)
 
     def __len__(self) -> int:
@@ -79,29 +76,6 @@ def _rank_and_world() -> tuple[int, int]:
     if torch.distributed.is_available() and torch.distributed.is_initialized():
         return torch.distributed.get_rank(), torch.distributed.get_world_size()
     return 0, 1
-
-
-def dataset_spec(
-    name: str,
-    layout: str | None,
-    category_set: str | None,
-    benchmark: str | None,
-    sources: Sequence[Source] | None,
-    test_split: TestSplit | None,
-) -> DatasetSpec:
-    """The dataset a data config describes (its keys: ``layout`` given), or with no ``layout`` the file of
-    ``conf/data/`` called ``name`` (:data:`agpose.data.datasets.DATASETS`; a Python caller), ``test_split`` then
-    overriding its own."""
-    if layout is not None:
-        return DatasetSpec(
-            name, layout, category_set or "nocs", benchmark or name, "data", tuple(sources or ()), test_split
-        )
-    if name not in DATASETS:
-        raise ValueError(f"dataset must be one of {', '.join(DATASETS)} (the files of conf/data/), got {name!r}")
-    known = DATASETS[name]
-    if category_set is not None and category_set != known.category_set:
-        raise ValueError(f"category_set={category_set!r}, but dataset {name} has {known.category_set!r}")
-    return replace(known, test_split=test_split or known.test_split)
 
 
 class RankBlockSampler(Sampler[int]):
@@ -238,180 +212,76 @@ class ResumableDataLoader(DataLoader):
 
 
 class NOCSDataModule(L.LightningDataModule):
-    """NOCS or HouseCat6D data for training (one instance per sample) and testing (one frame per item).
+    """The data of every dataset, NOCS or HouseCat6D or a layout of your own: training (one instance per
+    sample) and testing (one frame per item).
 
     Args:
-        dataset: its name; with ``layout``, ``benchmark``, ``sources``, ``test_split`` and ``prepare_items`` (the keys
-            of its file of ``conf/data/``, which the config passes) the dataset; without ``layout``, the file
-            of ``conf/data/`` of that name (``synthetic``, ``camera_real``, ``housecat6d``, ...).
-        root: data root in the NOCS layout (``docs/nocs-data-format.md``), or the HouseCat6D layout for
-            ``housecat6d``. Default ``data`` for the real NOCS sets, ``data/housecat6d`` for ``housecat6d`` and
-            ``data/synthetic`` for ``synthetic``, which is generated there on first use when missing.
-        image_size: crop size S (224 official, 192 paper).
-        num_points: points per instance N.
-        batch_size: training samples per (global) batch (official camera_real: 40 = 30 CAMERA + 10 REAL);
-            with several processes each draws its share (see :meth:`per_process_batch`).
-        mix_ratio: CAMERA : REAL samples per mixed batch (``synthetic`` and ``camera_real``), official 3:1.
-        num_mini_batch_per_epoch: training batches per epoch (official 4000); ``None`` for one pass over the
-            frames.
-        test_batch_size: frames per test/val batch (each a separate dict; see :func:`collate_frames`).
-        val_split: the frames that validate: ``test`` (the test split's own frames: monitoring only, no
-            checkpoint may be selected by it, :attr:`validation_overlaps_test`), or a split disjoint from the
-            test: NOCS ``CAMERA25`` / ``REAL275`` (the one the run does not test on, e.g. CAMERA25 for a REAL275
-            run; the synthetic tree's default), HouseCat6D ``val`` (its ``val_scene*`` folders).
-        val_max_frames: validate on the first frames of the validation split only (``None``: all of them).
-        num_workers, pin_memory, persistent_workers: DataLoader settings (persistent only with workers).
-        seed: seed of all data randomness.
-        outlier_threshold: ``pc_mask`` threshold (official 0.1).
-        fill_holes, point_noise, color_jitter, image_noise: preprocessing options (all on officially).
-        min_pixels: a test detection is kept with more than this many valid pixels (official 16).
-        on_bad_frame: training frames: ``skip`` (a bad frame is replaced by another draw of the same source,
-            counted as ``train/bad_frames`` and logged once per file) or ``raise`` (see :mod:`agpose.data.nocs`).
-        on_bad_test_frame: test/val frames: ``raise`` (default: a bad test frame stops the run) or ``skip`` (its
-            objects count as misses, logged).
-        max_bad_fraction: the training loop stops with an error when more than this share of an epoch's
-            draws were bad frames (0.01); one process checks from 100 draws on, DDP at the epoch's end over
-            every process's draws.
-        test_split: the test split (``CAMERA25`` or ``REAL275``; without ``layout``: overrides the dataset's).
-        synthetic: keyword arguments of :func:`agpose.data.synthetic.generate` (``n_train``, ``n_test``,
-            ``seed``) used when the synthetic tree is generated.
-        num_categories: the dataset's number of categories (6 NOCS, 10 HouseCat6D), ``None`` for no check; the
-            network config reads it (``data.num_categories``) so that it cannot disagree with the data.
-        category_set: the dataset's category set (``nocs`` or ``housecat6d``), ``None`` for no check; it is also
-            the attribute ``category_set``.
-        object_aware: HouseCat6D only: ``pc_mask`` from the instances' meshes (True) or all points kept
-            (False, the released HouseCat6D training); ``None`` is False there. The NOCS readers always make it.
-        train_categories: NOCS datasets only: train on these categories alone (e.g. ``[camera, laptop, mug]``;
-            ``None``: all). The test and validation frames keep every category; the metric reports those
-            with predictions.
+        dataset: the dataset's name; with ``settings``, the keys of a file of ``conf/data/`` (a run's config
+            passes them all; each is documented in ``conf/data/base.yaml``, the one definition of every data
+            setting and its default). A key left out is read from the file of ``conf/data/`` called ``dataset``
+            (a Python caller: ``NOCSDataModule("housecat6d", root, batch_size=2)``).
+        root: the data root in the dataset's layout (None: the file's, ``data/<...>`` under the working
+            directory); the synthetic tree is generated there on first use when missing.
+        settings: the other keys (:class:`~agpose.data.datasets.DataConfig`). The readers come from the
+            dataset's ``layout`` (:func:`agpose.data.layout.layout_of`), which also checks what only it knows.
+
+    ``batch_size`` is the global batch (official camera_real: 40 = 30 CAMERA + 10 REAL); with several
+    processes each draws its share (:meth:`per_process_batch`). ``val_split`` ``test`` validates on the test
+    split's own frames: monitoring only, no checkpoint may be selected by it (:attr:`validation_overlaps_test`).
     """
 
-    def __init__(
-        self,
-        dataset: str = "synthetic",
-        root: str | os.PathLike | None = None,
-        image_size: int = 224,
-        num_points: int = 1024,
-        batch_size: int = 24,
-        mix_ratio: Sequence[float] = (3, 1),
-        num_mini_batch_per_epoch: int | None = None,
-        test_batch_size: int = 1,
-        val_split: str = "test",
-        val_max_frames: int | None = None,
-        num_workers: int = 0,
-        pin_memory: bool = False,
-        persistent_workers: bool = True,
-        seed: int = 0,
-        outlier_threshold: float = 0.1,
-        fill_holes: bool = True,
-        point_noise: bool = True,
-        color_jitter: bool = True,
-        image_noise: bool | int = True,
-        min_pixels: int = 16,
-        on_bad_frame: OnBadFrame = "skip",
-        on_bad_test_frame: OnBadFrame = "raise",
-        max_bad_fraction: float = 0.01,
-        test_split: TestSplit | None = None,
-        synthetic: dict[str, Any] | None = None,
-        num_categories: int | None = None,
-        category_set: str | None = None,
-        object_aware: bool | None = None,
-        train_categories: Sequence[str] | None = None,
-        layout: str | None = None,
-        benchmark: str | None = None,
-        sources: Sequence[Source] | None = None,
-        prepare_items: Sequence[str] = (),
-    ):
+    def __init__(self, dataset: str, root: str | os.PathLike | None = None, **settings: Any):
         super().__init__()
-        spec = dataset_spec(dataset, layout, category_set, benchmark, sources, test_split)
-        self._check_args(spec, batch_size, num_categories, object_aware, train_categories, val_split)
-        self.dataset, self.layout, self.benchmark = dataset, spec.layout, spec.benchmark
-        self.root = Path(root if root is not None else spec.default_root)
-        self.category_set = spec.category_set
-        self.sources: tuple[Source, ...] = spec.sources
-        self.test_split: TestSplit | None = spec.test_split
-        self.prepare_items = tuple(prepare_items) or spec.prepare_items
-        self.object_aware = bool(object_aware)
-        self.per_batch = self._split_batch(batch_size, mix_ratio) if len(self.sources) == 2 else [batch_size]
-        self.batch_size = int(batch_size)
-        self.num_mini_batch_per_epoch = num_mini_batch_per_epoch
-        self.test_batch_size, self.val_max_frames = int(test_batch_size), val_max_frames
-        self.val_split = str(val_split)
-        self.num_workers, self.pin_memory = int(num_workers), bool(pin_memory)
-        self.persistent_workers = bool(persistent_workers) and self.num_workers > 0
-        self.seed = int(seed)
-        if not 0.0 <= max_bad_fraction <= 1.0:
-            raise ValueError(f"max_bad_fraction must be in [0, 1], got {max_bad_fraction}")
-        self.max_bad_fraction = float(max_bad_fraction)
-        self.train_kwargs: dict[str, Any] = dict(
-            image_size=image_size,
-            num_points=num_points,
-            outlier_threshold=outlier_threshold,
-            fill_holes=fill_holes,
-            point_noise=point_noise,
-            color_jitter=color_jitter,
-            image_noise=image_noise,
-            on_bad_frame=on_bad_frame,
-            seed=seed,
+        config = DataConfig.of(dataset, root=root, **settings)
+        self.layout_reader = layout_of(config.layout)
+        self.layout_reader.check(config)
+        self._check_categories(config)
+        self.config = config
+        self.dataset, self.layout, self.benchmark, self.root = (
+            config.dataset,
+            config.layout,
+            config.benchmark,
+            config.root,
         )
-        self.test_kwargs: dict[str, Any] = dict(
-            image_size=image_size, num_points=num_points, fill_holes=fill_holes, min_pixels=min_pixels,
-            on_bad_frame=on_bad_test_frame, seed=seed,
-        )  # fmt: skip
-        self.synthetic_kwargs = dict(synthetic or {})
-        self.train_categories = None if train_categories is None else [str(c) for c in train_categories]
+        self.category_set, self.sources, self.test_split = config.category_set, config.sources, config.test_split
+        self.prepare_items, self.train_categories = config.prepare_items, config.train_categories
+        self.per_batch = (
+            self._split_batch(config.batch_size, config.mix_ratio) if len(config.sources) == 2 else [config.batch_size]
+        )
+        self.batch_size, self.num_mini_batch_per_epoch = config.batch_size, config.num_mini_batch_per_epoch
+        self.val_split, self.val_max_frames = config.val_split, config.val_max_frames
+        self.num_workers, self.pin_memory = config.num_workers, config.pin_memory
+        self.persistent_workers = config.persistent_workers and config.num_workers > 0
+        self.seed, self.max_bad_fraction = config.seed, config.max_bad_fraction
         self.train_set: MixedDataset | None = None
-        self.test_set: NOCSTestDataset | HouseCat6DTestDataset | None = None
-        self.val_set: NOCSTestDataset | HouseCat6DTestDataset | None = None
+        self.test_set: TestReader | None = None
+        self.val_set: TestReader | None = None
 
     @staticmethod
-    def _check_args(
-        spec: DatasetSpec,
-        batch_size: int,
-        num_categories: int | None,
-        object_aware: bool | None,
-        train_categories: Sequence[str] | None,
-        val_split: str,
-    ) -> None:
-        if spec.layout not in VAL_SPLITS:
-            raise ValueError(f"layout={spec.layout!r} (dataset {spec.name}): must be one of {', '.join(VAL_SPLITS)}")
-        if val_split not in VAL_SPLITS[spec.layout]:
-            choices = ", ".join(VAL_SPLITS[spec.layout])
-            raise ValueError(f"val_split={val_split!r}: dataset {spec.name} validates on one of {choices}")
-        if batch_size < 1:
-            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-        n = len(CATEGORY_SETS[spec.category_set].categories)
-        if num_categories is not None and num_categories != n:
+    def _check_categories(config: DataConfig) -> None:
+        known = CATEGORY_SETS[config.category_set].categories
+        if config.num_categories != len(known):
             raise ValueError(
-                f"num_categories={num_categories}, but dataset {spec.name} has {n} categories: set it to {n}"
+                f"num_categories={config.num_categories}, but dataset {config.dataset} has {len(known)} categories: "
+                f"set it to {len(known)}"
             )
-        if spec.layout == "housecat6d" and spec.test_split is not None:
-            raise ValueError(
-                f"test_split={spec.test_split!r}: housecat6d tests on its test_scene* folders; leave it null"
-            )
-        if spec.layout != "housecat6d" and object_aware is False:
-            raise ValueError("object_aware=False is a HouseCat6D option: the NOCS readers always make pc_mask")
-        if train_categories is not None and spec.layout == "housecat6d":
-            raise ValueError("train_categories is an option of the NOCS datasets; leave it null for housecat6d")
-        known = CATEGORY_SETS[spec.category_set].categories
-        if train_categories is not None and (not train_categories or any(c not in known for c in train_categories)):
+        wanted = config.train_categories
+        if wanted is not None and (not wanted or any(c not in known for c in wanted)):
             raise ValueError(
                 f"train categories (data.train_categories) must be a non-empty list of {list(known)}, "
-                f"got {list(train_categories)}"
+                f"got {list(wanted)}"
             )
 
     @staticmethod
     def _split_batch(batch_size: int, ratio: Sequence[float]) -> list[int]:
         a, b = (float(r) for r in ratio)
-        if a < 0 or b < 0 or a + b <= 0:
-            raise ValueError(f"mix_ratio must be two non-negative numbers, got {list(ratio)}")
         n_cam = int(round(batch_size * a / (a + b)))
         return [n_cam, batch_size - n_cam]
 
     @property
     def test_split_name(self) -> str:
-        """The split the test frames come from: ``CAMERA25`` or ``REAL275``, HouseCat6D ``test``."""
-        return "test" if self.layout == "housecat6d" else str(self.test_split)
+        """The split the test frames come from: ``CAMERA25`` or ``REAL275``, HouseCat6D ``test`` (the layout's)."""
+        return self.layout_reader.test_split_name(self.config)
 
     @property
     def validation_split(self) -> str:
@@ -435,7 +305,7 @@ class NOCSDataModule(L.LightningDataModule):
         if self.dataset == "synthetic" and not (existing_run(self.root) or {}).get("complete"):
             from agpose.data import synthetic
 
-            kwargs = {"n_train": 16, "n_test": 8, "seed": 0, **self.synthetic_kwargs}
+            kwargs = dict(self.config.synthetic or {})
             msg = f"synthetic data not found at {self.root}: generating it ({kwargs})"
             log.warning(msg)  # the console and the job log (once: no print beside it)
             try:
@@ -446,27 +316,11 @@ class NOCSDataModule(L.LightningDataModule):
     def setup(self, stage: str | None = None) -> None:
         self.prepare_data()  # no-op when present; covers use outside a Trainer
         if stage in (None, "fit") and self.train_set is None:
-            if self.layout == "housecat6d":
-                train: list[NOCSTrainDataset | HouseCat6DTrainDataset] = [
-                    HouseCat6DTrainDataset(self.root, object_aware=self.object_aware, **self.train_kwargs)
-                ]
-            else:
-                train = [
-                    NOCSTrainDataset(self.root, s, categories=self.train_categories, **self.train_kwargs)
-                    for s in self.sources
-                ]
-            self.train_set = MixedDataset(train)
+            self.train_set = MixedDataset(self.layout_reader.train_sets(self.config))
         if stage in (None, "fit", "validate") and self.val_set is None:
-            self.val_set = self._test_set(self.validation_split, max_frames=self.val_max_frames)
+            self.val_set = self.layout_reader.test_set(self.config, self.validation_split, self.val_max_frames)
         if stage in (None, "test", "predict") and self.test_set is None:
-            self.test_set = self._test_set(self.test_split_name)
-
-    def _test_set(self, split: str, max_frames: int | None = None) -> NOCSTestDataset | HouseCat6DTestDataset:
-        """The frames of ``split``: a NOCS test split, or HouseCat6D ``test`` / ``val`` (scene folders)."""
-        if self.layout == "housecat6d":
-            scenes = VAL_SCENES if split == "val" else TEST_SCENES
-            return HouseCat6DTestDataset(self.root, max_frames=max_frames, scenes=scenes, **self.test_kwargs)
-        return NOCSTestDataset(self.root, cast(TestSplit, split), max_frames=max_frames, **self.test_kwargs)
+            self.test_set = self.layout_reader.test_set(self.config, self.test_split_name, None)
 
     # ---------------------------------------------------------------------------------- dataloaders
     def _loader_kwargs(self) -> dict[str, Any]:
@@ -492,10 +346,10 @@ class NOCSDataModule(L.LightningDataModule):
     def train_batch_sampler(self) -> EpochBatchSampler:
         assert self.train_set is not None, "call setup('fit') first"
         sizes = [len(d) for d in self.train_set.datasets]
-        permute = self.layout == "housecat6d"  # the released HouseCat6D reader shuffles every frame each epoch
         return EpochBatchSampler(
-            sizes, self.per_process_batch(), self.num_mini_batch_per_epoch, seed=self.seed, permute=permute
-        )
+            sizes, self.per_process_batch(), self.num_mini_batch_per_epoch, seed=self.seed,
+            permute=self.layout_reader.permute,
+        )  # fmt: skip
 
     def train_dataloader(self) -> DataLoader:
         if self.train_set is None:
@@ -507,10 +361,10 @@ class NOCSDataModule(L.LightningDataModule):
             sampler.set_epoch(trainer.current_epoch)
         return ResumableDataLoader(self.train_set, batch_sampler=sampler, **self._loader_kwargs())
 
-    def _frames_loader(self, ds: NOCSTestDataset | HouseCat6DTestDataset) -> DataLoader:
+    def _frames_loader(self, ds: TestReader) -> DataLoader:
         return DataLoader(
             ds,
-            batch_size=self.test_batch_size,
+            batch_size=self.config.test_batch_size,
             sampler=RankBlockSampler(len(ds)),
             collate_fn=collate_frames,
             **self._loader_kwargs(),

@@ -59,11 +59,12 @@ import numpy as np
 from agpose.data import depth as dp
 from agpose.data import preprocess as pp
 from agpose.data.constants import HOUSECAT6D_IMAGE_HEIGHT, HOUSECAT6D_IMAGE_WIDTH, HOUSECAT6D_MODEL_DIR
+from agpose.data.datasets import reader_options
 from agpose.data.reader import (
     BadFrameError,
     DataError,
     Detections,
-    OnBadFrame,
+    ReaderOptions,
     TestFrame,
     TestReader,
     TrainReader,
@@ -92,6 +93,9 @@ __all__ = [
     "mesh_path",
     "scene_dirs",
 ]
+
+#: the file of ``conf/data/`` whose settings a reader made without ``options`` takes (a Python caller)
+OPTIONS_OF = "housecat6d"
 
 PREPARE_HINT = "check the data root with `python -m agpose.data.prepare ROOT --dataset housecat6d`"
 #: Keys of a ``labels/NNNNNN_label.pkl`` that the readers need.
@@ -270,10 +274,10 @@ class HouseCat6DTrainDataset(TrainReader):
 
     Args:
         root: the HouseCat6D root.
-        image_size, num_points, outlier_threshold, fill_holes, point_noise, color_jitter, image_noise,
-            on_bad_frame, seed, max_skips: as :class:`agpose.data.nocs.NOCSTrainDataset` (released: 224, 1024).
-        object_aware: compute ``pc_mask`` from the instance's mesh points (``outlier_threshold``); the released
-            HouseCat6D training has none (``obj_aware: False``), so by default every point is kept.
+        options, overrides: as :class:`agpose.data.nocs.NOCSTrainDataset`'s; None: the settings of
+            ``conf/data/housecat6d.yaml`` (released: 224, 1024, and no ``object_aware``: the released HouseCat6D
+            training computes no ``pc_mask`` (``obj_aware: False``), so every point is kept; on, ``pc_mask`` comes
+            from the instance's mesh points).
         max_scenes, max_frames_per_scene: the released ``seq_length`` / ``img_length`` (None: all).
         model_points: points sampled from each mesh (``model_points`` of the sample).
 
@@ -289,29 +293,16 @@ class HouseCat6DTrainDataset(TrainReader):
     def __init__(
         self,
         root: str | os.PathLike,
-        image_size: int = 224,
-        num_points: int = 1024,
-        outlier_threshold: float = 0.1,
-        object_aware: bool = False,
-        fill_holes: bool = True,
-        point_noise: bool = True,
-        color_jitter: bool = True,
-        image_noise: bool | int = True,
-        on_bad_frame: OnBadFrame = "raise",
-        seed: int = 0,
-        max_skips: int = 100,
+        options: ReaderOptions | None = None,
+        *,
         max_scenes: int | None = None,
         max_frames_per_scene: int | None = None,
         model_points: int = 1024,
+        **overrides: Any,
     ):
         if model_points < 1:
             raise ValueError(f"model_points must be positive, got {model_points}")
-        super().__init__(
-            image_size=image_size, num_points=num_points, outlier_threshold=outlier_threshold,
-            object_aware=object_aware, fill_holes=fill_holes, point_noise=point_noise, color_jitter=color_jitter,
-            image_noise=image_noise, on_bad_frame=on_bad_frame, seed=seed, max_skips=max_skips,
-            name=f"HouseCat6DTrainDataset({root})",
-        )  # fmt: skip
+        super().__init__(reader_options(OPTIONS_OF, options, **overrides), f"HouseCat6DTrainDataset({root})")
         self.root = _check_root(root)
         self.scenes = _scenes(self.root, TRAIN_SCENES, with_meta=True, max_scenes=max_scenes)
         self.frames = [
@@ -402,19 +393,13 @@ class HouseCat6DTestDataset(TestReader):
     def __init__(
         self,
         root: str | os.PathLike,
-        image_size: int = 224,
-        num_points: int = 1024,
-        fill_holes: bool = True,
-        min_pixels: int = 16,
-        on_bad_frame: OnBadFrame = "raise",
-        seed: int = 0,
+        options: ReaderOptions | None = None,
+        *,
         max_frames: int | None = None,
         scenes: str = TEST_SCENES,
+        **overrides: Any,
     ):
-        super().__init__(
-            image_size=image_size, num_points=num_points, fill_holes=fill_holes, min_pixels=min_pixels,
-            on_bad_frame=on_bad_frame, seed=seed, name="HouseCat6DTestDataset",
-        )  # fmt: skip
+        super().__init__(reader_options(OPTIONS_OF, options, **overrides), "HouseCat6DTestDataset")
         self.root = _check_root(root)
         self.scenes = _scenes(self.root, scenes, with_meta=False)
         self.frames = [(i, stem) for i, sc in enumerate(self.scenes) for stem in list_frames(sc.path)]

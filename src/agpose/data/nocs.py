@@ -25,12 +25,13 @@ import numpy as np
 from agpose.data import depth as dp
 from agpose.data import preprocess as pp
 from agpose.data.constants import CAMERA_INTRINSICS, IMAGE_HEIGHT, IMAGE_WIDTH, REAL_INTRINSICS
+from agpose.data.datasets import reader_options
 from agpose.data.reader import (
     FRAME_FIX,
     BadFrameError,
     DataError,
     Detections,
-    OnBadFrame,
+    ReaderOptions,
     TestFrame,
     TestReader,
     TrainReader,
@@ -52,6 +53,9 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+
+#: the file of ``conf/data/`` whose settings a reader made without ``options`` takes (a Python caller)
+OPTIONS_OF = "real275"
 
 PREPARE_HINT = (
     "check the data root with `python -m agpose.data.prepare ROOT`, or make it from the NOCS downloads with "
@@ -140,14 +144,8 @@ class NOCSTrainDataset(TrainReader):
     Args:
         root: data root (holds ``camera/``, ``real/``, ``camera_full_depths/``, ``obj_models/``).
         source: ``"camera"`` or ``"real"``.
-        image_size: crop size S (224 official, 192 paper).
-        num_points: N.
-        outlier_threshold: ``pc_mask`` distance threshold in NOCS units (official 0.1).
-        fill_holes: IP-Basic hole filling of the depth (released: on; a few ms for the crop of one sample).
-        point_noise, color_jitter, image_noise: the official training augmentations.
-        on_bad_frame: ``"raise"`` or ``"skip"`` (see :mod:`agpose.data.reader`).
-        seed: base seed for integer keys.
-        max_skips: give up (raise) after this many bad frames in a row for one item.
+        options: the reader settings (:class:`~agpose.data.reader.ReaderOptions`; ``object_aware`` must be on);
+            None: those of ``conf/data/real275.yaml``. ``overrides``: fields of it to change (``image_size=...``).
         categories: train on these categories alone (names of ``agpose.CATEGORIES``); ``None``: all. The
             reader then reads every frame's label once at start, keeps the frames with an instance of them
             and draws among those instances only.
@@ -164,25 +162,17 @@ class NOCSTrainDataset(TrainReader):
         self,
         root: str | os.PathLike,
         source: Source = "real",
-        image_size: int = 224,
-        num_points: int = 1024,
-        outlier_threshold: float = 0.1,
-        fill_holes: bool = True,
-        point_noise: bool = True,
-        color_jitter: bool = True,
-        image_noise: bool | int = True,
-        on_bad_frame: OnBadFrame = "raise",
-        seed: int = 0,
-        max_skips: int = 100,
+        options: ReaderOptions | None = None,
+        *,
         categories: Sequence[str] | None = None,
+        **overrides: Any,
     ):
         if source not in TRAIN_SOURCES:
             raise ValueError(f"source must be one of {sorted(TRAIN_SOURCES)}, got {source!r}")
-        super().__init__(
-            image_size=image_size, num_points=num_points, outlier_threshold=outlier_threshold, object_aware=True,
-            fill_holes=fill_holes, point_noise=point_noise, color_jitter=color_jitter, image_noise=image_noise,
-            on_bad_frame=on_bad_frame, seed=seed, max_skips=max_skips, name=f"NOCSTrainDataset({root}/{source})",
-        )  # fmt: skip
+        options = reader_options(OPTIONS_OF, options, **overrides)
+        if not options.object_aware:
+            raise ValueError("object_aware=False is a HouseCat6D option: the NOCS readers always make pc_mask")
+        super().__init__(options, f"NOCSTrainDataset({root}/{source})")
         self.root = _check_root(root)
         list_rel, model_rel, self.intrinsics, self.domain = TRAIN_SOURCES[source]
         self.source = source
@@ -287,6 +277,9 @@ class NOCSTestDataset(TestReader):
     Item: the keys of :class:`~agpose.data.reader.TestReader` (m = the detections in the file),
     ``result_path`` the pkl, ``color_path`` the frame's ``_color.png``, ``category_set`` ``"nocs"``. Class ids
     are 0-based here, as in every tensor of agpose (the files hold 1-based ids).
+
+    Args: ``root``, ``split`` (``CAMERA25`` or ``REAL275``), ``options`` and ``overrides`` as
+    :class:`NOCSTrainDataset`'s, ``max_frames`` (the first frames only; None: all).
     """
 
     category_set = "nocs"
@@ -295,20 +288,14 @@ class NOCSTestDataset(TestReader):
         self,
         root: str | os.PathLike,
         split: TestSplit = "REAL275",
-        image_size: int = 224,
-        num_points: int = 1024,
-        fill_holes: bool = True,
-        min_pixels: int = 16,
-        on_bad_frame: OnBadFrame = "raise",
-        seed: int = 0,
+        options: ReaderOptions | None = None,
+        *,
         max_frames: int | None = None,
+        **overrides: Any,
     ):
         if split not in TEST_SPLITS:
             raise ValueError(f"split must be one of {sorted(TEST_SPLITS)}, got {split!r}")
-        super().__init__(
-            image_size=image_size, num_points=num_points, fill_holes=fill_holes, min_pixels=min_pixels,
-            on_bad_frame=on_bad_frame, seed=seed, name=f"NOCSTestDataset({split})",
-        )  # fmt: skip
+        super().__init__(reader_options(OPTIONS_OF, options, **overrides), f"NOCSTestDataset({split})")
         self.root = _check_root(root)
         folder, self.intrinsics, self.domain = TEST_SPLITS[split]
         self.split = split

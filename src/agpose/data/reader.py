@@ -44,6 +44,7 @@ __all__ = [
     "Detections",
     "OnBadFrame",
     "Reader",
+    "ReaderOptions",
     "SkipCounter",
     "TestFrame",
     "TestReader",
@@ -214,20 +215,53 @@ def rng_for(seed: int, key: Any) -> tuple[int, np.random.Generator]:
     return index, np.random.default_rng([int(seed), index])
 
 
+@dataclass(frozen=True)
+class ReaderOptions:
+    """The settings every reader takes, one object for all of them: the keys of a file of ``conf/data/`` that
+    reach the readers (``base.yaml`` defines each; :meth:`agpose.data.datasets.DataConfig.reader_options` builds
+    this from a run's config, :func:`agpose.data.datasets.reader_options` from a file of ``conf/data/`` for a
+    Python caller). No field has a default here: the YAML is the one definition.
+
+    ``image_size`` S, ``num_points`` N, ``outlier_threshold`` (``pc_mask`` distance in NOCS units, official
+    0.1), ``object_aware`` (compute ``pc_mask``; else every point is kept), ``fill_holes`` (IP-Basic hole
+    filling of the depth inside the crop), ``point_noise``, ``color_jitter``, ``image_noise`` (the official
+    training augmentations; an integer ``C`` for ``image_noise``: the noise sized for ``C``-pixel crops,
+    :func:`agpose.data.augment.noise_scale`), ``min_pixels`` (a test detection is kept with more valid pixels
+    than this, official 16), ``on_bad_frame`` (``raise`` or ``skip``), ``seed`` (of integer keys),
+    ``max_skips`` (bad training frames in a row before an item gives up).
+    """
+
+    image_size: int
+    num_points: int
+    outlier_threshold: float
+    object_aware: bool
+    fill_holes: bool
+    point_noise: bool
+    color_jitter: bool
+    image_noise: bool | int
+    min_pixels: int
+    on_bad_frame: OnBadFrame
+    seed: int
+    max_skips: int
+
+    def __post_init__(self) -> None:
+        if self.on_bad_frame not in ("raise", "skip"):
+            raise ValueError(f"on_bad_frame must be 'raise' or 'skip', got {self.on_bad_frame!r}")
+        if self.image_size < 1 or self.num_points < 1:
+            raise ValueError(f"image_size and num_points must be positive, got {self.image_size}, {self.num_points}")
+
+
 class Reader(Dataset):
-    """What both reader bases hold: the bad-frame policy, the seed of integer keys and the skip counter;
-    ``frames`` (set by the subclass, one entry per frame) gives the length."""
+    """What both reader bases hold: the options, the bad-frame policy, the seed of integer keys and the skip
+    counter; ``frames`` (set by the subclass, one entry per frame) gives the length."""
 
     frames: Sequence[Any]
 
-    def __init__(self, image_size: int, num_points: int, on_bad_frame: OnBadFrame, seed: int, name: str):
-        if on_bad_frame not in ("raise", "skip"):
-            raise ValueError(f"on_bad_frame must be 'raise' or 'skip', got {on_bad_frame!r}")
-        if image_size < 1 or num_points < 1:
-            raise ValueError(f"image_size and num_points must be positive, got {image_size}, {num_points}")
-        self.image_size, self.num_points = int(image_size), int(num_points)
-        self.on_bad_frame: OnBadFrame = on_bad_frame
-        self.seed = int(seed)
+    def __init__(self, options: ReaderOptions, name: str):
+        self.options = options
+        self.image_size, self.num_points = int(options.image_size), int(options.num_points)
+        self.on_bad_frame: OnBadFrame = options.on_bad_frame
+        self.seed = int(options.seed)
         self._skips = SkipCounter(name)
 
     @property
@@ -292,13 +326,8 @@ class TrainReader(Reader):
     (the check command of a run of bad frames); it implements :meth:`load`, which reads frame ``index`` and
     returns :meth:`sample` or raises :class:`BadFrameError`.
 
-    Args (keyword, as every training reader's config): ``image_size`` S, ``num_points`` N,
-    ``outlier_threshold`` (``pc_mask`` distance in NOCS units, official 0.1), ``object_aware`` (compute
-    ``pc_mask``; else every point is kept), ``fill_holes`` (IP-Basic hole filling of the depth inside the
-    crop), ``point_noise``, ``color_jitter``, ``image_noise`` (the official training augmentations; an integer
-    ``C`` for ``image_noise``: the noise sized for ``C``-pixel crops, :func:`agpose.data.augment.noise_scale`),
-    ``on_bad_frame``, ``seed`` (of integer keys), ``max_skips`` (bad frames in a row before an item gives up),
-    ``name`` (in the log's skip lines).
+    Args: ``options`` (:class:`ReaderOptions`: training reads all but ``min_pixels``), ``name`` (in the log's skip
+    lines).
 
     Item: ``pts (N,3)`` float32 metres, ``rgb (3,S,S)`` float32 ImageNet-normalised, ``choose (N,)`` int64 in
     ``[0, S*S)``, ``category ()`` int64 0-based, ``rotation (3,3)`` (canonicalised for symmetric categories),
@@ -311,28 +340,13 @@ class TrainReader(Reader):
     fix: str = FRAME_FIX
     hint: str = ""
 
-    def __init__(
-        self,
-        *,
-        image_size: int,
-        num_points: int,
-        outlier_threshold: float,
-        object_aware: bool,
-        fill_holes: bool,
-        point_noise: bool,
-        color_jitter: bool,
-        image_noise: bool | int,
-        on_bad_frame: OnBadFrame,
-        seed: int,
-        max_skips: int,
-        name: str,
-    ):
-        super().__init__(image_size, num_points, on_bad_frame, seed, name)
-        self.outlier_threshold, self.object_aware = float(outlier_threshold), bool(object_aware)
-        self.fill_holes, self.point_noise = bool(fill_holes), bool(point_noise)
-        self.color_jitter = bool(color_jitter)
-        self.image_noise_scale = augment.noise_scale(image_noise, int(image_size))
-        self.max_skips = int(max_skips)
+    def __init__(self, options: ReaderOptions, name: str):
+        super().__init__(options, name)
+        self.outlier_threshold, self.object_aware = float(options.outlier_threshold), bool(options.object_aware)
+        self.fill_holes, self.point_noise = bool(options.fill_holes), bool(options.point_noise)
+        self.color_jitter = bool(options.color_jitter)
+        self.image_noise_scale = augment.noise_scale(options.image_noise, self.image_size)
+        self.max_skips = int(options.max_skips)
 
     def __getitem__(self, key: int | tuple[int, int]) -> dict[str, Any]:
         index, rng = rng_for(self.seed, key)
@@ -465,8 +479,8 @@ class TestReader(Reader):
     ``index`` without reading it) and :meth:`read` (reads its files into the :class:`TestFrame`, returns the
     :class:`Detections`; raises :class:`BadFrameError`).
 
-    Args (keyword): ``image_size`` S, ``num_points`` N, ``fill_holes``, ``min_pixels`` (a detection is kept
-    with more valid pixels than this), ``on_bad_frame``, ``seed``, ``name`` (in the log's skip lines).
+    Args: ``options`` (:class:`ReaderOptions`: a test reader reads ``image_size``, ``num_points``, ``fill_holes``,
+    ``min_pixels``, ``on_bad_frame`` and ``seed``), ``name`` (in the log's skip lines).
 
     Item (K kept detections, g GT objects, m candidates): ``pts (K,N,3)``, ``rgb (K,3,S,S)``, ``choose (K,N)``,
     ``category (K,)`` 0-based; ``pred_class_ids (K,)`` 0-based, ``pred_bboxes (K,4)`` int64, ``pred_scores
@@ -480,19 +494,9 @@ class TestReader(Reader):
     domain: int = 0
     category_set: str = "nocs"
 
-    def __init__(
-        self,
-        *,
-        image_size: int,
-        num_points: int,
-        fill_holes: bool,
-        min_pixels: int,
-        on_bad_frame: OnBadFrame,
-        seed: int,
-        name: str,
-    ):
-        super().__init__(image_size, num_points, on_bad_frame, seed, name)
-        self.fill_holes, self.min_pixels = bool(fill_holes), int(min_pixels)
+    def __init__(self, options: ReaderOptions, name: str):
+        super().__init__(options, name)
+        self.fill_holes, self.min_pixels = bool(options.fill_holes), int(options.min_pixels)
 
     def frame(self, index: int) -> TestFrame:
         """What is known of frame ``index`` before a file is read."""
