@@ -7,7 +7,7 @@ It prints one row per measurement and writes ``report.json`` and ``report.md`` t
 its own time limit; a part that fails or runs out of time is reported as such and the others go on:
 
 * ``machine``: GPU name and memory, driver and CUDA, torch, CPU count.
-* ``train_official``: a training step of the released network (``+experiment=official_resnet`` and
+* ``train_official``: a training step of the released network (``experiment=official_resnet`` and
   ``official_dino``: batch 40, 224 px, 1,024 points) through Lightning's loop exactly as ``agpose.train`` runs
   it (the LightningModule, its loss and optimiser), on one fixed batch, in float32, TF32, ``bf16-mixed`` and
   ``bf16-mixed`` with ``model.compile=true``: median step time after warm-up (synchronised), samples/s, peak
@@ -19,7 +19,7 @@ its own time limit; a part that fails or runs out of time is reported as such an
 * ``data_loader``: training samples/s of the data module (released crop and batch, the config's workers capped
   at the CPU count) on a synthetic tree, against what the measured step consumes.
 * ``inference``: frames/s of ``agpose.predict.Predictor`` (the released network) on a synthetic frame.
-* ``run_200_steps``: ``python -m agpose.train +experiment=official_resnet trainer=gpu`` for 200 steps on the
+* ``run_200_steps``: ``python -m agpose.train experiment=official_resnet trainer=gpu`` for 200 steps on the
   synthetic data, with its loss curve: training on CUDA runs end to end and the loss falls.
 
 ``--dry-run`` runs the same functions on the CPU at tiny sizes (batch 2, 32 px, 512 points, one step, no warm-up, a
@@ -68,8 +68,8 @@ DRY = {"warmup": 0, "repeats": 1, "run_steps": 4, "loader_batches": 2, "infer_re
 DRY_SHAPE = ["data.batch_size=2", "data.image_size=32", "data.num_points=512", "kpt=16"]
 OFFLINE = ["pretrained_if_missing=random"]  # random image weights: no download, same speed
 EXPERIMENTS = {
-    "official_resnet": ["+experiment=official_resnet", *OFFLINE],
-    "official_dino": ["+experiment=official_dino", *OFFLINE, "model.net.rgb_backbone.if_missing=random"],
+    "official_resnet": ["experiment=official_resnet", *OFFLINE],
+    "official_dino": ["experiment=official_dino", *OFFLINE, "model.net.rgb_backbone.if_missing=random"],
     "paper": ["recipe=paper", *OFFLINE],
 }
 
@@ -398,7 +398,7 @@ def part_run_200_steps(ctx: dict[str, Any]) -> dict[str, Any]:
     steps = ctx["sizes"]["run_steps"]
     work = ctx["work"] / "run"
     args = [
-        sys.executable, "-m", "agpose.train", "+experiment=official_resnet",
+        sys.executable, "-m", "agpose.train", "experiment=official_resnet",
         "trainer=gpu" if ctx["device"].type == "cuda" else "trainer=cpu", *OFFLINE,
         f"data.root={root}", "data.dataset=synthetic", f"trainer.max_steps={steps}", "trainer.log_every_n_steps=1",
         "logger=csv", "test=false", "data.val_max_frames=2", f"hydra.run.dir={work}", f"paths.log_dir={work}",

@@ -11,7 +11,7 @@ defaults:
   - paths: default
   - hydra: default
   - recipe: demo        # the training budget: demo (CPU, 11-15 min), paper, official
-  # +experiment=NAME adds one of conf/experiment/ (a paper table or a main run)
+  - experiment: null    # experiment=NAME: one of conf/experiment/ (a paper table or a main run; experiment= works too)
   - debug: null
 
 task_name: train
@@ -35,7 +35,7 @@ seed: 1
 # float32 matmuls on GPU (torch.set_float32_matmul_precision): high = TF32 tensor cores on Ampere and later
 # (10 mantissa bits in the products; NVIDIA quotes several times the float32 matmul throughput on A100, not yet
 # measured here: benchmarks/), highest = plain float32, as the released code (torch 1.12) trains and as
-# +experiment=official* sets it; medium also allows bf16 products. No effect on CPU.
+# experiment=official* sets it; medium also allows bf16 products. No effect on CPU.
 matmul_precision: high
 # resume training from this checkpoint (e.g. .../checkpoints/last.ckpt)
 ckpt_path: null

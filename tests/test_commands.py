@@ -131,7 +131,7 @@ def sweep_grid_size(command: str, sweep: Path) -> int:
 def test_the_docs_have_the_commands() -> None:
     """The headline command and a smoke test of a whole grid at the CPU budget are documented (and so run below;
     every job of every grid runs in-process: tests/test_train.py::test_fast_dev_run_every_experiment_job)."""
-    assert "python -m agpose.train +experiment=ablate_kpt -m kpt=16,32 trainer.fast_dev_run=true" in GRID_SMOKE
+    assert "python -m agpose.train experiment=ablate_kpt -m kpt=16,32 trainer.fast_dev_run=true" in GRID_SMOKE
     assert any("-m recipe=demo trainer.fast_dev_run=true" in c for c in GRID_SMOKE), GRID_SMOKE
     assert "python -m agpose.train" in SINGLE_RUNS and len(SINGLE_RUNS) >= 5
 
@@ -143,7 +143,7 @@ def test_documented_grid_runs_as_typed(command: str, workdir: Path) -> None:
     machine as a new user's: no network and nothing in torch.hub's cache (a smoke run needs no download)."""
     proc = run_documented(command, workdir, torch_home=workdir / "empty_torch_home")
     assert proc.returncode == 0, proc.stderr[-3000:]
-    task = re.search(r"\+experiment=(\w+)", command).group(1)
+    task = re.search(r"\experiment=(\w+)", command).group(1)
     sweeps = list((workdir / "logs" / task / "multiruns").iterdir())
     assert len(sweeps) == 1, sweeps
     sweep = sweeps[0]
@@ -166,7 +166,7 @@ def test_documented_grid_runs_as_typed(command: str, workdir: Path) -> None:
     assert "smoke run (trainer.fast_dev_run): 1 step" in table.stdout
 
 
-#: the batch of a benchmark experiment's smoke step (``+experiment=camera25|real275|housecat6d``, batch 24 or 36
+#: the batch of a benchmark experiment's smoke step (``experiment=camera25|real275|housecat6d``, batch 24 or 36
 #: at 192 or 224 px as typed: 50-100 s of a CI core for one step). The paper recipe's full-size step runs as typed
 #: in the headline grid (``ablate_kpt -m kpt=16,32``); 4 keeps the CAMERA:REAL split of a mixed batch (3 + 1).
 BENCHMARK_SMOKE_BATCH = 4
@@ -177,10 +177,10 @@ BENCHMARK_SMOKE_BATCH = 4
 def test_documented_single_run_executes(command: str, workdir: Path) -> None:
     """Each short README command runs (as a fast_dev_run) and writes a completed metrics.json; a GPU
     command on a machine without one stops at start with one error line. A benchmark experiment
-    (``+experiment=...``) that is not a smoke run already runs its smoke step at ``BENCHMARK_SMOKE_BATCH``."""
+    (``experiment=...``) that is not a smoke run already runs its smoke step at ``BENCHMARK_SMOKE_BATCH``."""
     smoke = "debug=default" in command or "fast_dev_run" in command
     extra = [] if smoke else ["trainer.fast_dev_run=true"]
-    if not smoke and "+experiment=" in command:
+    if not smoke and "experiment=" in command:
         extra.append(f"data.batch_size={BENCHMARK_SMOKE_BATCH}")
     proc = run_documented(command, workdir, *extra)
     if "trainer=gpu" in command and not torch.cuda.is_available():

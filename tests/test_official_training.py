@@ -4,7 +4,7 @@
 batch (3 CAMERA + 1 REAL objects in one forward, each domain's loss weighted by its count), in float64, from the
 deterministic weights of ``tests/official_weights.py``, with fixed augmentation draws and dropout off, and
 stored the loss terms, every gradient's norm and a sample of its elements, and the optimiser's learning rates.
-Here ``+experiment=official_resnet`` / ``official_dino`` builds our module, the same weights are loaded (renamed by
+Here ``experiment=official_resnet`` / ``official_dino`` builds our module, the same weights are loaded (renamed by
 ``official_to_ours``), the same draws injected, and one step is compared:
 
 - the loss terms to 1e-6 relative: float64 on both sides, the same operations in another order (measured 7e-8);
@@ -55,13 +55,13 @@ def record() -> dict[str, np.ndarray]:
 
 
 def build_module(experiment: str, overrides=()) -> AGPoseModule:
-    """The LightningModule of ``+experiment=<experiment>`` (its network, loss, optimiser and schedule)."""
-    cfg = compose("train", [f"+experiment={experiment}", "model.results_dir=null", "model.viz_dir=null", *overrides])
+    """The LightningModule of ``experiment=<experiment>`` (its network, loss, optimiser and schedule)."""
+    cfg = compose("train", [f"experiment={experiment}", "model.results_dir=null", "model.viz_dir=null", *overrides])
     return hydra.utils.instantiate(cfg.model)
 
 
 def our_step(backbone: str, record: dict[str, np.ndarray], monkeypatch: pytest.MonkeyPatch, overrides=()):
-    """Our module of ``+experiment=...`` with the released weights, one float64 forward + loss + backward on the
+    """Our module of ``experiment=...`` with the released weights, one float64 forward + loss + backward on the
     recorded batch; returns the module and the loss dict."""
     with np.load(W.OUTPUTS) as forward:
         state = W.with_bn_stats(W.deterministic_state(W.official_keys(backbone)), forward[f"{backbone}.bn_stats"])
@@ -148,8 +148,8 @@ def test_training_step_equals_released(backbone: str, record, monkeypatch) -> No
 
 
 def test_optimiser_and_schedule_equal_released(record) -> None:
-    """``+experiment=official_resnet``'s optimiser, learning rates and update settings against the released solver."""
-    cfg = compose("train", ["+experiment=official_resnet"])
+    """``experiment=official_resnet``'s optimiser, learning rates and update settings against the released solver."""
+    cfg = compose("train", ["experiment=official_resnet"])
     released = json.loads(str(record["optimizer"]))
     module = build_module("official_resnet")
     conf = module.configure_optimizers()

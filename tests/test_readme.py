@@ -40,7 +40,7 @@ OTHER_MODULES = sorted({c.split()[2] for c in COMMANDS} - {"agpose.train", "agpo
 
 def test_readme_has_the_commands() -> None:
     assert "python -m agpose.train" in COMMANDS
-    assert any("+experiment=ablate_kpt" in c for c in HYDRA_COMMANDS)
+    assert any("experiment=ablate_kpt" in c for c in HYDRA_COMMANDS)
     assert {"agpose.tables", "agpose.metrics", "agpose.data.prepare", "agpose.data.synthetic"} <= set(OTHER_MODULES)
 
 
@@ -98,7 +98,7 @@ def test_readme_stays_a_users_page() -> None:
         "a dated measurement: move it to sweeps/results/ or benchmarks/"
     )
     assert "sweeps/results/" in text and "benchmarks/README.md" in text
-    assert "Why `+experiment=`" in text
+    assert "**`experiment=NAME`** picks a file of `conf/experiment/`" in text
 
 
 def test_readme_options_exist() -> None:
@@ -107,7 +107,7 @@ def test_readme_options_exist() -> None:
     from agpose.config import options
 
     text = README.read_text()
-    section = text[text.index("## How the configs compose") : text.index("**Why `+experiment=`.**")]
+    section = text[text.index("## How the configs compose") : text.index("**`experiment=NAME`**")]
     rows = re.findall(r"^\| `([\w/]+)` \| (.*) \|$", section, flags=re.M)
     assert len(rows) >= 10, rows
     for group, listed in rows:

@@ -68,7 +68,7 @@ def compose_cfg(overrides: list[str], tmp_path: Path | None = None) -> DictConfi
 
 
 def experiment_grid(experiment: str) -> dict[str, list[Any]]:
-    return sweep_grid(compose_cfg([f"+experiment={experiment}"]).hydra.sweeper.params)
+    return sweep_grid(compose_cfg([f"experiment={experiment}"]).hydra.sweeper.params)
 
 
 def wandb_grid(doc: dict[str, Any]) -> dict[str, list[Any]]:
@@ -104,7 +104,7 @@ def test_one_entry_per_table() -> None:
         page = (SWEEPS / f"{name}.md").read_text()
         assert f"Table {table.removeprefix('table')}" in page.splitlines()[0]
         for needle in (
-            f"python -m agpose.train +experiment={experiment}",
+            f"python -m agpose.train experiment={experiment}",
             "hydra/launcher=joblib hydra.launcher.n_jobs=",
             "hydra/launcher=slurm",
             f"python -m agpose.wandb_sweep {experiment}",
@@ -144,7 +144,7 @@ def test_every_cell_composes(
     need(launcher)
     monkeypatch.delenv("SLURM_PARTITION", raising=False)
     extra = [] if launcher == "basic" else [f"hydra/launcher={launcher}"]
-    cfg = compose_cfg([f"+experiment={experiment}", *grid, *extra, f"data.root={synthetic_root}"], tmp_path)
+    cfg = compose_cfg([f"experiment={experiment}", *grid, *extra, f"data.root={synthetic_root}"], tmp_path)
     assert cfg.task_name == experiment and cfg.experiment_table == TABLES[name][1]
     assert cfg.hydra.runtime.choices["hydra/launcher"] == launcher
     for item in grid:  # the cell's value reached the config
@@ -173,7 +173,7 @@ def test_every_cell_composes(
 def test_slurm_partition_from_the_environment(tmp_path: Path, monkeypatch) -> None:
     need("slurm")
     monkeypatch.setenv("SLURM_PARTITION", "a100")
-    cfg = compose_cfg(["+experiment=ablate_kpt", "hydra/launcher=slurm", "hydra.launcher.timeout_min=10"], tmp_path)
+    cfg = compose_cfg(["experiment=ablate_kpt", "hydra/launcher=slurm", "hydra.launcher.timeout_min=10"], tmp_path)
     assert cfg.hydra.launcher.partition == "a100" and cfg.hydra.launcher.timeout_min == 10
 
 
@@ -199,7 +199,7 @@ def test_wandb_sweep_matches_the_experiment(tmp_path: Path, monkeypatch, name: s
         assert grid == {"seed": [compose_cfg([]).seed]}
     command = doc["command"]
     assert command[:4] == ["${env}", "python", "-m", "agpose.train"] and command[-1] == "${args_no_hyphens}"
-    assert f"+experiment={experiment}" in command
+    assert f"experiment={experiment}" in command
     # what one agent runs: the fixed arguments plus one cell of args_no_hyphens
     fixed = [c for c in command[4:-1]]
     cell = [f"{k}={v[0]}" for k, v in grid.items()]
@@ -214,7 +214,7 @@ def test_wandb_sweep_matches_the_experiment(tmp_path: Path, monkeypatch, name: s
 # ------------------------------------------------------------------------------------------ one sweep, end to end
 @pytest.mark.slow
 def test_ablate_detector_through_submitit_local(tmp_path: Path, synthetic_root: Path) -> None:
-    """`python -m agpose.train +experiment=ablate_detector -m hydra/launcher=submitit_local` with fast_dev_run,
+    """`python -m agpose.train experiment=ablate_detector -m hydra/launcher=submitit_local` with fast_dev_run,
     then `python -m agpose.tables SWEEP_DIR` prints Table 3."""
     need("slurm")
     sweep = tmp_path / "sweep"
@@ -224,7 +224,7 @@ def test_ablate_detector_through_submitit_local(tmp_path: Path, synthetic_root: 
             sys.executable,
             "-m",
             "agpose.train",
-            "+experiment=ablate_detector",
+            "experiment=ablate_detector",
             "-m",
             "hydra/launcher=submitit_local",
             "trainer.fast_dev_run=true",

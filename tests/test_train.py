@@ -123,8 +123,8 @@ PARTNERS = {"model=agpose_official": ["loss=official"], "loss=official": ["model
 ELSEWHERE = {
     "trainer=gpu": "needs a CUDA device: test_device_trainer_options_compose checks what it configures",
     "trainer=ddp": "two processes: the DDP tests below and tests/test_commands.py",
-    "data=housecat6d": "its own tree: +experiment=housecat6d in test_fast_dev_run_every_experiment_job",
-    "recipe=housecat6d": "its data: +experiment=housecat6d in test_fast_dev_run_every_experiment_job",
+    "data=housecat6d": "its own tree: experiment=housecat6d in test_fast_dev_run_every_experiment_job",
+    "recipe=housecat6d": "its data: experiment=housecat6d in test_fast_dev_run_every_experiment_job",
 }
 
 
@@ -137,14 +137,14 @@ EXPERIMENTS = sorted(
 
 
 def experiment_jobs() -> list[tuple[str, ...]]:
-    """``+experiment=NAME`` and the overrides of one job of its grid (the product of the values of its
+    """``experiment=NAME`` and the overrides of one job of its grid (the product of the values of its
     ``hydra.sweeper.params``), for every job of every experiment file; one job for a file without a grid."""
     jobs = []
     for name in EXPERIMENTS:
         hydra_keys = yaml.safe_load((Path(CONFIG_DIR) / "experiment" / f"{name}.yaml").read_text()).get("hydra") or {}
         params = (hydra_keys.get("sweeper") or {}).get("params") or {}
         grid = [[f"{key}={value}" for value in str(values).split(",")] for key, values in params.items()]
-        jobs += [(f"+experiment={name}", *job) for job in itertools.product(*grid)]
+        jobs += [(f"experiment={name}", *job) for job in itertools.product(*grid)]
     return jobs
 
 
@@ -214,7 +214,7 @@ def test_fast_dev_run_every_experiment_job(
     a fast_dev_run with the experiment's recipe at the tests' small sizes, which trains every tensor of the
     job's network (the grids' group options run here, not in test_fast_dev_run_every_group_option). The
     README's whole-grid smoke command runs one grid as typed (tests/test_commands.py), this every job of all."""
-    experiment = job[0].removeprefix("+experiment=")
+    experiment = job[0].removeprefix("experiment=")
     root = housecat6d_root if experiment == "housecat6d" else synthetic_root  # its own layout
     kpt = [] if any(o.startswith("kpt=") for o in job) else ["kpt=16"]
     step = watch_training_step(monkeypatch)
@@ -235,10 +235,10 @@ def test_every_grid_has_its_jobs() -> None:
 
     jobs = experiment_jobs()
     for name in EXPERIMENTS:
-        params = compose_config("train", [f"+experiment={name}"], hydra_node=True).hydra.sweeper.get("params")
+        params = compose_config("train", [f"experiment={name}"], hydra_node=True).hydra.sweeper.get("params")
         cells = [[f"{key}={v}" for v in values] for key, values in sweep_grid(params).items()]
-        assert [job[1:] for job in jobs if job[0] == f"+experiment={name}"] == list(itertools.product(*cells)), name
-    assert ("+experiment=ablate_kpt", "kpt=128") in jobs and ("+experiment=real275",) in jobs
+        assert [job[1:] for job in jobs if job[0] == f"experiment={name}"] == list(itertools.product(*cells)), name
+    assert ("experiment=ablate_kpt", "kpt=128") in jobs and ("experiment=real275",) in jobs
 
 
 def test_every_paper_experiment_has_a_file() -> None:

@@ -1,6 +1,6 @@
 # @package _global_
 # Table 2: AG-Pose on CAMERA25, paper preset and recipe, trained on CAMERA only.
-#   python -m agpose.train +experiment=camera25         (needs the NOCS data under data/)
+#   python -m agpose.train experiment=camera25         (needs the NOCS data under data/)
 defaults:
   - override /data: camera25
   - override /recipe: paper

@@ -1,7 +1,7 @@
 # AG-Pose, the released code's extended version (ResNet backbone): two GAFA blocks K=[16,32], the binned
 # NOCS head with self-attention, the Reconstructor, rotation augmentation U(-20,20) deg, torch CyclicLR
 # "triangular" with a 20k-iteration half cycle (recipe=official). Pair it with loss=official and recipe=official, or use
-# +experiment=official_resnet / official_dino. Checkpoints of the official code load with agpose.models.load_official.
+# experiment=official_resnet / official_dino. Checkpoints of the official code load with agpose.models.load_official.
 defaults:
   - agpose
   - /preset/agpose_official  # K: [16, 32] at the top level, where ${K} is read

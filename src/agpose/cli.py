@@ -3,6 +3,8 @@
 :func:`prepare_argv` is run on ``sys.argv[1:]`` by both entry points (``resume=`` by ``agpose.train`` only):
 
 - ``-m`` may stand anywhere (Hydra's parser wants it before the overrides);
+- ``+experiment=NAME`` (the lightning-hydra-template's ``experiment=NAME`` with a ``+``, as older docs and runs'
+  saved overrides write it) is read as ``experiment=NAME``: ``conf/train.yaml`` has an ``experiment: null`` slot;
 - ``resume=RUN_DIR`` (or ``ckpt_path=RUN_DIR``, a folder) becomes the run's own saved overrides
   (``RUN_DIR/.hydra/overrides.yaml``) plus ``ckpt_path=RUN_DIR/checkpoints/last.ckpt`` and
   ``hydra.run.dir=RUN_DIR``: the run goes on in its folder, and overrides typed after it still apply;
@@ -29,7 +31,7 @@ from hydra.errors import HydraException
 from omegaconf import DictConfig
 from omegaconf.errors import OmegaConfBaseException
 
-from agpose.config import CONFIG_DIR
+from agpose.config import CONFIG_DIR, plain_experiment
 from agpose.config import options as group_options
 from agpose.errors import ConfigError
 
@@ -40,7 +42,7 @@ PATH_KEYS = ("ckpt_path", "data.root", "paths.log_dir", "paths.data_dir", "hydra
 
 def hoist_multirun_flag(argv: list[str]) -> list[str]:
     """Move ``-m``/``--multirun`` in front of the overrides: Hydra's parser rejects overrides on both
-    sides of the flag, and ``python -m agpose.train +experiment=ablate_kpt -m kpt=16,32`` should work."""
+    sides of the flag, and ``python -m agpose.train experiment=ablate_kpt -m kpt=16,32`` should work."""
     flags = [a for a in argv if a in MULTIRUN_FLAGS]
     return flags + [a for a in argv if a not in MULTIRUN_FLAGS]
 
@@ -135,7 +137,7 @@ def check_overrides(argv: list[str], config_name: str, config_dir: str = CONFIG_
 
 
 #: Hydra's messages for a key that is not in the config (an override, a deletion); not for a config group
-#: missing from the defaults list, where Hydra's advice (``+experiment=...``) is right.
+#: missing from the defaults list, where Hydra's advice (``+group=...``) is right.
 _UNKNOWN_KEY = re.compile(
     r"Could not override '([^']+)'\.?\s*To append to your config|Could not delete from config\. '([^']+)' does not"
 )
@@ -199,11 +201,11 @@ def prepare_argv(argv: list[str], config_name: str) -> list[str]:
     """The argument list Hydra gets for ``conf/<config_name>.yaml`` (``resume=`` for ``train`` only); on bad
     input print one ``error:`` line and exit with status 2."""
     if any(a in ("-h", "--help", "--hydra-help", "--info", "-c", "--cfg", "--shell-completion", "-sc") for a in argv):
-        return hoist_multirun_flag(argv)
+        return plain_experiment(hoist_multirun_flag(argv)) if config_name == "train" else hoist_multirun_flag(argv)
     try:
         argv = hoist_multirun_flag(argv)
         if config_name == "train":
-            argv = resume_argv(argv)
+            argv = plain_experiment(resume_argv(argv))
         argv = quote_paths(argv)
         check_overrides(argv, config_name)
     except ConfigError as err:

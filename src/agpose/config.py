@@ -23,6 +23,16 @@ from omegaconf.errors import OmegaConfBaseException
 CONFIG_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 
 
+#: ``experiment=NAME`` also typed ``+experiment=NAME`` (the form of the docs before ``conf/train.yaml`` had an
+#: ``experiment: null`` slot, which Hydra refuses to add to)
+EXPERIMENT_ADDED = "+experiment="
+
+
+def plain_experiment(overrides: Sequence[str]) -> list[str]:
+    """``overrides`` with ``+experiment=NAME`` written ``experiment=NAME`` (``conf/train.yaml`` has the slot)."""
+    return [o[1:] if o.startswith(EXPERIMENT_ADDED) else o for o in overrides]
+
+
 def compose(config_name: str = "train", overrides: Sequence[str] = (), hydra_node: bool = False) -> DictConfig:
     """The composed config ``config_name`` (``train`` or ``eval``) with command-line style ``overrides``;
     ``hydra_node``: with its ``hydra`` node (e.g. an experiment's ``hydra.sweeper.params``).
@@ -32,7 +42,7 @@ def compose(config_name: str = "train", overrides: Sequence[str] = (), hydra_nod
     """
     kwargs: dict[str, Any] = {
         "config_name": config_name,
-        "overrides": list(overrides),
+        "overrides": plain_experiment(overrides) if config_name == "train" else list(overrides),
         "return_hydra_config": hydra_node,
     }
     if GlobalHydra.instance().is_initialized():

@@ -9,7 +9,7 @@ The grid is ``hydra.sweeper.params`` of ``conf/experiment/EXPERIMENT.yaml``, rea
 value added to the experiment's grid is in the next sweep file with nothing else to edit; an experiment with no
 grid is one run, whose one parameter (wandb needs one) is the seed at ``conf/train.yaml``'s value. The overrides
 after the name (e.g. ``data=camera_real``) go into every run's command. Each run is ``python -m agpose.train
-+experiment=EXPERIMENT OVERRIDES <its cell>`` streaming to wandb (``logger.wandb.offline=false``), with its
+experiment=EXPERIMENT OVERRIDES <its cell>`` streaming to wandb (``logger.wandb.offline=false``), with its
 Hydra run folder at ``logs/<task_name>/wandb/<sweep id>/<run id>``: the whole sweep is one folder for
 ``agpose.tables``.
 """
@@ -49,7 +49,7 @@ def wandb_sweep(experiment: str, overrides: list[str] | tuple[str, ...] = ()) ->
     """The wandb sweep config (a grid) of ``conf/experiment/<experiment>.yaml``, its runs given ``overrides``."""
     if experiment not in options("experiment"):
         raise ValueError(f"no experiment {experiment!r}; choose one of {', '.join(options('experiment'))}")
-    cfg = compose("train", [f"+experiment={experiment}", *overrides], hydra_node=True)
+    cfg = compose("train", [f"experiment={experiment}", *overrides], hydra_node=True)
     grid = sweep_grid(cfg.hydra.sweeper.get("params")) or {"seed": [int(cfg.seed)]}
     return {
         "program": "src/agpose/train.py",  # informational: the command runs the module
@@ -59,7 +59,7 @@ def wandb_sweep(experiment: str, overrides: list[str] | tuple[str, ...] = ()) ->
         "metric": dict(METRIC),
         "parameters": {key: {"values": values} for key, values in grid.items()},
         "command": [
-            "${env}", "python", "-m", "agpose.train", f"+experiment={experiment}", *overrides,
+            "${env}", "python", "-m", "agpose.train", f"experiment={experiment}", *overrides,
             "logger.wandb.offline=false", RUN_DIR, "${args_no_hyphens}",
         ],
     }  # fmt: skip

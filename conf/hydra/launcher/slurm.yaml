@@ -1,6 +1,6 @@
 # SLURM through the Hydra submitit launcher: one job per grid cell, one GPU each.
-#   python -m agpose.train +experiment=ablate_kpt -m hydra/launcher=slurm
-#   python -m agpose.train +experiment=ablate_kpt -m hydra/launcher=slurm hydra.launcher.partition=a100 \
+#   python -m agpose.train experiment=ablate_kpt -m hydra/launcher=slurm
+#   python -m agpose.train experiment=ablate_kpt -m hydra/launcher=slurm hydra.launcher.partition=a100 \
 #       hydra.launcher.account=myproj hydra.launcher.timeout_min=4320
 # Needs the launchers extra: pip install -e ".[launchers]". The partition defaults to $SLURM_PARTITION,
 # else "gpu". Job logs: <sweep dir>/.submitit/<job id>/; the run folders are the usual <sweep dir>/<job>/.
