@@ -4,12 +4,13 @@ definition of each preset."""
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 import pytest
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "agpose"
-MAX_FUNCTION_LINES = 80
+MAX_FUNCTION_LINES = 60
 
 
 def _modules() -> list[Path]:
@@ -28,7 +29,7 @@ def _imports(path: Path) -> set[str]:
     return names
 
 
-def test_no_function_over_80_lines() -> None:
+def test_no_function_over_60_lines() -> None:
     long = []
     for path in _modules():
         for node in ast.walk(ast.parse(path.read_text())):
@@ -37,6 +38,19 @@ def test_no_function_over_80_lines() -> None:
                 if lines > MAX_FUNCTION_LINES:
                     long.append(f"{path.relative_to(SRC)}:{node.lineno} {node.name} ({lines} lines)")
     assert not long, long
+
+
+def test_no_branch_on_a_layout_name() -> None:
+    """A dataset's readers come from its Layout (agpose.data.layout.layout_of), never from a comparison of the
+    config's layout name: a new layout is one module and one YAML, with no package module edited."""
+    branch = re.compile(r"""\b(?:d|data|config|cfg|spec|self)\.(?:layout|get\(["']layout["']\))\s*(?:[!=]=|in\b)""")
+    found = [
+        f"{path.relative_to(SRC)}:{i}: {line.strip()}"
+        for path in _modules()
+        for i, line in enumerate(path.read_text().splitlines(), start=1)
+        if branch.search(line)
+    ]
+    assert not found, found
 
 
 @pytest.mark.parametrize("package", ["data", "metrics"])
