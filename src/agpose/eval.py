@@ -25,6 +25,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 
 from agpose.cli import CONFIG_DIR, prepare_argv
 from agpose.errors import ConfigError
+from agpose.train import run_job
 
 # Lightning and torch are imported inside the functions, as in agpose.train: a mistyped command line is refused
 # before they load.
@@ -123,12 +124,7 @@ def evaluate(cfg: DictConfig) -> tuple[dict[str, float], dict[str, Any]]:
 
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="eval")
 def main(cfg: DictConfig) -> float | None:
-    from agpose import joblog
-    from agpose.runner import run
-
-    joblog.setup()
-    metrics = run(cfg, evaluate)
-    return metrics.get("mean/5deg2cm")
+    return run_job(cfg, evaluate)
 
 
 if __name__ == "__main__":

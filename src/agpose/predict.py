@@ -111,28 +111,9 @@ class Predictor:
         the columns of R are the object axes; sizes are absolute values, as the NOCS evaluation takes them), or
         ``None`` for a mask with ``min_pixels`` or fewer valid depth pixels.
         """
-        color, depth_mm, masks = np.asarray(color), np.asarray(depth_mm), np.asarray(masks, dtype=bool)
-        if color.ndim != 3 or color.shape[2] != 3 or color.dtype != np.uint8:
-            raise ValueError(f"color must be (H,W,3) uint8, got {color.shape} {color.dtype}")
+        color, depth_mm, masks, ids = _checked_inputs(color, depth_mm, intrinsics, masks, class_ids)
         h, w = color.shape[:2]
-        if depth_mm.shape != (h, w):
-            raise ValueError(f"depth_mm must be (H,W)=({h},{w}), got {depth_mm.shape}")
-        if masks.ndim != 3 or masks.shape[1:] != (h, w):
-            raise ValueError(f"masks must be (K,H,W) with H,W=({h},{w}), got {masks.shape}")
-        ids = np.asarray(class_ids, dtype=np.int64).reshape(-1)
-        if len(ids) != len(masks):
-            raise ValueError(f"class_ids has {len(ids)} entries for {len(masks)} masks")
-        if ((ids < 0) | (ids >= len(CATEGORIES))).any():
-            raise ValueError(f"class_ids must be 0-based in 0..{len(CATEGORIES) - 1}, got {ids.tolist()}")
-        if len(intrinsics) != 4:
-            raise ValueError(f"intrinsics must be (fx, fy, cx, cy), got {intrinsics}")
-        windows = []
-        for m in masks:
-            rows, cols = np.nonzero(m)
-            if len(rows) == 0:
-                windows.append((0, 0, 0, 0))
-                continue
-            windows.append(pp.crop_window([rows.min(), cols.min(), rows.max() + 1, cols.max() + 1], h, w))
+        windows = _crop_windows(masks, h, w)
         depth = depth_mm.astype(np.uint16) if depth_mm.dtype != np.uint16 else depth_mm
         if self.fill_holes and windows:
             wins = np.asarray(windows)
@@ -163,6 +144,42 @@ class Predictor:
             pose["size"] = np.abs(pose["size"])  # an extent's sign is meaningless (the metric takes |size| too)
             results[j] = pose
         return results
+
+
+def _checked_inputs(
+    color: np.ndarray, depth_mm: np.ndarray, intrinsics: Sequence[float], masks: np.ndarray, class_ids: Sequence[int]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:meth:`Predictor.__call__`'s inputs as arrays (masks bool, class ids int64), each checked; raises
+    ``ValueError`` naming the input."""
+    color, depth_mm, masks = np.asarray(color), np.asarray(depth_mm), np.asarray(masks, dtype=bool)
+    if color.ndim != 3 or color.shape[2] != 3 or color.dtype != np.uint8:
+        raise ValueError(f"color must be (H,W,3) uint8, got {color.shape} {color.dtype}")
+    h, w = color.shape[:2]
+    if depth_mm.shape != (h, w):
+        raise ValueError(f"depth_mm must be (H,W)=({h},{w}), got {depth_mm.shape}")
+    if masks.ndim != 3 or masks.shape[1:] != (h, w):
+        raise ValueError(f"masks must be (K,H,W) with H,W=({h},{w}), got {masks.shape}")
+    ids = np.asarray(class_ids, dtype=np.int64).reshape(-1)
+    if len(ids) != len(masks):
+        raise ValueError(f"class_ids has {len(ids)} entries for {len(masks)} masks")
+    if ((ids < 0) | (ids >= len(CATEGORIES))).any():
+        raise ValueError(f"class_ids must be 0-based in 0..{len(CATEGORIES) - 1}, got {ids.tolist()}")
+    if len(intrinsics) != 4:
+        raise ValueError(f"intrinsics must be (fx, fy, cx, cy), got {intrinsics}")
+    return color, depth_mm, masks, ids
+
+
+def _crop_windows(masks: np.ndarray, h: int, w: int) -> list:
+    """The official crop window of each mask ``(K, H, W)`` of an ``h`` x ``w`` image; ``(0, 0, 0, 0)`` for an
+    empty mask."""
+    windows = []
+    for m in masks:
+        rows, cols = np.nonzero(m)
+        if len(rows) == 0:
+            windows.append((0, 0, 0, 0))
+            continue
+        windows.append(pp.crop_window([rows.min(), cols.min(), rows.max() + 1, cols.max() + 1], h, w))
+    return windows
 
 
 #: The CLI's class convention: names or 1-based NOCS ids.
@@ -207,9 +224,8 @@ def _instance(text: str) -> tuple[int, int]:
     )
 
 
-def main(argv: list[str] | None = None) -> int:
-    from agpose.data.reader import BadFrameError, load_color, load_depth, load_mask
-
+def _parser() -> argparse.ArgumentParser:
+    """The command line (module docstring)."""
     ap = argparse.ArgumentParser(
         prog="python -m agpose.predict", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -229,6 +245,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--intrinsics", type=_intrinsics, default=REAL_INTRINSICS, help="real, camera or fx,fy,cx,cy")
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--out", type=Path, help="write the poses as JSON here (default: print); never over a file")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    from agpose.data.reader import BadFrameError, load_color, load_depth, load_mask
+
+    ap = _parser()
     args = ap.parse_args(argv)
     if not args.instance:
         ap.error("give at least one --instance ID=CLASS")

@@ -606,28 +606,8 @@ def build_table(runs: Sequence[Run], table: str | int | None = None, source: str
         parents = {str(r.path.parent) for r in runs}
         source = parents.pop() if len(parents) == 1 else ""
 
-    if row_key is None:  # tables 1/2: every job is ours
-        paper_rows = [r for r in spec["rows"] if r["key"] == spec["ours_row"]]
-        groups: dict[str, list[Run]] = {paper_rows[0]["key"]: runs}
-    else:
-        paper_rows = spec["rows"]
-        groups = {}
-        known = {r["key"] for r in paper_rows}
-        for run in runs:
-            key = run.value(row_key, spec["default"])
-            groups.setdefault(str(key), []).append(run)  # a str: tables 3-7 have a default row key
-        extra = [k for k in groups if k not in known]  # values the paper did not run: rows of ours only
-        extra.sort(key=lambda k: (float(k), k) if _is_number(k) else (math.inf, k))
-        paper_rows = [*paper_rows, *({"key": k, "label": k, "values": {}, "extra": True} for k in extra)]
-
-    for key, members in groups.items():
-        ids = {_identity(r, row_key) for r in members}
-        if len(ids) > 1:
-            detail = "; ".join(" ".join(f"{k}={v}" for k, v in i) or "(none)" for i in sorted(ids))
-            raise ValueError(
-                f"{tid} row {key}: its jobs differ in more than the seed (overrides: {detail}); "
-                f"tabulate them separately or pass a sweep of one setting"
-            )
+    paper_rows, groups = _group_runs(runs, spec)
+    _check_groups(tid, groups, row_key)
 
     datasets = sorted({r.dataset for r in runs if r.dataset})
     benchmarks = sorted({str(r.reported_as) for r in runs if r.dataset})
@@ -659,6 +639,37 @@ def build_table(runs: Sequence[Run], table: str | int | None = None, source: str
         context=spec["rows"] if row_key is None else [],
         source=str(source),
     )
+
+
+def _group_runs(runs: list[Run], spec: dict) -> tuple[list[dict], dict[str, list[Run]]]:
+    """The table's rows (the paper's, then values of ours only, in number order) and the runs of each row key."""
+    row_key = spec["row_key"]
+    if row_key is None:  # tables 1/2: every job is ours
+        paper_rows = [r for r in spec["rows"] if r["key"] == spec["ours_row"]]
+        groups: dict[str, list[Run]] = {paper_rows[0]["key"]: runs}
+    else:
+        paper_rows = spec["rows"]
+        groups = {}
+        known = {r["key"] for r in paper_rows}
+        for run in runs:
+            key = run.value(row_key, spec["default"])
+            groups.setdefault(str(key), []).append(run)  # a str: tables 3-7 have a default row key
+        extra = [k for k in groups if k not in known]  # values the paper did not run: rows of ours only
+        extra.sort(key=lambda k: (float(k), k) if _is_number(k) else (math.inf, k))
+        paper_rows = [*paper_rows, *({"key": k, "label": k, "values": {}, "extra": True} for k in extra)]
+    return paper_rows, groups
+
+
+def _check_groups(tid: str, groups: dict[str, list[Run]], row_key: str | None) -> None:
+    """Raises ValueError when the jobs of a row differ in more than their seed."""
+    for key, members in groups.items():
+        ids = {_identity(r, row_key) for r in members}
+        if len(ids) > 1:
+            detail = "; ".join(" ".join(f"{k}={v}" for k, v in i) or "(none)" for i in sorted(ids))
+            raise ValueError(
+                f"{tid} row {key}: its jobs differ in more than the seed (overrides: {detail}); "
+                f"tabulate them separately or pass a sweep of one setting"
+            )
 
 
 def _released_lines(benchmark: str, metrics: list[str]) -> list[str]:

@@ -125,14 +125,20 @@ def tested_weights(cfg: DictConfig, trainer: Any) -> dict[str, Any]:
     return {"checkpoint": None, "selection": "last", **training_position(trainer)}
 
 
-@hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="train")
-def main(cfg: DictConfig) -> float | None:
+def run_job(cfg: DictConfig, job: Any) -> float | None:
+    """The body of the Hydra mains (``agpose.train``, ``agpose.eval``): the job log set up, ``job(cfg)`` run by
+    :func:`agpose.runner.run`; returns ``mean/5deg2cm``, the objective a sweep reads (None without it)."""
     from agpose import joblog
     from agpose.runner import run
 
     joblog.setup()
-    metrics = run(cfg, train)
+    metrics = run(cfg, job)
     return metrics.get("mean/5deg2cm")
+
+
+@hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="train")
+def main(cfg: DictConfig) -> float | None:
+    return run_job(cfg, train)
 
 
 if __name__ == "__main__":

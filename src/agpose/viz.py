@@ -294,6 +294,34 @@ def draw_pose_box(
     return np.asarray(pil, dtype=np.uint8).copy()
 
 
+def _parse_gt(gt: Sequence[Sequence[Any]], category_set: str) -> list[tuple[Any, ...]]:
+    """:func:`draw_frame_poses`'s GT as checked ``(R, t, size, category, handle_visible)``."""
+    parsed_gt = []
+    for i, g in enumerate(gt):
+        if len(g) != 5:
+            raise ValueError(f"gt[{i}] must be (R, t, size, category, handle_visible), got {len(g)} items")
+        R, t, s = _check_pose(*g[:3])
+        parsed_gt.append((R, t, s, _category(g[3], f"gt[{i}] category", category_set), bool(g[4])))
+    return parsed_gt
+
+
+def _parse_pred(pred: Sequence[Sequence[Any]], mug_flags: list[bool], category_set: str) -> list[tuple[Any, ...]]:
+    """:func:`draw_frame_poses`'s predictions as checked ``(R, t, size, category, handle_visible)``; without its
+    own flag a prediction takes that of the only handle-class GT (``mug_flags``), else is handle-visible."""
+    parsed_pred = []
+    for i, p in enumerate(pred):
+        if len(p) not in (4, 5):
+            raise ValueError(f"pred[{i}] must be (R, t, size, category[, handle_visible]), got {len(p)} items")
+        R, t, s = _check_pose(*p[:3])
+        cat = _category(p[3], f"pred[{i}] category", category_set)
+        if len(p) == 5:
+            handle = bool(p[4])
+        else:
+            handle = mug_flags[0] if len(mug_flags) == 1 else True
+        parsed_pred.append((R, t, s, cat, handle))
+    return parsed_pred
+
+
 def draw_frame_poses(
     image: Any,
     gt: Sequence[Sequence[Any]],
@@ -334,24 +362,9 @@ def draw_frame_poses(
     img = _image(image)
     K = _intrinsics(intrinsics)
     gcol, pcol = _color(gt_color, "gt_color"), _color(pred_color, "pred_color")
-    parsed_gt = []
-    for i, g in enumerate(gt):
-        if len(g) != 5:
-            raise ValueError(f"gt[{i}] must be (R, t, size, category, handle_visible), got {len(g)} items")
-        R, t, s = _check_pose(*g[:3])
-        parsed_gt.append((R, t, s, _category(g[3], f"gt[{i}] category", category_set), bool(g[4])))
+    parsed_gt = _parse_gt(gt, category_set)
     mug_flags = [h for (_, _, _, c, h) in parsed_gt if c == CATEGORY_SETS[category_set].handle_id]
-    parsed_pred = []
-    for i, p in enumerate(pred):
-        if len(p) not in (4, 5):
-            raise ValueError(f"pred[{i}] must be (R, t, size, category[, handle_visible]), got {len(p)} items")
-        R, t, s = _check_pose(*p[:3])
-        cat = _category(p[3], f"pred[{i}] category", category_set)
-        if len(p) == 5:
-            handle = bool(p[4])
-        else:
-            handle = mug_flags[0] if len(mug_flags) == 1 else True
-        parsed_pred.append((R, t, s, cat, handle))
+    parsed_pred = _parse_pred(pred, mug_flags, category_set)
 
     pil = Image.fromarray(np.ascontiguousarray(img))
     draw = ImageDraw.Draw(pil)

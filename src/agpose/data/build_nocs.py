@@ -257,30 +257,12 @@ def parse_frame(root: Path, split: Split, rel: str, skipped: list, cache: dict) 
     """S3 of one frame; appends ``(instance id, reason)`` of every instance left out to ``skipped``; raises
     :class:`Drop` for a frame left out."""
     base = root / split.source / rel
-    missing = [s for s in FRAME_FILES if not os.path.exists(f"{base}{s}")]
-    if missing:
-        raise Drop(f"missing frame files: {', '.join(m.lstrip('_') for m in missing)}")
-    try:
-        depth = load_depth(f"{base}_depth.png")
-        mask = load_mask(f"{base}_mask.png")
-    except BadFrameError as e:
-        raise Drop(f"bad frame file: {e.reason} {e.path}") from None
-    coord = cv2.imread(f"{base}_coord.png", cv2.IMREAD_UNCHANGED)  # 8-bit BGR(A) as OpenCV decodes it
-    if coord is not None and coord.ndim == 3 and coord.dtype == np.uint8 and coord.shape[2] == 4:
-        coord = np.ascontiguousarray(coord[:, :, :3])
-    if coord is None or coord.shape != (*mask.shape, 3) or coord.dtype != np.uint8:
-        raise Drop(f"bad frame file: unreadable or mis-sized coord map {base}_coord.png")
+    depth, mask, coord = _read_frame_images(base)
     flat = mask.ravel()
     pixels = _pixels_by_id(flat)
     if sum(len(v) for v in pixels.values()) == flat.size:  # no background pixel
         raise Drop(f"mask without background 255 (the reference asserts): {base}_mask.png")
-    try:
-        lines = [ln.split() for ln in open(f"{base}_meta.txt").read().splitlines() if ln.strip()]
-        meta = [(int(x[0]), int(x[1]), x) for x in lines if len(x) in (3, 4)]
-    except (OSError, ValueError, UnicodeDecodeError) as e:
-        raise Drop(f"bad frame file: unreadable meta file {base}_meta.txt ({type(e).__name__})") from None
-    if len(meta) != len(lines):
-        raise Drop(f"bad frame file: {base}_meta.txt has lines of other than 3 or 4 fields")
+    meta = _read_meta(base)
     out = Parsed([], [], [], np.zeros((0, 4), np.int32), np.zeros((0, 3), np.float32), [], coord, depth)
     boxes, sizes = [], []
     valid = depth.ravel() > 0
@@ -321,6 +303,36 @@ def parse_frame(root: Path, split: Split, rel: str, skipped: list, cache: dict) 
     out.bboxes = np.array(boxes, np.int32)
     out.sizes = np.array(sizes, np.float64).astype(np.float32)
     return out
+
+
+def _read_frame_images(base: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A frame's depth, mask and BGR coord map (S3); raises :class:`Drop` for a missing or bad file."""
+    missing = [s for s in FRAME_FILES if not os.path.exists(f"{base}{s}")]
+    if missing:
+        raise Drop(f"missing frame files: {', '.join(m.lstrip('_') for m in missing)}")
+    try:
+        depth = load_depth(f"{base}_depth.png")
+        mask = load_mask(f"{base}_mask.png")
+    except BadFrameError as e:
+        raise Drop(f"bad frame file: {e.reason} {e.path}") from None
+    coord = cv2.imread(f"{base}_coord.png", cv2.IMREAD_UNCHANGED)  # 8-bit BGR(A) as OpenCV decodes it
+    if coord is not None and coord.ndim == 3 and coord.dtype == np.uint8 and coord.shape[2] == 4:
+        coord = np.ascontiguousarray(coord[:, :, :3])
+    if coord is None or coord.shape != (*mask.shape, 3) or coord.dtype != np.uint8:
+        raise Drop(f"bad frame file: unreadable or mis-sized coord map {base}_coord.png")
+    return depth, mask, coord
+
+
+def _read_meta(base: Path) -> list[tuple[int, int, list[str]]]:
+    """A frame's meta lines as ``(instance id, class id, fields)``, in file order; raises :class:`Drop`."""
+    try:
+        lines = [ln.split() for ln in open(f"{base}_meta.txt").read().splitlines() if ln.strip()]
+        meta = [(int(x[0]), int(x[1]), x) for x in lines if len(x) in (3, 4)]
+    except (OSError, ValueError, UnicodeDecodeError) as e:
+        raise Drop(f"bad frame file: unreadable meta file {base}_meta.txt ({type(e).__name__})") from None
+    if len(meta) != len(lines):
+        raise Drop(f"bad frame file: {base}_meta.txt has lines of other than 3 or 4 fields")
+    return meta
 
 
 def _pixels_by_id(flat: np.ndarray) -> dict[int, np.ndarray]:
@@ -656,13 +668,7 @@ def build(
     workers = (os.cpu_count() or 1) if workers is None else max(1, int(workers))
     k, n_shards = shard if shard is not None else (0, 1)
     _spelling(root, log)
-    settings = {
-        "version": BUILD_VERSION,
-        "seed": int(seed),
-        "mug_frame": mug_frame,
-        "reference_draws": draws is not None,
-    }
-    state, owned_outputs = _open_state(root, settings)
+    state, owned_outputs = _open_state(root, _settings(seed, mug_frame, draws))
     lists = _find_lists(root, log)
     active = [SPLITS[k] for k in (*_TRAIN_ORDER, *(_TEST_ORDER if test_labels else ())) if k in lists]
     outputs = _outputs(active, test_labels)
@@ -692,16 +698,21 @@ def build(
 
     # merge: every frame and model must be finished
     frames = {**done_frames, **entries} if draws is None else entries
+    _check_finished(tasks, frames, jobs, model_results)
+    summary = _write_outputs(root, state, jobs, model_results, lists, active, frames, outputs, owned_outputs, log)
+    summary.seconds, summary.stages = time.time() - t0, stages
+    return summary
+
+
+def _check_finished(tasks: list, frames: dict[str, dict], jobs: list, models: dict[str, dict]) -> None:
+    """Before the merge: every frame and model must be finished, else a :class:`BuildError` names the first."""
     unfinished = [f"{SPLITS[key].source}/{rel}" for key, rel in tasks if f"{SPLITS[key].source}/{rel}" not in frames]
-    no_model = [f"{j[0]}/{j[1]}" for j in jobs if f"{j[0]}/{j[1]}" not in model_results]
+    no_model = [f"{j[0]}/{j[1]}" for j in jobs if f"{j[0]}/{j[1]}" not in models]
     if unfinished or no_model:
         raise BuildError(
             f"{len(unfinished)} frames and {len(no_model)} models are not built yet (first: "
             f"{(unfinished or no_model)[0]}): run the missing shards (`--build --shard K/N`) before --merge"
         )
-    summary = _write_outputs(root, state, jobs, model_results, lists, active, frames, outputs, owned_outputs, log)
-    summary.seconds, summary.stages = time.time() - t0, stages
-    return summary
 
 
 def _check_args(root: Path, shard, draws, workers, mug_frame: str) -> None:
@@ -713,6 +724,16 @@ def _check_args(root: Path, shard, draws, workers, mug_frame: str) -> None:
         raise BuildError(f"--shard K/N needs 1 <= K <= N, got {shard[0] + 1}/{shard[1]}")
     if draws is not None and (shard is not None or (workers or 1) > 1):
         raise BuildError("reproducing the reference's draws runs in one process: no workers, no shard")
+
+
+def _settings(seed: int, mug_frame: str, draws: ReferenceDraws | None) -> dict:
+    """The settings a resumed or merging run must share with the runs before it."""
+    return {
+        "version": BUILD_VERSION,
+        "seed": int(seed),
+        "mug_frame": mug_frame,
+        "reference_draws": draws is not None,
+    }
 
 
 def _open_state(root: Path, settings: dict) -> tuple[Path, dict[str, str]]:
@@ -842,40 +863,9 @@ def _write_outputs(
     log,
 ) -> BuildSummary:
     """The merge: model pickles, lists, the report; records what it wrote in ``outputs.json``."""
-    files: dict[str, bytes] = {}
     rows: list[tuple[str, str, str, str]] = []
-    mug_meta: dict[str, list] = {}
-    for split in SPLITS.values():
-        pts = {}
-        for key, name, mesh, _ in jobs:
-            if key != split.name:
-                continue
-            e = models[f"{key}/{name}"]
-            if "points" in e:
-                pts[name] = _canonical(e["points"])
-                if "mug_meta" in e:
-                    mug_meta[name] = [_canonical(e["mug_meta"][0]), np.float64(e["mug_meta"][1])]
-            else:
-                rows.append((str(mesh.relative_to(root)), "-", "model skipped", e["reason"]))
-        files[f"obj_models/{split.pickle}.pkl"] = pickle.dumps(pts)
-    files["obj_models/mug_meta.pkl"] = pickle.dumps(mug_meta)
-    listed: dict[str, int] = {}
-    for key, lines in lists.items():
-        files[f"{key}_list_all.txt"] = "".join(f"{ln}\n" for ln in lines).encode()
-    for split in active:
-        kept = []
-        for rel in lists[split.name]:
-            e = frames[f"{split.source}/{rel}"]
-            for inst, reason in e["i"]:
-                rows.append((e["f"], str(inst), "instance skipped", reason))
-            if e["s"] == "dropped":
-                rows.append((e["f"], "-", "frame dropped", e["r"]))
-            else:
-                kept.append(rel)
-                if e["s"] == "kept":
-                    rows.append((e["f"], "-", "label kept", e["r"]))
-        files[f"{split.name}_list.txt"] = "".join(f"{ln}\n" for ln in kept).encode()
-        listed[split.name] = len(kept)
+    files = _model_files(root, jobs, models, rows)
+    listed = _list_files(lists, active, frames, rows, files)
     report = "frame\tinstance\twhat\treason\n" + "".join("\t".join(r) + "\n" for r in rows)
     files[REPORT] = report.encode()
     for name, data in files.items():
@@ -893,6 +883,52 @@ def _write_outputs(
         log(f"  {count:6d}  {what}: {kind}")
     log(f"  every row: {root / REPORT}")
     return BuildSummary(listed, dropped, root / REPORT)
+
+
+def _model_files(root: Path, jobs: list, models: dict[str, dict], rows: list) -> dict[str, bytes]:
+    """The model pickles of every split and ``mug_meta.pkl``; appends a report row per model skipped."""
+    files: dict[str, bytes] = {}
+    mug_meta: dict[str, list] = {}
+    for split in SPLITS.values():
+        pts = {}
+        for key, name, mesh, _ in jobs:
+            if key != split.name:
+                continue
+            e = models[f"{key}/{name}"]
+            if "points" in e:
+                pts[name] = _canonical(e["points"])
+                if "mug_meta" in e:
+                    mug_meta[name] = [_canonical(e["mug_meta"][0]), np.float64(e["mug_meta"][1])]
+            else:
+                rows.append((str(mesh.relative_to(root)), "-", "model skipped", e["reason"]))
+        files[f"obj_models/{split.pickle}.pkl"] = pickle.dumps(pts)
+    files["obj_models/mug_meta.pkl"] = pickle.dumps(mug_meta)
+    return files
+
+
+def _list_files(
+    lists: dict[str, list[str]], active: list[Split], frames: dict[str, dict], rows: list, files: dict[str, bytes]
+) -> dict[str, int]:
+    """Adds the ``_list_all.txt`` and ``_list.txt`` files to ``files`` and a report row per instance skipped,
+    frame dropped and label kept; returns the frames listed per split."""
+    listed: dict[str, int] = {}
+    for key, lines in lists.items():
+        files[f"{key}_list_all.txt"] = "".join(f"{ln}\n" for ln in lines).encode()
+    for split in active:
+        kept = []
+        for rel in lists[split.name]:
+            e = frames[f"{split.source}/{rel}"]
+            for inst, reason in e["i"]:
+                rows.append((e["f"], str(inst), "instance skipped", reason))
+            if e["s"] == "dropped":
+                rows.append((e["f"], "-", "frame dropped", e["r"]))
+            else:
+                kept.append(rel)
+                if e["s"] == "kept":
+                    rows.append((e["f"], "-", "label kept", e["r"]))
+        files[f"{split.name}_list.txt"] = "".join(f"{ln}\n" for ln in kept).encode()
+        listed[split.name] = len(kept)
+    return listed
 
 
 def parse_shard(text: str) -> tuple[int, int]:

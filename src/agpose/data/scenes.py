@@ -258,7 +258,19 @@ def render(
         handle[rr, cc] = part[idx] == shape.handle_part
     obj = inst >= 0
     obj_depth = np.where(obj, zbuf, 0.0)
-    # support plane y_world = 0; a camera point x maps to world R_wc^T x + C
+    plane, tp, plane_xz, up = _support_plane(rays, plane_rot, plane_centre, obj)
+    depth = np.where(obj, obj_depth, tp)
+    ur = _unit_rays(intr, image_shape)
+    cos_obj = np.abs(normal[..., 0] * ur[..., 0] + normal[..., 1] * ur[..., 1] + normal[..., 2] * ur[..., 2])
+    cos_view = np.where(obj, cos_obj, np.abs(ur @ up.astype(np.float32))).astype(np.float32)
+    return Render(depth, obj_depth, inst, nocs, normal, albedo, handle, unocc, plane, plane_xz, up, cos_view)
+
+
+def _support_plane(
+    rays: np.ndarray, plane_rot: np.ndarray, plane_centre: np.ndarray, obj: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray], np.ndarray]:
+    """The support plane y_world = 0 where no object is seen: its mask, ray depth (0 elsewhere), world x and z
+    and the world up axis in camera coordinates (a camera point x maps to world R_wc^T x + C)."""
     up = plane_rot[:, 1]
     denom = rays @ up
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -266,11 +278,7 @@ def render(
     plane = (tp > 0) & (tp < MAX_DEPTH) & ~obj
     tp = np.where(plane, tp, 0.0)
     plane_xz = (plane_centre[0] + tp * (rays @ plane_rot[:, 0]), plane_centre[2] + tp * (rays @ plane_rot[:, 2]))
-    depth = np.where(obj, obj_depth, tp)
-    ur = _unit_rays(intr, image_shape)
-    cos_obj = np.abs(normal[..., 0] * ur[..., 0] + normal[..., 1] * ur[..., 1] + normal[..., 2] * ur[..., 2])
-    cos_view = np.where(obj, cos_obj, np.abs(ur @ up.astype(np.float32))).astype(np.float32)
-    return Render(depth, obj_depth, inst, nocs, normal, albedo, handle, unocc, plane, plane_xz, up, cos_view)
+    return plane, tp, plane_xz, up
 
 
 def noisy_depth(rng: np.random.Generator, r: Render, where: np.ndarray) -> np.ndarray:

@@ -242,6 +242,25 @@ def _generate_nocs(
     t0 = time.time()
     tasks = frame_tasks(n_train, n_test)
     workers = min(2, os.cpu_count() or 1) if workers is None else max(1, int(workers))
+    done = _write_all_frames(root, tasks, seed, n_models_train, n_models_test, workers, progress)
+    _write_lists(root, done)
+    marker["complete"] = True
+    marker["seconds"] = round(time.time() - t0, 2)
+    marker["frames"] = len(tasks)
+    (root / MARKER).write_text(json.dumps(marker, indent=2))
+    return root
+
+
+def _write_all_frames(
+    root: Path,
+    tasks: list[FrameTask],
+    seed: int,
+    n_models_train: int,
+    n_models_test: int,
+    workers: int,
+    progress: bool,
+) -> list[FrameTask]:
+    """The models, then every frame of ``tasks`` (in ``workers`` processes); returns the tasks done, as they end."""
     from tqdm import tqdm
 
     bar = tqdm(total=len(tasks), desc="synthetic frames", unit="frame", disable=not progress)
@@ -264,17 +283,17 @@ def _generate_nocs(
                 done.append(task)
                 bar.update()
     bar.close()
+    return done
+
+
+def _write_lists(root: Path, done: list[FrameTask]) -> None:
+    """Each split's ``_list_all.txt`` and ``_list.txt``: its frames, sorted."""
     for domain in DOMAINS:
         for split in ("train", "val") if domain == "camera" else ("train", "test"):
             lines = sorted(t.rel for t in done if t.domain == domain and t.split == split)
             text = "".join(line + "\n" for line in lines)
             (root / domain / f"{split}_list_all.txt").write_text(text)
             (root / domain / f"{split}_list.txt").write_text(text)
-    marker["complete"] = True
-    marker["seconds"] = round(time.time() - t0, 2)
-    marker["frames"] = len(tasks)
-    (root / MARKER).write_text(json.dumps(marker, indent=2))
-    return root
 
 
 def _parser() -> argparse.ArgumentParser:

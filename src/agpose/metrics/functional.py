@@ -542,6 +542,28 @@ def nocs_evaluate(
     gt_sc, pred_sc = np.asarray(gt_scales), np.asarray(pred_scales)
     scores = np.asarray(pred_scores)
     visible = _handle_visibility(gt_cls, gt_handle_visibility, iou, cs)
+    return _evaluate_rows(
+        gt_img, gt_cls, gt_rt, gt_sc, visible, pred_img, pred_cls, pred_rt, pred_sc, scores, iou, cs, grids, details
+    )
+
+
+def _evaluate_rows(
+    gt_img: NDArray[np.int64],
+    gt_cls: NDArray[np.int64],
+    gt_rt: NDArray[np.floating],
+    gt_sc: NDArray[np.floating],
+    visible: NDArray[np.int64],
+    pred_img: NDArray[np.int64],
+    pred_cls: NDArray[np.int64],
+    pred_rt: NDArray[np.floating],
+    pred_sc: NDArray[np.floating],
+    scores: NDArray[np.floating],
+    iou: IouMethod,
+    cs: CategorySet,
+    grids: _Grids,
+    details: bool,
+) -> NOCSEvaluation:
+    """:func:`nocs_evaluate` of its inputs as arrays (``visible``: the GT handle visibility the metric uses)."""
     n_classes = len(cs.categories)
     n_keys = n_classes + 1
     blocks, pair_pred, pair_gt, rank = _pair_blocks(gt_img * n_keys + gt_cls, pred_img * n_keys + pred_cls, scores)
