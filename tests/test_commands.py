@@ -143,7 +143,7 @@ def test_documented_grid_runs_as_typed(command: str, workdir: Path) -> None:
     machine as a new user's: no network and nothing in torch.hub's cache (a smoke run needs no download)."""
     proc = run_documented(command, workdir, torch_home=workdir / "empty_torch_home")
     assert proc.returncode == 0, proc.stderr[-3000:]
-    task = re.search(r"\experiment=(\w+)", command).group(1)
+    task = re.search(r"\bexperiment=(\w+)", command).group(1)
     sweeps = list((workdir / "logs" / task / "multiruns").iterdir())
     assert len(sweeps) == 1, sweeps
     sweep = sweeps[0]

@@ -110,10 +110,10 @@ def main(argv: list[str] | None = None) -> int:
     )  # fmt: skip
     b.add_argument("--no-progress", action="store_true", help="with --build: no progress bars")
     a = p.parse_args(argv)
-    if a.generate and (code := _generate(a)):
-        return code
-    if a.build and (code := _build(a)) is not None:
-        return code
+    if a.generate and (generated := _generate(a)):
+        return generated
+    if a.build and (built := _build(a)) is not None:
+        return built
     rep = check_root(a.root, a.dataset, a.frames)
     print(rep.format())
     return 0 if rep.ok else 1
