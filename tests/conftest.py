@@ -120,6 +120,19 @@ def synthetic_root(tmp_path_factory: pytest.TempPathFactory):
     return _made_once(tmp_path_factory, "synthetic", make)
 
 
+@pytest.fixture(scope="session")
+def bop_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The REAL-like scenes of ``synthetic_root`` (same arguments) in the BOP layout, once per session; read-only."""
+    from agpose.data.synthetic import generate
+
+    def make(folder: Path) -> Path:
+        return generate(
+            folder / "bop", n_train=8, n_test=4, seed=0, n_models_train=2, n_models_test=2, layout="bop", progress=False
+        )
+
+    return _made_once(tmp_path_factory, "bop", make)
+
+
 #: The raw NOCS tree of ``raw_nocs_root``: every edge case of ``--layout nocs-raw`` and a few plain frames.
 RAW_NOCS_COUNTS = dict(n_train=16, n_test=4, seed=0, n_models_train=2, n_models_test=1)
 

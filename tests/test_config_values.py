@@ -111,7 +111,7 @@ def test_eval_logs_where_training_does() -> None:
 
 
 #: the session fixture that holds a tree of each layout's synthetic stand-in (conftest.py)
-LAYOUT_TREES = {"nocs": "synthetic_root", "housecat6d": "housecat6d_root"}
+LAYOUT_TREES = {"nocs": "synthetic_root", "housecat6d": "housecat6d_root", "bop": "bop_root"}
 
 
 def _tree_of(layout: Layout, request: pytest.FixtureRequest, tmp_path: Path) -> Path:

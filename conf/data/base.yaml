@@ -44,4 +44,5 @@ min_pixels: 16             # a test detection is kept with more valid pixels tha
 point_noise: ${augment.point_noise}
 color_jitter: ${augment.color_jitter}
 image_noise: ${augment.image_noise}
+layout_options: {}         # the settings of the dataset's layout alone (e.g. the BOP layout's split folders)
 synthetic: null            # the synthetic datasets: agpose.data.synthetic.generate's n_train, n_test, seed

@@ -70,6 +70,7 @@ class DataConfig:
     color_jitter: bool
     image_noise: bool | int
     synthetic: dict[str, Any] | None
+    layout_options: dict[str, Any]
 
     @classmethod
     def of(cls, dataset: str, **settings: Any) -> DataConfig:
@@ -96,6 +97,7 @@ class DataConfig:
         if values["train_categories"] is not None:
             values["train_categories"] = tuple(str(c) for c in values["train_categories"])
         values["synthetic"] = None if values["synthetic"] is None else dict(values["synthetic"])
+        values["layout_options"] = dict(values["layout_options"] or {})
         config = cls(**values)
         config.check()
         return config

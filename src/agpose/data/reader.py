@@ -89,20 +89,23 @@ class BadFrameError(DataError):
 
 
 # ------------------------------------------------------------------------------------------- file IO
-def _read_image(path: Path, what: str, flags: int, size: tuple[int, int], fix: str) -> np.ndarray:
+def _read_image(path: Path, what: str, flags: int, size: tuple[int, int] | None, fix: str) -> np.ndarray:
     """``cv2.imread(path, flags)``, the released readers' call, with a :class:`BadFrameError` for a missing or
-    undecodable file (OpenCV returns None for both) and for a size other than ``size`` ``(width, height)``."""
+    undecodable file (OpenCV returns None for both) and for a size other than ``size`` ``(width, height)``
+    (None: any size)."""
     if not path.is_file():
         raise BadFrameError(path, f"missing {what}", fix)
     img = cv2.imread(str(path), flags)
     if img is None:
         raise BadFrameError(path, f"unreadable {what} (OpenCV cannot decode it: truncated, corrupt or no image)", fix)
-    if img.shape[1::-1] != tuple(size):
+    if size is not None and img.shape[1::-1] != tuple(size):
         raise BadFrameError(path, f"{what} is {img.shape[1]}x{img.shape[0]}, expected {size[0]}x{size[1]}", fix)
     return img
 
 
-def load_color(path: str | os.PathLike, *, size: tuple[int, int] = NOCS_SIZE, fix: str = FRAME_FIX) -> np.ndarray:
+def load_color(
+    path: str | os.PathLike, *, size: tuple[int, int] | None = NOCS_SIZE, fix: str = FRAME_FIX
+) -> np.ndarray:
     """``_color.png`` -> ``(480, 640, 3)`` uint8 RGB: the released ``cv2.imread(path)[:, :, ::-1]`` (OpenCV's
     colour decoding: an alpha channel is dropped, grey is replicated, 16-bit is scaled to 8), made contiguous.
 

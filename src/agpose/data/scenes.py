@@ -435,6 +435,8 @@ def check_output_root(root: Path, args: dict, overwrite: bool) -> bool:
     extra: tuple[str, ...] = ()
     if (info.get("args") or {}).get("layout") == "nocs-raw":  # a raw tree's own folders, and a build's in it
         extra = ("gts", "results", "oracle", ".agpose_prepare", "prepare_report.tsv")
+    elif (info.get("args") or {}).get("layout") == "bop":  # the BOP layout's folders
+        extra = ("models", "train", "test", "categories.yaml")
     for name in [*written_paths(root), *extra]:
         p = root / name
         if p.is_dir():

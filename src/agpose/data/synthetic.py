@@ -4,7 +4,8 @@
 dataset's layout instead, with the same renderer: :mod:`agpose.data.synthetic_housecat6d`. ``--layout nocs-raw``
 writes the same scenes as the NOCS layout in the form of the public NOCS downloads, before any preprocessing
 (meshes, ``gts/``, no labels, lists or model pickles; with edge cases the preprocessing must handle):
-:mod:`agpose.data.synthetic_raw`. What follows is the NOCS layout, the default, whose output does not depend on
+:mod:`agpose.data.synthetic_raw`. ``--layout bop`` writes its REAL-like scenes in the BOP layout:
+:mod:`agpose.data.synthetic_bop`. What follows is the NOCS layout, the default, whose output does not depend on
 those options' existence.)
 
 ``generate(root, n_train, n_test, seed)`` (or ``python -m agpose.data.synthetic ROOT --n-train N
@@ -73,7 +74,7 @@ import time
 from pathlib import Path
 
 from agpose import __version__
-from agpose.data import synthetic_housecat6d, synthetic_raw
+from agpose.data import synthetic_bop, synthetic_housecat6d, synthetic_raw
 from agpose.data.scenes import (
     GENERATOR_VERSION,
     MARKER,
@@ -103,7 +104,7 @@ __all__ = [
 ]
 
 
-LAYOUTS = ("nocs", "nocs-raw", "housecat6d")
+LAYOUTS = ("nocs", "nocs-raw", "housecat6d", "bop")
 
 
 def write_frame(root: Path, task: FrameTask, models: dict[str, list[ModelInstance]], seed: int) -> str:
@@ -173,8 +174,10 @@ def generate(
 ) -> Path:
     """Write a synthetic CAMERA25/REAL275-style tree (``layout="nocs"``), the same scenes as raw NOCS downloads
     (``layout="nocs-raw"``, :mod:`agpose.data.synthetic_raw`; the counts as for ``nocs``, at least
-    ``synthetic_raw.MIN_TRAIN`` / ``MIN_TEST`` frames and 2 training models per category) or HouseCat6D-style tree
-    (``layout="housecat6d"``, :mod:`agpose.data.synthetic_housecat6d`) under ``root`` and return its path.
+    ``synthetic_raw.MIN_TRAIN`` / ``MIN_TEST`` frames and 2 training models per category), the REAL-like scenes in
+    the BOP layout (``layout="bop"``, :mod:`agpose.data.synthetic_bop`; the counts as for ``nocs``) or a
+    HouseCat6D-style tree (``layout="housecat6d"``, :mod:`agpose.data.synthetic_housecat6d`) under ``root`` and
+    return its path.
 
     NOCS: ``n_train`` / ``n_test`` (default 150 / 50): frames per training / test split of each domain
     (CAMERA-like and REAL-like), so ``2 n_train`` training and ``2 n_test`` test frames in all;
@@ -196,6 +199,11 @@ def generate(
     n_train, n_test = (150 if n_train is None else n_train), (50 if n_test is None else n_test)
     n_models_train = 5 if n_models_train is None else n_models_train
     n_models_test = 3 if n_models_test is None else n_models_test
+    if layout == "bop":
+        return synthetic_bop.generate(
+            root, n_train, n_test, seed, n_models_train=n_models_train, n_models_test=n_models_test,
+            workers=workers, progress=progress, overwrite=overwrite,
+        )  # fmt: skip
     if layout == "nocs-raw":
         return synthetic_raw.generate(
             root, n_train, n_test, seed, n_models_train=n_models_train, n_models_test=n_models_test,
@@ -304,7 +312,8 @@ def _parser() -> argparse.ArgumentParser:
         choices=LAYOUTS,
         default="nocs",
         help="the tree to write: NOCS (CAMERA25/REAL275, preprocessed), nocs-raw (the same scenes as the raw NOCS "
-        "downloads, for testing a preprocessing; at least 12 / 4 frames) or HouseCat6D (default nocs)",
+        "downloads, for testing a preprocessing; at least 12 / 4 frames), HouseCat6D, or bop (the REAL-like scenes in the "
+        "BOP layout: your own objects' format) (default nocs)",
     )
     p.add_argument(
         "--n-train", type=int, default=None, help="frames per training split and domain (nocs, default 150) or per "
@@ -350,6 +359,8 @@ def main(argv: list[str] | None = None) -> int:
             args = {"n_train": args["n_train"], "n_test": args["n_test"], "seed": a.seed, **args}
             if a.layout == "nocs-raw":
                 args = synthetic_raw.generator_arguments(**args)
+            elif a.layout == "bop":
+                args = {**args, "layout": synthetic_bop.LAYOUT}
             scenes = {}
         if same_run(existing_run(a.root), args) and not a.overwrite:
             print(
@@ -364,7 +375,7 @@ def main(argv: list[str] | None = None) -> int:
     except (FileExistsError, NotADirectoryError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    what = {"housecat6d": "HouseCat6D", "nocs-raw": "raw NOCS"}.get(a.layout, "NOCS")
+    what = {"housecat6d": "HouseCat6D", "nocs-raw": "raw NOCS", "bop": "BOP"}.get(a.layout, "NOCS")
     print(f"synthetic {what} data in {root} ({time.time() - t0:.1f} s)")
     return 0
 
