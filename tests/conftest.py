@@ -189,3 +189,20 @@ def checkpoint(tmp_path_factory: pytest.TempPathFactory):
         path,
     )
     return path
+
+
+#: the session fixture that holds a tree of each layout's synthetic stand-in (``Layout.synthetic``)
+LAYOUT_TREES = {"nocs": "synthetic_root", "housecat6d": "housecat6d_root", "bop": "bop_root"}
+
+
+def layout_tree(layout_name: str, request: pytest.FixtureRequest, tmp_path: Path) -> Path:
+    """A data root of the layout ``layout_name`` (a ``layout:`` of conf/data/): the suite's tree of its synthetic
+    stand-in, or a small one generated in ``tmp_path`` for a layout the suite has no tree of."""
+    from agpose.data import synthetic
+    from agpose.data.layout import layout_of
+
+    layout = layout_of(layout_name)
+    if layout.synthetic in LAYOUT_TREES:
+        return Path(request.getfixturevalue(LAYOUT_TREES[layout.synthetic]))
+    assert layout.synthetic is not None, f"{type(layout).__name__}: no synthetic stand-in to read"
+    return synthetic.generate(tmp_path / "tree", n_train=4, n_test=2, seed=3, layout=layout.synthetic, progress=False)

@@ -74,9 +74,9 @@ DDP_TRY_OUT = "python -m agpose.train trainer=ddp trainer.accelerator=cpu traine
 
 
 @pytest.fixture
-def workdir(tmp_path: Path, synthetic_root: Path, housecat6d_root: Path) -> Path:
-    """A fresh working directory with the synthetic tree at data/synthetic and its NOCS folders in data/, and a
-    synthetic HouseCat6D tree at data/housecat6d."""
+def workdir(tmp_path: Path, synthetic_root: Path, housecat6d_root: Path, bop_root: Path) -> Path:
+    """A fresh working directory with the synthetic tree at data/synthetic and its NOCS folders in data/, a
+    synthetic HouseCat6D tree at data/housecat6d and a synthetic BOP tree at data/bop."""
     cwd = tmp_path / "work"
     data = cwd / "data"
     data.mkdir(parents=True)
@@ -84,6 +84,7 @@ def workdir(tmp_path: Path, synthetic_root: Path, housecat6d_root: Path) -> Path
         (data / child.name).symlink_to(child)
     (data / "synthetic").symlink_to(synthetic_root)
     (data / "housecat6d").symlink_to(housecat6d_root)
+    (data / "bop").symlink_to(bop_root)
     return cwd
 
 

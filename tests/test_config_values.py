@@ -16,7 +16,7 @@ import pytest
 from omegaconf import OmegaConf
 
 from agpose.config import compose, options
-from agpose.data.layout import Layout
+from conftest import layout_tree
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
 PRESETS = sorted(p.stem for p in (CONF / "model").glob("*.yaml"))
@@ -110,20 +110,6 @@ def test_eval_logs_where_training_does() -> None:
     assert "wandb" in compose("eval").logger
 
 
-#: the session fixture that holds a tree of each layout's synthetic stand-in (conftest.py)
-LAYOUT_TREES = {"nocs": "synthetic_root", "housecat6d": "housecat6d_root", "bop": "bop_root"}
-
-
-def _tree_of(layout: Layout, request: pytest.FixtureRequest, tmp_path: Path) -> Path:
-    """A data root of ``layout``: the suite's tree, or a small one of its synthetic stand-in."""
-    if layout.synthetic in LAYOUT_TREES:
-        return Path(request.getfixturevalue(LAYOUT_TREES[layout.synthetic]))
-    from agpose.data import synthetic
-
-    assert layout.synthetic is not None, f"{type(layout).__name__}: no synthetic stand-in to read"
-    return synthetic.generate(tmp_path / "tree", n_train=4, n_test=2, seed=3, layout=layout.synthetic, progress=False)
-
-
 @pytest.mark.parametrize("name", [n for n in options("data") if n != "base"])
 def test_every_data_file_reaches_the_data_module_and_its_readers_as_written(
     name: str, request: pytest.FixtureRequest, tmp_path: Path
@@ -136,11 +122,10 @@ def test_every_data_file_reaches_the_data_module_and_its_readers_as_written(
     from hydra.utils import instantiate
 
     from agpose.data.datasets import DATASETS, DataConfig
-    from agpose.data.layout import layout_of
     from agpose.data.reader import ReaderOptions
 
     data = compose("train", [f"data={name}"]).data
-    root = _tree_of(layout_of(data.layout), request, tmp_path)
+    root = layout_tree(str(data.layout), request, tmp_path)
     written = OmegaConf.to_container(data, resolve=True)
     assert isinstance(written, dict)
     written = {**{k: v for k, v in written.items() if k != "_target_"}, "root": root}

@@ -28,6 +28,7 @@ from agpose import joblog
 from agpose.config import options
 from agpose.errors import CheckpointError, ConfigError
 from agpose.train import CONFIG_DIR, train
+from conftest import layout_tree
 
 REPO = Path(__file__).resolve().parents[1]
 # small and fast: CPU, tiny batches and crops, no workers, no checkpoint files (100-290 MB each; a test that
@@ -172,11 +173,25 @@ GROUP_OPTIONS = group_options()
 @pytest.mark.slow
 @pytest.mark.parametrize("overrides", GROUP_OPTIONS, ids=lambda o: ",".join(o) or "default")
 def test_fast_dev_run_every_group_option(
-    tmp_path: Path, synthetic_root: Path, overrides: tuple[str, ...], monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path,
+    synthetic_root: Path,
+    overrides: tuple[str, ...],
+    monkeypatch: pytest.MonkeyPatch,
+    request: pytest.FixtureRequest,
 ) -> None:
+    """A fast_dev_run of each option trains and tests; a data option on a tree of its own layout (conftest)."""
     step = watch_training_step(monkeypatch)
-    metrics, cfg = run_train(tmp_path, synthetic_root, ["trainer.fast_dev_run=true", "kpt=16", *overrides])
+    data = [o.split("=", 1)[1] for o in overrides if o.startswith("data=")]
+    root = layout_tree(str(compose_data(data[0]).layout), request, tmp_path) if data else synthetic_root
+    metrics, cfg = run_train(tmp_path, root, ["trainer.fast_dev_run=true", "kpt=16", *overrides])
     assert_trained_and_tested(step, metrics, tmp_path / "run")
+
+
+def compose_data(name: str) -> DictConfig:
+    """The data node of ``data=<name>``."""
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(version_base="1.3", config_dir=CONFIG_DIR):
+        return compose(config_name="train", overrides=[f"data={name}"]).data
 
 
 def assert_trained_and_tested(step: dict[str, Any], metrics: dict[str, float], run: Path) -> None:

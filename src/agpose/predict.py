@@ -108,13 +108,18 @@ class Predictor:
 
         Returns one entry per mask: ``{"rotation" (3,3), "translation" (3,) m, "size" (3,) m}`` in the camera
         frame (``x_cam = R @ x_obj + t``, ``x_obj`` metric object coordinates in the box of extents ``size``;
-        the columns of R are the object axes; sizes are absolute values, as the NOCS evaluation takes them), or
-        ``None`` for a mask with ``min_pixels`` or fewer valid depth pixels.
+        the columns of R are the object axes; sizes are absolute values, as the NOCS evaluation takes them),
+        with the keypoints the pose is read off, ``"keypoints" (k,3)`` camera frame (m) and ``"keypoints_nocs"
+        (k,3)`` their NOCS coordinates; or ``None`` for a mask with ``min_pixels`` or fewer valid depth pixels.
         """
         color, depth_mm, masks, ids = _checked_inputs(color, depth_mm, intrinsics, masks, class_ids)
         h, w = color.shape[:2]
         windows = _crop_windows(masks, h, w)
-        depth = depth_mm.astype(np.uint16) if depth_mm.dtype != np.uint16 else depth_mm
+        depth = (
+            depth_mm
+            if depth_mm.dtype == np.uint16 or np.issubdtype(depth_mm.dtype, np.floating)
+            else (depth_mm.astype(np.uint16))
+        )
         if self.fill_holes and windows:
             wins = np.asarray(windows)
             depth = fill_missing(depth, window=(wins[:, 0].min(), wins[:, 1].max(), wins[:, 2].min(), wins[:, 3].max()))
@@ -140,7 +145,8 @@ class Predictor:
         }
         out = self.net({k: v.to(self.device) for k, v in batch.items()})
         for row, j in enumerate(np.flatnonzero(kept)):
-            pose = {k: out[k][row].float().cpu().numpy() for k in ("rotation", "translation", "size")}
+            keys = ("rotation", "translation", "size", "keypoints", "keypoints_nocs")  # keypoints: AGPose's
+            pose = {k: out[k][row].float().cpu().numpy() for k in keys if k in out}
             pose["size"] = np.abs(pose["size"])  # an extent's sign is meaningless (the metric takes |size| too)
             results[j] = pose
         return results
@@ -193,6 +199,13 @@ UNITS = {
     "score": "detection score; 1.0 for every instance: the masks are given, there is no detector",
     "class_id": "1-based NOCS id (" + CLASS_LIST + ")",
 }
+#: ``--scene``'s ``units``: the frame's, and the keypoints'
+UNITS_SCENE = {
+    **UNITS,
+    "keypoints": "(k, 3) m, camera frame: the keypoints the pose is fitted to",
+    "keypoints_nocs": "(k, 3) the keypoints' NOCS coordinates (x_obj = |size| x_nocs, within +-0.5 of the box)",
+    "seconds": "the network's time on the image (preprocessing included)",
+}
 
 
 def _intrinsics(text: str) -> tuple[float, float, float, float]:
@@ -230,9 +243,15 @@ def _parser() -> argparse.ArgumentParser:
         prog="python -m agpose.predict", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     ap.add_argument("checkpoint", help="a checkpoint written by agpose.train")
-    ap.add_argument("--color", required=True, help="RGB image (PNG/JPEG)")
-    ap.add_argument("--depth", required=True, help="depth PNG in millimetres (uint16, or NOCS 3-channel)")
-    ap.add_argument("--mask", required=True, help="instance mask PNG (8-bit instance ids, background 255)")
+    ap.add_argument("--color", help="RGB image (PNG/JPEG)")
+    ap.add_argument("--depth", help="depth PNG in millimetres (uint16, or NOCS 3-channel)")
+    ap.add_argument("--mask", help="instance mask PNG (8-bit instance ids, background 255)")
+    scene = ap.add_argument_group("a folder of frames (agpose.predict_scene)")
+    scene.add_argument("--scene", type=Path, help="a BOP scene folder: every image, its annotations' visible masks")
+    scene.add_argument("--categories", type=Path, help="object id -> category (default: DIR/../../categories.yaml)")
+    scene.add_argument("--viz", type=Path, help="write each image with its predicted boxes, axes and keypoints here")
+    scene.add_argument("--bop-results", type=Path, help="write the poses as a BOP results CSV (never over a file)")
+    scene.add_argument("--no-progress", action="store_true", help="no progress bar")
     ap.add_argument(
         "--instance",
         action="append",
@@ -253,10 +272,15 @@ def main(argv: list[str] | None = None) -> int:
 
     ap = _parser()
     args = ap.parse_args(argv)
+    for given in (args.out, args.bop_results):
+        if given is not None and given.exists():
+            ap.error(f"{given} exists: choose a new file name (agpose never writes over a file)")
+    if args.scene is not None:
+        return _main_scene(args)
+    if not (args.color and args.depth and args.mask):
+        ap.error("give --color, --depth and --mask (one frame) or --scene DIR (a folder of frames)")
     if not args.instance:
         ap.error("give at least one --instance ID=CLASS")
-    if args.out is not None and args.out.exists():
-        ap.error(f"--out {args.out} exists: choose a new file name (agpose never writes over a file)")
     try:
         predictor = Predictor.from_checkpoint(args.checkpoint, device=args.device)
         color, depth, mask_image = load_color(args.color), load_depth(args.depth), load_mask(args.mask)
@@ -298,6 +322,24 @@ def main(argv: list[str] | None = None) -> int:
         print(f"wrote {args.out}: {len(records)} instances, {ok} with a pose", file=sys.stderr)
     else:
         print(text)
+    return 0
+
+
+def _main_scene(args: argparse.Namespace) -> int:
+    """``--scene DIR``: every image of a BOP scene folder (:mod:`agpose.predict_scene`)."""
+    import logging
+
+    from agpose.predict_scene import predict_scene, write_outputs
+
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    try:
+        predictor = Predictor.from_checkpoint(args.checkpoint, device=args.device)
+        frames, rows = predict_scene(predictor, args.scene, args.categories, args.viz, progress=not args.no_progress)
+    except (OSError, ValueError) as err:  # DataError, InputError, CheckpointError are ValueErrors
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    payload = {"units": UNITS_SCENE, "checkpoint": str(args.checkpoint), "weights": predictor.weights, "frames": frames}
+    write_outputs(payload, rows, args.out, args.bop_results)
     return 0
 
 

@@ -57,6 +57,7 @@ __all__ = [
     "BOPTestDataset",
     "BOPTrainDataset",
     "CATEGORIES_FILE",
+    "FIX",
     "Categories",
     "Model",
     "load_ply",
@@ -69,7 +70,8 @@ log = logging.getLogger(__name__)
 CATEGORIES_FILE = "categories.yaml"
 OPTIONS_OF = "bop"
 PREPARE_HINT = "check the data root with `python -m agpose.data.prepare ROOT --dataset bop`"
-_FIX = "re-create the file from the BOP dataset (or regenerate the synthetic tree)"
+#: the fix of a bad file of a BOP tree
+FIX = "re-create the file from the BOP dataset (or regenerate the synthetic tree)"
 MODEL_POINTS = 1024
 
 
@@ -81,7 +83,7 @@ def read_json(path: Path, what: str) -> Any:
     try:
         return json.loads(path.read_text())
     except (OSError, ValueError) as err:
-        raise DataError(f"unreadable {what} {path} ({err}); {_FIX}.") from None
+        raise DataError(f"unreadable {what} {path} ({err}); {FIX}.") from None
 
 
 _PLY_TYPES = {
@@ -95,7 +97,7 @@ def _ply_header(data: bytes, path: Path) -> tuple[str, list[tuple[str, int, list
     """The format, the elements ``(name, count, properties)`` and the byte offset of the body."""
     end = data.find(b"end_header")
     if not data.startswith(b"ply") or end < 0:
-        raise DataError(f"{path}: not a PLY file (no 'ply' ... 'end_header'); {_FIX}.")
+        raise DataError(f"{path}: not a PLY file (no 'ply' ... 'end_header'); {FIX}.")
     fmt, elements = "", list[tuple[str, int, list[tuple[str, ...]]]]()
     for line in data[:end].decode("ascii", "replace").splitlines()[1:]:
         words = line.split()
@@ -115,10 +117,10 @@ def load_ply(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
     try:
         data = path.read_bytes()
     except OSError as err:
-        raise DataError(f"missing object model: {path} ({err.strerror}); {_FIX}.") from None
+        raise DataError(f"missing object model: {path} ({err.strerror}); {FIX}.") from None
     fmt, elements, offset = _ply_header(data, path)
     if fmt not in ("ascii", "binary_little_endian"):
-        raise DataError(f"{path}: PLY format {fmt!r}; agpose reads ascii and binary_little_endian. {_FIX}.")
+        raise DataError(f"{path}: PLY format {fmt!r}; agpose reads ascii and binary_little_endian. {FIX}.")
     tokens = data[offset:].split() if fmt == "ascii" else None
     pos, verts, faces = 0, np.zeros((0, 3)), np.zeros((0, 3), np.int64)
     for name, count, props in elements:
@@ -134,7 +136,7 @@ def load_ply(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
                 [(p[0], p[j], p[j + 1]) for p in table["vertex_indices"] for j in range(1, len(p) - 1)], np.int64
             ).reshape(-1, 3)
     if len(faces) == 0 or faces.min() < 0 or faces.max() >= len(verts):
-        raise DataError(f"{path}: {len(verts)} vertices and {len(faces)} triangles (indices outside them); {_FIX}.")
+        raise DataError(f"{path}: {len(verts)} vertices and {len(faces)} triangles (indices outside them); {FIX}.")
     return verts, faces
 
 
@@ -191,7 +193,7 @@ def read_model(path: Path, obj_id: int, n: int = MODEL_POINTS) -> Model:
     centre, extents = (lo + hi) / 2, hi - lo
     diagonal = float(np.linalg.norm(extents))
     if diagonal <= 0:
-        raise DataError(f"{path}: the mesh has an empty box; {_FIX}.")
+        raise DataError(f"{path}: the mesh has an empty box; {FIX}.")
     dense = sample_surface(verts, faces, 3 * n, np.random.default_rng(obj_id))
     pts = (dense[farthest_points(dense, n)] - centre) / diagonal
     return Model(pts.astype(np.float32), centre, diagonal, extents)
@@ -245,7 +247,7 @@ class Scene:
         cams, gts, infos = ({int(k): v for k, v in d.items()} for d in (camera, gt, info))
         missing = sorted(set(gts) - set(cams) | set(gts) - set(infos))
         if missing:
-            raise DataError(f"{path}: images {missing[:5]} of scene_gt.json lack a camera or gt info; {_FIX}.")
+            raise DataError(f"{path}: images {missing[:5]} of scene_gt.json lack a camera or gt info; {FIX}.")
         return cls(path, cams, gts, infos)
 
     def intrinsics(self, im_id: int) -> tuple[float, float, float, float]:
@@ -260,12 +262,12 @@ class Scene:
 
     def depth_mm(self, im_id: int) -> np.ndarray:
         """``(H, W)`` float32 depth in millimetres (the image times its ``depth_scale``)."""
-        raw = load_depth(self.path / "depth" / f"{im_id:06d}.png", size=self.image_size(im_id), fix=_FIX)
+        raw = load_depth(self.path / "depth" / f"{im_id:06d}.png", size=self.image_size(im_id), fix=FIX)
         return raw.astype(np.float32) * np.float32(self.camera[im_id].get("depth_scale", 1.0))
 
     def mask(self, im_id: int, gt_index: int) -> np.ndarray:
         path = self.path / "mask_visib" / f"{im_id:06d}_{gt_index:06d}.png"
-        return load_mask(path, size=self.image_size(im_id), fix=_FIX) > 0
+        return load_mask(path, size=self.image_size(im_id), fix=FIX) > 0
 
     def box(self, im_id: int, gt_index: int) -> np.ndarray:
         """``[y1, x1, y2, x2]`` (exclusive ends) of the visible box: BOP's ``(x, y, w, h)`` has ``w = x_max - x``."""
@@ -347,7 +349,7 @@ class BOPTrainDataset(_BOPReader, TrainReader):
     Item: the keys of :class:`~agpose.data.reader.TrainReader`; ``path`` ``<split>/<scene>/<image id>``.
     """
 
-    fix = _FIX
+    fix = FIX
     hint = PREPARE_HINT
 
     def __init__(
@@ -382,11 +384,11 @@ class BOPTrainDataset(_BOPReader, TrainReader):
         obj_id = int(scene.gt[im][g]["obj_id"])
         width, height = scene.image_size(im)
         gt_path = scene.path / "scene_gt_info.json"
-        window = window_of(scene.box(im, g), gt_path, height, width, _FIX)
+        window = window_of(scene.box(im, g), gt_path, height, width, FIX)
         mask_path = scene.path / "mask_visib" / f"{im:06d}_{g:06d}.png"
         inputs = self.instance_inputs(
             scene.depth_mm(im), scene.mask(im, g), window, lambda: load_color(scene.path / "rgb" / f"{im:06d}.png",
-            size=(width, height), fix=_FIX), scene.intrinsics(im), rng, mask_path, g,
+            size=(width, height), fix=FIX), scene.intrinsics(im), rng, mask_path, g,
         )  # fmt: skip
         model = self.model(obj_id)
         rot, t, _ = scene.nocs_pose(im, g, model)
@@ -471,13 +473,13 @@ class BOPTestDataset(_BOPReader, TestReader):
         frame.gt = gt = self.ground_truth(scene, im, ids)
         frame.candidates = len(ids)
         width, height = scene.image_size(im)
-        windows = [window_of(scene.box(im, g), frame.result_path, height, width, _FIX) for g in ids]
+        windows = [window_of(scene.box(im, g), frame.result_path, height, width, FIX) for g in ids]
         masks = np.stack([scene.mask(im, g) for g in ids], -1) if ids else np.zeros((height, width, 0), bool)
         depth = scene.depth_mm(im)
         if self.fill_holes and ids:
             w = np.asarray(windows)
             depth = dp.fill_missing(depth, window=(w[:, 0].min(), w[:, 1].max(), w[:, 2].min(), w[:, 3].max()))
-        color = load_color(frame.color_path, size=(width, height), fix=_FIX)
+        color = load_color(frame.color_path, size=(width, height), fix=FIX)
         kept, pts, rgbs, chooses = pp.prepare_detections(
             color, depth, masks, windows, frame.intrinsics, self.image_size, self.num_points, self.min_pixels, rng
         )
@@ -527,7 +529,7 @@ class BOPLayout(Layout):
             return rep
         n_models = len(list((root / "models").glob("obj_*.ply")))
         rep.checks.append(
-            Check("models", "object models", str(root / "models"), n_models > 0, f"{n_models} obj_*.ply", _FIX)
+            Check("models", "object models", str(root / "models"), n_models > 0, f"{n_models} obj_*.ply", FIX)
         )
         cat = root / bop["categories_file"]
         try:
@@ -543,7 +545,7 @@ class BOPLayout(Layout):
             scenes = scene_dirs(root, split)
             n = sum(len(read_json(p / "scene_gt.json", "scene ground truth")) for p in scenes)
             rep.checks.append(
-                Check(split, f"{split} scenes", str(root / split), n > 0, f"{len(scenes)} scenes, {n} images", _FIX)
+                Check(split, f"{split} scenes", str(root / split), n > 0, f"{len(scenes)} scenes, {n} images", FIX)
             )
             if scenes and frames > 0 and ok:
                 rep.checks.append(self._sample_check(root, split, frames, bop, category_set))
@@ -562,5 +564,5 @@ class BOPLayout(Layout):
         except (DataError, BadFrameError) as err:
             problems.append(str(err).split(". Fix:")[0])
         return Check(
-            f"{split}_sample", f"{split} sample images", f"{opened} opened", not problems, problems_line(problems), _FIX
+            f"{split}_sample", f"{split} sample images", f"{opened} opened", not problems, problems_line(problems), FIX
         )

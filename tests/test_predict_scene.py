@@ -1,0 +1,76 @@
+"""``python -m agpose.predict CKPT --scene DIR``: a BOP scene folder in, the poses with their keypoints, one
+picture an image and a BOP results file out (:mod:`agpose.predict_scene`)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from agpose import predict
+from agpose.data import bop
+from agpose.viz import KPT_COLOR, PRED_COLOR, project_points
+
+
+def test_a_scene_folder_gives_poses_keypoints_pictures_and_bop_results(
+    checkpoint: Path, bop_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The JSON has every image and the keypoints, each picture its boxes (red) and keypoints (green), and the
+    BOP rows the model poses: with the models' origin moved off their box centre, t_m2c = 1000 t - R c."""
+    root = tmp_path / "bop"
+    shutil.copytree(bop_root, root, ignore=shutil.ignore_patterns("train"))
+    for ply in (root / "models").glob("obj_*.ply"):  # the same meshes, their origin 10 mm off the box centre
+        head, body = ply.read_text().split("end_header\n")
+        rows = body.splitlines()
+        n = int(head.split("element vertex ")[1].split()[0])
+        moved = [" ".join(f"{float(v) + d:.6f}" for v, d in zip(r.split(), (10, -6, 3))) for r in rows[:n]]
+        ply.write_text(head + "end_header\n" + "\n".join(moved + rows[n:]) + "\n")
+    scene_dir = bop.scene_dirs(root, "test")[0]
+    scene = bop.Scene.read(scene_dir)
+    out, viz, csv = tmp_path / "poses.json", tmp_path / "viz", tmp_path / "results.csv"
+    argv = [str(checkpoint), "--scene", str(scene_dir), "--out", str(out), "--viz", str(viz), "--bop-results", str(csv)]
+    assert predict.main([*argv, "--no-progress"]) == 0
+    doc = json.loads(out.read_text())
+    assert [Path(f["image"]).stem for f in doc["frames"]] == [f"{im:06d}" for im in sorted(scene.gt)]
+    assert "keypoints" in doc["units"] and doc["checkpoint"] == str(checkpoint)
+    posed = [r for f in doc["frames"] for r in f["instances"] if r["status"] == "ok"]
+    assert posed and all(np.asarray(r["keypoints"]).shape == (16, 3) for r in posed)  # kpt=16
+    assert all(np.asarray(r["keypoints_nocs"]).shape == (16, 3) for r in posed)
+    for f in doc["frames"]:
+        picture = np.asarray(Image.open(viz / f"{scene_dir.name}_{Path(f['image']).stem}.png").convert("RGB"))
+        original = np.asarray(Image.open(f["image"]).convert("RGB"))
+        assert picture.shape == original.shape and (picture != original).any(axis=2).sum() > 100
+        assert (picture == np.array(PRED_COLOR, np.uint8)).all(axis=2).any()  # a predicted box is drawn
+        h, w = picture.shape[:2]
+        for r in (r for r in f["instances"] if r["status"] == "ok"):  # a green dot on every keypoint in view
+            uv = np.rint(project_points(np.asarray(r["keypoints"]), f["intrinsics"])).astype(int)
+            inside = uv[(uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)]
+            assert len(inside) and (picture[inside[:, 1], inside[:, 0]] == np.array(KPT_COLOR, np.uint8)).all()
+    lines = csv.read_text().splitlines()
+    assert lines[0] == "scene_id,im_id,obj_id,score,R,t,time" and len(lines) == 1 + len(posed)
+    by_key = {(int(r["obj_id"]), int(Path(f["image"]).stem)): r for f in doc["frames"] for r in f["instances"]}
+    for line in lines[1:]:  # as bop_toolkit_lib.inout.load_bop_results splits them
+        elems = line.split(",")
+        assert len(elems) == 7 and int(elems[0]) == int(scene_dir.name)
+        rot = np.array(list(map(float, elems[4].split()))).reshape(3, 3)
+        t = np.array(list(map(float, elems[5].split())))
+        r = by_key[(int(elems[2]), int(elems[1]))]
+        model = bop.read_model(root / "models" / f"obj_{int(elems[2]):06d}.ply", int(elems[2]))
+        assert np.allclose(model.centre, (10, -6, 3), atol=1e-3)
+        assert np.allclose(rot, r["rotation"], atol=1e-6)
+        assert np.allclose(t + rot @ model.centre, 1000 * np.asarray(r["translation"]), atol=1e-3)
+    with pytest.raises(SystemExit) as stopped:  # the outputs exist now: never written over
+        predict.main(argv)
+    assert stopped.value.code == 2 and "exists: choose a new file name" in capsys.readouterr().err
+
+
+def test_a_scene_without_its_category_map_is_one_line(checkpoint: Path, bop_root: Path, capsys) -> None:
+    scene_dir = bop.scene_dirs(bop_root, "test")[0]
+    code = predict.main([str(checkpoint), "--scene", str(scene_dir), "--categories", "/nowhere/categories.yaml"])
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: missing category map: /nowhere/categories.yaml")
