@@ -120,7 +120,8 @@ class EpochBatchSampler(Sampler):
         sizes: Sequence[int],
         per_batch: Sequence[int],
         num_batches: int | None,
-        seed: int = 0,
+        *,
+        seed: int,
         permute: bool = False,
     ):
         if len(sizes) != len(per_batch) or not sizes:
