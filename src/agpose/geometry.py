@@ -2,20 +2,27 @@
 
 The one convention: category ids are **0-based** (``CATEGORIES`` order) in tensors, arrays and code. NOCS files
 (``*_label.pkl``, the evaluation pickles) store them **1-based**; the derived view ``nocs_id`` (and the
-``NOCS_*`` constants) is the only place that adds the 1. This module imports numpy and torch only, so every
-package of ``agpose`` may import it.
+``NOCS_*`` constants) is the only place that adds the 1. This module imports numpy, torch and YAML only, so
+every package of ``agpose`` may import it.
+
+Category sets (:data:`CATEGORY_SETS`, ``data.category_set``): the built-in ``nocs`` and ``housecat6d``, and one
+per file of ``conf/categories/`` (your own objects' categories, :func:`read_category_sets`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
+import yaml
 
 __all__ = [
+    "BUILT_IN_SETS",
     "CATEGORIES",
+    "CATEGORIES_DIR",
     "CATEGORY_SETS",
     "HOUSECAT6D_CATEGORIES",
     "HOUSECAT6D_SYMMETRIC_IDS",
@@ -26,6 +33,7 @@ __all__ = [
     "box_corners",
     "canonicalize_symmetric",
     "nocs_id",
+    "read_category_sets",
     "symmetric_ids",
 ]
 
@@ -64,10 +72,36 @@ HOUSECAT6D_CATEGORIES: tuple[str, ...] = (
 )
 HOUSECAT6D_SYMMETRIC_IDS: tuple[int, ...] = (1, 2, 7)
 
-CATEGORY_SETS: dict[str, CategorySet] = {
+BUILT_IN_SETS: dict[str, CategorySet] = {
     "nocs": CategorySet("nocs", CATEGORIES, SYMMETRIC_IDS, MUG_ID),
     "housecat6d": CategorySet("housecat6d", HOUSECAT6D_CATEGORIES, HOUSECAT6D_SYMMETRIC_IDS, None),
 }
+#: the folder of the category sets of your own
+CATEGORIES_DIR = Path(__file__).resolve().parents[2] / "conf" / "categories"
+
+
+def read_category_sets(folder: str | Path = CATEGORIES_DIR) -> dict[str, CategorySet]:
+    """One :class:`CategorySet` per ``<folder>/<name>.yaml``: ``categories`` (names in 0-based id order) and
+    ``symmetric`` (those rotationally symmetric about their model's y axis: training canonicalises the label's
+    rotation about y, the metric ignores it); ValueError naming the file for a bad one."""
+    out = {}
+    for path in sorted(Path(folder).glob("*.yaml")):
+        fix = f"{path}: write `categories: [name, ...]` and `symmetric: [...]` (a subset of them)"
+        try:
+            doc = yaml.safe_load(path.read_text()) or {}
+            names = tuple(str(c) for c in doc["categories"])
+            symmetric = [str(c) for c in doc.get("symmetric") or ()]
+        except (OSError, KeyError, TypeError, yaml.YAMLError) as err:
+            raise ValueError(f"{fix} ({type(err).__name__}: {err})") from None
+        if not names or len(set(names)) != len(names) or not set(symmetric) <= set(names):
+            raise ValueError(f"{fix}: got categories {list(names)}, symmetric {symmetric}")
+        if path.stem in BUILT_IN_SETS:
+            raise ValueError(f"{path}: {path.stem!r} is a built-in category set; name the file otherwise")
+        out[path.stem] = CategorySet(path.stem, names, tuple(names.index(c) for c in symmetric), None)
+    return out
+
+
+CATEGORY_SETS: dict[str, CategorySet] = {**BUILT_IN_SETS, **read_category_sets()}
 
 
 def nocs_id(category: int) -> int:

@@ -220,12 +220,12 @@ def read_categories(root: Path, category_set: str, name: str = CATEGORIES_FILE) 
         objects = {int(k): str(v) for k, v in dict(doc["objects"]).items()}
     except (OSError, ValueError, TypeError, KeyError, yaml.YAMLError) as err:
         raise DataError(f"unreadable category map {path} ({type(err).__name__}: {err}); {fix}") from None
-    unknown = sorted({c for c in objects.values() if c not in known})
-    if unknown:
-        raise DataError(f"{path}: categories {unknown} are not in the {category_set} set ({', '.join(known)})")
     if doc.get("category_set", category_set) != category_set:
         raise DataError(f"{path} maps to the {doc['category_set']!r} categories, the run to {category_set!r}: set "
                         f"data.category_set={doc['category_set']}")  # fmt: skip
+    unknown = sorted({c for c in objects.values() if c not in known})
+    if unknown:
+        raise DataError(f"{path}: categories {unknown} are not in the {category_set} set ({', '.join(known)})")
     return Categories(path, category_set, {o: known.index(c) for o, c in objects.items()})
 
 

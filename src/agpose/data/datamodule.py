@@ -260,6 +260,11 @@ class NOCSDataModule(L.LightningDataModule):
 
     @staticmethod
     def _check_categories(config: DataConfig) -> None:
+        if config.category_set not in CATEGORY_SETS:
+            raise ValueError(
+                f"category_set={config.category_set!r}: one of {', '.join(CATEGORY_SETS)} (the built-in sets and the "
+                "files of conf/categories/: a set of your own is one file there)"
+            )
         known = CATEGORY_SETS[config.category_set].categories
         if config.num_categories != len(known):
             raise ValueError(

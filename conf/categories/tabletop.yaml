@@ -1,0 +1,6 @@
+# An example category set of your own (agpose.geometry.read_category_sets): a file of conf/categories/ is one,
+# named by the file. Use it with data.category_set=tabletop data.num_categories=4, and map your BOP object ids to
+# these names in the dataset's categories.yaml (objects: {1: mug, 2: bowl, ...}).
+categories: [mug, bowl, bottle, box]   # in 0-based id order (results files number them from 1)
+symmetric: [bowl, bottle]              # symmetric about their model's y axis: training canonicalises the label's
+                                       # rotation about y, and the metric's rotation error ignores it
