@@ -10,6 +10,7 @@ camera25       CAMERA train (composed depth)                     CAMERA25
 real275        REAL train                                        REAL275
 camera_real    CAMERA + REAL in every batch (3:1 by default)     REAL275
 housecat6d     HouseCat6D scene*/ (agpose.data.housecat6d)       test_scene*/
+bop            BOP scenes of train/ (agpose.data.bop)            test/ (its annotations)
 =============  ==============================================  ====================
 
 The readers are the dataset's layout's (``layout:`` of its file, :func:`agpose.data.layout.layout_of`: the NOCS
