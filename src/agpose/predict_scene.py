@@ -46,7 +46,7 @@ def draw_prediction(color: np.ndarray, poses: Sequence[dict[str, Any] | None], c
     image = viz.draw_frame_poses(color, [], pred, intrinsics) if pred else np.array(color)
     for p in poses:
         if p is not None and "keypoints" in p:
-            image = viz.draw_keypoints(image, viz.project_points(p["keypoints"], intrinsics), radius=3)
+            image = viz.draw_keypoints(image, viz.project_points(p["keypoints"], intrinsics), radius=2)
     return image
 
 
