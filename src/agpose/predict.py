@@ -272,9 +272,9 @@ def main(argv: list[str] | None = None) -> int:
 
     ap = _parser()
     args = ap.parse_args(argv)
-    for given in (args.out, args.bop_results):
+    for flag, given in (("--out", args.out), ("--bop-results", args.bop_results)):
         if given is not None and given.exists():
-            ap.error(f"{given} exists: choose a new file name (agpose never writes over a file)")
+            ap.error(f"{flag} {given} exists: choose a new file name (agpose never writes over a file)")
     if args.scene is not None:
         return _main_scene(args)
     if not (args.color and args.depth and args.mask):
