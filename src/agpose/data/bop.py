@@ -257,7 +257,8 @@ class Scene:
     def image_size(self, im_id: int) -> tuple[int, int]:
         """``(width, height)`` of the scene's images (read once, from the first one asked for)."""
         if self.size is None:
-            self.size = load_color(self.path / "rgb" / f"{im_id:06d}.png", size=None).shape[1::-1]
+            depth = load_depth(self.path / "depth" / f"{im_id:06d}.png", size=None, fix=FIX)
+            self.size = (int(depth.shape[1]), int(depth.shape[0]))
         return self.size
 
     def depth_mm(self, im_id: int) -> np.ndarray:

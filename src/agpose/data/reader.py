@@ -114,7 +114,9 @@ def load_color(
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
-def load_depth(path: str | os.PathLike, *, size: tuple[int, int] = NOCS_SIZE, fix: str = FRAME_FIX) -> np.ndarray:
+def load_depth(
+    path: str | os.PathLike, *, size: tuple[int, int] | None = NOCS_SIZE, fix: str = FRAME_FIX
+) -> np.ndarray:
     """``_depth.png`` / ``_composed.png`` -> ``(480, 640)`` uint16 millimetres (both encodings), read as the
     released ``cv2.imread(path, -1)``."""
     path = Path(path)
