@@ -146,3 +146,61 @@ def test_the_bop_commands_run_as_typed(tmp_path: Path) -> None:
     assert trained.returncode == 0, trained.stderr[-3000:]
     table = trained.stdout + trained.stderr
     assert "10deg5cm" in table and all(c in table for c in ("bottle", "laptop", "mug", "mean"))
+
+
+def _rle_string(runs: list[int]) -> str:
+    """pycocotools' ``rleToString``: each run after the second as a delta on the one two before, 5 bits a
+    character from '0', bit 0x20 for more, sign-extended from bit 0x10."""
+    out = []
+    for i, run in enumerate(runs):
+        x = run - runs[i - 2] if i > 2 else run
+        more = True
+        while more:
+            c, x = x & 0x1F, x >> 5
+            more = x != -1 if c & 0x10 else x != 0
+            out.append(chr((c | 0x20 if more else c) + 48))
+    return "".join(out)
+
+
+def _rle(mask: np.ndarray) -> dict:
+    flat = mask.T.reshape(-1).astype(np.int8)  # column-major, runs from a run of 0s
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], flat, [1 - flat[-1]]]))) if flat.size else []
+    runs = np.diff(np.concatenate([[0], edges])).tolist()
+    return {"counts": _rle_string(runs), "size": list(mask.shape)}
+
+
+def test_a_detections_file_is_read_as_the_annotations(bop_root: Path, tmp_path: Path) -> None:
+    """Detections in the BOP results convention (COCO RLE masks): the annotations' own masks give the
+    annotations' items, a false positive more is kept as a detection, an unknown object id is one error."""
+    assert bop.rle_counts("04") == [0, 4] and bop.rle_decode({"counts": "04", "size": [2, 2]}).all()
+    assert bop.rle_counts([3, 1]) == [3, 1] and bop.rle_decode({"counts": [3, 1], "size": [2, 2]}).tolist() == [
+        [False, False], [False, True],
+    ]  # fmt: skip
+    gt_reader = bop.BOPTestDataset(bop_root, image_size=S, num_points=N)
+    dets = []
+    for s, im in gt_reader.frames:
+        scene = gt_reader.scenes[s]
+        for g, gt in enumerate(scene.gt[im]):
+            mask = scene.mask(im, g)
+            assert np.array_equal(bop.rle_decode(_rle(mask)), mask)
+            dets.append({"scene_id": int(scene.path.name), "image_id": im, "category_id": gt["obj_id"],
+                         "score": 0.9 - 0.01 * g, "bbox": [0, 0, 1, 1], "segmentation": _rle(mask), "time": 0.1})  # fmt: skip
+        fp = np.zeros_like(scene.mask(im, 0))
+        fp[200:230, 300:330] = True
+        dets.append({"scene_id": int(scene.path.name), "image_id": im, "category_id": scene.gt[im][0]["obj_id"],
+                     "score": 0.05, "bbox": [300, 200, 29, 29], "segmentation": _rle(fp), "time": 0.1})  # fmt: skip
+    (tmp_path / "dets.json").write_text(json.dumps(dets))
+    root = tmp_path / "bop"
+    shutil.copytree(bop_root, root, ignore=shutil.ignore_patterns("train"))
+    shutil.copy(tmp_path / "dets.json", root / "dets.json")
+    ours = bop.BOPTestDataset(root, image_size=S, num_points=N, settings={"detections": "dets.json"})
+    for i in range(len(ours)):
+        a, b = gt_reader[(i, 5)], ours[(i, 5)]
+        n = len(a["pred_class_ids"])
+        assert len(b["pred_class_ids"]) == n + 1 and float(b["pred_scores"][-1]) == pytest.approx(0.05)
+        assert torch.equal(b["pred_class_ids"][:n], a["pred_class_ids"]) and torch.equal(b["pts"][:n], a["pts"])
+        assert torch.equal(b["pred_bboxes"][:n], a["pred_bboxes"]) and torch.equal(b["gt_RTs"], a["gt_RTs"])
+    dets[0]["category_id"] = 999
+    (root / "dets.json").write_text(json.dumps(dets))
+    with pytest.raises(DataError, match=r"dets.json: category ids \[999\] are object ids that .* does not map"):
+        bop.BOPTestDataset(root, settings={"detections": "dets.json"})

@@ -18,3 +18,5 @@ layout_options:
   categories_file: categories.yaml  # object id -> category, relative to data.root
   min_visib_fract: 0.1              # train on instances at least this visible (scene_gt_info.json's visib_fract)
   domain: 1                         # 0: rendered images, 1: a real sensor (the loss weights per domain)
+  detections: null                  # a BOP results file of 2D detections (JSON, COCO RLE masks), relative to
+                                    # data.root, to test on; null: the test images' annotations are the detections

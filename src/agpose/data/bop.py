@@ -17,7 +17,10 @@ the box diagonal 1: ``p_nocs = (p_mm - c) / d``), so an instance's NOCS pose is 
 are 1,024 farthest points of 3,072 area-weighted samples of the mesh (seeded by the object id). Training draws
 one instance among those with ``visib_fract >= min_visib_fract`` and a category; its crop is the square window
 of its ``bbox_visib``, its pixels those of its visible mask. Test frames take the annotated instances as the
-detections (score 1), as HouseCat6D's labels are, each kept with more than ``min_pixels`` valid pixels.
+detections (score 1), as HouseCat6D's labels are, or with ``layout_options.detections`` a BOP results file of 2D
+detections (``scene_id``, ``image_id``, ``category_id`` = object id, ``score``, ``segmentation`` as COCO RLE, the
+compressed string or the run list: :func:`rle_decode`); each is kept with more than ``min_pixels`` valid pixels.
+The ground truth is every annotation of the image.
 """
 
 from __future__ import annotations
@@ -62,6 +65,9 @@ __all__ = [
     "Model",
     "load_ply",
     "read_categories",
+    "read_detections",
+    "rle_counts",
+    "rle_decode",
 ]
 
 log = logging.getLogger(__name__)
@@ -227,6 +233,54 @@ def read_categories(root: Path, category_set: str, name: str = CATEGORIES_FILE) 
     if unknown:
         raise DataError(f"{path}: categories {unknown} are not in the {category_set} set ({', '.join(known)})")
     return Categories(path, category_set, {o: known.index(c) for o, c in objects.items()})
+
+
+def rle_counts(counts: str | list[int]) -> list[int]:
+    """The run lengths of a COCO RLE: a list as is, or the compressed string of ``pycocotools``' ``rleFrString``
+    (6-bit groups from ``'0'``, 5 data bits each, sign-extended, each run after the second a delta on the one
+    two before)."""
+    if not isinstance(counts, str):
+        return [int(c) for c in counts]
+    out: list[int] = []
+    p = 0
+    while p < len(counts):
+        x, k, more = 0, 0, True
+        while more:
+            c = ord(counts[p]) - 48
+            x |= (c & 0x1F) << (5 * k)
+            more = bool(c & 0x20)
+            p, k = p + 1, k + 1
+            if not more and c & 0x10:
+                x |= -1 << (5 * k)
+        out.append(x + out[-2] if len(out) > 2 else x)
+    return out
+
+
+def rle_decode(segmentation: dict[str, Any]) -> np.ndarray:
+    """``(H, W)`` bool mask of a COCO RLE ``{"counts", "size": [H, W]}``: runs of 0s and 1s in column-major order."""
+    h, w = (int(v) for v in segmentation["size"])
+    runs = rle_counts(segmentation["counts"])
+    if sum(runs) != h * w or any(r < 0 for r in runs):
+        raise ValueError(f"RLE runs sum to {sum(runs)}, not {h} x {w}")
+    flat = np.repeat(np.arange(len(runs)) % 2 == 1, runs)
+    return flat.reshape(w, h).T
+
+
+def read_detections(path: Path, categories: Categories) -> dict[tuple[int, int], list[dict[str, Any]]]:
+    """A BOP results file of 2D detections (BOP 2022 on: a JSON list of ``scene_id``, ``image_id``,
+    ``category_id`` (the object id), ``score``, ``bbox``, ``segmentation`` (COCO RLE)), by (scene, image), each
+    image's in descending score; DataError naming the file for a bad one or an object id without a category."""
+    dets = read_json(path, "detections file")
+    keys = ("scene_id", "image_id", "category_id", "score", "segmentation")
+    if not isinstance(dets, list) or any(not isinstance(d, dict) or any(k not in d for k in keys) for d in dets):
+        raise DataError(f"{path}: not a BOP detections file (a JSON list of {', '.join(keys)}, bbox, time)")
+    unmapped = sorted({int(d["category_id"]) for d in dets} - set(categories.of_object))
+    if unmapped:
+        raise DataError(f"{path}: category ids {unmapped} are object ids that {categories.path} does not map")
+    out: dict[tuple[int, int], list[dict[str, Any]]] = {}
+    for d in dets:
+        out.setdefault((int(d["scene_id"]), int(d["image_id"])), []).append(d)
+    return {k: sorted(v, key=lambda d: -float(d["score"])) for k, v in out.items()}
 
 
 @dataclass
@@ -410,7 +464,8 @@ class BOPTestDataset(_BOPReader, TestReader):
     """Test images of a BOP split with the annotated instances as detections (module doc).
 
     Args: as :class:`BOPTrainDataset`, and ``max_frames`` (the first images only). The ground truth is every
-    annotation (whatever its visibility: an unseen object counts as a miss).
+    annotation (whatever its visibility: an unseen object counts as a miss); the detections are the annotations,
+    or those of ``settings["detections"]`` (a BOP results file, relative to ``root``: :func:`read_detections`).
 
     Item: the keys of :class:`~agpose.data.reader.TestReader` (m = g), ``path`` ``<split>/<scene>/<image id>``,
     ``result_path`` the scene's ``scene_gt.json``.
@@ -433,6 +488,8 @@ class BOPTestDataset(_BOPReader, TestReader):
         self.min_visib_fract, self.domain, self.split = 0.0, int(bop["domain"]), split  # every annotation is GT
         self.category_set = category_set
         self._open(root, split, category_set, bop["categories_file"])
+        detections = bop.get("detections")
+        self.detections = None if detections is None else read_detections(self.root / detections, self.categories)
         self.frames = [(s, im) for s, sc in enumerate(self.scenes) for im in sorted(sc.gt)]
         if max_frames is not None:
             self.frames = self.frames[: int(max_frames)]
@@ -472,20 +529,43 @@ class BOPTestDataset(_BOPReader, TestReader):
         scene = self.scenes[s]
         ids = self.usable(scene, im)
         frame.gt = gt = self.ground_truth(scene, im, ids)
-        frame.candidates = len(ids)
         width, height = scene.image_size(im)
-        windows = [window_of(scene.box(im, g), frame.result_path, height, width, FIX) for g in ids]
-        masks = np.stack([scene.mask(im, g) for g in ids], -1) if ids else np.zeros((height, width, 0), bool)
+        if self.detections is None:  # the annotations: their visible masks, classes and boxes, score 1
+            masks = np.stack([scene.mask(im, g) for g in ids], -1) if ids else np.zeros((height, width, 0), bool)
+            classes, boxes = gt["gt_class_ids"], gt["gt_bboxes"]
+            scores = np.ones(len(ids), np.float32)
+        else:
+            masks, classes, boxes, scores = self._detected(scene, im, (height, width))
+        frame.candidates = masks.shape[-1]
+        windows = [window_of(b, frame.result_path, height, width, FIX) for b in boxes]
         depth = scene.depth_mm(im)
-        if self.fill_holes and ids:
+        if self.fill_holes and windows:
             w = np.asarray(windows)
             depth = dp.fill_missing(depth, window=(w[:, 0].min(), w[:, 1].max(), w[:, 2].min(), w[:, 3].max()))
         color = load_color(frame.color_path, size=(width, height), fix=FIX)
         kept, pts, rgbs, chooses = pp.prepare_detections(
             color, depth, masks, windows, frame.intrinsics, self.image_size, self.num_points, self.min_pixels, rng
         )
-        boxes = gt["gt_bboxes"][kept]
-        return Detections(kept, pts, rgbs, chooses, gt["gt_class_ids"][kept], boxes, np.ones(len(boxes), np.float32))
+        return Detections(kept, pts, rgbs, chooses, classes[kept], boxes[kept], scores[kept])
+
+    def _detected(self, scene: Scene, im: int, shape: tuple[int, int]):
+        """The detections file's masks ``(H, W, m)``, 1-based classes, ``[y1, x1, y2, x2]`` boxes of the masks
+        and scores for one image (an empty mask keeps a zero box: it has no pixel to keep)."""
+        assert self.detections is not None
+        dets = self.detections.get((int(scene.path.name), im), [])
+        masks = [rle_decode(d["segmentation"]) for d in dets]
+        if any(m.shape != shape for m in masks):
+            raise BadFrameError(scene.path / "scene_gt.json", f"a detection's mask is not {shape[0]} x {shape[1]}", FIX)
+        boxes = []
+        for m in masks:
+            rows, cols = np.flatnonzero(m.any(1)), np.flatnonzero(m.any(0))
+            boxes.append([rows[0], cols[0], rows[-1] + 1, cols[-1] + 1] if len(rows) else [0, 0, 0, 0])
+        return (
+            np.stack(masks, -1) if masks else np.zeros((*shape, 0), bool),
+            np.asarray([self.categories.of_object[int(d["category_id"])] + 1 for d in dets], np.int64),
+            np.asarray(boxes, np.int64).reshape(-1, 4),
+            np.asarray([float(d["score"]) for d in dets], np.float32),
+        )
 
 
 # ------------------------------------------------------------------------------------------- layout
