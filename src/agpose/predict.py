@@ -121,8 +121,7 @@ class Predictor:
             else (depth_mm.astype(np.uint16))
         )
         if self.fill_holes and windows:
-            wins = np.asarray(windows)
-            depth = fill_missing(depth, window=(wins[:, 0].min(), wins[:, 1].max(), wins[:, 2].min(), wins[:, 3].max()))
+            depth = fill_missing(depth, window=pp.union_window(windows))
         kept, pts, rgbs, chooses = pp.prepare_detections(
             color,
             depth,

@@ -423,7 +423,6 @@ class BOPTrainDataset(_BOPReader, TrainReader):
         self.min_visib_fract, self.domain, self.split = float(bop["min_visib_fract"]), int(bop["domain"]), split
         self._open(root, split, category_set, bop["categories_file"])
         self.symmetric_ids = CATEGORY_SETS[category_set].symmetric_ids
-        self._trees: dict[int, Any] = {}
         self.frames = [(s, im) for s, sc in enumerate(self.scenes) for im in sorted(sc.gt) if self.usable(sc, im)]
         dropped = sum(len(sc.gt) for sc in self.scenes) - len(self.frames)
         if dropped:
@@ -449,14 +448,16 @@ class BOPTrainDataset(_BOPReader, TrainReader):
         rot, t, _ = scene.nocs_pose(im, g, model)
         cat = self.categories.of_object[obj_id]
         path = f"{self.split}/{scene.path.name}/{im:06d}"
-        return self.sample(inputs, cat, rot, t, model.extents / 1000.0, model.points, path, self._tree(obj_id))
-
-    def _tree(self, obj_id: int) -> Any:
-        if obj_id not in self._trees:
-            from scipy.spatial import cKDTree
-
-            self._trees[obj_id] = cKDTree(self.model(obj_id).points.astype(np.float64))
-        return self._trees[obj_id]
+        return self.sample(
+            inputs,
+            cat,
+            rot,
+            t,
+            model.extents / 1000.0,
+            model.points,
+            path,
+            self.model_tree(obj_id, model.points),
+        )
 
 
 # --------------------------------------------------------------------------------------------- test
@@ -540,8 +541,7 @@ class BOPTestDataset(_BOPReader, TestReader):
         windows = [window_of(b, frame.result_path, height, width, FIX) for b in boxes]
         depth = scene.depth_mm(im)
         if self.fill_holes and windows:
-            w = np.asarray(windows)
-            depth = dp.fill_missing(depth, window=(w[:, 0].min(), w[:, 1].max(), w[:, 2].min(), w[:, 3].max()))
+            depth = dp.fill_missing(depth, window=pp.union_window(windows))
         color = load_color(frame.color_path, size=(width, height), fix=FIX)
         kept, pts, rgbs, chooses = pp.prepare_detections(
             color, depth, masks, windows, frame.intrinsics, self.image_size, self.num_points, self.min_pixels, rng

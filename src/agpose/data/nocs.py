@@ -183,7 +183,6 @@ class NOCSTrainDataset(TrainReader):
         if not self.frames:
             raise DataError(f"{list_path} lists no frame; {PREPARE_HINT}.")
         self.models = _load_models(_require(self.root / model_rel, f"{source} model points"))
-        self._trees: dict[str, Any] = {}
         self.category_ids: frozenset[int] | None = None
         if categories is not None:
             self._keep_categories(categories, list_path)
@@ -214,14 +213,6 @@ class NOCSTrainDataset(TrainReader):
             list(categories),
         )
         self.frames = kept
-
-    def _tree(self, name: str) -> Any:
-        tree = self._trees.get(name)
-        if tree is None:
-            from scipy.spatial import cKDTree
-
-            tree = self._trees[name] = cKDTree(self.models[name])
-        return tree
 
     def load(self, index: int, rng: np.random.Generator) -> dict[str, Any]:
         frame = self.frames[index]
@@ -256,7 +247,14 @@ class NOCSTrainDataset(TrainReader):
         size = float(label["scales"][k]) * np.asarray(label["sizes"][k], dtype=np.float32)
         model = self.models[model_name]
         return self.sample(
-            inputs, cat, label["rotations"][k], label["translations"][k], size, model, frame, self._tree(model_name)
+            inputs,
+            cat,
+            label["rotations"][k],
+            label["translations"][k],
+            size,
+            model,
+            frame,
+            self.model_tree(model_name, model),
         )
 
 
@@ -338,8 +336,7 @@ class NOCSTestDataset(TestReader):
         windows = [window_of(b, path, IMAGE_HEIGHT, IMAGE_WIDTH, FRAME_FIX) for b in boxes]
         depth = load_depth(depth_file(self.root, frame.path))
         if self.fill_holes and windows:
-            w = np.asarray(windows)  # one fill, exact inside the union box of all crop windows
-            depth = dp.fill_missing(depth, window=(w[:, 0].min(), w[:, 1].max(), w[:, 2].min(), w[:, 3].max()))
+            depth = dp.fill_missing(depth, window=pp.union_window(windows))  # one fill, exact in all windows
         color = load_color(frame.color_path)
         kept, pts, rgbs, chooses = pp.prepare_detections(
             color, depth, masks, windows, self.intrinsics, self.image_size, self.num_points, self.min_pixels, rng

@@ -76,6 +76,13 @@ def crop_window(
     return rmin, rmax, cmin, cmax
 
 
+def union_window(windows: Sequence[tuple[int, int, int, int]]) -> tuple[int, int, int, int]:
+    """The ``(rmin, rmax, cmin, cmax)`` box holding every crop window: where a test frame's one hole filling must
+    be exact (:func:`agpose.data.depth.fill_missing`'s ``window``)."""
+    w = np.asarray(windows)
+    return int(w[:, 0].min()), int(w[:, 1].max()), int(w[:, 2].min()), int(w[:, 3].max())
+
+
 def select_pixels(mask: np.ndarray, depth: np.ndarray, window: tuple[int, int, int, int]) -> np.ndarray:
     """Flat indices (row-major in the crop) of the crop pixels with ``mask`` set and ``depth > 0``.
 

@@ -352,6 +352,16 @@ class TrainReader(Reader):
         self.color_jitter = bool(options.color_jitter)
         self.image_noise_scale = augment.noise_scale(options.image_noise, self.image_size)
         self.max_skips = int(options.max_skips)
+        self._trees: dict[Any, Any] = {}
+
+    def model_tree(self, key: Any, points: np.ndarray) -> Any:
+        """A KD-tree of one model's ``points`` (M, 3) for ``pc_mask``, built once per ``key`` and process."""
+        tree = self._trees.get(key)
+        if tree is None:
+            from scipy.spatial import cKDTree
+
+            tree = self._trees[key] = cKDTree(points)
+        return tree
 
     def __getitem__(self, key: int | tuple[int, int]) -> dict[str, Any]:
         index, rng = rng_for(self.seed, key)
