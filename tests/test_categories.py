@@ -3,6 +3,9 @@ BOP reader's category map, the training labels' symmetry, the network's class co
 
 from __future__ import annotations
 
+import dataclasses
+import json
+import logging
 import shutil
 import subprocess
 import sys
@@ -13,7 +16,15 @@ import torch
 import yaml
 
 from agpose.data import bop
-from agpose.geometry import CATEGORY_SETS, canonicalize_symmetric, read_category_sets
+from agpose.data.reader import DataError
+from agpose.geometry import (
+    CATEGORY_SETS,
+    canonical_rotation,
+    canonicalize_symmetric,
+    named_rotation,
+    read_category_sets,
+    rotation_group,
+)
 
 #: the synthetic tree's NOCS categories onto conf/categories/tabletop.yaml's
 ONTO_TABLETOP = {"bottle": "bottle", "bowl": "bowl", "camera": "box", "can": "bottle", "laptop": "box", "mug": "mug"}
@@ -62,6 +73,45 @@ def test_the_reader_labels_and_canonicalises_by_the_set(tabletop_root: Path) -> 
     assert seen <= {0, 1, 2, 3} and len(seen) >= 3
     with pytest.raises(Exception, match=r"maps to the 'tabletop' categories, the run to 'nocs'"):
         bop.BOPTrainDataset(tabletop_root, category_set="nocs")
+
+
+def test_models_info_symmetries_hold_the_categories(
+    tabletop_root: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    """The generator lists the lathe shapes' y axis in models_info.json; a category whose symmetry an object of it
+    lacks is one error naming the object; a group of rotations about a listed axis holds, and its labels come out
+    canonical; objects that list nothing are named in a warning."""
+    info = json.loads((tabletop_root / "models" / "models_info.json").read_text())
+    axes = [e["symmetries_continuous"][0]["axis"] for e in info.values() if "symmetries_continuous" in e]
+    assert axes and all(a == [0, 1, 0] for a in axes)
+    tabletop = CATEGORY_SETS["tabletop"]
+    monkeypatch.setitem(CATEGORY_SETS, "tabletop", dataclasses.replace(tabletop, axes=((2, 2),)))  # bottle about z
+    with pytest.raises(
+        DataError,
+        match=r"models_info.json: object \d+ \(bottle\) does not list its category's "
+        r"symmetry \(continuous about z, conf/categories/tabletop.yaml\); lacking \[\[0.0, 0.0, 1.0\]\]",
+    ):
+        bop.BOPTrainDataset(tabletop_root, category_set="tabletop")
+    y180 = tuple(rotation_group([named_rotation("y180")]).reshape(-1).tolist())
+    x180 = tuple(rotation_group([named_rotation("x180")]).reshape(-1).tolist())
+    grouped = dataclasses.replace(tabletop, symmetric_ids=(1,), groups=((2, y180), (3, x180)))  # bottle, box
+    monkeypatch.setitem(CATEGORY_SETS, "tabletop", grouped)
+    with caplog.at_level(logging.WARNING, logger="agpose.data.bop"):
+        ds = bop.BOPTrainDataset(tabletop_root, category_set="tabletop", image_size=32, num_points=64)
+    boxes = sorted(int(k) for k, v in yaml.safe_load((tabletop_root / "categories.yaml").read_text())["objects"].items()
+                   if v == "box")  # fmt: skip
+    assert f"lists no symmetry for objects {boxes} of symmetric categories" in caplog.text
+    seen = set()
+    for i in range(len(ds)):
+        item = ds[(i, 2)]
+        seen.add(int(item["category"]))
+        again = canonical_rotation(item["rotation"][None], item["category"][None], grouped)[0]
+        assert torch.allclose(again, item["rotation"], atol=1e-6)
+        flipped = (
+            item["rotation"] @ torch.as_tensor(named_rotation("y180" if item["category"] == 2 else "x180")).float()
+        )
+        assert int(item["category"]) not in (2, 3) or torch.trace(item["rotation"]) >= torch.trace(flipped) - 1e-6
+    assert {2, 3} <= seen
 
 
 @pytest.mark.slow

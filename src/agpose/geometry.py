@@ -14,12 +14,14 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
 import yaml
 
 __all__ = [
+    "AXIS_NAMES",
     "BUILT_IN_SETS",
     "CATEGORIES",
     "CATEGORIES_DIR",
@@ -28,12 +30,17 @@ __all__ = [
     "HOUSECAT6D_SYMMETRIC_IDS",
     "CategorySet",
     "CORNER_SIGNS",
+    "MAX_GROUP_ORDER",
     "MUG_ID",
     "SYMMETRIC_IDS",
+    "axis_permutation",
     "box_corners",
+    "canonical_rotation",
     "canonicalize_symmetric",
+    "named_rotation",
     "nocs_id",
     "read_category_sets",
+    "rotation_group",
     "symmetric_ids",
 ]
 
@@ -47,13 +54,29 @@ MUG_ID: int = 5
 
 @dataclass(frozen=True)
 class CategorySet:
-    """The categories of a benchmark: names in 0-based id order, the ids whose labels are y-symmetric in
-    training, and the id (if any) that is symmetric only when its handle is hidden (the NOCS mug)."""
+    """The categories of a benchmark: names in 0-based id order, the ids with a continuous symmetry axis
+    (``symmetric_ids``: their label's rotation about it is canonicalised in training and ignored by the metric),
+    the id (if any) that is symmetric only when its handle is hidden (the NOCS mug), the axis of each symmetric id
+    whose axis is not y (``axes``: ``(id, 0 for x or 2 for z)``) and the discrete rotation group of each id that
+    has one (``groups``: ``(id, rotations)``, the ``(G, 3, 3)`` group flattened row-major, the identity first)."""
 
     name: str
     categories: tuple[str, ...]
     symmetric_ids: tuple[int, ...]
     handle_id: int | None
+    axes: tuple[tuple[int, int], ...] = ()
+    groups: tuple[tuple[int, tuple[float, ...]], ...] = ()
+
+    def axis(self, category: int) -> int | None:
+        """The continuous symmetry axis of ``category`` (0 x, 1 y, 2 z), or None."""
+        if category not in self.symmetric_ids:
+            return None
+        return dict(self.axes).get(category, 1)
+
+    def group(self, category: int) -> np.ndarray | None:
+        """The discrete symmetry group ``(G, 3, 3)`` of ``category`` (identity first), or None."""
+        flat = dict(self.groups).get(category)
+        return None if flat is None else np.asarray(flat, dtype=np.float64).reshape(-1, 3, 3)
 
 
 #: HouseCat6D's categories in its files' order (1-based there): box, bottle, can, cup, remote, teapot,
@@ -80,24 +103,113 @@ BUILT_IN_SETS: dict[str, CategorySet] = {
 CATEGORIES_DIR = Path(__file__).resolve().parents[2] / "conf" / "categories"
 
 
+#: The continuous symmetry axes a category file may name, by their index in the object frame.
+AXIS_NAMES: tuple[str, ...] = ("x", "y", "z")
+#: The largest discrete group a category may have (the icosahedron's rotations).
+MAX_GROUP_ORDER = 60
+
+
+def named_rotation(name: str) -> np.ndarray:
+    """The rotation ``(3, 3)`` float64 that ``name`` names: an axis and a whole number of degrees that divides 360
+    (``x180``, ``z90``, ``y120``); ValueError otherwise."""
+    axis, degrees = name[:1], name[1:]
+    if axis not in AXIS_NAMES or not degrees.isdigit() or int(degrees) == 0 or 360 % int(degrees):
+        raise ValueError(f"{name!r} is not a rotation name: write an axis and degrees that divide 360, e.g. z180")
+    a = np.deg2rad(int(degrees))
+    c, s = np.cos(a), np.sin(a)
+    i, j = [k for k in range(3) if k != AXIS_NAMES.index(axis)]
+    R = np.eye(3)
+    R[i, i], R[i, j], R[j, i], R[j, j] = c, -s, s, c
+    if axis == "y":  # right-handed about y: z -> x
+        R[i, j], R[j, i] = s, -s
+    R[np.abs(R) < 1e-15] = 0.0
+    return R
+
+
+def rotation_group(generators: Sequence[np.ndarray], tol: float = 1e-6) -> np.ndarray:
+    """The finite rotation group ``(G, 3, 3)`` float64 that ``generators`` (each ``(3, 3)``) generate, the identity
+    first, then in order of discovery; ValueError for a matrix that is not a rotation, or a group over
+    :data:`MAX_GROUP_ORDER` (the generators do not close: not exact symmetries)."""
+    group = [np.eye(3)]
+    for g in generators:
+        g = np.asarray(g, dtype=np.float64)
+        if g.shape != (3, 3) or not np.allclose(g @ g.T, np.eye(3), atol=tol) or np.linalg.det(g) < 0:
+            raise ValueError(f"{np.asarray(g).tolist()} is not a rotation matrix")
+    frontier = [np.asarray(g, dtype=np.float64) for g in generators]
+    while frontier:
+        new: list[np.ndarray] = []
+        for g in frontier:
+            if any(np.abs(g - h).max() < tol for h in group):
+                continue
+            group.append(g)
+            new.extend(g @ h for h in group)
+            new.extend(h @ g for h in group)
+            if len(group) > MAX_GROUP_ORDER:
+                raise ValueError(f"the rotations do not close into a group of at most {MAX_GROUP_ORDER} elements")
+        frontier = new
+    return np.stack(group)
+
+
+def _symmetry_of(value: object) -> tuple[int | None, np.ndarray | None]:
+    """One ``symmetry:`` entry: ``none``, an axis name (continuous), or a list of rotations (discrete: names as
+    :func:`named_rotation`'s, 3x3 nested lists or 9 numbers row-major) -> ``(axis, group)``."""
+    if value is None or value == "none":
+        return None, None
+    if isinstance(value, str):
+        if value not in AXIS_NAMES:
+            raise ValueError(f"{value!r} is not an axis ({', '.join(AXIS_NAMES)})")
+        return AXIS_NAMES.index(value), None
+    if not isinstance(value, list) or not value:
+        raise ValueError(f"{value!r} is neither none, an axis nor a list of rotations")
+    rotations = [named_rotation(r) if isinstance(r, str) else np.asarray(r, dtype=np.float64).reshape(3, 3)
+                 for r in value]  # fmt: skip
+    return None, rotation_group(rotations)
+
+
+def _category_set(name: str, doc: dict[str, Any]) -> CategorySet:
+    """The :class:`CategorySet` of one category file's ``doc`` (see :func:`read_category_sets`)."""
+    names = tuple(str(c) for c in doc["categories"])
+    symmetric = [str(c) for c in doc.get("symmetric") or ()]
+    entries = {str(k): v for k, v in (doc.get("symmetry") or {}).items()}
+    if not names or len(set(names)) != len(names) or not set(symmetric) | set(entries) <= set(names):
+        raise ValueError(f"got categories {list(names)}, symmetric {symmetric}, symmetry {list(entries)}")
+    if set(symmetric) & set(entries):
+        raise ValueError(f"{sorted(set(symmetric) & set(entries))} are in both `symmetric` and `symmetry`")
+    axes = {names.index(c): 1 for c in symmetric}
+    groups = {}
+    for category, value in entries.items():
+        axis, group = _symmetry_of(value)
+        if axis is not None:
+            axes[names.index(category)] = axis
+        if group is not None:
+            groups[names.index(category)] = tuple(group.reshape(-1).tolist())
+    return CategorySet(
+        name,
+        names,
+        tuple(sorted(axes)),
+        None,
+        tuple((c, a) for c, a in sorted(axes.items()) if a != 1),
+        tuple(sorted(groups.items())),
+    )
+
+
 def read_category_sets(folder: str | Path = CATEGORIES_DIR) -> dict[str, CategorySet]:
-    """One :class:`CategorySet` per ``<folder>/<name>.yaml``: ``categories`` (names in 0-based id order) and
-    ``symmetric`` (those rotationally symmetric about their model's y axis: training canonicalises the label's
-    rotation about y, the metric ignores it); ValueError naming the file for a bad one."""
+    """One :class:`CategorySet` per ``<folder>/<name>.yaml``: ``categories`` (names in 0-based id order),
+    ``symmetric`` (those continuously symmetric about their model's y axis) and ``symmetry`` (per category:
+    ``none``, a continuous axis ``x``/``y``/``z``, or a list of the rotations that map its models onto themselves,
+    closed into their group: :func:`_symmetry_of`); ValueError naming the file for a bad one."""
     out = {}
     for path in sorted(Path(folder).glob("*.yaml")):
-        fix = f"{path}: write `categories: [name, ...]` and `symmetric: [...]` (a subset of them)"
-        try:
-            doc = yaml.safe_load(path.read_text()) or {}
-            names = tuple(str(c) for c in doc["categories"])
-            symmetric = [str(c) for c in doc.get("symmetric") or ()]
-        except (OSError, KeyError, TypeError, yaml.YAMLError) as err:
-            raise ValueError(f"{fix} ({type(err).__name__}: {err})") from None
-        if not names or len(set(names)) != len(names) or not set(symmetric) <= set(names):
-            raise ValueError(f"{fix}: got categories {list(names)}, symmetric {symmetric}")
+        fix = (f"{path}: write `categories: [name, ...]`, `symmetric: [...]` (a subset of them) and "
+               "`symmetry: {name: none | x | y | z | [rotation, ...]}`")  # fmt: skip
         if path.stem in BUILT_IN_SETS:
             raise ValueError(f"{path}: {path.stem!r} is a built-in category set; name the file otherwise")
-        out[path.stem] = CategorySet(path.stem, names, tuple(names.index(c) for c in symmetric), None)
+        try:
+            out[path.stem] = _category_set(path.stem, yaml.safe_load(path.read_text()) or {})
+        except (OSError, KeyError, TypeError, AttributeError, yaml.YAMLError) as err:
+            raise ValueError(f"{fix} ({type(err).__name__}: {err})") from None
+        except ValueError as err:
+            raise ValueError(f"{fix}: {err}") from None
     return out
 
 
@@ -191,3 +303,47 @@ def canonicalize_symmetric(
     )
     sym = torch.isin(category, torch.as_tensor(list(symmetric_ids), dtype=category.dtype, device=R.device))
     return torch.where(sym[:, None, None], R @ M, R)
+
+
+def axis_permutation(axis: int) -> np.ndarray:
+    """Column order ``perm`` ``(3,)`` of the cyclic relabelling of the object axes that makes ``axis`` (0 x, 2 z)
+    the y axis: ``R' = R[:, perm]`` (``R P^T``, a proper rotation) and extents ``s' = s[perm]`` describe the same
+    box, and a rotation about ``axis`` becomes one about y. ``axis`` 1 gives the identity order."""
+    k = (1 - axis) % 3
+    return np.array([(j - k) % 3 for j in range(3)])
+
+
+def canonical_rotation(
+    R: torch.Tensor, category: torch.Tensor, category_set: CategorySet, handle_visible: bool = True
+) -> torch.Tensor:
+    """``R`` ``(B, 3, 3)`` with each sample's symmetry (by its 0-based ``category`` ``(B,)`` in ``category_set``)
+    removed: the one representative of its class ``{R g}`` that every symmetric pose maps to.
+
+    * continuous about y (and the handle class when ``handle_visible`` is False):
+      :func:`canonicalize_symmetric`, the official rule, bit for bit;
+    * continuous about x or z: the same rule in the relabelled frame of :func:`axis_permutation`;
+    * discrete group ``G``: ``R g*`` with ``g* = argmax_g trace(R g)``, the element nearest the identity (the y
+      rule's choice too: its yaw maximises the trace).
+    """
+    category = torch.as_tensor(category, device=R.device).reshape(-1)
+    y_ids = [c for c in category_set.symmetric_ids if category_set.axis(c) == 1]
+    if category_set.handle_id is not None and not handle_visible:
+        y_ids.append(category_set.handle_id)
+    out = canonicalize_symmetric(R, category, y_ids) if y_ids else R
+    for c, axis in category_set.axes:
+        rows = category == c
+        if rows.any():
+            perm = torch.as_tensor(axis_permutation(axis), device=R.device)
+            inverse = torch.argsort(perm)
+            relabelled = canonicalize_symmetric(out[rows][:, :, perm], category[rows], (c,))
+            out = out.clone()
+            out[rows] = relabelled[:, :, inverse]
+    for c, _ in category_set.groups:
+        rows = category == c
+        if rows.any():
+            group = torch.as_tensor(category_set.group(c), dtype=R.dtype, device=R.device)  # (G, 3, 3)
+            candidates = out[rows][:, None] @ group[None]  # (b, G, 3, 3)
+            best = candidates.diagonal(dim1=-2, dim2=-1).sum(-1).argmax(-1)
+            out = out.clone()
+            out[rows] = candidates[torch.arange(len(best)), best]
+    return out

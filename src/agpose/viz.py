@@ -35,7 +35,7 @@ import torch
 from PIL import Image, ImageDraw
 
 from agpose.data.preprocess import IMAGENET_MEAN, IMAGENET_STD
-from agpose.geometry import CATEGORY_SETS, box_corners, canonicalize_symmetric
+from agpose.geometry import CATEGORY_SETS, box_corners, canonical_rotation
 
 __all__ = [
     "GT_COLOR",
@@ -156,12 +156,12 @@ def project_points(pts: Any, intrinsics: Any) -> np.ndarray:
 
 
 def _canonical(R: np.ndarray, category: int, handle_visible: bool, category_set: str = "nocs") -> np.ndarray:
-    """``(3, 3)`` float64 ``R`` without the free y rotation of a symmetric object (NOCS: bottle, bowl, can; a mug
-    whose handle is hidden; the symmetric ids of ``category_set``), by
-    :func:`agpose.geometry.canonicalize_symmetric`; others come back unchanged."""
+    """``R`` (3, 3) with its category's symmetry removed (the symmetric ids of ``category_set``, their axes and
+    discrete groups, and the mug whose handle is hidden), by :func:`agpose.geometry.canonical_rotation`; others
+    come back unchanged."""
     cs = CATEGORY_SETS[category_set]
-    ids = cs.symmetric_ids + ((cs.handle_id,) if cs.handle_id is not None and not handle_visible else ())
-    return canonicalize_symmetric(torch.from_numpy(R)[None], torch.tensor([category]), symmetric_ids=ids)[0].numpy()
+    R_c = canonical_rotation(torch.from_numpy(R)[None], torch.tensor([category]), cs, handle_visible)
+    return R_c[0].numpy()
 
 
 def _clip_near(p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
@@ -338,7 +338,7 @@ def draw_frame_poses(
     """GT boxes (green) and predicted boxes (red) of one frame on a copy of ``image``.
 
     GT of bottle/bowl/can (ids 0, 1, 3), and of mugs (5) whose handle is hidden, have their y rotation
-    removed first (:func:`agpose.geometry.canonicalize_symmetric`), as in the official ``visualize.py``. With
+    removed first (:func:`agpose.geometry.canonical_rotation`), as in the official ``visualize.py``. With
     ``canonicalize_pred`` the same is done to predictions (the official code does not), so a symmetric
     prediction lines up with its GT box. A prediction may carry its own ``handle_visible`` as a fifth
     element; otherwise a mug prediction takes the flag of the only mug GT of the frame, and is treated as
@@ -527,7 +527,7 @@ def keypoint_error_map(
     ``nocs_gt = R^T (p - t) / ||size||`` for each camera-frame keypoint ``p`` under the GT pose, the error
     is ``||nocs_gt - nocs_pred||`` and the colour goes linearly from green (0) to red (``>= threshold``),
     see :func:`keypoint_error_colors`. With ``category`` given, the GT rotation is first canonicalised
-    for symmetric objects (:func:`agpose.geometry.canonicalize_symmetric`), as the official script does.
+    for symmetric objects (:func:`agpose.geometry.canonical_rotation`), as the official script does.
 
     Args:
         image: ``(H, W, 3)`` uint8 RGB frame.

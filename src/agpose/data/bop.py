@@ -53,7 +53,7 @@ from agpose.data.reader import (
     load_mask,
     window_of,
 )
-from agpose.geometry import CATEGORY_SETS
+from agpose.geometry import AXIS_NAMES, CATEGORY_SETS, rotation_group
 
 __all__ = [
     "BOPLayout",
@@ -63,6 +63,7 @@ __all__ = [
     "FIX",
     "Categories",
     "Model",
+    "check_symmetries",
     "load_ply",
     "read_categories",
     "read_detections",
@@ -235,6 +236,54 @@ def read_categories(root: Path, category_set: str, name: str = CATEGORIES_FILE) 
     return Categories(path, category_set, {o: known.index(c) for o, c in objects.items()})
 
 
+def _object_symmetries(entry: dict[str, Any]) -> tuple[list[np.ndarray], np.ndarray]:
+    """The continuous axes (unit 3-vectors) and the discrete group ``(G, 3, 3)`` that one ``models_info.json``
+    entry lists (``symmetries_continuous``: ``axis``; ``symmetries_discrete``: 4x4 row-major, rotation part)."""
+    axes = [np.asarray(s["axis"], dtype=np.float64) for s in entry.get("symmetries_continuous") or ()]
+    axes = [a / np.linalg.norm(a) for a in axes]
+    discrete = [np.asarray(m, dtype=np.float64).reshape(4, 4)[:3, :3] for m in entry.get("symmetries_discrete") or ()]
+    return axes, rotation_group(discrete, tol=1e-3)
+
+
+def _describe(category_set: Any, c: int) -> str:
+    axis = category_set.axis(c)
+    return f"continuous about {AXIS_NAMES[axis]}" if axis is not None else f"{len(category_set.group(c))} rotations"
+
+
+def check_symmetries(root: Path, categories: Categories) -> None:
+    """Hold each symmetric category of ``categories`` against the symmetries that ``models/models_info.json``
+    lists for its objects: a DataError naming the object when one lacks its category's (a continuous axis, or a
+    rotation of the group that is neither listed nor about one of the object's axes); a warning with the object
+    ids when an object lists none (the category's is used)."""
+    cs = CATEGORY_SETS[categories.category_set]
+    path = root / "models" / "models_info.json"
+    info = json.loads(path.read_text()) if path.is_file() else {}
+    unlisted = []
+    for obj_id, c in sorted(categories.of_object.items()):
+        axis, group = cs.axis(c), cs.group(c)
+        entry = info.get(str(obj_id), {})
+        if (axis is None and group is None) or not {"symmetries_continuous", "symmetries_discrete"} & set(entry):
+            unlisted += [obj_id] if axis is not None or group is not None else []
+            continue
+        axes, own = _object_symmetries(entry)
+        wanted = [np.eye(3)[axis]] if axis is not None else []
+        missing = [a for a in wanted if not any(abs(a @ b) > 1 - 1e-3 for b in axes)]
+        for g in group if group is not None else ():
+            if not any(np.abs(g - h).max() < 1e-3 for h in own) and not any(
+                np.allclose(g @ a, a, atol=1e-3) for a in axes
+            ):
+                missing.append(g)
+        if missing:
+            raise DataError(
+                f"{path}: object {obj_id} ({cs.categories[c]}) does not list its category's symmetry "
+                f"({_describe(cs, c)}, conf/categories/{cs.name}.yaml); lacking {np.round(missing, 3).tolist()}: "
+                "map the object to a category it has the symmetries of, or correct the category's `symmetry:`"
+            )
+    if unlisted:
+        log.warning("%s lists no symmetry for objects %s of symmetric categories: their category's is used", path,
+                    unlisted)  # fmt: skip
+
+
 def rle_counts(counts: str | list[int]) -> list[int]:
     """The run lengths of a COCO RLE: a list as is, or the compressed string of ``pycocotools``' ``rleFrString``
     (6-bit groups from ``'0'``, 5 data bits each, sign-extended, each run after the second a delta on the one
@@ -366,6 +415,7 @@ class _BOPReader:
         if not self.root.is_dir():
             raise DataError(f"BOP data root {self.root} does not exist; {PREPARE_HINT}.")
         self.categories = read_categories(self.root, category_set, categories_file)
+        check_symmetries(self.root, self.categories)
         self.scenes = [Scene.read(p) for p in scene_dirs(self.root, split)]
         if not self.scenes:
             raise DataError(f"no scene (*/scene_gt.json) in {self.root / split}: not the BOP layout? {PREPARE_HINT}.")
@@ -422,7 +472,7 @@ class BOPTrainDataset(_BOPReader, TrainReader):
         super().__init__(reader_options(OPTIONS_OF, options, **overrides), f"BOPTrainDataset({root}/{split})")
         self.min_visib_fract, self.domain, self.split = float(bop["min_visib_fract"]), int(bop["domain"]), split
         self._open(root, split, category_set, bop["categories_file"])
-        self.symmetric_ids = CATEGORY_SETS[category_set].symmetric_ids
+        self.symmetry = CATEGORY_SETS[category_set]
         self.frames = [(s, im) for s, sc in enumerate(self.scenes) for im in sorted(sc.gt) if self.usable(sc, im)]
         dropped = sum(len(sc.gt) for sc in self.scenes) - len(self.frames)
         if dropped:

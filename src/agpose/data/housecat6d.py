@@ -74,7 +74,7 @@ from agpose.data.reader import (
     load_pickle,
     window_of,
 )
-from agpose.geometry import HOUSECAT6D_CATEGORIES, HOUSECAT6D_SYMMETRIC_IDS
+from agpose.geometry import BUILT_IN_SETS, HOUSECAT6D_CATEGORIES
 
 __all__ = [
     "HouseCat6DTrainDataset",
@@ -285,7 +285,7 @@ class HouseCat6DTrainDataset(TrainReader):
     ``domain`` 1, ``path`` ``<scene>/<frame>``.
     """
 
-    symmetric_ids = HOUSECAT6D_SYMMETRIC_IDS
+    symmetry = BUILT_IN_SETS["housecat6d"]
     domain = DOMAIN
     fix = _FIX
     hint = PREPARE_HINT

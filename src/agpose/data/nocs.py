@@ -41,7 +41,7 @@ from agpose.data.reader import (
     load_pickle,
     window_of,
 )
-from agpose.geometry import CATEGORIES, SYMMETRIC_IDS
+from agpose.geometry import BUILT_IN_SETS, CATEGORIES
 
 __all__ = [
     "NOCSTrainDataset",
@@ -154,7 +154,7 @@ class NOCSTrainDataset(TrainReader):
     0 for camera and 1 for real, ``path`` the frame (``camera/train/00000/0000``).
     """
 
-    symmetric_ids = SYMMETRIC_IDS
+    symmetry = BUILT_IN_SETS["nocs"]
     fix = FRAME_FIX
     hint = PREPARE_HINT
 

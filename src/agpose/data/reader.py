@@ -36,7 +36,7 @@ from agpose.data import depth as dp
 from agpose.data import preprocess as pp
 from agpose.data.constants import IMAGE_HEIGHT, IMAGE_WIDTH
 from agpose.errors import InputError, OnBad
-from agpose.geometry import canonicalize_symmetric
+from agpose.geometry import BUILT_IN_SETS, CategorySet, canonical_rotation
 
 __all__ = [
     "BadFrameError",
@@ -326,7 +326,7 @@ class TrainReader(Reader):
     """Base of the training readers: one instance drawn at random from one frame per item.
 
     A subclass sets, before it is read, ``frames`` (one entry per frame; ``len`` is the dataset's length),
-    and the class attributes ``symmetric_ids`` (category ids whose rotation is canonicalised about y),
+    and the class attributes ``symmetry`` (the category set whose symmetries canonicalise the label rotations),
     ``domain`` (0 synthetic camera, 1 real sensor), ``fix`` (the advice of its bad-frame errors) and ``hint``
     (the check command of a run of bad frames); it implements :meth:`load`, which reads frame ``index`` and
     returns :meth:`sample` or raises :class:`BadFrameError`.
@@ -340,7 +340,7 @@ class TrainReader(Reader):
     bool, ``domain ()`` int64, ``bad_draws ()`` int64; ``path`` str (the frame).
     """
 
-    symmetric_ids: Sequence[int] = ()
+    symmetry: CategorySet = BUILT_IN_SETS["nocs"]
     domain: int = 0
     fix: str = FRAME_FIX
     hint: str = ""
@@ -410,8 +410,7 @@ class TrainReader(Reader):
         (M, 3); ``tree`` an optional KD-tree of the model points for ``pc_mask``."""
         pts, rgb, choose = inputs
         rot = torch.as_tensor(np.asarray(rotation, dtype=np.float32).reshape(3, 3))
-        if category in self.symmetric_ids:
-            rot = canonicalize_symmetric(rot[None], torch.tensor([category]), tuple(self.symmetric_ids))[0]
+        rot = canonical_rotation(rot[None], torch.tensor([category]), self.symmetry)[0]
         t = np.asarray(translation, dtype=np.float32).reshape(3)
         s = np.asarray(size, dtype=np.float32).reshape(3)
         if self.object_aware:

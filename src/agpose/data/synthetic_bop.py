@@ -8,7 +8,8 @@ every frame, which a BOP model, fixed in millimetres, cannot). What the BOP tool
 
     models/obj_OOOOOO.ply            ASCII PLY, millimetres: the NOCS mesh (agpose.data.shapes) times the
                                      instance's metric scale, so its box is centred and its diagonal the scale
-    models/models_info.json          per object: diameter (of the box: a bound), min_x/y/z, size_x/y/z
+    models/models_info.json          per object: diameter (of the box: a bound), min_x/y/z, size_x/y/z and, for
+                                     bottle, bowl and can, symmetries_continuous (the y axis)
     categories.yaml                  objects: {obj_id: category} (the NOCS categories)
     train/SSSSSS/, test/SSSSSS/      REAL train scenes 1-7, REAL test scenes 1-6 (scene ids as the nocs layout's)
         rgb/IIIIII.png, depth/IIIIII.png (uint16, depth_scale 0.1: the nocs layout's millimetres times 10)
@@ -34,7 +35,7 @@ import yaml
 from agpose import __version__
 from agpose.data.scenes import GENERATOR_VERSION, MARKER, ModelInstance, check_output_root, pixel_rays
 from agpose.data.synthetic_scenes import SPLITS, FrameTask, build_models, frame_tasks, render_frame, save_png
-from agpose.geometry import CATEGORIES
+from agpose.geometry import CATEGORIES, SYMMETRIC_IDS
 
 __all__ = ["DEPTH_SCALE", "LAYOUT", "SPLIT_FOLDERS", "generate", "object_ids"]
 
@@ -66,7 +67,8 @@ def write_models(root: Path, models: dict[str, list[ModelInstance]], ids: dict[s
     """``models/`` (meshes and ``models_info.json``) and ``categories.yaml``."""
     folder = root / "models"
     folder.mkdir(parents=True, exist_ok=True)
-    info, categories = {}, {}
+    info: dict[str, dict[str, Any]] = {}
+    categories = {}
     for inst in (m for key in MODEL_KEYS for m in models[key]):
         verts, faces = inst.shape.mesh()
         verts_mm = verts * inst.scale * 1000.0
@@ -78,6 +80,8 @@ def write_models(root: Path, models: dict[str, list[ModelInstance]], ids: dict[s
             **{f"min_{a}": float(v) for a, v in zip("xyz", lo)},
             **{f"size_{a}": float(v) for a, v in zip("xyz", hi - lo)},
         }
+        if inst.category in SYMMETRIC_IDS:  # the lathe shapes: continuous about the model's y axis
+            info[str(obj)]["symmetries_continuous"] = [{"axis": [0, 1, 0], "offset": ((lo + hi) / 2).tolist()}]
         categories[obj] = CATEGORIES[inst.category]
     (folder / "models_info.json").write_text(json.dumps(info, indent=2))
     doc = {"category_set": "nocs", "objects": categories}

@@ -5,7 +5,8 @@ in ``docs/nocs-metric.md`` of the shared docs; the short version:
 
 * 3D IoU (three variants, see :data:`agpose.metrics.boxes.IOU_METHODS`), stored as float32, with a 20-step
   search over rotations of the *prediction* about its own y axis for symmetric pairs (NOCS: bottle, bowl, can,
-  and a mug whose GT handle is hidden; HouseCat6D: bottle, can, glass);
+  and a mug whose GT handle is hidden; HouseCat6D: bottle, can, glass; a set of your own's other axes and
+  discrete groups: :mod:`agpose.metrics.symmetry`);
 * greedy matching per image and class, predictions by descending score, a match needs IoU strictly above
   the threshold (compared in float32);
 * the pose metrics use only the predictions and GTs matched at IoU 0.10, matched again greedily by
@@ -38,6 +39,7 @@ from agpose.metrics.categories import (
     resolve_category_set,
 )
 from agpose.metrics.pose_errors import rotation_error_deg, translation_error_cm
+from agpose.metrics.symmetry import discrete_pair_iou, discrete_rotation_error_deg, in_axis_frames
 
 __all__ = [
     "IOU_THRESHOLDS",
@@ -499,7 +501,10 @@ def _pair_pose_errors(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Degree and cm errors ``(K,)`` of aligned pairs ``(K, 4, 4)``; symmetric by the GT's class and visibility."""
     symmetric = is_symmetric_pair(gt_cls, visible, "nocs", category_set)
-    return rotation_error_deg(pred_RTs, gt_RTs, symmetric), translation_error_cm(pred_RTs, gt_RTs)
+    degrees = rotation_error_deg(pred_RTs, gt_RTs, symmetric)
+    if category_set.groups:
+        degrees = discrete_rotation_error_deg(degrees, pred_RTs, gt_RTs, gt_cls, category_set)
+    return degrees, translation_error_cm(pred_RTs, gt_RTs)
 
 
 def nocs_evaluate(
@@ -540,10 +545,33 @@ def nocs_evaluate(
     pred_cls = np.asarray(pred_class_ids).astype(np.int64)
     gt_rt, pred_rt = np.asarray(gt_RTs), np.asarray(pred_RTs)
     gt_sc, pred_sc = np.asarray(gt_scales), np.asarray(pred_scales)
+    gt_rt, gt_sc = in_axis_frames(gt_rt, gt_sc, gt_cls, cs)
+    pred_rt, pred_sc = in_axis_frames(pred_rt, pred_sc, pred_cls, cs)
     scores = np.asarray(pred_scores)
     visible = _handle_visibility(gt_cls, gt_handle_visibility, iou, cs)
     return _evaluate_rows(
         gt_img, gt_cls, gt_rt, gt_sc, visible, pred_img, pred_cls, pred_rt, pred_sc, scores, iou, cs, grids, details
+    )
+
+
+def _pair_ious(
+    pred_rt: NDArray[np.floating],
+    pred_sc: NDArray[np.floating],
+    gt_rt: NDArray[np.floating],
+    gt_sc: NDArray[np.floating],
+    gt_cls: NDArray[np.int64],
+    pair_pred: _Index,
+    pair_gt: _Index,
+    symmetric: NDArray[np.bool_],
+    iou: IouMethod,
+    cs: CategorySet,
+) -> NDArray[np.floating]:
+    """IoU ``(K,)`` of the index pairs: the yaw search for ``symmetric`` ones, the best over a discrete group's."""
+    pair_ious = pair_iou_by_index(pred_rt, pred_sc, gt_rt, gt_sc, pair_pred, pair_gt, symmetric, iou)
+    if not cs.groups:
+        return pair_ious
+    return discrete_pair_iou(
+        pair_ious, pred_rt[pair_pred], pred_sc[pair_pred], gt_rt[pair_gt], gt_sc[pair_gt], gt_cls[pair_gt], cs, iou
     )
 
 
@@ -568,7 +596,7 @@ def _evaluate_rows(
     n_keys = n_classes + 1
     blocks, pair_pred, pair_gt, rank = _pair_blocks(gt_img * n_keys + gt_cls, pred_img * n_keys + pred_cls, scores)
     symmetric = is_symmetric_pair(gt_cls[pair_gt], visible[pair_gt], iou, cs)
-    pair_ious = pair_iou_by_index(pred_rt, pred_sc, gt_rt, gt_sc, pair_pred, pair_gt, symmetric, iou)
+    pair_ious = _pair_ious(pred_rt, pred_sc, gt_rt, gt_sc, gt_cls, pair_pred, pair_gt, symmetric, iou, cs)
     pred_iou_match, gt_iou_match, iou_local = _match_by_iou(
         blocks, pair_ious.astype(np.float32), grids.iou, len(pred_cls), len(gt_cls)
     )
