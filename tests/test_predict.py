@@ -142,10 +142,9 @@ def test_predict_cli_class_by_name_or_1_based_nocs_id(checkpoint: Path, syntheti
 
 
 @pytest.mark.parametrize("cls", ["0", "7", "cup"])
-def test_predict_cli_refuses_unknown_classes(cls: str, capsys) -> None:
-    with pytest.raises(SystemExit) as exc:
-        main(["ckpt", "--color", "a", "--depth", "b", "--mask", "c", "--instance", f"1={cls}"])
-    assert exc.value.code == 2
+def test_predict_cli_refuses_unknown_classes(cls: str, checkpoint: Path, capsys) -> None:
+    """The classes are the checkpoint's (NOCS here), resolved once it is read."""
+    assert main([str(checkpoint), "--color", "a", "--depth", "b", "--mask", "c", "--instance", f"1={cls}"]) == 2
     err = capsys.readouterr().err
     assert f"unknown class '{cls}'" in err and "1-based" in err
     assert "1 bottle, 2 bowl, 3 camera, 4 can, 5 laptop, 6 mug" in err

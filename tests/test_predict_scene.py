@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from PIL import Image
 
 from agpose import predict
@@ -74,3 +75,87 @@ def test_a_scene_without_its_category_map_is_one_line(checkpoint: Path, bop_root
     assert code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error: missing category map: /nowhere/categories.yaml")
+
+
+def _frames_folder(synthetic_root: Path, folder: Path) -> list[str]:
+    """The REAL-like test frames of the synthetic tree as one folder of loose files, ``<scene>_<frame>_*``."""
+    folder.mkdir()
+    names = []
+    for color in sorted((synthetic_root / "real" / "test").glob("*/*_color.png")):
+        name = f"{color.parent.name}_{color.name[: -len('_color.png')]}"
+        for kind in ("color.png", "depth.png", "mask.png", "meta.txt"):
+            shutil.copy(color.parent / color.name.replace("color.png", kind), folder / f"{name}_{kind}")
+        names.append(name)
+    return names
+
+
+def test_a_folder_of_loose_frames_gives_poses_keypoints_and_pictures(
+    checkpoint: Path, synthetic_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """--frames DIR: every frame's meta instances posed, as the one-frame command poses the first frame; a picture
+    a frame; the folder's intrinsics.txt read; a frame with a missing or bad file skipped and named."""
+    folder = tmp_path / "frames"
+    names = _frames_folder(synthetic_root, folder)
+    assert len(names) >= 2
+    out, viz = tmp_path / "poses.json", tmp_path / "viz"
+    assert predict.main([str(checkpoint), "--frames", str(folder), "--out", str(out), "--viz", str(viz),
+                         "--no-progress"]) == 0  # fmt: skip
+    doc = json.loads(out.read_text())
+    assert [Path(f["image"]).name for f in doc["frames"]] == [f"{n}_color.png" for n in names] and not doc["skipped"]
+    first = doc["frames"][0]
+    meta = [line.split() for line in (folder / f"{names[0]}_meta.txt").read_text().splitlines()]
+    assert [(r["instance"], r["class_id"]) for r in first["instances"]] == [(int(m[0]), int(m[1])) for m in meta]
+    assert all(np.asarray(r["keypoints"]).shape == (16, 3) for r in first["instances"] if r["status"] == "ok")
+    for f in doc["frames"]:
+        picture = np.asarray(Image.open(viz / f"{Path(f['image']).name[: -len('_color.png')]}.png").convert("RGB"))
+        assert (picture == np.array(PRED_COLOR, np.uint8)).all(axis=2).any()
+    single = tmp_path / "single.json"
+    instances = [x for m in meta for x in ("--instance", f"{m[0]}={m[1]}")]
+    frame = {k: str(folder / f"{names[0]}_{k}.png") for k in ("color", "depth", "mask")}
+    argv = ["--color", frame["color"], "--depth", frame["depth"], "--mask", frame["mask"], *instances]
+    assert predict.main([str(checkpoint), *argv, "--out", str(single)]) == 0
+    for ours, theirs in zip(first["instances"], json.loads(single.read_text())["instances"], strict=True):
+        assert ours["status"] == theirs["status"] and ours["category"] == theirs["category"]
+        if ours["status"] == "ok":
+            assert np.allclose(ours["rotation"], theirs["rotation"], atol=1e-5)
+            assert np.allclose(ours["translation"], theirs["translation"], atol=1e-6)
+
+    (folder / "intrinsics.txt").write_text("600 0 320\n0 610 240\n0 0 1\n")
+    (folder / f"{names[0]}_depth.png").unlink()
+    (folder / f"{names[1]}_meta.txt").write_text("1 teapot\n")
+    again = tmp_path / "again.json"
+    assert predict.main([str(checkpoint), "--frames", str(folder), "--out", str(again), "--no-progress"]) == 0
+    doc = json.loads(again.read_text())
+    reasons = {Path(s["frame"]).name: s["reason"] for s in doc["skipped"]}
+    assert (
+        reasons[names[0]].startswith("missing depth image: ")
+        and f"{names[1]}_meta.txt:1: '1 teapot'" in reasons[names[1]]
+    )
+    assert len(doc["frames"]) == len(names) - 2 and all(f["intrinsics"] == [600, 610, 320, 240] for f in doc["frames"])
+    capsys.readouterr()
+    assert predict.main([str(checkpoint), "--frames", str(tmp_path / "viz"), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"error: no frame in {tmp_path / 'viz'}: expected <name>_color.png")
+
+
+def test_the_checkpoints_category_set_names_the_classes(checkpoint: Path, synthetic_root: Path, tmp_path: Path) -> None:
+    """A run on your own categories stores them (``agpose_category_set``): the meta files and ``--instance`` are
+    read by their names and ids, the JSON names them."""
+    ckpt = torch.load(checkpoint, weights_only=False)
+    ckpt["agpose_category_set"] = "tabletop"  # mug, bowl, bottle, box
+    own = tmp_path / "tabletop.ckpt"
+    torch.save(ckpt, own)
+    folder = tmp_path / "frames"
+    names = _frames_folder(synthetic_root, folder)
+    (folder / f"{names[0]}_meta.txt").write_text("1 box\n2 2\n")
+    for name in names[1:]:
+        (folder / f"{name}_meta.txt").write_text("1 mug\n")
+    out = tmp_path / "poses.json"
+    assert predict.main([str(own), "--frames", str(folder), "--out", str(out), "--no-progress"]) == 0
+    first = json.loads(out.read_text())["frames"][0]["instances"]
+    assert [(r["category"], r["class_id"]) for r in first] == [("box", 4), ("bowl", 2)]
+    frame = {k: str(folder / f"{names[0]}_{k}.png") for k in ("color", "depth", "mask")}
+    single = tmp_path / "single.json"
+    argv = ["--color", frame["color"], "--depth", frame["depth"], "--mask", frame["mask"], "--instance", "1=bottle"]
+    assert predict.main([str(own), *argv, "--out", str(single)]) == 0
+    assert json.loads(single.read_text())["instances"][0]["class_id"] == 3

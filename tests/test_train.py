@@ -387,6 +387,7 @@ def test_validation_on_the_test_split_only_monitors(
     ]
     last = torch.load(checkpoints / "last.ckpt", weights_only=False, mmap=True)
     assert last["agpose_weights"] == {"selection": "last", "step": 2, "epoch": 1, "epoch_complete": True}
+    assert last["agpose_category_set"] == "nocs"  # what agpose.predict names the classes by
 
 
 @pytest.mark.slow

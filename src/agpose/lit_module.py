@@ -346,7 +346,8 @@ class AGPoseModule(L.LightningModule):
     # ----------------------------------------------------------------------------- checkpoints
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         """Store the network config and the crop/point sizes, so ``agpose.eval`` rebuilds the same model, and
-        how the file's weights were chosen (``agpose_weights``: :func:`agpose.checkpoint.weights_of`)."""
+        how the file's weights were chosen (``agpose_weights``: :func:`agpose.checkpoint.weights_of`), and the
+        category set the class ids number (``agpose_category_set``)."""
         stored = (
             ("weights_record", "agpose_weights"),
             ("model_config", "agpose_model_config"),
@@ -357,6 +358,7 @@ class AGPoseModule(L.LightningModule):
             value = getattr(self, attr, None)
             if value is not None:
                 checkpoint[key] = value
+        checkpoint["agpose_category_set"] = self.val_metric.category_set.name  # what predict names the classes by
 
 
 def log_metric_table(values: dict[str, float], title: str) -> None:

@@ -14,7 +14,9 @@ Command line (masks from a NOCS-style instance PNG)::
         --instance 1=mug --instance 2=1 [--intrinsics real|camera|fx,fy,cx,cy] [--out poses.json]
 
 ``--instance ID=CLASS``: ID is the mask value, CLASS a category name or its 1-based NOCS id, as in NOCS meta
-files: 1 bottle, 2 bowl, 3 camera, 4 can, 5 laptop, 6 mug (``2=1`` is a bottle). The JSON has ``units``,
+files: 1 bottle, 2 bowl, 3 camera, 4 can, 5 laptop, 6 mug (``2=1`` is a bottle); a checkpoint of a run on your own
+categories (``data.category_set``) takes theirs. A folder of frames: ``--scene DIR`` (a BOP scene) or ``--frames
+DIR`` (loose NOCS-style files), with pictures and keypoints: :mod:`agpose.predict_scene`. The JSON has ``units``,
 ``intrinsics``, ``checkpoint``, ``weights`` (how they were chosen: :func:`agpose.checkpoint.weights_of`) and one
 entry per instance with ``category``, ``class_id`` (1-based),
 ``score`` (1.0: the masks are given, there is no detector), ``status`` and the camera-frame pose
@@ -43,7 +45,7 @@ from agpose.data import preprocess as pp
 from agpose.data.constants import CAMERA_INTRINSICS, REAL_INTRINSICS
 from agpose.data.depth import fill_missing
 from agpose.errors import CheckpointError, InputError
-from agpose.geometry import CATEGORIES
+from agpose.geometry import CATEGORIES, CATEGORY_SETS
 
 
 class Predictor:
@@ -56,6 +58,8 @@ class Predictor:
         fill_holes: IP-Basic depth hole filling, as the official test preprocessing.
         min_pixels: a detection is used only with more than this many valid pixels (official 16).
         seed: seed of the pixel sampling.
+        category_set: the categories the class ids number (:data:`agpose.geometry.CATEGORY_SETS`; a checkpoint's
+            is its run's ``data.category_set``).
     """
 
     def __init__(
@@ -67,7 +71,11 @@ class Predictor:
         fill_holes: bool = True,
         min_pixels: int = 16,
         seed: int = 0,
+        category_set: str = "nocs",
     ) -> None:
+        if category_set not in CATEGORY_SETS:
+            raise InputError(f"category_set {category_set!r} is not one of {', '.join(CATEGORY_SETS)}")
+        self.category_set = category_set
         self.net = net.to(device).eval()
         self.image_size, self.num_points = int(image_size), int(num_points)
         self.device = torch.device(device)
@@ -88,7 +96,7 @@ class Predictor:
         state = {k[len("net.") :]: v for k, v in ckpt["state_dict"].items() if k.startswith("net.")}
         net.load_state_dict(state)
         shape = ckpt.get("agpose_data_shape", {})
-        kwargs = {**shape, **kwargs}
+        kwargs = {**shape, "category_set": ckpt.get("agpose_category_set", "nocs"), **kwargs}
         predictor = cls(net, device=device, **kwargs)
         predictor.weights = weights_of(ckpt, path)
         return predictor
@@ -112,7 +120,8 @@ class Predictor:
         with the keypoints the pose is read off, ``"keypoints" (k,3)`` camera frame (m) and ``"keypoints_nocs"
         (k,3)`` their NOCS coordinates; or ``None`` for a mask with ``min_pixels`` or fewer valid depth pixels.
         """
-        color, depth_mm, masks, ids = _checked_inputs(color, depth_mm, intrinsics, masks, class_ids)
+        n_classes = len(CATEGORY_SETS[self.category_set].categories)
+        color, depth_mm, masks, ids = _checked_inputs(color, depth_mm, intrinsics, masks, class_ids, n_classes)
         h, w = color.shape[:2]
         windows = _crop_windows(masks, h, w)
         depth = (
@@ -152,7 +161,12 @@ class Predictor:
 
 
 def _checked_inputs(
-    color: np.ndarray, depth_mm: np.ndarray, intrinsics: Sequence[float], masks: np.ndarray, class_ids: Sequence[int]
+    color: np.ndarray,
+    depth_mm: np.ndarray,
+    intrinsics: Sequence[float],
+    masks: np.ndarray,
+    class_ids: Sequence[int],
+    n_classes: int = len(CATEGORIES),
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """:meth:`Predictor.__call__`'s inputs as arrays (masks bool, class ids int64), each checked; raises
     ``ValueError`` naming the input."""
@@ -167,8 +181,8 @@ def _checked_inputs(
     ids = np.asarray(class_ids, dtype=np.int64).reshape(-1)
     if len(ids) != len(masks):
         raise ValueError(f"class_ids has {len(ids)} entries for {len(masks)} masks")
-    if ((ids < 0) | (ids >= len(CATEGORIES))).any():
-        raise ValueError(f"class_ids must be 0-based in 0..{len(CATEGORIES) - 1}, got {ids.tolist()}")
+    if ((ids < 0) | (ids >= n_classes)).any():
+        raise ValueError(f"class_ids must be 0-based in 0..{n_classes - 1}, got {ids.tolist()}")
     if len(intrinsics) != 4:
         raise ValueError(f"intrinsics must be (fx, fy, cx, cy), got {intrinsics}")
     return color, depth_mm, masks, ids
@@ -221,19 +235,18 @@ def _intrinsics(text: str) -> tuple[float, float, float, float]:
     return tuple(values)  # type: ignore[return-value]
 
 
-def _instance(text: str) -> tuple[int, int]:
-    """``ID=CLASS`` -> (mask value, 0-based class id); CLASS is a category name or a 1-based NOCS id."""
+def _instance(text: str, names: Sequence[str] = CATEGORIES) -> tuple[int, int]:
+    """``ID=CLASS`` -> (mask value, 0-based class id); CLASS is a name of ``names`` or its 1-based id."""
     inst, sep, cls = text.partition("=")
     if not sep or not inst.strip().isdigit():
-        raise argparse.ArgumentTypeError(f"expected ID=CLASS with an integer mask value, e.g. 1=mug, got {text!r}")
+        raise InputError(f"argument --instance: expected ID=CLASS with an integer mask value, e.g. 1=mug, got {text!r}")
     cls = cls.strip()
-    if cls.lower() in CATEGORIES:
-        return int(inst), CATEGORIES.index(cls.lower())
-    if cls.isdigit() and 1 <= int(cls) <= len(CATEGORIES):
+    if cls.lower() in names:
+        return int(inst), list(names).index(cls.lower())
+    if cls.isdigit() and 1 <= int(cls) <= len(names):
         return int(inst), int(cls) - 1
-    raise argparse.ArgumentTypeError(
-        f"unknown class {cls!r} in {text!r}: use a name or a 1-based NOCS id, as in NOCS files: {CLASS_LIST}"
-    )
+    listed = ", ".join(f"{i} {name}" for i, name in enumerate(names, start=1))
+    raise InputError(f"argument --instance: unknown class {cls!r} in {text!r}: use a name or a 1-based id ({listed})")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -247,6 +260,7 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--mask", help="instance mask PNG (8-bit instance ids, background 255)")
     scene = ap.add_argument_group("a folder of frames (agpose.predict_scene)")
     scene.add_argument("--scene", type=Path, help="a BOP scene folder: every image, its annotations' visible masks")
+    scene.add_argument("--frames", type=Path, help="a folder of <name>_color/_depth/_mask.png and _meta.txt frames")
     scene.add_argument("--categories", type=Path, help="object id -> category (default: DIR/../../categories.yaml)")
     scene.add_argument("--viz", type=Path, help="write each image with its predicted boxes, axes and keypoints here")
     scene.add_argument("--bop-results", type=Path, help="write the poses as a BOP results CSV (never over a file)")
@@ -255,10 +269,9 @@ def _parser() -> argparse.ArgumentParser:
         "--instance",
         action="append",
         default=[],
-        type=_instance,
         metavar="ID=CLASS",
-        help=f"mask value and its category, by name or 1-based NOCS id ({CLASS_LIST}), e.g. 1=mug "
-        "or 1=6; repeat per instance",
+        help=f"mask value and its category, by name or 1-based id (NOCS: {CLASS_LIST}; a checkpoint of your own "
+        "categories: theirs), e.g. 1=mug or 1=6; repeat per instance",
     )
     ap.add_argument("--intrinsics", type=_intrinsics, default=REAL_INTRINSICS, help="real, camera or fx,fy,cx,cy")
     ap.add_argument("--device", default="cpu")
@@ -274,16 +287,22 @@ def main(argv: list[str] | None = None) -> int:
     for flag, given in (("--out", args.out), ("--bop-results", args.bop_results)):
         if given is not None and given.exists():
             ap.error(f"{flag} {given} exists: choose a new file name (agpose never writes over a file)")
-    if args.scene is not None:
+    if args.scene is not None and args.frames is not None:
+        ap.error("give --scene DIR or --frames DIR, not both")
+    if args.frames is not None and args.bop_results is not None:
+        ap.error("--bop-results needs --scene (the BOP models give the model frame); --frames writes the JSON")
+    if args.scene is not None or args.frames is not None:
         return _main_scene(args)
     if not (args.color and args.depth and args.mask):
-        ap.error("give --color, --depth and --mask (one frame) or --scene DIR (a folder of frames)")
+        ap.error("give --color, --depth and --mask (one frame), --scene DIR (a BOP scene) or --frames DIR (a folder)")
     if not args.instance:
         ap.error("give at least one --instance ID=CLASS")
     try:
         predictor = Predictor.from_checkpoint(args.checkpoint, device=args.device)
+        names = CATEGORY_SETS[predictor.category_set].categories
+        instances = [_instance(text, names) for text in args.instance]
         color, depth, mask_image = load_color(args.color), load_depth(args.depth), load_mask(args.mask)
-        inst_ids, classes = [i for i, _ in args.instance], [c for _, c in args.instance]
+        inst_ids, classes = [i for i, _ in instances], [c for _, c in instances]
         absent = [i for i in inst_ids if not (mask_image == i).any()]
         if absent:
             raise InputError(
@@ -303,9 +322,7 @@ def main(argv: list[str] | None = None) -> int:
     for i, c, p in zip(inst_ids, classes, poses):
         status = "ok" if p is not None else f"no valid depth: {predictor.min_pixels} or fewer valid depth pixels"
         pose = {k: (p[k].tolist() if p is not None else None) for k in ("rotation", "translation", "size")}
-        records.append(
-            {"instance": i, "category": CATEGORIES[c], "class_id": c + 1, "score": 1.0, "status": status, **pose}
-        )
+        records.append({"instance": i, "category": names[c], "class_id": c + 1, "score": 1.0, "status": status, **pose})
     payload = {
         "units": UNITS,
         "intrinsics": {"fx": fx, "fy": fy, "cx": cx, "cy": cy},
@@ -325,19 +342,27 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main_scene(args: argparse.Namespace) -> int:
-    """``--scene DIR``: every image of a BOP scene folder (:mod:`agpose.predict_scene`)."""
+    """``--scene DIR`` (every image of a BOP scene folder) or ``--frames DIR`` (every loose frame of a folder):
+    :mod:`agpose.predict_scene`."""
     import logging
 
-    from agpose.predict_scene import predict_scene, write_outputs
+    from agpose.predict_scene import predict_frames, predict_scene, write_outputs
 
     logging.basicConfig(level=logging.INFO, format="%(message)s")
+    rows: list[str] = []
+    skipped: list[dict[str, str]] = []
     try:
         predictor = Predictor.from_checkpoint(args.checkpoint, device=args.device)
-        frames, rows = predict_scene(predictor, args.scene, args.categories, args.viz, progress=not args.no_progress)
+        if args.scene is not None:
+            frames, rows = predict_scene(predictor, args.scene, args.categories, args.viz, not args.no_progress)
+        else:
+            frames, skipped = predict_frames(predictor, args.frames, args.intrinsics, args.viz, not args.no_progress)
     except (OSError, ValueError) as err:  # DataError, InputError, CheckpointError are ValueErrors
         print(f"error: {err}", file=sys.stderr)
         return 2
     payload = {"units": UNITS_SCENE, "checkpoint": str(args.checkpoint), "weights": predictor.weights, "frames": frames}
+    if args.frames is not None:
+        payload["skipped"] = skipped
     write_outputs(payload, rows, args.out, args.bop_results)
     return 0
 
