@@ -15,8 +15,9 @@ over 5-point Umeyama fits, then one Umeyama fit on the best inlier set. Written 
   ``TypeError``; here :func:`fit_columns` raises :class:`AlignmentError`, which the build reports.
 
 The arithmetic is the reference's (float64, population variances, the reflection fix), on ``(3, N)`` arrays
-with a few vectorised calls instead of its homogeneous ``(4, N)`` matrices, and squared residuals against the
-squared threshold (no square root per point). Sums round in another order and a square can round across the
+with a few vectorised calls instead of its homogeneous ``(4, N)`` matrices, squared residuals against the
+squared threshold (no square root per point), and the covariance of the uncentred target with the centred
+source (the same sum, less the target's mean times a sum of zero). Sums round in another order and a square can round across the
 threshold, so a residual within an ulp of it can fall on the other side: results equal the reference's to
 float tolerance, not to the bit.
 """
@@ -36,32 +37,40 @@ class AlignmentError(ValueError):
     """The fit failed (non-finite input, or a best inlier ratio below 0.1); the message says which."""
 
 
+def _det3(m: np.ndarray) -> float:
+    """The determinant of a 3x3 matrix, in Python floats (a tenth of ``np.linalg.det``'s call cost)."""
+    (a, b, c), (d, e, f), (g, h, i) = m.tolist()
+    return float(a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g))
+
+
 def umeyama(
-    source: np.ndarray, target: np.ndarray, centred: tuple[np.ndarray, np.ndarray] | None = None
+    source: np.ndarray, target: np.ndarray, centred: tuple[np.ndarray, np.ndarray, float] | None = None
 ) -> tuple[float, np.ndarray, np.ndarray]:
     """Least-squares similarity ``target ~ s R source + t`` (Umeyama 1991) of ``(3, N)`` float64 columns.
 
-    Returns ``(s, R (3, 3), t (3,))``. Covariance ``centred target @ centred source^T / N``; from its SVD
-    ``U D V^T``, a reflection (``det U det V^T < 0``) negates the last singular value and the last column of
-    ``U``; ``R = U V^T``, ``s = sum D / (sum of the source's per-axis population variances)``,
-    ``t = mean target - s R mean source``. ``centred``: the source's mean and centred columns, if known.
+    Returns ``(s, R (3, 3), t (3,))``. Covariance ``centred target @ centred source^T / N`` (the target's mean
+    need not be taken off: the centred source's rows sum to zero); from its SVD ``U D V^T``, a reflection
+    (``det U det V^T < 0``) negates the last singular value and the last column of ``U``; ``R = U V^T``,
+    ``s = sum D / (sum of the source's per-axis population variances)``, ``t = mean target - s R mean source``.
+    ``centred``: the source's mean, centred columns and sum of their squares, if known.
     """
     n = source.shape[1]
     tgt_mean = np.add.reduce(target, axis=1) / n
     if centred is None:
         src_mean = np.add.reduce(source, axis=1) / n
         src_c = source - src_mean[:, None]
+        src_sq = float(np.einsum("ij,ij->", src_c, src_c))
     else:
-        src_mean, src_c = centred
-    cov = (target - tgt_mean[:, None]) @ src_c.T / n
+        src_mean, src_c, src_sq = centred
+    cov = target @ src_c.T / n
     if np.isnan(cov).any():
         raise AlignmentError(f"NaN in the similarity fit's input ({n} points)")
     u, d, vh = np.linalg.svd(cov)
-    if np.prod(np.linalg.det(np.stack((u, vh)))) < 0.0:
+    if _det3(u) * _det3(vh) < 0.0:
         d[-1] = -d[-1]
         u[:, -1] = -u[:, -1]
     rot = u @ vh
-    scale = float(np.add.reduce(d) / (np.einsum("ij,ij->", src_c, src_c) / n))
+    scale = float(np.add.reduce(d) / (src_sq / n))
     return scale, rot, tgt_mean - scale * (rot @ src_mean)
 
 
@@ -74,26 +83,26 @@ def fit_columns(src: np.ndarray, tgt: np.ndarray, rng: np.random.Generator) -> t
     n = src.shape[1]
     src_mean = np.add.reduce(src, axis=1) / n
     centred = src - src_mean[:, None]
-    radius_sq = np.max(centred[0] ** 2 + centred[1] ** 2 + centred[2] ** 2)
-    threshold = 2 * np.sqrt(radius_sq) / 10.0
-    best_ratio, best_idx = 0.0, np.arange(n)
+    sq = np.einsum("ij,ij->j", centred, centred)  # |c|^2 per point: the radius, and the variance of the last fit
+    threshold = 2 * np.sqrt(sq.max()) / 10.0
+    best_ratio, best_idx = 0.0, None  # None: every point
+    diff = np.empty_like(src)
     for i in range(MAX_ITERATIONS):
         idx = rng.integers(0, n, size=5)
         if best_ratio == 1.0:  # nothing can beat it: the reference stops here (i = 1), its fit unused
             break
         scale, rot, trans = umeyama(src[:, idx], tgt[:, idx])
-        diff = (scale * rot) @ src
-        np.subtract(tgt, diff, out=diff)
-        diff -= trans[:, None]
-        np.square(diff, out=diff)
-        inside = (diff[0] + diff[1] + diff[2]) < (scale * threshold) ** 2
+        np.matmul(scale * rot, src, out=diff)
+        diff += trans[:, None]
+        diff -= tgt
+        inside = np.einsum("ij,ij->j", diff, diff) < (scale * threshold) ** 2
         count = int(np.count_nonzero(inside))
         if count / n > best_ratio:
-            best_ratio, best_idx = count / n, np.flatnonzero(inside)
+            best_ratio, best_idx = count / n, (None if count == n else np.flatnonzero(inside))
         if (1 - (1 - best_ratio**5) ** i) > CONFIDENCE:
             break
     if best_ratio < MIN_INLIER_RATIO:
         raise AlignmentError(f"RANSAC best inlier ratio {best_ratio:.3f} < {MIN_INLIER_RATIO} ({n} points)")
-    if best_idx.shape[0] == n:
-        return umeyama(src, tgt, (src_mean, centred))
+    if best_idx is None:
+        return umeyama(src, tgt, (src_mean, centred, float(np.add.reduce(sq))))
     return umeyama(src[:, best_idx], tgt[:, best_idx])

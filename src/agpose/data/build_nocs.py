@@ -58,6 +58,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from agpose.data import png
 from agpose.data.align import AlignmentError, fit_columns
 from agpose.data.constants import CAMERA_INTRINSICS, MASK_BACKGROUND, REAL_INTRINSICS
 from agpose.data.meshes import BLACKLISTED_MUG, CAMERA_SYNSETS, MUG_SYNSET, MeshError, model_points
@@ -315,7 +316,7 @@ def _read_frame_images(base: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         mask = load_mask(f"{base}_mask.png")
     except BadFrameError as e:
         raise Drop(f"bad frame file: {e.reason} {e.path}") from None
-    coord = cv2.imread(f"{base}_coord.png", cv2.IMREAD_UNCHANGED)  # 8-bit BGR(A) as OpenCV decodes it
+    coord = png.imread(f"{base}_coord.png", cv2.IMREAD_UNCHANGED)  # 8-bit BGR(A) as OpenCV decodes it
     if coord is not None and coord.ndim == 3 and coord.dtype == np.uint8 and coord.shape[2] == 4:
         coord = np.ascontiguousarray(coord[:, :, :3])
     if coord is None or coord.shape != (*mask.shape, 3) or coord.dtype != np.uint8:
@@ -351,17 +352,17 @@ def _pixels_by_id(flat: np.ndarray) -> dict[int, np.ndarray]:
 
 #: The reference's float32 decoding of an 8-bit coord value, minus 0.5, for x and y (``v / 255 - 0.5``) and for
 #: z (``(1 - v / 255) - 0.5``), tabulated over the 256 values.
-_COORD_XY = np.arange(256, dtype=np.float32) / 255 - 0.5
-_COORD_Z = (1 - np.arange(256, dtype=np.float32) / 255) - 0.5
+_COORD_XY = (np.arange(256, dtype=np.float32) / 255 - 0.5).astype(np.float64)
+_COORD_Z = ((1 - np.arange(256, dtype=np.float32) / 255) - 0.5).astype(np.float64)
 
 
 def _nocs_columns(coord: np.ndarray, idx: np.ndarray) -> np.ndarray:
     """``_nocs(coord, idx) - 0.5`` as ``(3, N)`` float64: the same float32 values, looked up per channel."""
-    c = coord.reshape(-1, 3)[idx]
+    c = np.take(coord.reshape(-1, 3), idx, axis=0)  # (a quarter of fancy indexing's time on rows of 3 bytes)
     out = np.empty((3, len(idx)))
-    out[0] = _COORD_XY[c[:, 2]]
-    out[1] = _COORD_XY[c[:, 1]]
-    out[2] = _COORD_Z[c[:, 0]]
+    np.take(_COORD_XY, c[:, 2], out=out[0])
+    np.take(_COORD_XY, c[:, 1], out=out[1])
+    np.take(_COORD_Z, c[:, 0], out=out[2])
     return out
 
 
@@ -380,7 +381,7 @@ def _pixel_offsets(shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
 
 def _nocs(coord: np.ndarray, idx: np.ndarray) -> np.ndarray:
     """The reference's coord decoding at flat pixels: RGB / 255 in float32, z -> 1 - z -> ``(N, 3)``."""
-    c = coord.reshape(-1, 3)[idx][:, ::-1].astype(np.float32) / 255
+    c = np.take(coord.reshape(-1, 3), idx, axis=0)[:, ::-1].astype(np.float32) / 255
     c[:, 2] = 1 - c[:, 2]
     return c  # in [0, 1] by construction: the reference's clip changes nothing
 
@@ -399,7 +400,12 @@ def camera_train_label(p: Parsed, rng: np.random.Generator) -> dict:
         keep = z > 0
         idx, z = idx[keep], z[keep]
         # (3, N) mm: the reference's back-projection (u - cx) z / fx, (v - cy) z / fy, z of integer pixels
-        target = np.stack((col_cx[idx] * z / fx, row_cy[idx] * z / fy, z))
+        target = np.empty((3, len(idx)))
+        np.multiply(col_cx[idx], z, out=target[0])
+        np.multiply(row_cy[idx], z, out=target[1])
+        target[0] /= fx
+        target[1] /= fy
+        target[2] = z
         try:
             s, rot, t = fit_columns(_nocs_columns(p.coord, idx), target, rng)
         except (AlignmentError, np.linalg.LinAlgError) as e:

@@ -31,7 +31,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from agpose.data import augment
+from agpose.data import augment, png
 from agpose.data import depth as dp
 from agpose.data import preprocess as pp
 from agpose.data.constants import IMAGE_HEIGHT, IMAGE_WIDTH
@@ -95,7 +95,7 @@ def _read_image(path: Path, what: str, flags: int, size: tuple[int, int] | None,
     (None: any size)."""
     if not path.is_file():
         raise BadFrameError(path, f"missing {what}", fix)
-    img = cv2.imread(str(path), flags)
+    img = png.imread(path, flags)  # cv2.imread's array (libspng for the plain PNGs: agpose.data.png)
     if img is None:
         raise BadFrameError(path, f"unreadable {what} (OpenCV cannot decode it: truncated, corrupt or no image)", fix)
     if size is not None and img.shape[1::-1] != tuple(size):
