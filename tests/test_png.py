@@ -1,6 +1,5 @@
-"""agpose.data.png.imread gives cv2.imread's array for every file: by libspng for the plain PNGs (8-bit grey, RGB,
-RGBA and 16-bit grey), by OpenCV for the rest (palette, transparency chunk, grey + alpha, 16-bit colour, other
-formats, broken files)."""
+"""agpose.data.png.imread gives cv2.imread's array for every file: by libspng for the plain 8-bit PNGs (grey, RGB,
+RGBA), by OpenCV for the rest (16 bits, palette, transparency chunk, grey + alpha, other formats, broken files)."""
 
 from __future__ import annotations
 
@@ -38,7 +37,7 @@ def _images(rng: np.random.Generator) -> dict[str, np.ndarray]:
 
 def test_the_fast_path_gives_opencvs_arrays(tmp_path: Path) -> None:
     assert png.pyspng is not None  # a declared dependency: without it the fast path below is not tested
-    fast = {"grey8": (8, 0), "grey16": (16, 0), "bgr8": (8, 2), "bgra8": (8, 6), "bgr16": None}
+    fast = {"grey8": (8, 0), "grey16": None, "bgr8": (8, 2), "bgra8": (8, 6), "bgr16": None}
     for name, image in _images(np.random.default_rng(0)).items():
         path = tmp_path / f"{name}.png"
         assert cv2.imwrite(str(path), image)
@@ -47,6 +46,9 @@ def test_the_fast_path_gives_opencvs_arrays(tmp_path: Path) -> None:
             ours, theirs = png.imread(path, flag), cv2.imread(str(path), flag)
             assert ours.dtype == theirs.dtype and ours.shape == theirs.shape and np.array_equal(ours, theirs), name
             assert ours.flags["C_CONTIGUOUS"]
+            rgb = png.imread(path, flag, rgb=True)  # OpenCV's channels reversed (alpha kept last)
+            reversed_ = theirs if theirs.ndim == 2 else theirs[:, :, [2, 1, 0, 3][: theirs.shape[2]]]
+            assert rgb.dtype == theirs.dtype and np.array_equal(rgb, reversed_) and rgb.flags["C_CONTIGUOUS"], name
 
 
 def test_the_other_files_go_to_opencv(tmp_path: Path) -> None:
@@ -68,6 +70,9 @@ def test_the_other_files_go_to_opencv(tmp_path: Path) -> None:
             assert (ours is None) == (theirs is None), name
             if theirs is not None:
                 assert ours.dtype == theirs.dtype and np.array_equal(ours, theirs), name
+                rgb = png.imread(tmp_path / name, flag, rgb=True)
+                reversed_ = theirs if theirs.ndim == 2 else theirs[:, :, [2, 1, 0, 3][: theirs.shape[2]]]
+                assert np.array_equal(rgb, reversed_), name
 
 
 @pytest.mark.parametrize("kind", ["color", "depth", "mask", "coord"])

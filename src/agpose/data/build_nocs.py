@@ -223,7 +223,7 @@ class Parsed:
     bboxes: np.ndarray  # (n, 4) int32 [y1, x1, y2, x2], exclusive max
     sizes: np.ndarray  # (n, 3) float32 NOCS extents
     pixels: list[np.ndarray]  # flat (row-major) pixel indices of each instance mask, ascending
-    coord: np.ndarray  # (480, 640, 3) uint8 BGR coord map
+    coord: np.ndarray  # (480, 640, 3) uint8 RGB coord map
     depth: np.ndarray  # (480, 640) uint16 mm
 
 
@@ -307,7 +307,7 @@ def parse_frame(root: Path, split: Split, rel: str, skipped: list, cache: dict) 
 
 
 def _read_frame_images(base: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A frame's depth, mask and BGR coord map (S3); raises :class:`Drop` for a missing or bad file."""
+    """A frame's depth, mask and RGB coord map (S3); raises :class:`Drop` for a missing or bad file."""
     missing = [s for s in FRAME_FILES if not os.path.exists(f"{base}{s}")]
     if missing:
         raise Drop(f"missing frame files: {', '.join(m.lstrip('_') for m in missing)}")
@@ -316,7 +316,7 @@ def _read_frame_images(base: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         mask = load_mask(f"{base}_mask.png")
     except BadFrameError as e:
         raise Drop(f"bad frame file: {e.reason} {e.path}") from None
-    coord = png.imread(f"{base}_coord.png", cv2.IMREAD_UNCHANGED)  # 8-bit BGR(A) as OpenCV decodes it
+    coord = png.imread(f"{base}_coord.png", cv2.IMREAD_UNCHANGED, rgb=True)  # 8-bit RGB(A): OpenCV's, reversed
     if coord is not None and coord.ndim == 3 and coord.dtype == np.uint8 and coord.shape[2] == 4:
         coord = np.ascontiguousarray(coord[:, :, :3])
     if coord is None or coord.shape != (*mask.shape, 3) or coord.dtype != np.uint8:
@@ -341,13 +341,11 @@ def _pixels_by_id(flat: np.ndarray) -> dict[int, np.ndarray]:
     order of ``np.nonzero(mask == id)``), from one stable sort instead of a pass over the image per id."""
     fg = np.flatnonzero(flat != MASK_BACKGROUND)
     ids = flat[fg]
-    order = np.argsort(ids, kind="stable")
-    fg, ids = fg[order], ids[order]
-    starts = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]])
-    out = {}
-    for a, b in zip(starts, np.r_[starts[1:], len(ids)]):
-        out[int(ids[a])] = fg[a:b]
-    return out
+    fg = fg[np.argsort(ids, kind="stable")]
+    counts = np.bincount(ids, minlength=256)
+    present = np.flatnonzero(counts)
+    ends = np.cumsum(counts[present])
+    return {int(i): fg[b - n : b] for i, n, b in zip(present, counts[present], ends)}
 
 
 #: The reference's float32 decoding of an 8-bit coord value, minus 0.5, for x and y (``v / 255 - 0.5``) and for
@@ -360,9 +358,9 @@ def _nocs_columns(coord: np.ndarray, idx: np.ndarray) -> np.ndarray:
     """``_nocs(coord, idx) - 0.5`` as ``(3, N)`` float64: the same float32 values, looked up per channel."""
     c = np.take(coord.reshape(-1, 3), idx, axis=0)  # (a quarter of fancy indexing's time on rows of 3 bytes)
     out = np.empty((3, len(idx)))
-    np.take(_COORD_XY, c[:, 2], out=out[0])
+    np.take(_COORD_XY, c[:, 0], out=out[0])
     np.take(_COORD_XY, c[:, 1], out=out[1])
-    np.take(_COORD_Z, c[:, 0], out=out[2])
+    np.take(_COORD_Z, c[:, 2], out=out[2])
     return out
 
 
@@ -381,7 +379,7 @@ def _pixel_offsets(shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
 
 def _nocs(coord: np.ndarray, idx: np.ndarray) -> np.ndarray:
     """The reference's coord decoding at flat pixels: RGB / 255 in float32, z -> 1 - z -> ``(N, 3)``."""
-    c = np.take(coord.reshape(-1, 3), idx, axis=0)[:, ::-1].astype(np.float32) / 255
+    c = np.take(coord.reshape(-1, 3), idx, axis=0).astype(np.float32) / 255
     c[:, 2] = 1 - c[:, 2]
     return c  # in [0, 1] by construction: the reference's clip changes nothing
 
@@ -567,6 +565,7 @@ _CTX: dict = {}
 def _init(ctx: dict) -> None:
     _CTX.clear()
     _CTX.update(ctx)
+    png.reuse_freed_buffers()  # a frame's buffers reused, not faulted in again (a third of a frame's time here)
 
 
 def _frame_task(task: tuple[str, str]) -> dict:

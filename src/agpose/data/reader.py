@@ -89,13 +89,15 @@ class BadFrameError(DataError):
 
 
 # ------------------------------------------------------------------------------------------- file IO
-def _read_image(path: Path, what: str, flags: int, size: tuple[int, int] | None, fix: str) -> np.ndarray:
-    """``cv2.imread(path, flags)``, the released readers' call, with a :class:`BadFrameError` for a missing or
-    undecodable file (OpenCV returns None for both) and for a size other than ``size`` ``(width, height)``
-    (None: any size)."""
-    if not path.is_file():
+def _read_image(
+    path: Path, what: str, flags: int, size: tuple[int, int] | None, fix: str, rgb: bool = False
+) -> np.ndarray:
+    """``cv2.imread(path, flags)``, the released readers' call (``rgb``: its colours in RGB order), with a
+    :class:`BadFrameError` for a missing or undecodable file (OpenCV returns None for both) and for a size
+    other than ``size`` ``(width, height)`` (None: any size)."""
+    img = png.imread(path, flags, rgb=rgb)  # cv2.imread's array (libspng for the plain PNGs: agpose.data.png)
+    if img is None and not path.is_file():
         raise BadFrameError(path, f"missing {what}", fix)
-    img = png.imread(path, flags)  # cv2.imread's array (libspng for the plain PNGs: agpose.data.png)
     if img is None:
         raise BadFrameError(path, f"unreadable {what} (OpenCV cannot decode it: truncated, corrupt or no image)", fix)
     if size is not None and img.shape[1::-1] != tuple(size):
@@ -110,8 +112,7 @@ def load_color(
     colour decoding: an alpha channel is dropped, grey is replicated, 16-bit is scaled to 8), made contiguous.
 
     ``size`` is the expected ``(width, height)`` (HouseCat6D: 1096 x 852); ``fix`` the advice of the errors."""
-    bgr = _read_image(Path(path), "colour image", cv2.IMREAD_COLOR, size, fix)
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    return _read_image(Path(path), "colour image", cv2.IMREAD_COLOR, size, fix, rgb=True)
 
 
 def load_depth(
