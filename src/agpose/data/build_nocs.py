@@ -356,11 +356,12 @@ _COORD_Z = ((1 - np.arange(256, dtype=np.float32) / 255) - 0.5).astype(np.float6
 
 def _nocs_columns(coord: np.ndarray, idx: np.ndarray) -> np.ndarray:
     """``_nocs(coord, idx) - 0.5`` as ``(3, N)`` float64: the same float32 values, looked up per channel."""
-    c = np.take(coord.reshape(-1, 3), idx, axis=0)  # (a quarter of fancy indexing's time on rows of 3 bytes)
+    # np.take: a quarter of fancy indexing's time on rows of 3 bytes; then the channels as contiguous rows
+    c = np.ascontiguousarray(np.take(coord.reshape(-1, 3), idx, axis=0).T)
     out = np.empty((3, len(idx)))
-    np.take(_COORD_XY, c[:, 0], out=out[0])
-    np.take(_COORD_XY, c[:, 1], out=out[1])
-    np.take(_COORD_Z, c[:, 2], out=out[2])
+    np.take(_COORD_XY, c[0], out=out[0])
+    np.take(_COORD_XY, c[1], out=out[1])
+    np.take(_COORD_Z, c[2], out=out[2])
     return out
 
 
@@ -394,9 +395,10 @@ def camera_train_label(p: Parsed, rng: np.random.Generator) -> dict:
     fx, fy, _, _ = CAMERA_INTRINSICS
     col_cx, row_cy = _pixel_offsets(p.depth.shape)
     for i, idx in enumerate(p.pixels):
-        z = depth[idx]
+        z = np.take(depth, idx)
         keep = z > 0
-        idx, z = idx[keep], z[keep]
+        if not keep.all():
+            idx, z = idx[keep], z[keep]
         # (3, N) mm: the reference's back-projection (u - cx) z / fx, (v - cy) z / fy, z of integer pixels
         target = np.empty((3, len(idx)))
         np.multiply(col_cx[idx], z, out=target[0])
