@@ -112,6 +112,11 @@ def test_models_info_symmetries_hold_the_categories(
         )
         assert int(item["category"]) not in (2, 3) or torch.trace(item["rotation"]) >= torch.trace(flipped) - 1e-6
     assert {2, 3} <= seen
+    bottle = next(k for k, v in info.items() if "symmetries_continuous" in v)
+    info[bottle]["symmetries_discrete"] = [[1, 2, 3]]  # not a 4x4 matrix
+    (tabletop_root / "models" / "models_info.json").write_text(json.dumps(info))
+    with pytest.raises(DataError, match=rf"models_info.json: object {bottle}'s symmetries do not read \(ValueError"):
+        bop.BOPTrainDataset(tabletop_root, category_set="tabletop")
 
 
 @pytest.mark.slow

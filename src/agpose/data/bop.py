@@ -265,7 +265,12 @@ def check_symmetries(root: Path, categories: Categories) -> None:
         if (axis is None and group is None) or not {"symmetries_continuous", "symmetries_discrete"} & set(entry):
             unlisted += [obj_id] if axis is not None or group is not None else []
             continue
-        axes, own = _object_symmetries(entry)
+        try:
+            axes, own = _object_symmetries(entry)
+        except (KeyError, TypeError, ValueError) as err:
+            raise DataError(
+                f"{path}: object {obj_id}'s symmetries do not read ({type(err).__name__}: {err}); {FIX}"
+            ) from None
         wanted = [np.eye(3)[axis]] if axis is not None else []
         missing = [a for a in wanted if not any(abs(a @ b) > 1 - 1e-3 for b in axes)]
         for g in group if group is not None else ():
