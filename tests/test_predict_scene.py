@@ -152,10 +152,15 @@ def test_the_checkpoints_category_set_names_the_classes(checkpoint: Path, synthe
         (folder / f"{name}_meta.txt").write_text("1 mug\n")
     out = tmp_path / "poses.json"
     assert predict.main([str(own), "--frames", str(folder), "--out", str(out), "--no-progress"]) == 0
-    first = json.loads(out.read_text())["frames"][0]["instances"]
-    assert [(r["category"], r["class_id"]) for r in first] == [("box", 4), ("bowl", 2)]
+    doc = json.loads(out.read_text())
+    first = doc["frames"][0]["instances"]
+    assert doc["category_set"] == "tabletop" and [(r["category"], r["class_id"]) for r in first] == [
+        ("box", 4),
+        ("bowl", 2),
+    ]
     frame = {k: str(folder / f"{names[0]}_{k}.png") for k in ("color", "depth", "mask")}
     single = tmp_path / "single.json"
     argv = ["--color", frame["color"], "--depth", frame["depth"], "--mask", frame["mask"], "--instance", "1=bottle"]
     assert predict.main([str(own), *argv, "--out", str(single)]) == 0
-    assert json.loads(single.read_text())["instances"][0]["class_id"] == 3
+    doc = json.loads(single.read_text())
+    assert doc["category_set"] == "tabletop" and doc["instances"][0]["class_id"] == 3

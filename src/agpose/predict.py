@@ -17,8 +17,8 @@ Command line (masks from a NOCS-style instance PNG)::
 files: 1 bottle, 2 bowl, 3 camera, 4 can, 5 laptop, 6 mug (``2=1`` is a bottle); a checkpoint of a run on your own
 categories (``data.category_set``) takes theirs. A folder of frames: ``--scene DIR`` (a BOP scene) or ``--frames
 DIR`` (loose NOCS-style files), with pictures and keypoints: :mod:`agpose.predict_scene`. The JSON has ``units``,
-``intrinsics``, ``checkpoint``, ``weights`` (how they were chosen: :func:`agpose.checkpoint.weights_of`) and one
-entry per instance with ``category``, ``class_id`` (1-based),
+``intrinsics``, ``checkpoint``, ``weights`` (how they were chosen: :func:`agpose.checkpoint.weights_of`),
+``category_set`` (what the class ids number) and one entry per instance with ``category``, ``class_id`` (1-based),
 ``score`` (1.0: the masks are given, there is no detector), ``status`` and the camera-frame pose
 ``rotation`` (3x3), ``translation`` (m), ``size`` (m, positive extents); an instance with too few valid depth
 pixels has a ``status`` that says so and null pose fields.
@@ -210,7 +210,7 @@ UNITS = {
     "translation": "m, camera frame (OpenCV: x right, y down, z forward)",
     "size": "m, the box extents along the object axes (absolute values; NOCS coordinates: x_obj = |size| x_nocs)",
     "score": "detection score; 1.0 for every instance: the masks are given, there is no detector",
-    "class_id": "1-based NOCS id (" + CLASS_LIST + ")",
+    "class_id": "1-based id of the category set (NOCS: " + CLASS_LIST + ")",
 }
 #: ``--scene``'s ``units``: the frame's, and the keypoints'
 UNITS_SCENE = {
@@ -328,6 +328,7 @@ def main(argv: list[str] | None = None) -> int:
         "intrinsics": {"fx": fx, "fy": fy, "cx": cx, "cy": cy},
         "checkpoint": str(args.checkpoint),
         "weights": predictor.weights,
+        "category_set": predictor.category_set,
         "instances": records,
     }
     text = json.dumps(payload, indent=2)
@@ -360,7 +361,8 @@ def _main_scene(args: argparse.Namespace) -> int:
     except (OSError, ValueError) as err:  # DataError, InputError, CheckpointError are ValueErrors
         print(f"error: {err}", file=sys.stderr)
         return 2
-    payload = {"units": UNITS_SCENE, "checkpoint": str(args.checkpoint), "weights": predictor.weights, "frames": frames}
+    payload = {"units": UNITS_SCENE, "checkpoint": str(args.checkpoint), "weights": predictor.weights,
+               "category_set": predictor.category_set, "frames": frames}  # fmt: skip
     if args.frames is not None:
         payload["skipped"] = skipped
     write_outputs(payload, rows, args.out, args.bop_results)

@@ -13,15 +13,16 @@ value, its class as a 1-based id of the checkpoint's category set or a name, any
 a frame that lacks a file or has a bad one is skipped, named in the log and in the JSON's ``skipped``. The
 categories are the checkpoint's (``data.category_set`` of its run). Written:
 
-* ``--out FILE`` (else printed): JSON with ``units``, ``checkpoint``, ``weights`` and per image its
-  ``image`` path, ``intrinsics``, ``seconds`` and ``instances``: ``gt_index``, ``obj_id``, ``category``,
-  ``class_id``, ``score``, ``status``, the pose (``rotation``, ``translation`` m, ``size`` m) and the keypoints,
-  ``keypoints`` (k, 3) in the camera frame (m) and ``keypoints_nocs`` (k, 3), their NOCS coordinates;
-* ``--viz DIR``: one PNG per image, ``<scene>_<image id>.png`` (``--frames``: ``<name>.png``), the predicted boxes with their axes (red box,
-  axes x red, y green, z blue) and the keypoints (dots), drawn by :mod:`agpose.viz`;
-* ``--bop-results FILE.csv`` (``--scene`` only): the poses in the BOP results convention (``scene_id,im_id,obj_id,score,R,t,time``,
-  R row-wise, t in mm, the model pose: ``t_m2c = 1000 t - R c`` with ``c`` the model's box centre in mm), which
-  the BOP toolkit's ``inout.load_bop_results`` reads.
+* ``--out FILE`` (else printed): JSON with ``units``, ``checkpoint``, ``weights``, ``category_set`` and per image
+  its ``image`` path, ``intrinsics``, ``seconds`` and ``instances``: ``gt_index`` and ``obj_id`` (``--frames``:
+  ``instance``, the mask value), ``category``, ``class_id``, ``score``, ``status``, the pose (``rotation``,
+  ``translation`` m, ``size`` m) and the keypoints, ``keypoints`` (k, 3) in the camera frame (m) and
+  ``keypoints_nocs`` (k, 3), their NOCS coordinates; ``--frames`` adds ``skipped`` (each frame left out, why);
+* ``--viz DIR``: one PNG per image, ``<scene>_<image id>.png`` (``--frames``: ``<name>.png``), the predicted
+  boxes with their axes (red box, axes x red, y green, z blue) and the keypoints (dots), drawn by :mod:`agpose.viz`;
+* ``--bop-results FILE.csv`` (``--scene`` only): the poses in the BOP results convention
+  (``scene_id,im_id,obj_id,score,R,t,time``, R row-wise, t in mm, the model pose: ``t_m2c = 1000 t - R c`` with
+  ``c`` the model's box centre in mm), which the BOP toolkit's ``inout.load_bop_results`` reads.
 """
 
 from __future__ import annotations
