@@ -279,11 +279,8 @@ def _parser() -> argparse.ArgumentParser:
     return ap
 
 
-def main(argv: list[str] | None = None) -> int:
-    from agpose.data.reader import BadFrameError, load_color, load_depth, load_mask
-
-    ap = _parser()
-    args = ap.parse_args(argv)
+def _check_flags(ap: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """The outputs that exist already and the flag combinations the command refuses: one usage error each."""
     for flag, given in (("--out", args.out), ("--bop-results", args.bop_results)):
         if given is not None and given.exists():
             ap.error(f"{flag} {given} exists: choose a new file name (agpose never writes over a file)")
@@ -291,6 +288,14 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("give --scene DIR or --frames DIR, not both")
     if args.frames is not None and args.bop_results is not None:
         ap.error("--bop-results needs --scene (the BOP models give the model frame); --frames writes the JSON")
+
+
+def main(argv: list[str] | None = None) -> int:
+    from agpose.data.reader import BadFrameError, load_color, load_depth, load_mask
+
+    ap = _parser()
+    args = ap.parse_args(argv)
+    _check_flags(ap, args)
     if args.scene is not None or args.frames is not None:
         return _main_scene(args)
     if not (args.color and args.depth and args.mask):
