@@ -67,6 +67,10 @@ class CategorySet:
     axes: tuple[tuple[int, int], ...] = ()
     groups: tuple[tuple[int, tuple[float, ...]], ...] = ()
 
+    def is_symmetric(self, category: int) -> bool:
+        """Whether ``category`` has a symmetry to canonicalise (an axis or a group; the handle rule aside)."""
+        return category in self.symmetric_ids or any(c == category for c, _ in self.groups)
+
     def axis(self, category: int) -> int | None:
         """The continuous symmetry axis of ``category`` (0 x, 1 y, 2 z), or None."""
         if category not in self.symmetric_ids:

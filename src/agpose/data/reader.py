@@ -411,7 +411,8 @@ class TrainReader(Reader):
         (M, 3); ``tree`` an optional KD-tree of the model points for ``pc_mask``."""
         pts, rgb, choose = inputs
         rot = torch.as_tensor(np.asarray(rotation, dtype=np.float32).reshape(3, 3))
-        rot = canonical_rotation(rot[None], torch.tensor([category]), self.symmetry)[0]
+        if self.symmetry.is_symmetric(category):  # (the torch calls only where they change something)
+            rot = canonical_rotation(rot[None], torch.tensor([category]), self.symmetry)[0]
         t = np.asarray(translation, dtype=np.float32).reshape(3)
         s = np.asarray(size, dtype=np.float32).reshape(3)
         if self.object_aware:
