@@ -17,13 +17,16 @@ over 5-point Umeyama fits, then one Umeyama fit on the best inlier set. Written 
 The arithmetic is the reference's (float64, population variances, the reflection fix), on ``(3, N)`` arrays
 with a few vectorised calls instead of its homogeneous ``(4, N)`` matrices, squared residuals against the
 squared threshold (no square root per point), and the covariance of the uncentred target with the centred
-source (the same sum, less the target's mean times a sum of zero). Sums round in another order and a square can round across the
-threshold, so a residual within an ulp of it can fall on the other side: results equal the reference's to
-float tolerance, not to the bit.
+source (the same sum, less the target's mean times a sum of zero). The 3 x 3 SVD is OpenCV's, not LAPACK's
+(NumPy's): the two may flip the signs of a pair of singular vectors, which leaves ``U V^T``, the reflection
+test and so the fit unchanged. Sums round in another order and a square can round across the threshold, so a
+residual within an ulp of it can fall on the other side: results equal the reference's to float tolerance, not
+to the bit.
 """
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 __all__ = ["AlignmentError", "umeyama", "fit_columns", "MAX_ITERATIONS"]
@@ -62,10 +65,11 @@ def umeyama(
         src_sq = float(np.einsum("ij,ij->", src_c, src_c))
     else:
         src_mean, src_c, src_sq = centred
-    cov = target @ src_c.T / n
+    cov = np.einsum("ik,jk->ij", target, src_c) / n  # (a 3 x 3 product of long rows: einsum beats BLAS here)
     if np.isnan(cov).any():
         raise AlignmentError(f"NaN in the similarity fit's input ({n} points)")
-    u, d, vh = np.linalg.svd(cov)
+    d, u, vh = cv2.SVDecomp(cov)  # a third of np.linalg.svd's call cost
+    d = d.ravel()
     if _det3(u) * _det3(vh) < 0.0:
         d[-1] = -d[-1]
         u[:, -1] = -u[:, -1]
@@ -91,7 +95,7 @@ def fit_columns(src: np.ndarray, tgt: np.ndarray, rng: np.random.Generator) -> t
         idx = rng.integers(0, n, size=5)
         if best_ratio == 1.0:  # nothing can beat it: the reference stops here (i = 1), its fit unused
             break
-        scale, rot, trans = umeyama(src[:, idx], tgt[:, idx])
+        scale, rot, trans = umeyama(src.take(idx, axis=1), tgt.take(idx, axis=1))
         np.matmul(scale * rot, src, out=diff)
         diff += trans[:, None]
         diff -= tgt
@@ -105,4 +109,4 @@ def fit_columns(src: np.ndarray, tgt: np.ndarray, rng: np.random.Generator) -> t
         raise AlignmentError(f"RANSAC best inlier ratio {best_ratio:.3f} < {MIN_INLIER_RATIO} ({n} points)")
     if best_idx is None:
         return umeyama(src, tgt, (src_mean, centred, float(np.add.reduce(sq))))
-    return umeyama(src[:, best_idx], tgt[:, best_idx])
+    return umeyama(src.take(best_idx, axis=1), tgt.take(best_idx, axis=1))
