@@ -42,6 +42,7 @@ run of the reference scripts is matched (``tests/data/raw_nocs``).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -408,7 +409,7 @@ def camera_train_label(p: Parsed, rng: np.random.Generator) -> dict:
         target[2] = z
         try:
             s, rot, t = fit_columns(_nocs_columns(p.coord, idx), target, rng)
-        except (AlignmentError, np.linalg.LinAlgError) as e:
+        except (AlignmentError, cv2.error) as e:
             raise Drop(f"similarity fit failed: instance {p.instance_ids[i]}, {e}") from None
         scales[i], rots[i], trans[i] = s / 1000.0, rot, t / 1000.0
     return _train_label(p, scales, rots, trans)
@@ -623,28 +624,37 @@ def _read_journals(state: Path) -> tuple[dict[str, dict], dict[str, dict]]:
     return frames, models
 
 
-def _pool(workers: int, ctx: dict):
+@contextlib.contextmanager
+def _workers(workers: int, n_tasks: int, ctx: dict):
+    """A pool of ``workers`` processes set up with ``ctx`` (None: one worker or one task, run in this process),
+    open for every batch of one stage: the workers start, and warm up, once."""
+    if workers <= 1 or n_tasks < 2:
+        _init(ctx)
+        yield None
+        return
     import multiprocessing as mp
 
     method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
-    return mp.get_context(method).Pool(workers, initializer=_init, initargs=(ctx,))
+    with mp.get_context(method).Pool(workers, initializer=_init, initargs=(ctx,)) as pool:
+        yield pool
 
 
-def _run(tasks: list, fn, workers: int, ctx: dict, desc: str, unit: str, progress: bool) -> Iterator[dict]:
+def _run(tasks: list, fn, pool, workers: int, desc: str, unit: str, progress: bool) -> Iterator[dict]:
+    """``fn`` of every task, in any order, by the ``workers`` processes of ``pool`` (None: in this process),
+    with a progress bar. Chunks of at most 8 tasks: a short tail, where one worker ends its last chunk alone."""
     from tqdm import tqdm
 
     bar = tqdm(total=len(tasks), desc=desc, unit=unit, disable=not progress or not tasks, dynamic_ncols=True)
     try:
-        if workers <= 1 or len(tasks) < 2:
-            _init(ctx)
+        if pool is None:
             for t in tasks:
                 yield fn(t)
                 bar.update()
         else:
-            with _pool(workers, ctx) as pool:
-                for out in pool.imap_unordered(fn, tasks, chunksize=max(1, min(16, len(tasks) // (8 * workers)))):
-                    yield out
-                    bar.update()
+            chunk = max(1, min(8, len(tasks) // (8 * workers)))
+            for out in pool.imap_unordered(fn, tasks, chunksize=chunk):
+                yield out
+                bar.update()
     finally:
         bar.close()
 
@@ -788,7 +798,8 @@ def _model_stage(ctx: dict, jobs: list, done: dict[str, dict], draws: ReferenceD
     share = [j for i, j in enumerate(jobs) if i % n_shards == k or (test and SPLITS[j[0]].test)]
     todo = [j for j in share if f"{j[0]}/{j[1]}" not in done]
     results = [done[f"{j[0]}/{j[1]}"] for j in share if f"{j[0]}/{j[1]}" in done]
-    results += list(_run(todo, _model_task, ctx["workers"], ctx, "models", "model", ctx["progress"]))
+    with _workers(ctx["workers"], len(todo), ctx) as pool:
+        results += list(_run(todo, _model_task, pool, ctx["workers"], "models", "model", ctx["progress"]))
     if todo:
         path = ctx["state"] / f"models-{k + 1}of{n_shards}.pkl"
         with open(path.with_suffix(".tmp"), "wb") as f:
@@ -829,16 +840,18 @@ def _frame_stage(
         t for i, t in enumerate(tasks)
         if i % n_shards == k and not _finished(ctx["root"], done.get(f"{SPLITS[t[0]].source}/{t[1]}"))
     ]  # fmt: skip
-    with open(ctx["state"] / f"journal-{k + 1}of{n_shards}.jsonl", "a") as journal:
-        for split in active:  # one pool a split: its own bar, and its own rate in the stages
-            t_split, todo_split = time.perf_counter(), [t for t in todo if t[0] == split.name]
-            for e in _run(
-                todo_split, _frame_task, ctx["workers"], ctx, f"frames {split.name}", "frame", ctx["progress"]
-            ):
+    journal_path = ctx["state"] / f"journal-{k + 1}of{n_shards}.jsonl"
+    t_split = time.perf_counter()  # the first split's time includes the pool's start
+    with open(journal_path, "a") as journal, _workers(ctx["workers"], len(todo), ctx) as pool:
+        for split in active:  # one pool for all; a bar and a rate in the stages a split
+            todo_split = [t for t in todo if t[0] == split.name]
+            bar = (f"frames {split.name}", "frame", ctx["progress"])
+            for e in _run(todo_split, _frame_task, pool, ctx["workers"], *bar):
                 journal.write(json.dumps(e) + "\n")
                 journal.flush()
                 entries[e["f"]] = e
             stages[f"frames {split.name}"] = (len(todo_split), time.perf_counter() - t_split)
+            t_split = time.perf_counter()
     return entries
 
 
