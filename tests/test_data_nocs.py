@@ -182,6 +182,8 @@ def test_loaders_read_pngs_as_the_released_cv2_imread(tmp_path):
     enc = np.dstack([mm % 256, mm // 256, np.zeros_like(mm)]).astype(np.uint8)  # R low byte, G high byte
     Image.fromarray(enc).save(tmp_path / "d3.png")
     assert load_depth(tmp_path / "d3.png", size=size).tolist() == [[1234, 0, 0, 65535, 700]] * 4
+    Image.fromarray(np.dstack([enc, np.full((4, 5), 7, np.uint8)])).save(tmp_path / "d4.png")  # with alpha
+    assert load_depth(tmp_path / "d4.png", size=size).tolist() == [[1234, 0, 0, 65535, 700]] * 4
     Image.fromarray(mm.astype(np.uint16)).save(tmp_path / "d16.png")
     assert np.array_equal(load_depth(tmp_path / "d16.png", size=size), mm.astype(np.uint16))
     with pytest.raises(BadFrameError, match="bad depth image .*expected a 16-bit single-channel"):

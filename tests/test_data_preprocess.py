@@ -127,6 +127,10 @@ def test_decode_depth_both_encodings():
     enc[1, 0] = (0, 32001 // 256, 32001 % 256)  # "no depth"
     out = dp.decode_depth(enc)
     assert out.dtype == np.uint16 and out.tolist() == [[0, 1234], [0, 0]]
+    rgb = enc[:, :, ::-1]  # the same pixels in RGB order, as a strided view, and with an alpha channel
+    for pixels in (rgb, np.ascontiguousarray(rgb), np.dstack([rgb, np.full((2, 2), 9, np.uint8)])):
+        out = dp.decode_depth(pixels, rgb=True)
+        assert out.dtype == np.uint16 and out.tolist() == [[0, 1234], [0, 0]]
     with pytest.raises(ValueError):
         dp.decode_depth(np.zeros((2, 2), np.uint8))
 

@@ -267,8 +267,7 @@ def parse_frame(root: Path, split: Split, rel: str, skipped: list, cache: dict) 
     meta = _read_meta(base)
     out = Parsed([], [], [], np.zeros((0, 4), np.int32), np.zeros((0, 3), np.float32), [], coord, depth)
     boxes, sizes = [], []
-    valid = depth.ravel() > 0
-    width = mask.shape[1]
+    depth_flat, width = depth.ravel(), mask.shape[1]
     for inst_id, cls_id, info in meta:
         if cls_id == 0:
             skipped.append((inst_id, "distractor (class 0)"))
@@ -290,7 +289,7 @@ def parse_frame(root: Path, split: Split, rel: str, skipped: list, cache: dict) 
         y1, y2, x1, x2 = idx[0] // width, idx[-1] // width + 1, cols.min(), cols.max() + 1
         if x2 - x1 > MAX_BOX[0] or y2 - y1 > MAX_BOX[1]:
             raise Drop(f"box over 600 x 440 px (a rendering error): instance {inst_id}, {x2 - x1} x {y2 - y1} px")
-        n_depth = int(np.count_nonzero(valid[idx]))
+        n_depth = int(np.count_nonzero(np.take(depth_flat, idx)))
         if n_depth < MIN_DEPTH_PIXELS:
             skipped.append((inst_id, f"fewer than {MIN_DEPTH_PIXELS} mask pixels with depth: {n_depth}"))
             continue
@@ -397,16 +396,17 @@ def camera_train_label(p: Parsed, rng: np.random.Generator) -> dict:
     col_cx, row_cy = _pixel_offsets(p.depth.shape)
     for i, idx in enumerate(p.pixels):
         z = np.take(depth, idx)
-        keep = z > 0
-        if not keep.all():
+        if not z.all():
+            keep = z > 0
             idx, z = idx[keep], z[keep]
         # (3, N) mm: the reference's back-projection (u - cx) z / fx, (v - cy) z / fy, z of integer pixels
         target = np.empty((3, len(idx)))
-        np.multiply(col_cx[idx], z, out=target[0])
-        np.multiply(row_cy[idx], z, out=target[1])
+        target[2] = z
+        np.take(col_cx, idx, out=target[0])
+        np.take(row_cy, idx, out=target[1])
+        target[:2] *= target[2]
         target[0] /= fx
         target[1] /= fy
-        target[2] = z
         try:
             s, rot, t = fit_columns(_nocs_columns(p.coord, idx), target, rng)
         except (AlignmentError, cv2.error) as e:

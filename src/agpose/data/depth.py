@@ -18,18 +18,22 @@ __all__ = ["FILL_REACH", "decode_depth", "fill_missing"]
 _ENCODED_NO_DEPTH = 32001
 
 
-def decode_depth(arr: np.ndarray) -> np.ndarray:
+def decode_depth(arr: np.ndarray, *, rgb: bool = False) -> np.ndarray:
     """Depth PNG pixels as ``cv2.imread(path, cv2.IMREAD_UNCHANGED)`` returns them -> ``(H, W)`` uint16 millimetres.
 
     Accepts a single-channel 16-bit image (used as is) or a 3- or 4-channel 8-bit encoded image in OpenCV's BGR
-    order, decoded as the released ``load_depth``: ``256 * ch1 + ch2`` (green high byte, red low byte), 32001
-    meaning "no depth". Raises ``ValueError`` for anything else.
+    order (``rgb``: in RGB order), decoded as the released ``load_depth``: ``256 * ch1 + ch2`` in BGR order
+    (green high byte, red low byte), 32001 meaning "no depth". Raises ``ValueError`` for anything else.
     """
     if arr.ndim == 2 and arr.dtype == np.uint16:
         return arr
     if arr.ndim == 3 and arr.shape[2] >= 3 and arr.dtype == np.uint8:
-        d = arr[:, :, 1].astype(np.uint16) * np.uint16(256) + arr[:, :, 2]
-        d[d == _ENCODED_NO_DEPTH] = 0
+        if rgb:  # each pixel's first two bytes, red then green, read as one little-endian 16-bit number
+            a = np.ascontiguousarray(arr)
+            d = np.ndarray(a.shape[:2], "<u2", a, 0, a.strides[:2]).astype(np.uint16)
+        else:
+            d = arr[:, :, 1].astype(np.uint16) * np.uint16(256) + arr[:, :, 2]
+        d *= d != _ENCODED_NO_DEPTH  # 0 where no depth (a third of a masked assignment's time)
         return d
     raise ValueError(
         f"unsupported depth image (shape {arr.shape}, dtype {arr.dtype}): expected a 16-bit single-channel "

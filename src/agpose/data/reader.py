@@ -121,9 +121,9 @@ def load_depth(
     """``_depth.png`` / ``_composed.png`` -> ``(480, 640)`` uint16 millimetres (both encodings), read as the
     released ``cv2.imread(path, -1)``."""
     path = Path(path)
-    arr = _read_image(path, "depth image", cv2.IMREAD_UNCHANGED, size, fix)
+    arr = _read_image(path, "depth image", cv2.IMREAD_UNCHANGED, size, fix, rgb=True)  # no channel reordering
     try:
-        return dp.decode_depth(arr)
+        return dp.decode_depth(arr, rgb=True)
     except ValueError as e:
         raise BadFrameError(path, f"bad depth image ({e})", fix) from e
 
