@@ -10,11 +10,13 @@ sha256-checked, its imports stubbed, its draws from a seeded generator, the NumP
 copy of the tree, in this process. Ours runs ``agpose.data.build_nocs.build`` on another copy with ``--workers``
 processes (default: the cores).
 
-Printed per stage, for each side: the work done and its rate. Frames (S2-S5: lists, parsing, CAMERA RANSAC +
-Umeyama, REAL PnP) count the training frames that exist on disk; models (S1) the meshes. The tree is written by
-``python -m agpose.data.synthetic --layout nocs-raw`` (``--n-train`` frames per training split; its test splits
-and models are kept small, ``--n-models`` per category). The goal (issue 38): ours at least 10x the reference's
-frames per second on 2 cores.
+``--rounds R`` (default 2) runs the reference and then ours R times, each on a fresh copy, so that the two
+sides share the machine's slower and faster minutes; the ratios pool the rounds (work and seconds summed per
+side), and each round's ratios are printed too. Printed per stage, for each side and round: the work done and
+its rate. Frames (S2-S5: lists, parsing, CAMERA RANSAC + Umeyama, REAL PnP) count the training frames that exist
+on disk; models (S1) the meshes. The tree is written by ``python -m agpose.data.synthetic --layout nocs-raw``
+(``--n-train`` frames per training split; its test splits and models are kept small, ``--n-models`` per
+category). The goal (issue 38): ours at least 10x the reference's frames per second on 2 cores.
 """
 
 from __future__ import annotations
@@ -44,6 +46,68 @@ def training_frames(root: Path, source: str) -> int:
     return sum(1 for _ in (root / source / "train").rglob("*_color.png"))
 
 
+STAGES = ("models (S1)", "camera/train frames (S4)", "real/train frames (S5)")
+#: the real download's training frames: 275,000 CAMERA and about 4,300 REAL
+DOWNLOAD_MIX = {"camera/train frames (S4)": 275_000, "real/train frames (S5)": 4_300}
+
+
+def time_reference(maker, ref, tree: Path, dest: Path, n_models: int, per_split: dict) -> dict:
+    """The reference on a copy of the tree: ``stage -> (count, seconds)``."""
+    _, timings = maker.run_reference(ref, tree, dest, maker.SEEDS["A"])
+    s = timings["seconds"]
+    return {
+        STAGES[0]: (n_models, s["S1 save_nocs_model_to_file"]),
+        STAGES[1]: (per_split["camera/train"], s["S4 annotate_camera_train"]),
+        STAGES[2]: (per_split["real/train"], s["S5 annotate_real_train"]),
+    }
+
+
+def time_ours(tree: Path, dest: Path, workers: int, per_split: dict) -> dict:
+    """``prepare --build`` on a copy of the tree: ``stage -> (count, seconds)``."""
+    from agpose.data import build_nocs
+
+    shutil.copytree(tree, dest, symlinks=True)
+    summary = build_nocs.build(dest, workers=workers, progress=False, log=lambda *_: None)
+    assert summary is not None
+    st = summary.stages
+    return {
+        STAGES[0]: st["models"],
+        STAGES[1]: (per_split["camera/train"], st["frames camera/train"][1]),
+        STAGES[2]: (per_split["real/train"], st["frames real/train"][1]),
+    }
+
+
+def pooled(runs: list[dict]) -> dict:
+    """Rounds pooled: ``stage -> (count, seconds)`` summed over them."""
+    return {k: (sum(r[k][0] for r in runs), sum(r[k][1] for r in runs)) for k in STAGES}
+
+
+def print_report(rows: list[tuple[str, dict]], ref_runs: list[dict], our_runs: list[dict]) -> None:
+    print(f"\n| {'run':<28} | {'stage':<26} | count | seconds |  per s |")
+    print(f"|{'-' * 30}|{'-' * 28}|-------|---------|--------|")
+    for name, stages in rows:
+        for stage, (n, sec) in stages.items():
+            print(f"| {name:<28} | {stage:<26} | {n:5d} | {sec:7.2f} | {n / sec:6.1f} |")
+    if not ref_runs:
+        return
+    rate = {
+        side: {k: n / sec for k, (n, sec) in pooled(runs).items()}
+        for side, runs in (("ref", ref_runs), ("our", our_runs))
+    }
+    ratios = {k: rate["our"][k] / rate["ref"][k] for k in STAGES}
+    per_round = [{k: (o[k][0] / o[k][1]) / (r[k][0] / r[k][1]) for k in STAGES} for r, o in zip(ref_runs, our_runs)]
+    print(
+        f"\nours / reference, per second, {len(ref_runs)} rounds pooled: "
+        + ", ".join(f"{k} {v:.1f}x" for k, v in ratios.items())
+    )
+    if len(per_round) > 1:
+        print("each round: " + "; ".join(", ".join(f"{v:.1f}x" for v in r.values()) for r in per_round))
+    t_ref = sum(n / rate["ref"][k] for k, n in DOWNLOAD_MIX.items())
+    t_our = sum(n / rate["our"][k] for k, n in DOWNLOAD_MIX.items())
+    print(f"the downloads' training frames at these rates: reference {t_ref / 3600:.1f} h, ours {t_our / 60:.1f} min "
+          f"({t_ref / t_our:.1f}x)")  # fmt: skip
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("dpdn", type=Path, nargs="?", help="Self-DPDN checkout (work tree or git dir)")
@@ -53,6 +117,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--n-models", type=int, default=2, help="generated models per category and split (default 2)")
     p.add_argument("--seed", type=int, default=31, help="generator seed")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="our processes (default: the cores)")
+    p.add_argument("--rounds", type=int, default=2, help="reference-then-ours rounds, pooled (default 2)")
     p.add_argument("--no-reference", action="store_true", help="time ours alone")
     a = p.parse_args(argv)
     if not a.no_reference and (a.dpdn is None or a.spd is None):
@@ -71,47 +136,23 @@ def main(argv: list[str] | None = None) -> int:
             )  # fmt: skip
             print(f"raw tree: {tree} ({time.perf_counter() - t0:.1f} s to generate)")
         per_split = {f"{s}/train": training_frames(tree, s) for s in ("camera", "real")}
-        frames = sum(per_split.values())
         n_models = len(build_nocs.model_jobs(tree))
-        print(f"{frames} training frames on disk, {n_models} meshes; {platform.processor() or platform.machine()}, "
-              f"{os.cpu_count()} cores, Python {platform.python_version()}")  # fmt: skip
-        rows = []
+        print(f"{sum(per_split.values())} training frames on disk, {n_models} meshes; "
+              f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}")  # fmt: skip
+        maker = ref = None
         if not a.no_reference:
             maker = load_maker()
             ref = maker.import_reference(maker.read_sources(a.dpdn, a.spd, work / "code"))
-            _, timings = maker.run_reference(ref, tree, work / "reference", maker.SEEDS["A"])
-            s = timings["seconds"]
-            rows.append(("reference (1 process)", {
-                "models (S1)": (n_models, s["S1 save_nocs_model_to_file"]),
-                "camera/train frames (S4)": (per_split["camera/train"], s["S4 annotate_camera_train"]),
-                "real/train frames (S5)": (per_split["real/train"], s["S5 annotate_real_train"]),
-            }))  # fmt: skip
-        ours = work / "ours"
-        shutil.copytree(tree, ours, symlinks=True)
-        summary = build_nocs.build(ours, workers=a.workers, progress=False, log=lambda *_: None)
-        assert summary is not None
-        st = summary.stages
-        rows.append((f"agpose ({a.workers} processes)", {
-            "models (S1)": st["models"],
-            "camera/train frames (S4)": (per_split["camera/train"], st["frames camera/train"][1]),
-            "real/train frames (S5)": (per_split["real/train"], st["frames real/train"][1]),
-        }))  # fmt: skip
-    print(f"\n| {'run':<24} | {'stage':<26} | count | seconds |  per s |")
-    print(f"|{'-' * 26}|{'-' * 28}|-------|---------|--------|")
-    for name, stages in rows:
-        for stage, (n, sec) in stages.items():
-            print(f"| {name:<24} | {stage:<26} | {n:5d} | {sec:7.2f} | {n / sec:6.1f} |")
-    if len(rows) == 2:
-        ref_st, our_st = rows[0][1], rows[1][1]
-        ratios = {k: (our_st[k][0] / our_st[k][1]) / (ref_st[k][0] / ref_st[k][1]) for k in ref_st}
-        print("\nours / reference, per second: " + ", ".join(f"{k} {v:.1f}x" for k, v in ratios.items()))
-        camera = ref_st["camera/train frames (S4)"][0]
-        # the real download's mix: 275,000 CAMERA and about 4,300 REAL training frames
-        mix = {"camera/train frames (S4)": 275_000, "real/train frames (S5)": 4_300}
-        t_ref = sum(n * ref_st[k][1] / ref_st[k][0] for k, n in mix.items())
-        t_our = sum(n * our_st[k][1] / our_st[k][0] for k, n in mix.items())
-        print(f"the downloads' training frames at these rates: reference {t_ref / 3600:.1f} h, ours {t_our / 60:.1f} min "
-              f"({t_ref / t_our:.1f}x; {camera} CAMERA frames timed)")  # fmt: skip
+        rows, ref_runs, our_runs = [], [], []
+        for r in range(a.rounds):
+            if maker is not None:
+                ref_runs.append(time_reference(maker, ref, tree, work / f"reference-{r}", n_models, per_split))
+                rows.append((f"reference (1 process), {r + 1}", ref_runs[-1]))
+            our_runs.append(time_ours(tree, work / f"ours-{r}", a.workers, per_split))
+            rows.append((f"agpose ({a.workers} processes), {r + 1}", our_runs[-1]))
+            shutil.rmtree(work / f"reference-{r}", ignore_errors=True)
+            shutil.rmtree(work / f"ours-{r}", ignore_errors=True)
+    print_report(rows, ref_runs, our_runs)
     return 0
 
 
