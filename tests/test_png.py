@@ -3,6 +3,7 @@ RGBA), by OpenCV for the rest (16 bits, palette, transparency chunk, grey + alph
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import cv2
@@ -82,3 +83,22 @@ def test_the_synthetic_frames_decode_as_opencv_decodes_them(synthetic_root: Path
     for f in files:
         for flag in FLAGS.values():
             assert np.array_equal(png.imread(f, flag), cv2.imread(str(f), flag)), f
+
+
+def _buffers_kept_after_a_read(path: Path) -> bool:
+    from agpose.data import reader
+
+    reader.load_color(path, size=None)
+    return reader._BUFFERS_KEPT_IN == os.getpid()
+
+
+def test_loader_workers_keep_freed_buffers_and_the_main_process_does_not(tmp_path: Path) -> None:
+    """A DataLoader worker turns on png.reuse_freed_buffers at its first read; the main process keeps glibc's
+    defaults (a training process should give freed memory back)."""
+    from torch.utils.data import DataLoader
+
+    path = tmp_path / "c.png"
+    Image.fromarray(np.zeros((4, 5, 3), np.uint8)).save(path)
+    assert not _buffers_kept_after_a_read(path)
+    loader = DataLoader([path, path], batch_size=None, num_workers=1, collate_fn=_buffers_kept_after_a_read)
+    assert list(loader) == [True, True]

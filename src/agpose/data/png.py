@@ -89,9 +89,9 @@ def reuse_freed_buffers(size: int = 256 << 20) -> bool:
     glibc gives each freed block over 128 KiB back to the system and maps fresh pages for the next one, so every
     decoded frame (a 921,600-byte coord map, and its copies) pays a page fault per 4 KiB: on the project's
     virtual machine that doubled the cost of decoding a PNG and converting its channels. A process that decodes
-    frame after frame (``prepare --build``'s workers) calls this once; freed memory then stays with the process
-    (up to ``4 * size`` at the top of its heap) rather than going back to the system. A no-op (False) where the
-    C library is not glibc.
+    frame after frame (``prepare --build``'s workers, the training loaders' workers) calls this once; freed
+    memory then stays with the process (up to ``4 * size`` at the top of its heap) rather than going back to the
+    system. A no-op (False) where the C library is not glibc.
     """
     import ctypes
     import ctypes.util
