@@ -7,8 +7,8 @@
 ``DPDN_CHECKOUT`` / ``SPD_CHECKOUT``: JiehongLin/Self-DPDN and mentian/object-deformnet, a work tree or a git
 directory; the reference runs as ``tests/data/raw_nocs/make_raw_reference.py`` runs it (the pinned commits,
 sha256-checked, its imports stubbed, its draws from a seeded generator, the NumPy 2 depth decode mended), on a
-copy of the tree, in this process. Ours runs ``agpose.data.build_nocs.build`` on another copy with ``--workers``
-processes (default: the cores).
+copy of the tree, in one fresh Python process. Ours runs ``agpose.data.build_nocs.build`` on another copy, from
+a fresh process as the command does, with ``--workers`` processes (default: the cores).
 
 ``--rounds R`` (default 2) runs the reference and then ours R times, each on a fresh copy, so that the two
 sides share the machine's slower and faster minutes; the ratios pool the rounds (work and seconds summed per
@@ -51,8 +51,10 @@ STAGES = ("models (S1)", "camera/train frames (S4)", "real/train frames (S5)")
 DOWNLOAD_MIX = {"camera/train frames (S4)": 275_000, "real/train frames (S5)": 4_300}
 
 
-def time_reference(maker, ref, tree: Path, dest: Path, n_models: int, per_split: dict) -> dict:
+def time_reference(checkouts: tuple[Path, Path], tree: Path, dest: Path, n_models: int, per_split: dict) -> dict:
     """The reference on a copy of the tree: ``stage -> (count, seconds)``."""
+    maker = load_maker()
+    ref = maker.import_reference(maker.read_sources(*checkouts, dest.with_name(dest.name + "-code")))
     _, timings = maker.run_reference(ref, tree, dest, maker.SEEDS["A"])
     s = timings["seconds"]
     return {
@@ -75,6 +77,17 @@ def time_ours(tree: Path, dest: Path, workers: int, per_split: dict) -> dict:
         STAGES[1]: (per_split["camera/train"], st["frames camera/train"][1]),
         STAGES[2]: (per_split["real/train"], st["frames real/train"][1]),
     }
+
+
+def in_fresh_process(fn, *args):
+    """``fn(*args)`` in a new Python process, as a user's command runs: nothing of this process's heap, threads
+    or imports (the generator's, the other side's) carries over into the timing (forked from a process that had
+    run the reference, our workers labelled about 10% fewer CAMERA frames a second)."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as ex:
+        return ex.submit(fn, *args).result()
 
 
 def pooled(runs: list[dict]) -> dict:
@@ -139,19 +152,16 @@ def main(argv: list[str] | None = None) -> int:
         n_models = len(build_nocs.model_jobs(tree))
         print(f"{sum(per_split.values())} training frames on disk, {n_models} meshes; "
               f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}")  # fmt: skip
-        maker = ref = None
-        if not a.no_reference:
-            maker = load_maker()
-            ref = maker.import_reference(maker.read_sources(a.dpdn, a.spd, work / "code"))
         rows, ref_runs, our_runs = [], [], []
-        for r in range(a.rounds):
-            if maker is not None:
-                ref_runs.append(time_reference(maker, ref, tree, work / f"reference-{r}", n_models, per_split))
+        for r in range(a.rounds):  # each side in a fresh process, on a fresh copy
+            if not a.no_reference:
+                args = ((a.dpdn, a.spd), tree, work / f"reference-{r}", n_models, per_split)
+                ref_runs.append(in_fresh_process(time_reference, *args))
                 rows.append((f"reference (1 process), {r + 1}", ref_runs[-1]))
-            our_runs.append(time_ours(tree, work / f"ours-{r}", a.workers, per_split))
+            our_runs.append(in_fresh_process(time_ours, tree, work / f"ours-{r}", a.workers, per_split))
             rows.append((f"agpose ({a.workers} processes), {r + 1}", our_runs[-1]))
-            shutil.rmtree(work / f"reference-{r}", ignore_errors=True)
-            shutil.rmtree(work / f"ours-{r}", ignore_errors=True)
+            for side in ("reference", "ours"):
+                shutil.rmtree(work / f"{side}-{r}", ignore_errors=True)
     print_report(rows, ref_runs, our_runs)
     return 0
 
