@@ -10,9 +10,11 @@ sha256-checked, its imports stubbed, its draws from a seeded generator, the NumP
 copy of the tree, in one fresh Python process. Ours runs ``agpose.data.build_nocs.build`` on another copy, from
 a fresh process as the command does, with ``--workers`` processes (default: the cores).
 
-``--rounds R`` (default 2) runs the reference and then ours R times, each on a fresh copy, so that the two
-sides share the machine's slower and faster minutes; the ratios pool the rounds (work and seconds summed per
-side), and each round's ratios are printed too. Printed per stage, for each side and round: the work done and
+``--rounds R`` (default 2) runs the reference once and then ours ``--our-runs K`` times (default 4), R times over,
+each run in a fresh process on a fresh copy: the two sides share the machine's slower and faster minutes, and
+ours, ten times faster, is timed over a span of about the reference's (this machine's speed moves by 10-20%
+within a minute; one run of ours lasts seconds). The ratios pool the runs (work and seconds summed per side),
+and each round's ratios are printed too. Printed per stage, for each side and round: the work done and
 its rate. Frames (S2-S5: lists, parsing, CAMERA RANSAC + Umeyama, REAL PnP) count the training frames that exist
 on disk; models (S1) the meshes. The tree is written by ``python -m agpose.data.synthetic --layout nocs-raw``
 (``--n-train`` frames per training split; its test splits and models are kept small, ``--n-models`` per
@@ -131,6 +133,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=31, help="generator seed")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="our processes (default: the cores)")
     p.add_argument("--rounds", type=int, default=2, help="reference-then-ours rounds, pooled (default 2)")
+    p.add_argument("--our-runs", type=int, default=4, help="runs of ours in each round (default 4)")
     p.add_argument("--no-reference", action="store_true", help="time ours alone")
     a = p.parse_args(argv)
     if not a.no_reference and (a.dpdn is None or a.spd is None):
@@ -158,10 +161,13 @@ def main(argv: list[str] | None = None) -> int:
                 args = ((a.dpdn, a.spd), tree, work / f"reference-{r}", n_models, per_split)
                 ref_runs.append(in_fresh_process(time_reference, *args))
                 rows.append((f"reference (1 process), {r + 1}", ref_runs[-1]))
-            our_runs.append(in_fresh_process(time_ours, tree, work / f"ours-{r}", a.workers, per_split))
-            rows.append((f"agpose ({a.workers} processes), {r + 1}", our_runs[-1]))
-            for side in ("reference", "ours"):
-                shutil.rmtree(work / f"{side}-{r}", ignore_errors=True)
+            shutil.rmtree(work / f"reference-{r}", ignore_errors=True)
+            mine = []
+            for k in range(a.our_runs):
+                mine.append(in_fresh_process(time_ours, tree, work / f"ours-{r}-{k}", a.workers, per_split))
+                rows.append((f"agpose ({a.workers} processes), {r + 1}.{k + 1}", mine[-1]))
+                shutil.rmtree(work / f"ours-{r}-{k}", ignore_errors=True)
+            our_runs.append(pooled(mine))
     print_report(rows, ref_runs, our_runs)
     return 0
 
