@@ -93,7 +93,7 @@ def in_fresh_process(fn, *args):
 
 
 def pooled(runs: list[dict]) -> dict:
-    """Rounds pooled: ``stage -> (count, seconds)`` summed over them."""
+    """Runs pooled: ``stage -> (count, seconds)`` summed over them."""
     return {k: (sum(r[k][0] for r in runs), sum(r[k][1] for r in runs)) for k in STAGES}
 
 
