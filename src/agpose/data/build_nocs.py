@@ -224,6 +224,7 @@ class Parsed:
     bboxes: np.ndarray  # (n, 4) int32 [y1, x1, y2, x2], exclusive max
     sizes: np.ndarray  # (n, 3) float32 NOCS extents
     pixels: list[np.ndarray]  # flat (row-major) pixel indices of each instance mask, ascending
+    depths: list[np.ndarray]  # each instance's uint16 depth (mm) at those pixels
     coord: np.ndarray  # (480, 640, 3) uint8 RGB coord map
     depth: np.ndarray  # (480, 640) uint16 mm
 
@@ -265,7 +266,7 @@ def parse_frame(root: Path, split: Split, rel: str, skipped: list, cache: dict) 
     if sum(len(v) for v in pixels.values()) == flat.size:  # no background pixel
         raise Drop(f"mask without background 255 (the reference asserts): {base}_mask.png")
     meta = _read_meta(base)
-    out = Parsed([], [], [], np.zeros((0, 4), np.int32), np.zeros((0, 3), np.float32), [], coord, depth)
+    out = Parsed([], [], [], np.zeros((0, 4), np.int32), np.zeros((0, 3), np.float32), [], [], coord, depth)
     boxes, sizes = [], []
     depth_flat, width = depth.ravel(), mask.shape[1]
     for inst_id, cls_id, info in meta:
@@ -289,7 +290,8 @@ def parse_frame(root: Path, split: Split, rel: str, skipped: list, cache: dict) 
         y1, y2, x1, x2 = idx[0] // width, idx[-1] // width + 1, cols.min(), cols.max() + 1
         if x2 - x1 > MAX_BOX[0] or y2 - y1 > MAX_BOX[1]:
             raise Drop(f"box over 600 x 440 px (a rendering error): instance {inst_id}, {x2 - x1} x {y2 - y1} px")
-        n_depth = int(np.count_nonzero(np.take(depth_flat, idx)))
+        z = np.take(depth_flat, idx)
+        n_depth = int(np.count_nonzero(z))
         if n_depth < MIN_DEPTH_PIXELS:
             skipped.append((inst_id, f"fewer than {MIN_DEPTH_PIXELS} mask pixels with depth: {n_depth}"))
             continue
@@ -297,6 +299,7 @@ def parse_frame(root: Path, split: Split, rel: str, skipped: list, cache: dict) 
         out.instance_ids.append(inst_id)
         out.model_list.append(model)
         out.pixels.append(idx)
+        out.depths.append(z)
         boxes.append([y1, x1, y2, x2])
         sizes.append(size)
     if not out.instance_ids:
@@ -391,11 +394,9 @@ def camera_train_label(p: Parsed, rng: np.random.Generator) -> dict:
     on an exception and crashes on an inlier ratio below 0.1)."""
     n = len(p.instance_ids)
     scales, rots, trans = np.zeros(n), np.zeros((n, 3, 3)), np.zeros((n, 3))
-    depth = p.depth.ravel()
     fx, fy, _, _ = CAMERA_INTRINSICS
     col_cx, row_cy = _pixel_offsets(p.depth.shape)
-    for i, idx in enumerate(p.pixels):
-        z = np.take(depth, idx)
+    for i, (idx, z) in enumerate(zip(p.pixels, p.depths)):
         if not z.all():
             keep = z > 0
             idx, z = idx[keep], z[keep]

@@ -5,8 +5,9 @@ frame's cost (``benchmarks/prepare.py``). libspng (``pyspng``) decodes the plain
 HouseCat6D and BOP files, grey, RGB or RGBA, not interlaced, with no ``tRNS`` or ``PLTE`` chunk, 15-40% faster
 than OpenCV's libpng (measured on the project's machine; a 16-bit grey depth map is faster through OpenCV, which
 keeps it); :func:`imread` takes that path for exactly those and rearranges the result to what
-``cv2.imread(path, flags)`` returns (BGR order, the alpha dropped under ``IMREAD_COLOR``). Every other PNG, every file that libspng refuses, and every other image format goes to
-``cv2.imread`` itself, as it does when ``pyspng`` is not installed. ``tests/test_png.py`` holds the two equal on
+``cv2.imread(path, flags)`` returns (BGR order, the alpha dropped under ``IMREAD_COLOR``). Every other PNG,
+every file that libspng refuses, and every other image format goes to ``cv2.imread`` itself, as it does when
+``pyspng`` is not installed. ``tests/test_png.py`` holds the two equal on
 every kind of PNG the path takes and on the ones it leaves to OpenCV.
 """
 
